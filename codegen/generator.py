@@ -1,0 +1,239 @@
+"""The generator: per-stage CasADi kernels, C glue from jinja2 templates, a
+manifest, and a build with the system C compiler.
+
+Generated per stage, not per horizon: CasADi emits small kernels (the
+dynamics step, the stage's cost and constraints, and their reverse-mode
+products); the generated glue does the forward rollout and the backward
+adjoint sweep, so the penalised cost and its gradient still come from one
+pass, and the whole folder compiles in well under a second.
+"""
+from __future__ import annotations
+
+import json
+import math
+import os
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Callable, Dict, List, Optional, Sequence, Union
+
+import casadi as ca
+import jinja2
+
+from . import __version__
+from .errors import BuildError, ProblemError
+from .problem import FinalProblem, Problem
+
+ROOT = Path(__file__).resolve().parent.parent
+TEMPLATES = ROOT / "templates"
+RUNTIME = ROOT / "runtime_c"
+#: runtime files the solver library needs
+CORE_RUNTIME = ["panoc.c", "mpc_status.c"]
+#: runtime files the server needs on top
+SERVER_RUNTIME = ["json.c", "mpc_protocol.c", "mpc_server.c", "mpc_server_cli.c"]
+
+
+def c_float(v: float) -> str:
+    """A double as exact C text (repr round-trips); infinities mapped to HUGE_VAL."""
+    v = float(v)
+    if math.isnan(v):
+        raise ProblemError("a NaN cannot be rendered into C")
+    if math.isinf(v):
+        return "HUGE_VAL" if v > 0 else "-HUGE_VAL"
+    r = repr(v)
+    if "e" not in r and "." not in r and "inf" not in r:
+        r += ".0"
+    return r
+
+
+def _env() -> jinja2.Environment:
+    env = jinja2.Environment(loader=jinja2.FileSystemLoader(str(TEMPLATES)),
+                             undefined=jinja2.StrictUndefined, autoescape=False,
+                             keep_trailing_newline=True, trim_blocks=True, lstrip_blocks=True)
+    env.globals["max1"] = lambda n: max(1, int(n))
+    return env
+
+
+def workspace_doubles(nz: int, nh: int, memory: int) -> int:
+    """The same formula as the runtime's mpc_workspace_doubles()."""
+    return 11 * nz + 2 * memory * nz + 2 * memory + 7 * nh
+
+
+class Log:
+    """Prints what the build does and how long each step took."""
+
+    def __init__(self, verbose: bool):
+        self.verbose = verbose
+        self.t0 = time.perf_counter()
+        self.steps: List[Dict[str, float]] = []
+
+    def step(self, what: str, t_start: float) -> None:
+        dt = time.perf_counter() - t_start
+        self.steps.append({"step": what, "seconds": round(dt, 4)})
+        if self.verbose:
+            print(f"  {what:<44s} {dt * 1000:8.1f} ms", flush=True)
+
+
+def _manifest(fp: FinalProblem, s, work_doubles: int, extra: Dict) -> Dict:
+    blocks = []
+    for b in fp.blocks:
+        d = {"name": b.name, "offset": b.offset, "size": b.size, "kind": b.kind}
+        if b.default is not None:
+            d["default"] = b.default
+        if b.kind in ("circles", "segments"):
+            d["item"] = b.item
+            d["count"] = b.size // b.item
+            d["pad"] = b.pad
+        if hasattr(b, "safety"):
+            d["safety"] = b.safety
+        blocks.append(d)
+    return {
+        "name": fp.name,
+        "codegen_version": __version__,
+        "casadi_version": ca.__version__,
+        "nx": fp.nx, "nu": fp.nu, "N": fp.N, "Ts": fp.ts,
+        "nz": fp.nz, "np": fp.np, "nh": fp.nh, "nh_stage": fp.nh_stage,
+        "ny": fp.nh if s.outer_method == "alm" else 0,
+        "parameters": blocks,
+        "x0_block": fp.src._x0_block, "uprev_block": fp.src._uprev_block,
+        "groups": fp.group_names,
+        "constraints_per_stage": fp.constraint_layout,
+        "u_min": fp.lower, "u_max": fp.upper,
+        "initial_guess": fp.initial_guess,
+        "settings": s.as_dict(),
+        "workspace_doubles": work_doubles,
+        "library": f"lib{fp.name}.so",
+        "server": f"{fp.name}_server",
+        **extra,
+    }
+
+
+def generate(problem: Union[Problem, FinalProblem], out_dir: Union[str, Path] = "generated",
+             instances: Optional[Sequence[Sequence[float]]] = None, verbose: bool = False,
+             log: Optional[Log] = None) -> Path:
+    """Write ``out_dir/<name>/``: CasADi kernels, glue, Makefile, runtime copy, manifest.
+
+    ``instances`` (parameter vectors) go into the generated self-test program.
+    Returns the folder. Raises :class:`ProblemError` before writing anything
+    when the problem is wrong.
+    """
+    log = log or Log(verbose)
+    t = time.perf_counter()
+    fp = problem.finalize() if isinstance(problem, Problem) else problem
+    funcs = fp.functions()
+    log.step("checked the problem, built CasADi functions", t)
+    s = fp.settings
+    if instances is None:
+        instances = [default_parameter(fp)] if all(
+            b.default is not None or b.kind in ("circles", "segments") for b in fp.blocks) else []
+    for i, p in enumerate(instances):
+        if len(p) != fp.np:
+            raise ProblemError(f"instances[{i}]: expected {fp.np} parameters, got {len(p)}")
+
+    folder = Path(out_dir) / fp.name
+    folder.mkdir(parents=True, exist_ok=True)
+    t = time.perf_counter()
+    cg = ca.CodeGenerator(f"{fp.name}_kernels.c", {"with_header": True, "casadi_real": "double",
+                                                    "casadi_int": "int", "prefix": f"{fp.name}_"})
+    for f in funcs.values():
+        cg.add(f)
+    cg.generate(str(folder) + os.sep)
+    casadi_w = max(f.sz_w() for f in funcs.values())
+    casadi_iw = max(f.sz_iw() for f in funcs.values())
+    for f in funcs.values():
+        if f.sz_arg() > 7 or f.sz_res() > 5:
+            raise BuildError(f"kernel {f.name()} needs {f.sz_arg()} argument pointers; the glue has 7")
+    log.step("CasADi code generation (per-stage kernels)", t)
+
+    t = time.perf_counter()
+    rt = folder / "runtime"
+    rt.mkdir(exist_ok=True)
+    for src in sorted(RUNTIME.glob("*.[ch]")):
+        shutil.copy2(src, rt / src.name)
+    server_sources = [f"runtime/{n}" for n in SERVER_RUNTIME if (RUNTIME / n).exists()]
+    if len(server_sources) != len(SERVER_RUNTIME) or not (TEMPLATES / "server.c.j2").exists():
+        server_sources = []
+    nh = fp.nh
+    work = workspace_doubles(fp.nz, nh, s.lbfgs_memory)
+    NAME = fp.name.upper()
+    ctx = dict(
+        name=fp.name, NAME=NAME, version=__version__, casadi_version=ca.__version__,
+        nx=fp.nx, nu=fp.nu, N=fp.N, ts=c_float(fp.ts), nz=fp.nz, np=fp.np,
+        nh_stage=fp.nh_stage, nh=nh, ngroups=len(fp.group_names), groups=fp.group_names,
+        ny=nh if s.outer_method == "alm" else 0,
+        blocks=fp.blocks, x0_offset=fp.x0_offset, uprev_offset=fp.uprev_offset,
+        s=_CSettings(s), work_doubles=work, casadi_w=casadi_w, casadi_iw=casadi_iw,
+        lower=[c_float(v) for v in fp.lower * fp.N], upper=[c_float(v) for v in fp.upper * fp.N],
+        guess=[c_float(v) for v in fp.initial_guess * fp.N],
+        is_eq=[str(v) for v in fp.is_eq_stage * fp.N] or ["0"],
+        group=[str(v) for v in fp.group_stage * fp.N] or ["0"],
+        instances=[[c_float(v) for v in p] for p in instances],
+        runtime_sources=[f"runtime/{n}" for n in CORE_RUNTIME],
+        server_sources=server_sources,
+    )
+    env = _env()
+    outputs = {"solver.h.j2": f"{fp.name}_solver.h", "solver.c.j2": f"{fp.name}_solver.c",
+               "selftest.c.j2": f"{fp.name}_selftest.c", "Makefile.j2": "Makefile"}
+    if server_sources:
+        outputs["server.c.j2"] = f"{fp.name}_server.c"
+    for tpl, out in outputs.items():
+        (folder / out).write_text(env.get_template(tpl).render(**ctx))
+    manifest = _manifest(fp, s, work, {"instances": [list(map(float, p)) for p in instances]})
+    (folder / "manifest.json").write_text(json.dumps(manifest, indent=2) + "\n")
+    log.step("rendered glue, Makefile and manifest", t)
+    return folder
+
+
+class _CSettings:
+    """Settings rendered for C: floats as exact text."""
+
+    def __init__(self, s):
+        for k, v in s.as_dict().items():
+            setattr(self, k, c_float(v) if isinstance(v, float) else v)
+
+
+def default_parameter(fp: FinalProblem) -> List[float]:
+    """A parameter vector from the blocks' defaults, obstacle slots padded (unused)."""
+    p: List[float] = []
+    for b in fp.blocks:
+        if b.default is not None:
+            p += b.default
+        elif b.kind in ("circles", "segments"):
+            p += b.pad * (b.size // b.item)
+        else:
+            p += [0.0] * b.size
+    return p
+
+
+def compile_folder(folder: Union[str, Path], verbose: bool = False, log: Optional[Log] = None,
+                   jobs: int = 2, make_args: Sequence[str] = ()) -> None:
+    """Run make in a generated folder (native build) and copy the products to its top."""
+    log = log or Log(verbose)
+    folder = Path(folder)
+    t = time.perf_counter()
+    cmd = ["make", "-s", f"-j{jobs}", "BUILD=build/native", *make_args]
+    r = subprocess.run(cmd, cwd=folder, capture_output=True, text=True)
+    if r.returncode != 0:
+        raise BuildError(f"compiling {folder} failed ({' '.join(cmd)}):\n{r.stdout}{r.stderr}")
+    name = folder.name
+    for prod in (f"lib{name}.so", f"{name}_server", f"{name}_selftest"):
+        src = folder / "build" / "native" / prod
+        if src.exists():
+            shutil.copy2(src, folder / prod)
+    log.step("compiled with the C compiler (make -j2)", t)
+
+
+def build(problem: Union[Problem, FinalProblem], out_dir: Union[str, Path] = "generated",
+          instances: Optional[Sequence[Sequence[float]]] = None, verbose: bool = False,
+          compile: bool = True) -> Path:
+    """Generate and compile a solver; returns its folder (``out_dir/<name>``)."""
+    log = Log(verbose)
+    t0 = time.perf_counter()
+    folder = generate(problem, out_dir, instances=instances, verbose=verbose, log=log)
+    if compile:
+        compile_folder(folder, verbose=verbose, log=log)
+    if verbose:
+        print(f"  {'total':<44s} {(time.perf_counter() - t0) * 1000:8.1f} ms", flush=True)
+    return folder

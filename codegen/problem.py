@@ -1,0 +1,578 @@
+"""The DSL: a parametric optimal control problem described with CasADi symbols.
+
+A :class:`Problem` holds named parameter blocks, the dynamics, the stage and
+terminal costs, input bounds, input-rate limits, penalty constraints and
+obstacle helpers. Nothing is evaluated until :meth:`Problem.finalize`, which
+checks every field and raises :class:`~codegen.errors.ProblemError` naming
+the field and what was expected, before any C is written.
+
+Decision variable (single shooting): z = (u_0, ..., u_{N-1}), stage-major.
+Stage k sees the state x_k, the input u_k, the previous input u_{k-1}
+(u_{-1} is the parameter block bound with :meth:`Problem.previous_input`),
+the next state x_{k+1} = F(x_k, u_k, p) and the parameters.
+"""
+from __future__ import annotations
+
+import math
+import re
+from dataclasses import dataclass, field
+from typing import Callable, Dict, List, Optional, Sequence, Tuple, Union
+
+import casadi as ca
+
+from .errors import ProblemError
+from .settings import SolverSettings
+
+Number = Union[int, float]
+ExprFn = Callable[["Stage"], ca.SX]
+
+_NAME_RE = re.compile(r"^[a-z_][a-z0-9_]*$")
+
+
+def pos(h: ca.SX) -> ca.SX:
+    """[h]+ = max(h, 0), written as 0.5 (h + |h|).
+
+    Exact for finite h (h >= 0 gives h, h < 0 gives +0), compiled to inline
+    instructions (CasADi's fmax is a libm call), and NaN stays NaN.
+    """
+    return 0.5 * (h + ca.fabs(h))
+
+
+@dataclass
+class ParameterBlock:
+    """A named slice of the parameter vector."""
+
+    name: str  #: block name, a C identifier
+    size: int  #: number of entries
+    offset: int  #: index of the first entry in p
+    symbol: ca.SX  #: the CasADi symbols of the block
+    kind: str = "plain"  #: "plain", "circles", "segments" or "weight"
+    default: Optional[List[float]] = None  #: values used when a named solve omits the block
+    pad: Optional[List[float]] = None  #: per-item filler for unused obstacle slots
+    item: int = 1  #: numbers per item (3 for circles, 4 for segments)
+
+
+class Params:
+    """Attribute and item access to the parameter blocks' symbols: ``p.xref``, ``p["xref"]``."""
+
+    def __init__(self, blocks: Dict[str, ParameterBlock]):
+        self._blocks = blocks
+
+    def __getattr__(self, name: str) -> ca.SX:
+        try:
+            return self._blocks[name].symbol
+        except KeyError:
+            raise ProblemError(f"parameter block {name!r} does not exist; blocks: "
+                               f"{', '.join(self._blocks) or '(none)'}") from None
+
+    def __getitem__(self, name: str) -> ca.SX:
+        return self.__getattr__(name)
+
+
+@dataclass
+class Stage:
+    """Symbols of one stage, handed to the user's cost and constraint functions."""
+
+    x: ca.SX  #: state x_k at the start of the stage
+    u: ca.SX  #: input u_k
+    u_prev: ca.SX  #: previous input u_{k-1}
+    x_next: ca.SX  #: x_{k+1} = F(x_k, u_k, p)
+    p: Params  #: the parameter blocks
+
+
+@dataclass
+class ConstraintSet:
+    """Entries h of one declaration: inequalities (h <= 0, G = [h]+) or equalities (G = h)."""
+
+    group: str  #: penalty group: "obstacles", "rate", "user", ...
+    kind: str  #: "ineq" or "eq"
+    build: ExprFn  #: stage -> column of entries
+    label: str  #: where it came from, for messages
+
+
+class Problem:
+    """A parametric optimal control problem, single shooting over N stages.
+
+    Example::
+
+        prob = Problem("ball", nx=2, nu=1, horizon=20, ts=0.1)
+        x0 = prob.parameter("x0", 2)
+        prob.initial_state("x0")
+        prob.continuous_dynamics(lambda x, u, p: ca.vertcat(x[1], u[0]))
+        prob.stage_cost(lambda s: ca.sumsqr(s.x_next) + 0.1 * ca.sumsqr(s.u))
+        prob.input_bounds([-1], [1])
+    """
+
+    def __init__(self, name: str, nx: int, nu: int, horizon: int, ts: Number):
+        if not isinstance(name, str) or not _NAME_RE.match(name):
+            raise ProblemError(f"name: expected a lower-case C identifier such as 'uav_nav', got {name!r}")
+        for fname, v in (("nx", nx), ("nu", nu), ("horizon", horizon)):
+            if not isinstance(v, int) or isinstance(v, bool) or v < 1:
+                raise ProblemError(f"{fname}: expected an integer >= 1, got {v!r}")
+        if not isinstance(ts, (int, float)) or not math.isfinite(ts) or ts <= 0:
+            raise ProblemError(f"ts: expected a sampling time > 0 in seconds, got {ts!r}")
+        self.name = name
+        self.nx = nx
+        self.nu = nu
+        self.N = horizon
+        self.ts = float(ts)
+        self.blocks: Dict[str, ParameterBlock] = {}
+        self._np = 0
+        self._x0_block: Optional[str] = None
+        self._uprev_block: Optional[str] = None
+        self._dyn: Optional[Tuple[str, Callable, str, int]] = None
+        self._stage_cost: Optional[ExprFn] = None
+        self._terminal_cost: Optional[Callable[[ca.SX, Params], ca.SX]] = None
+        self._lower: Optional[List[float]] = None
+        self._upper: Optional[List[float]] = None
+        self._constraints: List[ConstraintSet] = []
+        self._initial_guess: Optional[List[float]] = None
+        self.settings_obj = SolverSettings()
+        self._final = None
+
+    # ----------------------------------------------------------------- parameters
+    def parameter(self, name: str, size: int, default: Optional[Sequence[Number]] = None) -> ca.SX:
+        """Add a named parameter block of ``size`` numbers; returns its symbols.
+
+        ``default`` (optional) is used by the named solve helpers when the
+        caller leaves the block out.
+        """
+        return self._add_block(name, size, "plain", default=default).symbol
+
+    def weight(self, name: str, default: Sequence[Number]) -> ca.SX:
+        """A weight that is a runtime parameter with a default (tuning without rebuilding)."""
+        default = list(default)
+        return self._add_block(name, len(default), "weight", default=default).symbol
+
+    def _add_block(self, name: str, size: int, kind: str, default=None, pad=None, item: int = 1) -> ParameterBlock:
+        if not isinstance(name, str) or not _NAME_RE.match(name):
+            raise ProblemError(f"parameter name: expected a lower-case C identifier, got {name!r}")
+        if name in self.blocks:
+            raise ProblemError(f"parameter {name!r}: a block of that name exists already")
+        if not isinstance(size, int) or isinstance(size, bool) or size < 0:
+            raise ProblemError(f"parameter {name!r}: size must be an integer >= 0, got {size!r}")
+        if default is not None:
+            default = [float(v) for v in default]
+            if len(default) != size:
+                raise ProblemError(f"parameter {name!r}: default has {len(default)} numbers, expected {size}")
+            if not all(math.isfinite(v) for v in default):
+                raise ProblemError(f"parameter {name!r}: default holds NaN or Inf")
+        sym = ca.SX.sym(name, size)
+        blk = ParameterBlock(name, size, self._np, sym, kind, default, pad, item)
+        self.blocks[name] = blk
+        self._np += size
+        self._final = None
+        return blk
+
+    @property
+    def np(self) -> int:
+        """Length of the parameter vector."""
+        return self._np
+
+    @property
+    def p(self) -> Params:
+        """The parameter blocks' symbols."""
+        return Params(self.blocks)
+
+    def initial_state(self, block: str) -> None:
+        """Bind the parameter block holding the measured state x_0 (size nx)."""
+        self._x0_block = block
+        self._final = None
+
+    def previous_input(self, block: str) -> None:
+        """Bind the parameter block holding u_{-1}, the input applied last (size nu)."""
+        self._uprev_block = block
+        self._final = None
+
+    # ------------------------------------------------------------------- dynamics
+    def continuous_dynamics(self, f: Callable[[ca.SX, ca.SX, Params], ca.SX],
+                            integrator: str = "euler", substeps: int = 1) -> None:
+        """dx/dt = f(x, u, p), discretised over ts by ``"euler"`` (as the paper) or ``"rk4"``."""
+        if integrator not in ("euler", "rk4"):
+            raise ProblemError(f"dynamics integrator: expected 'euler' or 'rk4', got {integrator!r}")
+        if not isinstance(substeps, int) or substeps < 1:
+            raise ProblemError(f"dynamics substeps: expected an integer >= 1, got {substeps!r}")
+        self._dyn = ("continuous", f, integrator, substeps)
+        self._final = None
+
+    def discrete_dynamics(self, F: Callable[[ca.SX, ca.SX, Params], ca.SX]) -> None:
+        """x_{k+1} = F(x_k, u_k, p)."""
+        self._dyn = ("discrete", F, "", 1)
+        self._final = None
+
+    # ----------------------------------------------------------------------- cost
+    def stage_cost(self, fn: ExprFn) -> None:
+        """Stage cost l(stage), a scalar; summed over k = 0..N-1."""
+        self._stage_cost = fn
+        self._final = None
+
+    def terminal_cost(self, fn: Callable[[ca.SX, Params], ca.SX]) -> None:
+        """Terminal cost V(x_N, p), a scalar."""
+        self._terminal_cost = fn
+        self._final = None
+
+    # ---------------------------------------------------------------- constraints
+    def input_bounds(self, lower: Sequence[Number], upper: Sequence[Number]) -> None:
+        """Box u_min <= u_k <= u_max on every stage (handled by projection)."""
+        self._lower = [float(v) for v in lower]
+        self._upper = [float(v) for v in upper]
+        self._final = None
+
+    def rate_limit(self, inputs: Sequence[int], max_rate: Union[Number, Sequence[Number]],
+                   group: str = "rate") -> None:
+        """|u_k[i] - u_{k-1}[i]| <= max_rate for each i in ``inputs``, as penalty entries.
+
+        Adds ``[du - r]+`` and ``[-du - r]+`` per input and stage.
+        """
+        inputs = list(inputs)
+        rates = list(max_rate) if isinstance(max_rate, (list, tuple)) else [max_rate] * len(inputs)
+        if len(rates) != len(inputs):
+            raise ProblemError(f"rate_limit: {len(inputs)} inputs but {len(rates)} rates")
+        for i in inputs:
+            if not isinstance(i, int) or not (0 <= i < self.nu):
+                raise ProblemError(f"rate_limit: input index {i!r} is not in 0..{self.nu - 1}")
+        for r in rates:
+            if not isinstance(r, (int, float)) or not math.isfinite(r) or r < 0:
+                raise ProblemError(f"rate_limit: max_rate must be a finite number >= 0, got {r!r}")
+
+        def build(s: Stage) -> ca.SX:
+            ent = []
+            for i, r in zip(inputs, rates):
+                du = s.u[i] - s.u_prev[i]
+                ent += [du - r, -du - r]
+            return ca.vertcat(*ent)
+
+        self._constraints.append(ConstraintSet(group, "ineq", build, "rate_limit"))
+        self._rate_used = True
+        self._final = None
+
+    def penalty_constraints(self, fn: ExprFn, group: str = "user") -> None:
+        """Entries G(stage) that should be 0 (write inequalities with :func:`pos`)."""
+        self._constraints.append(ConstraintSet(group, "eq", fn, "penalty_constraints"))
+        self._final = None
+
+    def inequality_constraints(self, fn: ExprFn, group: str = "user") -> None:
+        """Entries h(stage) <= 0; G = [h]+ (an augmented Lagrangian can shift them)."""
+        self._constraints.append(ConstraintSet(group, "ineq", fn, "inequality_constraints"))
+        self._final = None
+
+    def circles(self, n: int, name: str = "circles", position: Tuple[int, int] = (0, 1),
+                group: str = "obstacles") -> ca.SX:
+        """n circular obstacles (cx, cy, r) as a parameter block, r including the safety distance.
+
+        Adds ``[r^2 - (px - cx)^2 - (py - cy)^2]+`` at the position of x_{k+1}.
+        Unused slot: r = 0 anywhere.
+        """
+        self._check_count("circles", n)
+        self._check_position("circles", position)
+        blk = self._add_block(name, 3 * n, "circles", pad=[0.0, 0.0, 0.0], item=3)
+        if n == 0:
+            return blk.symbol
+        sym = blk.symbol
+        ix, iy = position
+
+        def build(s: Stage) -> ca.SX:
+            px, py = s.x_next[ix], s.x_next[iy]
+            ent = []
+            for c in range(n):
+                cx, cy, r = sym[3 * c], sym[3 * c + 1], sym[3 * c + 2]
+                ent.append(r * r - (px - cx) ** 2 - (py - cy) ** 2)
+            return ca.vertcat(*ent)
+
+        self._constraints.append(ConstraintSet(group, "ineq", build, f"circles({name})"))
+        return blk.symbol
+
+    def segments(self, n: int, safety: Number, name: str = "segments",
+                 position: Tuple[int, int] = (0, 1), group: str = "obstacles") -> ca.SX:
+        """n wall-like segments (x1, y1, x2, y2) as a parameter block, grown by ``safety``.
+
+        The entry is the product of four line terms with unit tangent t and
+        normal n, midpoint m, length L: ``[L/2 + d - a]+ [L/2 + d + a]+ [d - b]+ [d + b]+``,
+        a = t.(p - m), b = n.(p - m), the same set for every slope. A
+        zero-length segment gives a square of side 2d. Unused slot: far away.
+        """
+        self._check_count("segments", n)
+        self._check_position("segments", position)
+        if not isinstance(safety, (int, float)) or not math.isfinite(safety) or safety < 0:
+            raise ProblemError(f"segments: safety must be a finite distance >= 0, got {safety!r}")
+        blk = self._add_block(name, 4 * n, "segments", pad=[1000.0, 1000.0, 1000.001, 1000.0], item=4)
+        blk.safety = float(safety)  # type: ignore[attr-defined]
+        if n == 0:
+            return blk.symbol
+        sym = blk.symbol
+        ix, iy = position
+        d = float(safety)
+
+        def build(s: Stage) -> ca.SX:
+            px, py = s.x_next[ix], s.x_next[iy]
+            ent = []
+            for j in range(n):
+                x1, y1, x2, y2 = (sym[4 * j + i] for i in range(4))
+                dx, dy = x2 - x1, y2 - y1
+                L = ca.sqrt(dx * dx + dy * dy)
+                small = L < 1e-9
+                Ls = ca.if_else(small, 1.0, L)
+                tx = ca.if_else(small, 1.0, dx / Ls)
+                ty = ca.if_else(small, 0.0, dy / Ls)
+                mx, my = 0.5 * (x1 + x2), 0.5 * (y1 + y2)
+                a = tx * (px - mx) + ty * (py - my)
+                b = -ty * (px - mx) + tx * (py - my)
+                half = 0.5 * L + d
+                ent.append(pos(half - a) * pos(half + a) * pos(d - b) * pos(d + b))
+            return ca.vertcat(*ent)
+
+        self._constraints.append(ConstraintSet(group, "ineq", build, f"segments({name})"))
+        return blk.symbol
+
+    def initial_guess(self, u_stage: Sequence[Number]) -> None:
+        """Input used on every stage for a cold start (default: 0 projected on the box)."""
+        self._initial_guess = [float(v) for v in u_stage]
+        self._final = None
+
+    def settings(self, **kwargs) -> "Problem":
+        """Set solver settings by name (see :class:`~codegen.settings.SolverSettings`)."""
+        self.settings_obj.update(**kwargs)
+        self._final = None
+        return self
+
+    # ------------------------------------------------------------------ checking
+    def _check_count(self, what: str, n: int) -> None:
+        if not isinstance(n, int) or isinstance(n, bool) or n < 0:
+            raise ProblemError(f"{what}: the count must be an integer >= 0, got {n!r}")
+
+    def _check_position(self, what: str, position: Tuple[int, int]) -> None:
+        if len(position) != 2 or any(not isinstance(i, int) or not (0 <= i < self.nx) for i in position):
+            raise ProblemError(f"{what}: position must be two state indices in 0..{self.nx - 1}, got {position!r}")
+
+    def finalize(self) -> "FinalProblem":
+        """Check every field and build the per-stage CasADi functions."""
+        if self._final is None:
+            self._final = FinalProblem(self)
+        return self._final
+
+
+def _as_column(expr, what: str, rows: Optional[int] = None) -> ca.SX:
+    """Turn expr into an SX column, checking its shape."""
+    if isinstance(expr, (int, float)):
+        expr = ca.SX(expr)
+    elif isinstance(expr, (list, tuple)):
+        expr = ca.vertcat(*expr) if expr else ca.SX(0, 1)
+    elif isinstance(expr, ca.DM):
+        expr = ca.SX(expr)
+    if isinstance(expr, ca.MX):
+        raise ProblemError(f"{what}: expected an SX expression, got MX (use casadi.SX symbols)")
+    if not isinstance(expr, ca.SX):
+        raise ProblemError(f"{what}: expected a CasADi SX expression, got {type(expr).__name__}")
+    if expr.shape[1] != 1 and expr.shape[0] == 1:
+        expr = expr.T
+    if expr.shape[1] != 1 and expr.numel() > 0:
+        raise ProblemError(f"{what}: expected a column vector, got shape {expr.shape}")
+    if rows is not None and expr.shape[0] != rows:
+        raise ProblemError(f"{what}: expected {rows} rows, got {expr.shape[0]} (shape {expr.shape})")
+    return expr
+
+
+class FinalProblem:
+    """A checked problem with its per-stage CasADi functions, ready for the generator."""
+
+    def __init__(self, prob: Problem):
+        self.src = prob
+        P = prob
+        if P._dyn is None:
+            raise ProblemError("dynamics: missing; call continuous_dynamics(...) or discrete_dynamics(...)")
+        if P._stage_cost is None:
+            raise ProblemError("stage_cost: missing; call stage_cost(fn) with a scalar stage cost")
+        if P._lower is None or P._upper is None:
+            raise ProblemError("input_bounds: missing; call input_bounds(lower, upper) with nu numbers each")
+        if len(P._lower) != P.nu or len(P._upper) != P.nu:
+            raise ProblemError(f"input_bounds: expected {P.nu} numbers each, got {len(P._lower)} and {len(P._upper)}")
+        for i, (lo, up) in enumerate(zip(P._lower, P._upper)):
+            if math.isnan(lo) or math.isnan(up) or lo > up or lo == math.inf or up == -math.inf:
+                raise ProblemError(f"input_bounds: entry {i} needs lower <= upper, got [{lo}, {up}]")
+        if P._x0_block is None:
+            raise ProblemError("initial_state: missing; bind the parameter block of x_0 with initial_state(name)")
+        for what, b, size in (("initial_state", P._x0_block, P.nx), ("previous_input", P._uprev_block, P.nu)):
+            if b is None:
+                continue
+            if b not in P.blocks:
+                raise ProblemError(f"{what}: parameter block {b!r} does not exist")
+            if P.blocks[b].size != size:
+                raise ProblemError(f"{what}: block {b!r} has {P.blocks[b].size} numbers, expected {size}")
+        if P._initial_guess is not None and len(P._initial_guess) != P.nu:
+            raise ProblemError(f"initial_guess: expected {P.nu} numbers, got {len(P._initial_guess)}")
+        P.settings_obj.validate()
+
+        self.name = P.name
+        self.nx, self.nu, self.N, self.ts = P.nx, P.nu, P.N, P.ts
+        self.np = P.np
+        self.nz = P.N * P.nu
+        self.blocks = list(P.blocks.values())
+        self.settings = P.settings_obj
+        self.x0_offset = P.blocks[P._x0_block].offset
+        self.uprev_offset = P.blocks[P._uprev_block].offset if P._uprev_block else -1
+        lo = [max(v, -1e300) for v in P._lower]
+        up = [min(v, 1e300) for v in P._upper]
+        self.lower, self.upper = lo, up
+        if P._initial_guess is not None:
+            g = P._initial_guess
+        else:
+            g = [min(max(0.0, l), u) for l, u in zip(lo, up)]
+        self.initial_guess = [min(max(v, l), u) for v, l, u in zip(g, lo, up)]
+
+        x = ca.SX.sym("x", P.nx)
+        u = ca.SX.sym("u", P.nu)
+        up_ = ca.SX.sym("u_prev", P.nu)
+        psyms = [b.symbol for b in self.blocks]
+        p = ca.vertcat(*psyms) if psyms else ca.SX(0, 1)
+        params = Params(P.blocks)
+        self.x, self.u, self.u_prev, self.p = x, u, up_, p
+
+        # dynamics
+        kind, f, integ, sub = P._dyn
+        try:
+            if kind == "discrete":
+                xn = _as_column(f(x, u, params), "discrete dynamics F(x, u, p)", P.nx)
+            else:
+                def fc(xx):
+                    return _as_column(f(xx, u, params), "continuous dynamics f(x, u, p)", P.nx)
+                h = P.ts / sub
+                xn = x
+                fc(x)  # shape check at x
+                for _ in range(sub):
+                    if integ == "euler":
+                        xn = xn + h * fc(xn)
+                    else:
+                        k1 = fc(xn)
+                        k2 = fc(xn + h / 2 * k1)
+                        k3 = fc(xn + h / 2 * k2)
+                        k4 = fc(xn + h * k3)
+                        xn = xn + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        except ProblemError:
+            raise
+        except Exception as e:  # CasADi shape errors and the like
+            raise ProblemError(f"dynamics: evaluating the function failed: {e}") from e
+        self.x_next = xn
+        stage = Stage(x, u, up_, xn, params)
+
+        # cost
+        try:
+            l = P._stage_cost(stage)
+        except Exception as e:
+            raise ProblemError(f"stage_cost: evaluating the function failed: {e}") from e
+        l = self._scalar(l, "stage_cost")
+        if P._terminal_cost is not None:
+            try:
+                V = P._terminal_cost(x, params)
+            except Exception as e:
+                raise ProblemError(f"terminal_cost: evaluating the function failed: {e}") from e
+            V = self._scalar(V, "terminal_cost")
+        else:
+            V = ca.SX(0.0)
+        self.l, self.V = l, V
+
+        # constraints
+        hs, kinds, groups, self.constraint_layout = [], [], [], []
+        self.group_names: List[str] = []
+        for cs in P._constraints:
+            try:
+                e = cs.build(stage)
+            except ProblemError:
+                raise
+            except Exception as ex:
+                raise ProblemError(f"{cs.label}: evaluating the function failed: {ex}") from ex
+            e = _as_column(e, cs.label)
+            if cs.group not in self.group_names:
+                self.group_names.append(cs.group)
+            gi = self.group_names.index(cs.group)
+            self.constraint_layout.append({"label": cs.label, "group": cs.group, "kind": cs.kind,
+                                           "offset": len(kinds), "count": int(e.shape[0])})
+            hs.append(e)
+            kinds += [1 if cs.kind == "eq" else 0] * e.shape[0]
+            groups += [gi] * e.shape[0]
+        self.h = ca.vertcat(*hs) if hs else ca.SX(0, 1)
+        self.nh_stage = int(self.h.shape[0])
+        self.nh = self.nh_stage * P.N
+        self.is_eq_stage = kinds
+        self.group_stage = groups
+        if not self.group_names:
+            self.group_names = ["none"]
+
+        # what may each function depend on
+        allowed = set(ca.symvar(ca.vertcat(x, u, up_, p)))
+        for what, e in (("stage_cost", l), ("terminal_cost", V), ("constraints", self.h),
+                        ("dynamics", xn)):
+            extra = [str(s) for s in ca.symvar(e) if s not in allowed] if e.numel() else []
+            if extra:
+                raise ProblemError(f"{what}: depends on symbols that are not the state, input or a "
+                                   f"parameter block: {', '.join(extra)}")
+        if self.uprev_offset < 0:
+            uses = [what for what, e in (("stage_cost", l), ("constraints", self.h))
+                    if e.numel() and ca.depends_on(e, up_)]
+            if uses:
+                raise ProblemError(f"previous_input: {' and '.join(uses)} use u_prev, so u_(-1) is needed; "
+                                   f"bind a parameter block of size {P.nu} with previous_input(name)")
+
+    @staticmethod
+    def _scalar(e, what: str) -> ca.SX:
+        if isinstance(e, (int, float)):
+            return ca.SX(float(e))
+        if isinstance(e, ca.DM):
+            e = ca.SX(e)
+        if not isinstance(e, ca.SX):
+            raise ProblemError(f"{what}: expected a scalar CasADi SX expression, got {type(e).__name__}")
+        if e.shape != (1, 1):
+            raise ProblemError(f"{what}: expected a scalar, got shape {e.shape}")
+        return e
+
+    # ----------------------------------------------------------- CasADi functions
+    def pen_expr(self, w: ca.SX, s: ca.SX) -> ca.SX:
+        """sum_i w_i pen_i(h_i + s_i) with pen = [v]+^2 (inequality) or v^2 (equality)."""
+        terms = []
+        for i in range(self.nh_stage):
+            v = self.h[i] + s[i]
+            v = v if self.is_eq_stage[i] else pos(v)
+            terms.append(w[i] * v * v)
+        return ca.sum1(ca.vertcat(*terms)) if terms else ca.SX(0.0)
+
+    def functions(self) -> Dict[str, ca.Function]:
+        """The per-stage kernels the generated C calls (names prefixed with the solver name)."""
+        n = self.name
+        x, u, up_, p = self.x, self.u, self.u_prev, self.p
+        w = ca.SX.sym("w", self.nh_stage)
+        s = ca.SX.sym("s", self.nh_stage)
+        lam = ca.SX.sym("lam", self.nx)
+        phi = self.l + self.pen_expr(w, s) + ca.dot(lam, self.x_next)
+        g_x, g_u, g_up = ca.gradient(phi, x), ca.gradient(phi, u), ca.gradient(phi, up_)
+        return {
+            "dyn": ca.Function(f"{n}_dyn", [x, u, p], [self.x_next]),
+            "stage_val": ca.Function(f"{n}_stage_val", [x, u, up_, p], [self.x_next, self.l, self.h]),
+            "stage_adj": ca.Function(f"{n}_stage_adj", [x, u, up_, p, w, s, lam],
+                                     [self.l, self.h, g_x, g_u, g_up]),
+            "term_val": ca.Function(f"{n}_term_val", [x, p], [self.V]),
+            "term_adj": ca.Function(f"{n}_term_adj", [x, p], [self.V, ca.gradient(self.V, x)]),
+        }
+
+    def horizon_functions(self) -> Dict[str, ca.Function]:
+        """Whole-horizon CasADi functions of (z, p): cost J, constraint vector h and G.
+
+        For oracles (IPOPT) and for building the same problem in other tools.
+        """
+        z = ca.SX.sym("z", self.nz)
+        p = self.p
+        F = self.functions()
+        xk = p[self.x0_offset:self.x0_offset + self.nx]
+        uprev = p[self.uprev_offset:self.uprev_offset + self.nu] if self.uprev_offset >= 0 else ca.SX.zeros(self.nu)
+        J = 0
+        hs = []
+        for k in range(self.N):
+            uk = z[k * self.nu:(k + 1) * self.nu]
+            xn, lk, hk = F["stage_val"](xk, uk, uprev, p)
+            J = J + lk
+            hs.append(hk)
+            xk, uprev = xn, uk
+        J = J + F["term_val"](xk, p)
+        h = ca.vertcat(*hs) if self.nh else ca.SX(0, 1)
+        eq = self.is_eq_stage * self.N
+        G = ca.vertcat(*[h[i] if eq[i] else pos(h[i]) for i in range(self.nh)]) if self.nh else ca.SX(0, 1)
+        return {"J": ca.Function("J", [z, p], [J]), "h": ca.Function("h", [z, p], [h]),
+                "G": ca.Function("G", [z, p], [G]), "is_eq": eq}

@@ -1,0 +1,82 @@
+"""Solver settings: the one table of defaults of the toolchain.
+
+The generated C header renders these values; the templates hold no numbers
+of their own, and the Python binding reads them back from the manifest.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields, asdict
+from typing import Any, Dict
+
+from .errors import ProblemError
+
+
+@dataclass
+class SolverSettings:
+    """Settings of the generated solver (penalty loop and PANOC).
+
+    Every field can be passed to :meth:`codegen.Problem.settings`.
+    """
+
+    #: Inner stop: ||z - Pi(z - gamma grad psi)|| (gamma-scaled, as OpEn) below this.
+    tolerance: float = 1e-4
+    #: Outer stop: Euclidean norm of G below this.
+    constraint_tolerance: float = 1e-3
+    #: Penalty q of the first outer iteration (psi = J + q ||G||^2).
+    initial_penalty: float = 1e3
+    #: q <- penalty_factor * q between outer iterations.
+    penalty_factor: float = 4.0
+    #: Keep q when ||G|| fell below this fraction of its previous value (0: always grow).
+    sufficient_decrease: float = 0.0
+    #: Outer (penalty) iterations at most.
+    max_outer_iterations: int = 4
+    #: PANOC iterations per outer iteration at most.
+    max_inner_iterations: int = 500
+    #: L-BFGS memory (pairs); the workspace is sized for it.
+    lbfgs_memory: int = 10
+    #: Wall-time budget of one solve in milliseconds (0: none).
+    time_budget_ms: float = 40.0
+    #: Outer method: "penalty" (quadratic penalty) or "alm" (augmented Lagrangian shifts).
+    outer_method: str = "penalty"
+
+    def validate(self) -> None:
+        """Raise :class:`ProblemError` naming the first setting out of range."""
+        def positive(name: str) -> None:
+            v = getattr(self, name)
+            if not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
+                raise ProblemError(f"settings.{name}: expected a finite number > 0, got {v!r}")
+
+        for name in ("tolerance", "constraint_tolerance", "initial_penalty"):
+            positive(name)
+        if not isinstance(self.penalty_factor, (int, float)) or not (self.penalty_factor > 1.0) \
+                or not math.isfinite(self.penalty_factor):
+            raise ProblemError(
+                f"settings.penalty_factor: the penalty schedule must increase, expected a factor > 1, "
+                f"got {self.penalty_factor!r}")
+        if not (0.0 <= self.sufficient_decrease < 1.0):
+            raise ProblemError(
+                f"settings.sufficient_decrease: expected a number in [0, 1), got {self.sufficient_decrease!r}")
+        for name in ("max_outer_iterations", "max_inner_iterations", "lbfgs_memory"):
+            v = getattr(self, name)
+            if not isinstance(v, int) or isinstance(v, bool) or v < 1:
+                raise ProblemError(f"settings.{name}: expected an integer >= 1, got {v!r}")
+        if not isinstance(self.time_budget_ms, (int, float)) or not math.isfinite(self.time_budget_ms) \
+                or self.time_budget_ms < 0:
+            raise ProblemError(
+                f"settings.time_budget_ms: expected a finite number >= 0 (0: no budget), got {self.time_budget_ms!r}")
+        if self.outer_method not in ("penalty", "alm"):
+            raise ProblemError(
+                f"settings.outer_method: expected 'penalty' or 'alm', got {self.outer_method!r}")
+
+    def update(self, **kwargs: Any) -> None:
+        """Set fields by name; an unknown name is an error."""
+        names = {f.name for f in fields(self)}
+        for k, v in kwargs.items():
+            if k not in names:
+                raise ProblemError(f"settings: unknown setting {k!r}; known: {', '.join(sorted(names))}")
+            setattr(self, k, v)
+
+    def as_dict(self) -> Dict[str, Any]:
+        """The settings as a plain dictionary (for the manifest)."""
+        return asdict(self)

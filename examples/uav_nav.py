@@ -1,0 +1,129 @@
+"""The flagship: reactive UAV navigation NMPC (Lindqvist et al., IEEE TCST 2021).
+
+Every number as stated in shared/PROBLEM.md. Build with
+
+    python -m codegen build examples/uav_nav.py
+
+Parameter vector (77 numbers): x0 (8), xref (8), uref (3), uprev (3),
+circles (5 x (cx, cy, r), r including the safety distance), segments
+(10 x (x1, y1, x2, y2)).
+"""
+from __future__ import annotations
+
+from typing import Any, Dict, List, Optional
+
+import casadi as ca
+
+import codegen
+
+G = 9.81
+AX, AY, AZ = 0.1, 0.1, 0.2
+TAU_PHI, TAU_THETA = 0.23, 0.25
+K_PHI, K_THETA = 1.0, 1.0
+
+#: the paper's weights (diagonals) and limits
+WEIGHTS: Dict[str, List[float]] = {
+    "Qx": [2.0, 2.0, 40.0, 5.0, 5.0, 5.0, 8.0, 8.0],
+    "Qu": [5.0, 10.0, 10.0],
+    "Qdu": [10.0, 20.0, 20.0],
+}
+U_MIN = [5.0, -0.2, -0.2]
+U_MAX = [13.5, 0.2, 0.2]
+RATE = 0.08
+SAFETY = 0.4
+
+
+def dynamics(x: ca.SX, u: ca.SX, p: Any) -> ca.SX:
+    """Yaw-compensated UAV model: state (p, v, phi, theta), input (T, phi_ref, theta_ref)."""
+    vx, vy, vz, phi, theta = x[3], x[4], x[5], x[6], x[7]
+    T, phi_ref, theta_ref = u[0], u[1], u[2]
+    return ca.vertcat(
+        vx, vy, vz,
+        ca.cos(phi) * ca.sin(theta) * T - AX * vx,
+        -ca.sin(phi) * T - AY * vy,
+        ca.cos(phi) * ca.cos(theta) * T - G - AZ * vz,
+        (K_PHI * phi_ref - phi) / TAU_PHI,
+        (K_THETA * theta_ref - theta) / TAU_THETA,
+    )
+
+
+def make_problem(name: str = "uav_nav", n_circles: int = 5, n_segments: int = 10,
+                 tuning: Optional[Dict[str, Any]] = None, tunable: bool = False) -> codegen.Problem:
+    """The flagship problem; ``n_circles = n_segments = 0`` gives the tracking-only NMPC.
+
+    ``tuning``: weights {"Qx": [...], "Qu": [...], "Qdu": [...]} replacing the
+    paper's; ``tunable``: the weights become runtime parameter blocks (with
+    these values as defaults) appended after the paper's 77 numbers.
+    """
+    w = {k: list(v) for k, v in WEIGHTS.items()}
+    for k, v in (tuning or {}).items():
+        if k not in w:
+            raise codegen.ProblemError(f"tuning: unknown weight {k!r}; known: {', '.join(w)}")
+        if len(v) != len(w[k]):
+            raise codegen.ProblemError(f"tuning.{k}: expected {len(w[k])} numbers, got {len(v)}")
+        w[k] = [float(x) for x in v]
+
+    prob = codegen.Problem(name, nx=8, nu=3, horizon=40, ts=0.05)
+    prob.parameter("x0", 8)
+    prob.parameter("xref", 8, default=[0.0] * 8)
+    prob.parameter("uref", 3, default=[G, 0.0, 0.0])
+    prob.parameter("uprev", 3, default=[G, 0.0, 0.0])
+    prob.initial_state("x0")
+    prob.previous_input("uprev")
+    prob.circles(n_circles)
+    prob.segments(n_segments, safety=SAFETY)
+    if tunable:
+        Qx = ca.diag(prob.weight("qx", w["Qx"]))
+        Qu = ca.diag(prob.weight("qu", w["Qu"]))
+        Qdu = ca.diag(prob.weight("qdu", w["Qdu"]))
+    else:
+        Qx, Qu, Qdu = (ca.diag(ca.DM(w[k])) for k in ("Qx", "Qu", "Qdu"))
+    prob.continuous_dynamics(dynamics, integrator="euler")
+
+    def stage_cost(s: codegen.Stage) -> ca.SX:
+        ex = s.p.xref - s.x_next
+        eu = s.p.uref - s.u
+        du = s.u - s.u_prev
+        return ca.bilin(Qx, ex, ex) + ca.bilin(Qu, eu, eu) + ca.bilin(Qdu, du, du)
+
+    prob.stage_cost(stage_cost)
+    prob.input_bounds(U_MIN, U_MAX)
+    prob.rate_limit([1, 2], RATE)
+    prob.initial_guess([G, 0.0, 0.0])
+    prob.settings(initial_penalty=1e3, penalty_factor=4.0, max_outer_iterations=4,
+                  tolerance=1e-4, constraint_tolerance=1e-3, lbfgs_memory=10,
+                  max_inner_iterations=500, time_budget_ms=40.0)
+    return prob
+
+
+problem = make_problem()
+
+
+def parameter(x0, xref=None, uprev=None, circles=(), segments=(), n_circles: int = 5,
+              n_segments: int = 10) -> List[float]:
+    """A flagship parameter vector, obstacle slots padded as PROBLEM.md says."""
+    xref = list(xref) if xref is not None else [0.0] * 8
+    uprev = list(uprev) if uprev is not None else [G, 0.0, 0.0]
+    p = list(map(float, x0)) + list(map(float, xref)) + [G, 0.0, 0.0] + list(map(float, uprev))
+    circles = [list(map(float, c)) for c in circles]
+    segments = [list(map(float, s)) for s in segments]
+    circles += [[0.0, 0.0, 0.0]] * (n_circles - len(circles))
+    segments += [[1000.0, 1000.0, 1000.001, 1000.0]] * (n_segments - len(segments))
+    for c in circles:
+        p += c
+    for s in segments:
+        p += s
+    return p
+
+
+def instances() -> List[List[float]]:
+    """Fixed flagship instances for the self-test: obstacles in front of the UAV."""
+    hover = [0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0]
+    goal = [6.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0]
+    return [
+        parameter(hover, goal),
+        parameter(hover, goal, circles=[[1.5, 0.1, 0.7]]),
+        parameter(hover, goal, segments=[[1.5, -1.5, 1.5, -0.1]]),
+        parameter([1.0, 0.5, 1.0, 1.0, 0.0, 0.0, 0.0, 0.05], goal,
+                  circles=[[2.2, 0.4, 0.7], [2.5, -0.8, 0.6]], segments=[[3.0, -3.0, 3.0, -0.6], [3.0, 0.6, 3.0, 3.0]]),
+    ]

@@ -1,0 +1,583 @@
+/*
+ * panoc.c - PANOC (forward-backward envelope line search with L-BFGS
+ * directions) inside a penalty / augmented-Lagrangian outer loop.
+ *
+ * Notation: z the iterate, gamma the step, zbar = Pi(z - gamma grad psi(z))
+ * the forward-backward step, fpr = z - zbar (gamma times the fixed-point
+ * residual, as OpEn reports it), FBE the forward-backward envelope.
+ *
+ * Differences from OpEn, on purpose: the finite-difference Lipschitz
+ * estimate leaves z unchanged and uses |z_i|; a non-finite trial point in
+ * the line search is a rejected trial, not a failed solve; when the line
+ * search fails, the safe step zbar is taken (it always lowers the FBE);
+ * the penalty loop reuses nothing stale and stops as soon as ||G|| is
+ * below its tolerance.
+ */
+#define _POSIX_C_SOURCE 200809L
+#include "panoc.h"
+
+#include <float.h>
+#include <math.h>
+#include <string.h>
+#include <time.h>
+
+/* Constants of the method (see the reference notes on OpEn's PANOC). */
+#define PANOC_ALPHA 0.95            /* gamma = alpha / L */
+#define PANOC_L_MIN 1e-6            /* floor of the Lipschitz estimate */
+#define PANOC_L_MAX 1e9             /* ceiling of the Lipschitz estimate */
+#define PANOC_FD_REL 1e-6           /* finite-difference step, relative to max(|z_i|, 1) */
+#define PANOC_QUB_SLACK 1e-6        /* relative slack in the quadratic upper bound test */
+#define PANOC_MAX_L_UPDATES 10      /* L doublings per iteration at most */
+#define PANOC_MAX_LS 10             /* tau halvings at most before the safe step */
+#define LBFGS_SY_EPS 1e-10          /* reject a pair when s'y is below this */
+#define LBFGS_CBFGS_EPS 1e-8        /* C-BFGS: reject unless s'y/s's > eps * ||fpr|| */
+
+double mpc_now_ms(void)
+{
+    struct timespec ts;
+    clock_gettime(CLOCK_MONOTONIC, &ts);
+    return (double)ts.tv_sec * 1e3 + (double)ts.tv_nsec * 1e-6;
+}
+
+long mpc_workspace_doubles(int nz, int nh, int lbfgs_memory)
+{
+    long n = nz, h = nh, m = lbfgs_memory;
+    /* 11 vectors of nz, S and Y (m x nz), rho and alpha (m), 7 vectors of nh */
+    return 11 * n + 2 * m * n + 2 * m + 7 * h;
+}
+
+/* Inner-solver state: pointers into the caller's workspace. */
+typedef struct {
+    const mpc_problem *prob;  /* the oracle */
+    const double *w;          /* penalty weight per entry */
+    const double *s;          /* shift per entry */
+    int nz;                   /* decision variables */
+    int nh;                   /* constraint entries */
+    int mem;                  /* L-BFGS memory */
+    double *z;                /* current iterate */
+    double *grad;             /* gradient of psi at z */
+    double *zbar;             /* forward-backward step at z */
+    double *fpr;              /* z - zbar */
+    double *d;                /* L-BFGS direction */
+    double *zt;               /* trial point */
+    double *gradt;            /* gradient at the trial point */
+    double *zbart;            /* forward-backward step at the trial point */
+    double *best;             /* best forward-backward step seen */
+    double *zold;             /* z of the last accepted L-BFGS pair */
+    double *fprold;           /* fpr of the last accepted L-BFGS pair */
+    double *S;                /* L-BFGS s vectors, ring of mem x nz */
+    double *Y;                /* L-BFGS y vectors, ring of mem x nz */
+    double *rho;              /* 1 / s'y per pair */
+    double *alpha;            /* two-loop scratch */
+    double *h;                /* h at z */
+    double *ht;               /* h at the trial point */
+    double *hbar;             /* h at zbar */
+    double *hbest;            /* h at best */
+    double psi;               /* psi at z */
+    double cost;              /* J at z */
+    double cost_bar;          /* J at zbar */
+    double cost_best;         /* J at best */
+    double gamma;             /* step size */
+    double L;                 /* Lipschitz estimate, alpha / gamma */
+    double nfpr;              /* ||fpr|| */
+    double best_nfpr;         /* ||fpr|| belonging to best */
+    int lb_count;             /* stored pairs */
+    int lb_head;              /* index of the newest pair */
+    int lb_has_old;           /* zold/fprold hold a point */
+    double lb_h0;             /* initial Hessian scale s'y / y'y of the newest pair */
+    int n_grad;               /* cost+gradient evaluations */
+    int n_cost;               /* cost-only evaluations */
+    double deadline;          /* absolute deadline in ms (<= 0: none) */
+} panoc_state;
+
+static double dot(const double *a, const double *b, int n)
+{
+    double r = 0.0;
+    int i;
+    for (i = 0; i < n; ++i) r += a[i] * b[i];
+    return r;
+}
+
+static int all_finite(const double *a, int n)
+{
+    int i;
+    for (i = 0; i < n; ++i)
+        if (!isfinite(a[i])) return 0;
+    return 1;
+}
+
+/* Penalty term sum_i w_i pen_i(h_i + s_i); pen = [v]+^2 or v^2. */
+static double penalty_term(const mpc_problem *p, const double *w, const double *s,
+                           const double *h)
+{
+    double r = 0.0;
+    int i;
+    for (i = 0; i < p->nh; ++i) {
+        double v = h[i] + s[i];
+        if (!p->is_eq[i] && v < 0.0) v = 0.0;
+        r += w[i] * v * v;
+    }
+    return r;
+}
+
+/* zbar = Pi(z - gamma g); fpr = z - zbar; returns ||fpr||. */
+static double fb_step(const panoc_state *st, const double *z, const double *g,
+                      double *zbar, double *fpr)
+{
+    const double *lo = st->prob->lower, *up = st->prob->upper;
+    double n2 = 0.0;
+    int i;
+    for (i = 0; i < st->nz; ++i) {
+        double v = z[i] - st->gamma * g[i];
+        if (v < lo[i]) v = lo[i];
+        if (v > up[i]) v = up[i];
+        zbar[i] = v;
+        if (fpr) {
+            fpr[i] = z[i] - v;
+            n2 += fpr[i] * fpr[i];
+        } else {
+            double e = z[i] - v;
+            n2 += e * e;
+        }
+    }
+    return sqrt(n2);
+}
+
+/* psi and gradient at x; returns 1 when everything is finite. */
+static int eval_grad(panoc_state *st, const double *x, double *psi, double *cost,
+                     double *h, double *g)
+{
+    const mpc_problem *p = st->prob;
+    st->n_grad++;
+    if (p->value_grad(p->ctx, x, st->w, st->s, cost, h, g) != MPC_EVAL_OK) return 0;
+    *psi = *cost + penalty_term(p, st->w, st->s, h);
+    return isfinite(*psi) && all_finite(g, st->nz);
+}
+
+/* psi only at x; returns 1 when finite. */
+static int eval_value(panoc_state *st, const double *x, double *psi, double *cost, double *h)
+{
+    const mpc_problem *p = st->prob;
+    st->n_cost++;
+    if (p->value(p->ctx, x, cost, h) != MPC_EVAL_OK) return 0;
+    *psi = *cost + penalty_term(p, st->w, st->s, h);
+    return isfinite(*psi);
+}
+
+static void lbfgs_reset(panoc_state *st)
+{
+    st->lb_count = 0;
+    st->lb_head = -1;
+    st->lb_has_old = 0;
+}
+
+/*
+ * Offer the pair (z, fpr): s = z - zold, y = fpr - fprold. A pair is kept
+ * when s'y > 1e-10 and s'y / s's > 1e-8 ||fpr|| (C-BFGS); on rejection the
+ * old point stays, so the next s spans two steps.
+ */
+static void lbfgs_update(panoc_state *st)
+{
+    int n = st->nz, i;
+    double *snew, *ynew, sy, ss, yy;
+    if (!st->lb_has_old) {
+        memcpy(st->zold, st->z, sizeof(double) * (size_t)n);
+        memcpy(st->fprold, st->fpr, sizeof(double) * (size_t)n);
+        st->lb_has_old = 1;
+        return;
+    }
+    {
+        int slot = (st->lb_head + 1) % st->mem;
+        snew = st->S + (long)slot * n;
+        ynew = st->Y + (long)slot * n;
+        sy = ss = yy = 0.0;
+        for (i = 0; i < n; ++i) {
+            double si = st->z[i] - st->zold[i];
+            double yi = st->fpr[i] - st->fprold[i];
+            snew[i] = si;
+            ynew[i] = yi;
+            sy += si * yi;
+            ss += si * si;
+            yy += yi * yi;
+        }
+        if (!(ss > DBL_MIN) || !(sy > LBFGS_SY_EPS) || !(sy / ss > LBFGS_CBFGS_EPS * st->nfpr))
+            return; /* rejected: slot content is scratch, zold kept */
+        st->rho[slot] = 1.0 / sy;
+        st->lb_h0 = sy / yy;
+        st->lb_head = slot;
+        if (st->lb_count < st->mem) st->lb_count++;
+        memcpy(st->zold, st->z, sizeof(double) * (size_t)n);
+        memcpy(st->fprold, st->fpr, sizeof(double) * (size_t)n);
+    }
+}
+
+/* d = H fpr by the two-loop recursion (d = fpr without stored pairs). */
+static void lbfgs_apply(panoc_state *st)
+{
+    int n = st->nz, k, j, i;
+    double *d = st->d;
+    memcpy(d, st->fpr, sizeof(double) * (size_t)n);
+    if (st->lb_count == 0) return;
+    for (k = 0, j = st->lb_head; k < st->lb_count; ++k, j = (j - 1 + st->mem) % st->mem) {
+        const double *s = st->S + (long)j * n, *y = st->Y + (long)j * n;
+        double a = st->rho[j] * dot(s, d, n);
+        st->alpha[j] = a;
+        for (i = 0; i < n; ++i) d[i] -= a * y[i];
+    }
+    for (i = 0; i < n; ++i) d[i] *= st->lb_h0;
+    j = (st->lb_head - st->lb_count + 1 + st->mem) % st->mem;
+    for (k = 0; k < st->lb_count; ++k, j = (j + 1) % st->mem) {
+        const double *s = st->S + (long)j * n, *y = st->Y + (long)j * n;
+        double b = st->rho[j] * dot(y, d, n);
+        double c = st->alpha[j] - b;
+        for (i = 0; i < n; ++i) d[i] += c * s[i];
+    }
+}
+
+static int out_of_time(const panoc_state *st)
+{
+    return st->deadline > 0.0 && mpc_now_ms() >= st->deadline;
+}
+
+static void swap_ptr(double **a, double **b)
+{
+    double *t = *a;
+    *a = *b;
+    *b = t;
+}
+
+/* Copy zbar and its h into best when its residual is the smallest so far. */
+static void keep_best(panoc_state *st)
+{
+    if (st->nfpr < st->best_nfpr) {
+        st->best_nfpr = st->nfpr;
+        memcpy(st->best, st->zbar, sizeof(double) * (size_t)st->nz);
+        memcpy(st->hbest, st->hbar, sizeof(double) * (size_t)st->nh);
+        st->cost_best = st->cost_bar;
+    }
+}
+
+/*
+ * One PANOC solve of min psi(z) over the box, from st->z (already in the
+ * box). On return st->best holds the best forward-backward step (finite),
+ * st->hbest and st->cost_best belong to it. Returns an mpc_status;
+ * *iters receives the iterations taken.
+ */
+static mpc_status panoc_inner(panoc_state *st, double tol, int max_iter, int *iters)
+{
+    int n = st->nz, i, k;
+    double psi_bar = 0.0;
+    *iters = 0;
+    st->best_nfpr = INFINITY;
+    lbfgs_reset(st);
+
+    /* psi(z), grad psi(z) */
+    if (!eval_grad(st, st->z, &st->psi, &st->cost, st->h, st->grad)) {
+        /* keep a finite answer: the starting point itself */
+        memcpy(st->best, st->z, sizeof(double) * (size_t)n);
+        if (eval_value(st, st->z, &psi_bar, &st->cost_best, st->hbest) == 0) st->cost_best = NAN;
+        return MPC_NOT_FINITE_COMPUTATION;
+    }
+    /* the start is the fallback answer until a finite forward-backward step exists */
+    memcpy(st->best, st->z, sizeof(double) * (size_t)n);
+    memcpy(st->hbest, st->h, sizeof(double) * (size_t)st->nh);
+    st->cost_best = st->cost;
+
+    /* L0 = ||grad(z + delta) - grad(z)|| / ||delta||, delta_i = 1e-6 max(|z_i|, 1) */
+    {
+        double dn2 = 0.0, gn2 = 0.0, psit, costt, L;
+        for (i = 0; i < n; ++i) {
+            double di = PANOC_FD_REL * (fabs(st->z[i]) > 1.0 ? fabs(st->z[i]) : 1.0);
+            st->zt[i] = st->z[i] + di;
+            dn2 += di * di;
+        }
+        if (eval_grad(st, st->zt, &psit, &costt, st->ht, st->gradt)) {
+            for (i = 0; i < n; ++i) {
+                double e = st->gradt[i] - st->grad[i];
+                gn2 += e * e;
+            }
+            L = sqrt(gn2 / dn2);
+        } else {
+            L = PANOC_L_MIN;
+        }
+        if (!(L > PANOC_L_MIN)) L = PANOC_L_MIN;
+        if (L > PANOC_L_MAX) L = PANOC_L_MAX;
+        st->L = L;
+        st->gamma = PANOC_ALPHA / L;
+    }
+    st->nfpr = fb_step(st, st->z, st->grad, st->zbar, st->fpr);
+
+    for (k = 0;; ++k) {
+        double sigma, fbe, rhs, fpr_dot_grad, nfpr2;
+        int j, accepted = 0, finite_bar;
+        *iters = k;
+
+        /* psi(zbar): needed for the quadratic upper bound and for the answer */
+        finite_bar = eval_value(st, st->zbar, &psi_bar, &st->cost_bar, st->hbar);
+        if (st->nfpr < tol && finite_bar) {
+            st->best_nfpr = INFINITY; /* the converged point is the answer */
+            keep_best(st);
+            return MPC_CONVERGED;
+        }
+
+        /*
+         * Quadratic upper bound: psi(zbar) <= psi(z) - <grad, fpr>
+         *   + alpha/(2 gamma) ||fpr||^2 + 1e-6 |psi(z)|; else L <- 2L, gamma <- gamma/2.
+         */
+        for (j = 0; j < PANOC_MAX_L_UPDATES && st->L < PANOC_L_MAX; ++j) {
+            double bound = st->psi - dot(st->grad, st->fpr, n)
+                + PANOC_ALPHA / (2.0 * st->gamma) * st->nfpr * st->nfpr
+                + PANOC_QUB_SLACK * fabs(st->psi);
+            if (finite_bar && psi_bar <= bound) break;
+            st->L *= 2.0;
+            st->gamma *= 0.5;
+            lbfgs_reset(st);
+            st->nfpr = fb_step(st, st->z, st->grad, st->zbar, st->fpr);
+            finite_bar = eval_value(st, st->zbar, &psi_bar, &st->cost_bar, st->hbar);
+        }
+        if (finite_bar) keep_best(st);
+
+        if (k >= max_iter) return MPC_NOT_CONVERGED_ITERATIONS;
+        if (out_of_time(st)) return MPC_NOT_CONVERGED_OUT_OF_TIME;
+
+        /* sigma = (1 - alpha) / (4 gamma) */
+        sigma = (1.0 - PANOC_ALPHA) / (4.0 * st->gamma);
+        nfpr2 = st->nfpr * st->nfpr;
+        fpr_dot_grad = dot(st->grad, st->fpr, n);
+        /* FBE(z) = psi(z) - <grad, fpr> + ||fpr||^2 / (2 gamma) */
+        fbe = st->psi - fpr_dot_grad + nfpr2 / (2.0 * st->gamma);
+        rhs = fbe - sigma * nfpr2 + 10.0 * DBL_EPSILON * (1.0 + fabs(fbe));
+
+        if (k > 0) {
+            double tau = 1.0;
+            int m;
+            lbfgs_update(st);
+            lbfgs_apply(st);
+            for (m = 0; m <= PANOC_MAX_LS; ++m, tau *= 0.5) {
+                double psit, costt, fbet, nt2 = 0.0, dg = 0.0;
+                /* z+ = z - (1 - tau) fpr - tau d */
+                for (i = 0; i < n; ++i)
+                    st->zt[i] = st->z[i] - (1.0 - tau) * st->fpr[i] - tau * st->d[i];
+                if (!eval_grad(st, st->zt, &psit, &costt, st->ht, st->gradt)) {
+                    if (out_of_time(st)) break;
+                    continue;
+                }
+                /* zbar+ = Pi(z+ - gamma grad+), FBE(z+) */
+                for (i = 0; i < n; ++i) {
+                    double v = st->zt[i] - st->gamma * st->gradt[i], e;
+                    if (v < st->prob->lower[i]) v = st->prob->lower[i];
+                    if (v > st->prob->upper[i]) v = st->prob->upper[i];
+                    st->zbart[i] = v;
+                    e = st->zt[i] - v;
+                    nt2 += e * e;
+                    dg += st->gradt[i] * e;
+                }
+                fbet = psit - dg + nt2 / (2.0 * st->gamma);
+                if (fbet <= rhs) {
+                    /* accept: the trial's data become the iterate's */
+                    swap_ptr(&st->z, &st->zt);
+                    swap_ptr(&st->grad, &st->gradt);
+                    swap_ptr(&st->zbar, &st->zbart);
+                    swap_ptr(&st->h, &st->ht);
+                    st->psi = psit;
+                    st->cost = costt;
+                    for (i = 0; i < n; ++i) st->fpr[i] = st->z[i] - st->zbar[i];
+                    st->nfpr = sqrt(nt2);
+                    accepted = 1;
+                    break;
+                }
+                if (out_of_time(st)) break;
+            }
+        }
+        if (!accepted) {
+            /* the safe step: z <- zbar (the first iteration, or a failed line search) */
+            double psit, costt;
+            memcpy(st->zt, st->zbar, sizeof(double) * (size_t)n);
+            if (!eval_grad(st, st->zt, &psit, &costt, st->ht, st->gradt)) {
+                *iters = k + 1;
+                return MPC_NOT_FINITE_COMPUTATION;
+            }
+            swap_ptr(&st->z, &st->zt);
+            swap_ptr(&st->grad, &st->gradt);
+            swap_ptr(&st->h, &st->ht);
+            st->psi = psit;
+            st->cost = costt;
+            st->nfpr = fb_step(st, st->z, st->grad, st->zbar, st->fpr);
+        }
+    }
+}
+
+/* ||G|| with G_i = [h_i]+ (inequality) or h_i (equality); per group too. */
+static double g_norm(const mpc_problem *p, const double *h, double *group_norms)
+{
+    double tot = 0.0;
+    int i, g;
+    if (group_norms)
+        for (g = 0; g < p->ngroups; ++g) group_norms[g] = 0.0;
+    for (i = 0; i < p->nh; ++i) {
+        double v = h[i];
+        if (!p->is_eq[i] && v < 0.0) v = 0.0;
+        tot += v * v;
+        if (group_norms) group_norms[p->group[i]] += v * v;
+    }
+    if (group_norms)
+        for (g = 0; g < p->ngroups; ++g) group_norms[g] = sqrt(group_norms[g]);
+    return sqrt(tot);
+}
+
+#define MPC_MAX_GROUPS 16
+
+int mpc_solve(const mpc_problem *prob, const mpc_settings *set,
+              double *z, double *y, const double *q0,
+              double *work, long work_len, mpc_info *info, double *group_norms)
+{
+    panoc_state st;
+    double t0 = mpc_now_ms();
+    double q[MPC_MAX_GROUPS], gn[MPC_MAX_GROUPS], gprev = INFINITY, q_init;
+    double *w, *s, *ynew, *base = work;
+    int nz, nh, mem, outer, i, g, total_inner = 0;
+    mpc_status status = MPC_NOT_CONVERGED_ITERATIONS;
+
+    if (!prob || !set || !z || !work || !info) return MPC_ERR_NULL_ARGUMENT;
+    memset(info, 0, sizeof(*info));
+    nz = prob->nz;
+    nh = prob->nh;
+    mem = set->lbfgs_memory;
+    if (nz <= 0 || nh < 0 || mem < 1 || prob->ngroups > MPC_MAX_GROUPS ||
+        (nh > 0 && prob->ngroups < 1))
+        return MPC_ERR_SETTINGS;
+    if (work_len < mpc_workspace_doubles(nz, nh, mem)) return MPC_ERR_WORKSPACE;
+    if (!(set->tolerance > 0.0) || !(set->constraint_tolerance > 0.0) ||
+        !(set->initial_penalty > 0.0) || !(set->penalty_factor >= 1.0) ||
+        set->max_outer_iterations < 1 || set->max_inner_iterations < 1)
+        return MPC_ERR_SETTINGS;
+    q_init = q0 ? *q0 : set->initial_penalty;
+    if (!isfinite(q_init) || !(q_init > 0.0) || !all_finite(z, nz) ||
+        (y && set->use_multipliers && !all_finite(y, nh))) {
+        info->status = MPC_NOT_FINITE_INPUT;
+        return MPC_ERR_NOT_FINITE;
+    }
+
+    st.prob = prob;
+    st.nz = nz;
+    st.nh = nh;
+    st.mem = mem;
+    st.z = base; base += nz;
+    st.grad = base; base += nz;
+    st.zbar = base; base += nz;
+    st.fpr = base; base += nz;
+    st.d = base; base += nz;
+    st.zt = base; base += nz;
+    st.gradt = base; base += nz;
+    st.zbart = base; base += nz;
+    st.best = base; base += nz;
+    st.zold = base; base += nz;
+    st.fprold = base; base += nz;
+    st.S = base; base += (long)mem * nz;
+    st.Y = base; base += (long)mem * nz;
+    st.rho = base; base += mem;
+    st.alpha = base; base += mem;
+    st.h = base; base += nh;
+    st.ht = base; base += nh;
+    st.hbar = base; base += nh;
+    st.hbest = base; base += nh;
+    w = base; base += nh;
+    s = base; base += nh;
+    ynew = base; base += nh;
+    st.w = w;
+    st.s = s;
+    st.n_grad = st.n_cost = 0;
+    st.deadline = set->time_budget_ms > 0.0 ? t0 + set->time_budget_ms : 0.0;
+    st.cost_best = NAN;
+
+    /* project the initial guess onto the box */
+    for (i = 0; i < nz; ++i) {
+        double v = z[i];
+        if (v < prob->lower[i]) v = prob->lower[i];
+        if (v > prob->upper[i]) v = prob->upper[i];
+        st.z[i] = v;
+    }
+    for (g = 0; g < MPC_MAX_GROUPS; ++g)
+        q[g] = q_init * ((set->group_penalty_scale && g < prob->ngroups) ? set->group_penalty_scale[g] : 1.0);
+
+    for (outer = 1; outer <= set->max_outer_iterations; ++outer) {
+        int iters = 0, all_ok = 1;
+        mpc_status inner;
+        double gnorm, dy2 = 0.0, qmax = 0.0;
+        /* w_i = q_group(i); s_i = y_i / (2 w_i) with multipliers, else 0 */
+        for (i = 0; i < nh; ++i) {
+            w[i] = q[prob->group[i]];
+            s[i] = (set->use_multipliers && y) ? y[i] / (2.0 * w[i]) : 0.0;
+        }
+        inner = panoc_inner(&st, set->tolerance, set->max_inner_iterations, &iters);
+        total_inner += iters;
+        memcpy(st.z, st.best, sizeof(double) * (size_t)nz); /* warm start of the next one */
+        gnorm = g_norm(prob, st.hbest, gn);
+        for (g = 0; g < prob->ngroups; ++g)
+            if (q[g] > qmax) qmax = q[g];
+        info->num_outer_iterations = outer;
+        info->last_problem_norm_fpr = st.best_nfpr;
+        info->f2_norm = gnorm;
+        info->penalty = nh > 0 ? qmax : q_init;
+        info->cost = st.cost_best;
+        info->psi = st.cost_best + penalty_term(prob, w, s, st.hbest);
+        if (set->use_multipliers && y) {
+            /* y+ = 2 w [h + s]+ (inequality) or 2 w (h + s) (equality) */
+            for (i = 0; i < nh; ++i) {
+                double v = st.hbest[i] + s[i];
+                if (!prob->is_eq[i] && v < 0.0) v = 0.0;
+                ynew[i] = 2.0 * w[i] * v;
+                dy2 += (ynew[i] - y[i]) * (ynew[i] - y[i]);
+            }
+            memcpy(y, ynew, sizeof(double) * (size_t)nh);
+            info->delta_y_norm_over_c = sqrt(dy2) / (2.0 * qmax);
+        }
+        if (inner == MPC_NOT_FINITE_COMPUTATION || inner == MPC_NOT_CONVERGED_OUT_OF_TIME) {
+            status = inner;
+            break;
+        }
+        if (set->group_tolerance) {
+            for (g = 0; g < prob->ngroups; ++g)
+                if (gn[g] > set->group_tolerance[g]) all_ok = 0;
+        }
+        if (gnorm <= set->constraint_tolerance && all_ok) {
+            if (inner == MPC_CONVERGED) {
+                status = MPC_CONVERGED;
+                break;
+            }
+            status = inner;
+            continue; /* feasible but not stationary: go on at the same penalty */
+        }
+        status = MPC_NOT_CONVERGED_ITERATIONS;
+        if (outer == set->max_outer_iterations) break;
+        if (set->sufficient_decrease > 0.0 && gnorm <= set->sufficient_decrease * gprev) {
+            gprev = gnorm;
+            continue;
+        }
+        gprev = gnorm;
+        for (g = 0; g < prob->ngroups; ++g) {
+            double tol_g = set->group_tolerance ? set->group_tolerance[g] : -1.0;
+            double fac = set->group_factor ? set->group_factor[g] : set->penalty_factor;
+            if (gn[g] > tol_g) q[g] *= fac;
+        }
+        if (out_of_time(&st)) {
+            status = MPC_NOT_CONVERGED_OUT_OF_TIME;
+            break;
+        }
+    }
+    memcpy(z, st.best, sizeof(double) * (size_t)nz);
+    if (!all_finite(z, nz)) {
+        /* cannot happen for a finite start; keep the promise anyway */
+        for (i = 0; i < nz; ++i) z[i] = st.z[i];
+        status = MPC_NOT_FINITE_COMPUTATION;
+    }
+    if (group_norms) {
+        for (g = 0; g < prob->ngroups; ++g) group_norms[g] = gn[g];
+    }
+    info->status = status;
+    info->num_inner_iterations = total_inner;
+    info->num_gradient_evaluations = st.n_grad;
+    info->num_cost_evaluations = st.n_cost;
+    info->solve_time_ms = mpc_now_ms() - t0;
+    return MPC_OK;
+}

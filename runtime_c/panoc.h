@@ -1,0 +1,85 @@
+/*
+ * panoc.h - PANOC with L-BFGS directions inside a quadratic-penalty (or
+ * augmented-Lagrangian-shifted) outer loop, over caller memory.
+ *
+ * The problem is   minimise  J(z) + sum_i w_i * pen_i(h_i(z) + s_i)   over z in a box,
+ * with pen_i(v) = [v]+^2 for inequality entries (h_i <= 0) and v^2 for equality
+ * entries (h_i = 0). The penalty loop sets the weights w (q per entry) and the
+ * shifts s (zero for the pure penalty method). G_i = [h_i]+ or h_i is the
+ * infeasibility whose Euclidean norm is reported as ||G||.
+ *
+ * No allocation: mpc_workspace_doubles() tells how many doubles a problem
+ * needs, and the caller hands that memory to mpc_solve().
+ */
+#ifndef MPC_PANOC_H
+#define MPC_PANOC_H
+
+#include "mpc_types.h"
+
+#ifdef __cplusplus
+extern "C" {
+#endif
+
+/* Status codes the problem oracle returns. */
+#define MPC_EVAL_OK 0
+#define MPC_EVAL_FAILED 1
+
+/* The oracle a generated solver provides. */
+typedef struct {
+    void *ctx;                 /* generated context: parameter pointer, scratch */
+    int nz;                    /* number of decision variables */
+    int nh;                    /* number of constraint entries h */
+    const double *lower;       /* box lower bounds (nz) */
+    const double *upper;       /* box upper bounds (nz) */
+    const unsigned char *is_eq;/* per entry: 1 equality (h = 0), 0 inequality (h <= 0) */
+    const int *group;          /* per entry: penalty group index in [0, ngroups) */
+    int ngroups;               /* number of constraint groups (at least 1 when nh > 0) */
+    /* J(z) and h(z): cost without penalty and the raw constraint vector. */
+    int (*value)(void *ctx, const double *z, double *cost, double *h);
+    /*
+     * J(z), h(z) and the gradient of J + sum_i w_i pen_i(h_i + s_i) in one
+     * forward rollout and one backward sweep.
+     */
+    int (*value_grad)(void *ctx, const double *z, const double *w,
+                      const double *s, double *cost, double *h, double *grad);
+} mpc_problem;
+
+/* Settings of one solve; defaults come from the generated header. */
+typedef struct {
+    double tolerance;              /* inner stop: ||z - Pi(z - gamma grad)|| below this */
+    double constraint_tolerance;   /* outer stop: ||G|| below this */
+    double initial_penalty;        /* q of the first outer iteration */
+    double penalty_factor;         /* q <- factor * q between outer iterations (> 1) */
+    double sufficient_decrease;    /* keep q when ||G|| fell below this fraction of its last value (0: always grow) */
+    int max_outer_iterations;      /* outer (penalty) iterations at most */
+    int max_inner_iterations;      /* PANOC iterations per outer iteration at most */
+    int lbfgs_memory;              /* L-BFGS pairs kept (workspace sized for the generated value) */
+    double time_budget_ms;         /* wall-time budget of a solve (0 or less: none) */
+    int use_multipliers;           /* 1: augmented Lagrangian shifts s = y/(2q); 0: pure penalty */
+    const double *group_penalty_scale;   /* per group: initial penalty multiplier (NULL: all 1) */
+    const double *group_factor;    /* per group: update factor (NULL: penalty_factor for all) */
+    const double *group_tolerance; /* per group: ||G_group|| tolerance (NULL: no per-group test) */
+} mpc_settings;
+
+/* Doubles of workspace a problem with nz variables, nh entries, memory m needs. */
+long mpc_workspace_doubles(int nz, int nh, int lbfgs_memory);
+
+/*
+ * Solve. z: in, the initial guess (projected onto the box first); out, the
+ * solution, always finite when the return value is MPC_OK. y: multipliers
+ * (nh, may be NULL; used and updated when use_multipliers is 1). q0: initial
+ * penalty, overriding the setting when not NULL. group_norms: out, ||G|| per
+ * group (ngroups, may be NULL). work: mpc_workspace_doubles(...) doubles.
+ * Returns an mpc_error; the way the solve ended is info->status.
+ */
+int mpc_solve(const mpc_problem *prob, const mpc_settings *settings,
+              double *z, double *y, const double *q0,
+              double *work, long work_len, mpc_info *info, double *group_norms);
+
+/* Monotonic clock in milliseconds (for budgets and statistics). */
+double mpc_now_ms(void);
+
+#ifdef __cplusplus
+}
+#endif
+#endif /* MPC_PANOC_H */
