@@ -1,0 +1,834 @@
+/*
+ * mpc_protocol.c - request decoding, checking and reply encoding for the
+ * TCP JSON and UDP binary protocols (see mpc_protocol.h, docs/PROTOCOL.md).
+ */
+#define _POSIX_C_SOURCE 200809L
+#include "mpc_protocol.h"
+
+#include <math.h>
+#include <stdarg.h>
+#include <stdio.h>
+#include <string.h>
+
+#include "json.h"
+
+/* The binary protocol stores IEEE-754 binary64 values. */
+typedef char mpc_check_double_size[(sizeof(double) == 8) ? 1 : -1];
+
+/* ------------------------------------------------------------ work memory */
+
+static size_t dim(int n) { return n > 0 ? (size_t)n : 0; }
+
+size_t mpc_proto_work_doubles(const mpc_solver_view *view)
+{
+    if (!view)
+        return 0;
+    return dim(view->np) + 2 * dim(view->nz) + dim(view->ny) + (view->ny > 0 ? dim(view->ny) : 1);
+}
+
+int mpc_proto_work_init(mpc_proto_work *w, const mpc_solver_view *view,
+                        double *mem, size_t n)
+{
+    double *q;
+    if (!w || !view || !mem || !view->solve)
+        return MPC_ERR_NULL_ARGUMENT;
+    if (view->nz <= 0 || view->np < 0 || view->ny < 0 || view->nu < 0 || view->nu > view->nz)
+        return MPC_ERR_DIMENSION;
+    if (n < mpc_proto_work_doubles(view))
+        return MPC_ERR_WORKSPACE;
+    memset(w, 0, sizeof *w);
+    w->view = view;
+    q = mem;
+    w->p = q;  q += dim(view->np);
+    w->z0 = q; q += dim(view->nz);
+    w->y0 = q; q += dim(view->ny);
+    w->z = q;  q += dim(view->nz);
+    w->y = q;
+    return MPC_OK;
+}
+
+/* Set w->err (code and printf-style message); returns -1. */
+static int set_error(mpc_proto_work *w, int code, const char *fmt, ...)
+{
+    va_list ap;
+    w->err.code = code;
+    va_start(ap, fmt);
+    vsnprintf(w->err.message, sizeof w->err.message, fmt, ap);
+    va_end(ap);
+    w->req.kind = MPC_REQ_NONE;
+    return -1;
+}
+
+static int all_finite(const double *x, size_t n, size_t *bad)
+{
+    size_t i;
+    for (i = 0; i < n; i++) {
+        if (!isfinite(x[i])) {
+            *bad = i;
+            return 0;
+        }
+    }
+    return 1;
+}
+
+int mpc_proto_solve(mpc_proto_work *w)
+{
+    const mpc_solver_view *v = w->view;
+    mpc_info *info = &w->info;
+    int rc;
+    size_t bad = 0;
+    const char *field = NULL;
+
+    memset(info, 0, sizeof *info);
+    rc = v->solve(v->solver, w->p, w->req.has_z0 ? w->z0 : NULL,
+                  w->req.has_y0 ? w->y0 : NULL, w->req.has_q0 ? &w->req.q0 : NULL,
+                  w->z, w->y, info);
+    if (rc != MPC_OK)
+        return set_error(w, MPC_CODE_SOLVE_FAILED, "problem solution failed: %s (error %d)",
+                         mpc_error_message((mpc_error)rc), rc);
+    if (!all_finite(w->z, dim(v->nz), &bad))
+        return set_error(w, MPC_CODE_SOLVE_FAILED,
+                         "problem solution failed: non-finite solution[%lu] (status %s)",
+                         (unsigned long)bad, mpc_status_name(info->status));
+    if (!all_finite(w->y, dim(v->ny), &bad))
+        return set_error(w, MPC_CODE_SOLVE_FAILED,
+                         "problem solution failed: non-finite lagrange_multipliers[%lu] (status %s)",
+                         (unsigned long)bad, mpc_status_name(info->status));
+    if (!isfinite(info->last_problem_norm_fpr)) field = "last_problem_norm_fpr";
+    else if (!isfinite(info->delta_y_norm_over_c)) field = "delta_y_norm_over_c";
+    else if (!isfinite(info->f2_norm)) field = "f2_norm";
+    else if (!isfinite(info->cost)) field = "cost";
+    else if (!isfinite(info->penalty)) field = "penalty";
+    else if (!isfinite(info->solve_time_ms)) field = "solve_time_ms";
+    if (field)
+        return set_error(w, MPC_CODE_SOLVE_FAILED,
+                         "problem solution failed: non-finite %s (status %s)", field,
+                         mpc_status_name(info->status));
+    if (info->num_outer_iterations < 0 || info->num_inner_iterations < 0)
+        return set_error(w, MPC_CODE_SOLVE_FAILED,
+                         "problem solution failed: negative iteration count");
+    return 0;
+}
+
+/* ------------------------------------------------------------ TCP JSON */
+
+size_t mpc_json_reply_capacity(const mpc_solver_view *view)
+{
+    /* 26 bytes per number covers "%.17g" (at most 24 characters) and a comma. */
+    return 1024 + 6 * MPC_MESSAGE_MAX + 26 * (dim(view->nz) + dim(view->ny));
+}
+
+/* Request fields of Run, in the order checks are reported. */
+enum { F_PARAMETER = 0, F_GUESS, F_MULT, F_PENALTY, F_COUNT };
+static const char *const run_fields[F_COUNT] = {
+    "parameter", "initial_guess", "initial_lagrange_multipliers", "initial_penalty"
+};
+
+static int key_is(const mpcj_parser *p, const char *name)
+{
+    size_t n = strlen(name);
+    return p->str_len == n && memcmp(p->str, name, n) == 0;
+}
+
+/* Printable copy of the current key for messages (cut short, controls replaced). */
+static void key_copy(const mpcj_parser *p, char *buf, size_t cap)
+{
+    size_t i, n = p->str_len < cap - 1 ? p->str_len : cap - 1;
+    for (i = 0; i < n; i++) {
+        unsigned char c = (unsigned char)p->str[i];
+        buf[i] = (c < 0x20 || c == 0x7F) ? '?' : (char)c;
+    }
+    buf[n] = '\0';
+}
+
+/* A parse error from the tokenizer, with optional context. */
+static int syntax_error(mpc_proto_work *w, const mpcj_parser *p, const char *field, size_t index)
+{
+    char text[120];
+    mpcj_error_text(p, text, sizeof text);
+    if (field)
+        return set_error(w, MPC_CODE_INVALID_REQUEST, "invalid request: %s (in %s[%lu])", text,
+                         field, (unsigned long)index);
+    return set_error(w, MPC_CODE_INVALID_REQUEST, "invalid request: %s", text);
+}
+
+/*
+ * Read the value of an array-of-numbers field (the event of its first
+ * token is ev). Stores up to cap values in dst, counts all into *count.
+ * null_ok: null is accepted and *present set to 0.
+ */
+static int read_number_array(mpc_proto_work *w, mpcj_parser *p, mpcj_event ev, const char *field,
+                             int null_ok, double *dst, size_t cap, size_t *count, int *present)
+{
+    size_t n = 0;
+    *present = 0;
+    *count = 0;
+    if (ev == MPCJ_ERROR)
+        return syntax_error(w, p, NULL, 0);
+    if (ev == MPCJ_NULL && null_ok)
+        return 0;
+    if (ev != MPCJ_BEGIN_ARRAY)
+        return set_error(w, MPC_CODE_INVALID_REQUEST,
+                         "invalid request: %s must be an array of numbers%s", field,
+                         null_ok ? " or null" : "");
+    for (;;) {
+        ev = mpcj_next(p);
+        if (ev == MPCJ_END_ARRAY)
+            break;
+        if (ev == MPCJ_ERROR)
+            return syntax_error(w, p, field, n);
+        if (ev != MPCJ_NUMBER)
+            return set_error(w, MPC_CODE_INVALID_REQUEST,
+                             "invalid request: %s[%lu] must be a number", field, (unsigned long)n);
+        if (n < cap)
+            dst[n] = p->number;
+        n++;
+    }
+    *count = n;
+    *present = 1;
+    return 0;
+}
+
+static int read_i32(mpc_proto_work *w, mpcj_parser *p, const char *variant)
+{
+    mpcj_event ev = mpcj_next(p);
+    if (ev == MPCJ_ERROR)
+        return syntax_error(w, p, NULL, 0);
+    if (ev != MPCJ_NUMBER || !p->number_is_integer || p->number < -2147483648.0 ||
+        p->number > 2147483647.0)
+        return set_error(w, MPC_CODE_INVALID_REQUEST,
+                         "invalid request: %s expects a 32-bit integer, as in {\"%s\": 1}",
+                         variant, variant);
+    w->req.value = (long)p->number;
+    return 0;
+}
+
+static int parse_run(mpc_proto_work *w, mpcj_parser *p)
+{
+    const mpc_solver_view *v = w->view;
+    size_t count[F_COUNT] = {0, 0, 0, 0};
+    int present[F_COUNT] = {0, 0, 0, 0};
+    int seen[F_COUNT] = {0, 0, 0, 0};
+    mpcj_event ev = mpcj_next(p);
+
+    if (ev == MPCJ_ERROR)
+        return syntax_error(w, p, NULL, 0);
+    if (ev != MPCJ_BEGIN_OBJECT)
+        return set_error(w, MPC_CODE_INVALID_REQUEST,
+                         "invalid request: Run expects an object, as in {\"Run\": {\"parameter\": [...]}}");
+    for (;;) {
+        int f;
+        ev = mpcj_next(p);
+        if (ev == MPCJ_END_OBJECT)
+            break;
+        if (ev == MPCJ_ERROR)
+            return syntax_error(w, p, NULL, 0);
+        /* ev is MPCJ_KEY here: the tokenizer allows nothing else in an object. */
+        for (f = 0; f < F_COUNT; f++)
+            if (key_is(p, run_fields[f]))
+                break;
+        if (f == F_COUNT) {
+            char name[40];
+            key_copy(p, name, sizeof name);
+            return set_error(w, MPC_CODE_INVALID_REQUEST,
+                             "invalid request: unknown field '%s' in Run, expected parameter, "
+                             "initial_guess, initial_lagrange_multipliers or initial_penalty", name);
+        }
+        if (seen[f])
+            return set_error(w, MPC_CODE_INVALID_REQUEST, "invalid request: duplicate field '%s'",
+                             run_fields[f]);
+        seen[f] = 1;
+        ev = mpcj_next(p);
+        switch (f) {
+        case F_PARAMETER:
+            if (read_number_array(w, p, ev, "parameter", 0, w->p, dim(v->np), &count[f], &present[f]))
+                return -1;
+            break;
+        case F_GUESS:
+            if (read_number_array(w, p, ev, "initial_guess", 1, w->z0, dim(v->nz), &count[f],
+                                  &present[f]))
+                return -1;
+            break;
+        case F_MULT:
+            if (read_number_array(w, p, ev, "initial_lagrange_multipliers", 1, w->y0, dim(v->ny),
+                                  &count[f], &present[f]))
+                return -1;
+            break;
+        default:
+            if (ev == MPCJ_ERROR)
+                return syntax_error(w, p, NULL, 0);
+            if (ev == MPCJ_NULL)
+                break;
+            if (ev != MPCJ_NUMBER)
+                return set_error(w, MPC_CODE_INVALID_REQUEST,
+                                 "invalid request: initial_penalty must be a number or null");
+            present[f] = 1;
+            w->req.q0 = p->number;
+            break;
+        }
+    }
+    if (!seen[F_PARAMETER])
+        return set_error(w, MPC_CODE_INVALID_REQUEST, "invalid request: missing field 'parameter'");
+    /* OpEn's order of dimension checks: guess, multipliers, parameter. */
+    if (present[F_GUESS] && count[F_GUESS] != dim(v->nz))
+        return set_error(w, MPC_CODE_INITIAL_GUESS,
+                         "initial guess has incompatible dimensions: provided %lu, expected %d",
+                         (unsigned long)count[F_GUESS], v->nz);
+    if (present[F_MULT] && count[F_MULT] != dim(v->ny))
+        return set_error(w, MPC_CODE_MULTIPLIERS,
+                         "wrong dimension of Lagrange multipliers: provided %lu, expected %d",
+                         (unsigned long)count[F_MULT], v->ny);
+    if (count[F_PARAMETER] != dim(v->np))
+        return set_error(w, MPC_CODE_PARAMETERS,
+                         "wrong number of parameters: provided %lu, expected %d",
+                         (unsigned long)count[F_PARAMETER], v->np);
+    if (present[F_PENALTY] && !(w->req.q0 > 0.0))
+        return set_error(w, MPC_CODE_INVALID_REQUEST,
+                         "invalid request: initial_penalty must be positive, got %.17g", w->req.q0);
+    w->req.has_z0 = present[F_GUESS];
+    /* With ny == 0 an empty multiplier array is the same as none. */
+    w->req.has_y0 = present[F_MULT] && v->ny > 0;
+    w->req.has_q0 = present[F_PENALTY];
+    w->req.kind = MPC_REQ_RUN;
+    return 0;
+}
+
+int mpc_json_parse_request(mpc_proto_work *w, const char *text, size_t len)
+{
+    mpcj_parser p;
+    mpcj_event ev;
+    mpc_request_kind kind;
+
+    memset(&w->req, 0, sizeof w->req);
+    memset(&w->err, 0, sizeof w->err);
+    mpcj_init(&p, text, len, w->strbuf, sizeof w->strbuf);
+    ev = mpcj_next(&p);
+    if (ev == MPCJ_ERROR)
+        return syntax_error(w, &p, NULL, 0);
+    if (ev != MPCJ_BEGIN_OBJECT)
+        return set_error(w, MPC_CODE_INVALID_REQUEST,
+                         "invalid request: expected an object: {\"Run\": {...}}, {\"Ping\": n} "
+                         "or {\"Kill\": n}");
+    ev = mpcj_next(&p);
+    if (ev == MPCJ_ERROR)
+        return syntax_error(w, &p, NULL, 0);
+    if (ev != MPCJ_KEY)
+        return set_error(w, MPC_CODE_INVALID_REQUEST,
+                         "invalid request: empty object, expected Run, Ping or Kill");
+    if (key_is(&p, "Run")) {
+        kind = MPC_REQ_RUN;
+        if (parse_run(w, &p))
+            return -1;
+    } else if (key_is(&p, "Ping") || key_is(&p, "Kill")) {
+        kind = key_is(&p, "Ping") ? MPC_REQ_PING : MPC_REQ_KILL;
+        if (read_i32(w, &p, kind == MPC_REQ_PING ? "Ping" : "Kill"))
+            return -1;
+    } else {
+        char name[40];
+        key_copy(&p, name, sizeof name);
+        return set_error(w, MPC_CODE_INVALID_REQUEST,
+                         "invalid request: unknown variant '%s', expected Run, Ping or Kill", name);
+    }
+    ev = mpcj_next(&p);
+    if (ev == MPCJ_ERROR)
+        return syntax_error(w, &p, NULL, 0);
+    if (ev != MPCJ_END_OBJECT)
+        return set_error(w, MPC_CODE_INVALID_REQUEST,
+                         "invalid request: expected exactly one of Run, Ping or Kill");
+    ev = mpcj_next(&p);
+    if (ev != MPCJ_END)
+        return syntax_error(w, &p, NULL, 0);
+    w->req.kind = kind;
+    return 0;
+}
+
+size_t mpc_json_write_error(char *out, size_t cap, int code, const char *message)
+{
+    mpcj_writer jw;
+    mpcj_writer_init(&jw, out, cap);
+    mpcj_w_begin_object(&jw);
+    mpcj_w_key(&jw, "type");
+    mpcj_w_string(&jw, "Error");
+    mpcj_w_key(&jw, "code");
+    mpcj_w_int(&jw, code);
+    mpcj_w_key(&jw, "message");
+    mpcj_w_string(&jw, message);
+    mpcj_w_end_object(&jw);
+    return mpcj_w_finish(&jw) ? 0 : jw.len;
+}
+
+size_t mpc_json_write_pong(char *out, size_t cap, long n)
+{
+    mpcj_writer jw;
+    mpcj_writer_init(&jw, out, cap);
+    mpcj_w_begin_object(&jw);
+    mpcj_w_key(&jw, "Pong");
+    mpcj_w_int(&jw, n);
+    mpcj_w_end_object(&jw);
+    return mpcj_w_finish(&jw) ? 0 : jw.len;
+}
+
+size_t mpc_json_write_solution(const mpc_proto_work *w, char *out, size_t cap)
+{
+    const mpc_info *in = &w->info;
+    mpcj_writer jw;
+    mpcj_writer_init(&jw, out, cap);
+    mpcj_w_begin_object(&jw);
+    mpcj_w_key(&jw, "exit_status");
+    mpcj_w_string(&jw, mpc_status_name(in->status));
+    mpcj_w_key(&jw, "num_outer_iterations");
+    mpcj_w_int(&jw, in->num_outer_iterations);
+    mpcj_w_key(&jw, "num_inner_iterations");
+    mpcj_w_int(&jw, in->num_inner_iterations);
+    mpcj_w_key(&jw, "last_problem_norm_fpr");
+    mpcj_w_number(&jw, in->last_problem_norm_fpr);
+    mpcj_w_key(&jw, "delta_y_norm_over_c");
+    mpcj_w_number(&jw, in->delta_y_norm_over_c);
+    mpcj_w_key(&jw, "f2_norm");
+    mpcj_w_number(&jw, in->f2_norm);
+    mpcj_w_key(&jw, "solve_time_ms");
+    mpcj_w_number(&jw, in->solve_time_ms);
+    mpcj_w_key(&jw, "penalty");
+    mpcj_w_number(&jw, in->penalty);
+    mpcj_w_key(&jw, "solution");
+    mpcj_w_number_array(&jw, w->z, dim(w->view->nz));
+    mpcj_w_key(&jw, "lagrange_multipliers");
+    mpcj_w_number_array(&jw, w->y, dim(w->view->ny));
+    mpcj_w_key(&jw, "cost");
+    mpcj_w_number(&jw, in->cost);
+    mpcj_w_end_object(&jw);
+    return mpcj_w_finish(&jw) ? 0 : jw.len;
+}
+
+mpc_action mpc_json_handle(mpc_proto_work *w, const char *text, size_t len,
+                           int allow_kill, char *out, size_t cap, size_t *out_len)
+{
+    size_t n = 0;
+    if (mpc_json_parse_request(w, text, len) == 0) {
+        switch (w->req.kind) {
+        case MPC_REQ_PING:
+            n = mpc_json_write_pong(out, cap, w->req.value);
+            break;
+        case MPC_REQ_KILL:
+            if (allow_kill) {
+                *out_len = 0;
+                return MPC_ACTION_KILL;
+            }
+            set_error(w, MPC_CODE_INVALID_REQUEST, "invalid request: Kill is disabled on this server");
+            break;
+        case MPC_REQ_RUN:
+            if (mpc_proto_solve(w) == 0)
+                n = mpc_json_write_solution(w, out, cap);
+            if (n == 0 && w->err.code == 0)
+                set_error(w, MPC_CODE_SOLVE_FAILED, "problem solution failed: reply too large");
+            break;
+        default:
+            set_error(w, MPC_CODE_INVALID_REQUEST, "invalid request");
+            break;
+        }
+    }
+    if (n == 0)
+        n = mpc_json_write_error(out, cap, w->err.code, w->err.message);
+    *out_len = n;
+    return MPC_ACTION_REPLY;
+}
+
+/* ------------------------------------------------------------ UDP binary */
+
+static void put_u16(unsigned char *b, uint16_t v)
+{
+    b[0] = (unsigned char)(v & 0xFF);
+    b[1] = (unsigned char)(v >> 8);
+}
+
+static void put_u32(unsigned char *b, uint32_t v)
+{
+    b[0] = (unsigned char)(v & 0xFF);
+    b[1] = (unsigned char)((v >> 8) & 0xFF);
+    b[2] = (unsigned char)((v >> 16) & 0xFF);
+    b[3] = (unsigned char)(v >> 24);
+}
+
+static void put_f64(unsigned char *b, double x)
+{
+    uint64_t u;
+    int i;
+    memcpy(&u, &x, sizeof u);
+    for (i = 0; i < 8; i++)
+        b[i] = (unsigned char)((u >> (8 * i)) & 0xFF);
+}
+
+static uint16_t get_u16(const unsigned char *b)
+{
+    return (uint16_t)(b[0] | (b[1] << 8));
+}
+
+static uint32_t get_u32(const unsigned char *b)
+{
+    return (uint32_t)b[0] | ((uint32_t)b[1] << 8) | ((uint32_t)b[2] << 16) | ((uint32_t)b[3] << 24);
+}
+
+static double get_f64(const unsigned char *b)
+{
+    uint64_t u = 0;
+    double x;
+    int i;
+    for (i = 7; i >= 0; i--)
+        u = (u << 8) | b[i];
+    memcpy(&x, &u, sizeof x);
+    return x;
+}
+
+static void put_header(unsigned char *b, uint8_t type, uint16_t flags, uint32_t id)
+{
+    b[0] = MPC_UDP_MAGIC0;
+    b[1] = MPC_UDP_MAGIC1;
+    b[2] = MPC_UDP_MAGIC2;
+    b[3] = MPC_UDP_MAGIC3;
+    b[4] = MPC_UDP_VERSION;
+    b[5] = type;
+    put_u16(b + 6, flags);
+    put_u32(b + 8, id);
+    put_u32(b + 12, 0);
+}
+
+static int magic_ok(const unsigned char *b, size_t len)
+{
+    return len >= 4 && b[0] == MPC_UDP_MAGIC0 && b[1] == MPC_UDP_MAGIC1 &&
+           b[2] == MPC_UDP_MAGIC2 && b[3] == MPC_UDP_MAGIC3;
+}
+
+size_t mpc_udp_reply_capacity(const mpc_solver_view *view)
+{
+    size_t a = MPC_UDP_REPLY_FIXED + 8 * (dim(view->nz) + dim(view->ny));
+    size_t b = MPC_UDP_ERROR_FIXED + MPC_MESSAGE_MAX;
+    size_t c = MPC_UDP_PONG_FIXED + MPC_UDP_NAME_MAX;
+    size_t m = a > b ? a : b;
+    return m > c ? m : c;
+}
+
+int mpc_udp_read_header(const unsigned char *buf, size_t len, mpc_udp_header *h)
+{
+    if (!buf || len < MPC_UDP_HEADER_SIZE || !magic_ok(buf, len))
+        return -1;
+    h->version = buf[4];
+    h->type = buf[5];
+    h->flags = get_u16(buf + 6);
+    h->id = get_u32(buf + 8);
+    return 0;
+}
+
+size_t mpc_udp_encode_ping(unsigned char *out, size_t cap, uint32_t id)
+{
+    if (cap < MPC_UDP_HEADER_SIZE)
+        return 0;
+    put_header(out, MPC_UDP_PING, 0, id);
+    return MPC_UDP_HEADER_SIZE;
+}
+
+size_t mpc_udp_encode_solve_request(unsigned char *out, size_t cap, uint32_t id,
+                                    const double *p, uint32_t np,
+                                    const double *z0, uint32_t nz0,
+                                    const double *y0, uint32_t ny0,
+                                    const double *q0)
+{
+    uint64_t need = MPC_UDP_SOLVE_FIXED + 8 * ((uint64_t)np + nz0 + ny0);
+    uint16_t flags = 0;
+    unsigned char *b;
+    uint32_t i;
+    if (need > cap || need > MPC_UDP_MAX_DATAGRAM || (np && !p) || (nz0 && !z0) || (ny0 && !y0))
+        return 0;
+    if (z0) flags |= MPC_UDP_FLAG_INITIAL_GUESS;
+    if (y0) flags |= MPC_UDP_FLAG_MULTIPLIERS;
+    if (q0) flags |= MPC_UDP_FLAG_INITIAL_PENALTY;
+    put_header(out, MPC_UDP_SOLVE, flags, id);
+    put_u32(out + 16, np);
+    put_u32(out + 20, z0 ? nz0 : 0);
+    put_u32(out + 24, y0 ? ny0 : 0);
+    put_u32(out + 28, 0);
+    put_f64(out + 32, q0 ? *q0 : 0.0);
+    b = out + MPC_UDP_SOLVE_FIXED;
+    for (i = 0; i < np; i++, b += 8) put_f64(b, p[i]);
+    for (i = 0; z0 && i < nz0; i++, b += 8) put_f64(b, z0[i]);
+    for (i = 0; y0 && i < ny0; i++, b += 8) put_f64(b, y0[i]);
+    return (size_t)need;
+}
+
+size_t mpc_udp_encode_pong(unsigned char *out, size_t cap, uint32_t id,
+                           const mpc_solver_view *view)
+{
+    size_t n = view->name ? strlen(view->name) : 0;
+    if (n > MPC_UDP_NAME_MAX)
+        n = MPC_UDP_NAME_MAX;
+    if (cap < MPC_UDP_PONG_FIXED + n)
+        return 0;
+    put_header(out, MPC_UDP_PONG, 0, id);
+    put_u32(out + 16, (uint32_t)dim(view->np));
+    put_u32(out + 20, (uint32_t)dim(view->nz));
+    put_u32(out + 24, (uint32_t)dim(view->ny));
+    put_u32(out + 28, (uint32_t)dim(view->nu));
+    put_u16(out + 32, (uint16_t)n);
+    put_u16(out + 34, 0);
+    if (n)
+        memcpy(out + MPC_UDP_PONG_FIXED, view->name, n);
+    return MPC_UDP_PONG_FIXED + n;
+}
+
+size_t mpc_udp_encode_solve_reply(unsigned char *out, size_t cap, uint32_t id,
+                                  const mpc_info *info, const double *z, uint32_t nz,
+                                  const double *y, uint32_t ny, uint32_t nu)
+{
+    uint64_t need = MPC_UDP_REPLY_FIXED + 8 * ((uint64_t)nz + ny);
+    unsigned char *b;
+    uint32_t i;
+    if (need > cap || need > MPC_UDP_MAX_DATAGRAM || (nz && !z) || (ny && !y))
+        return 0;
+    put_header(out, MPC_UDP_SOLVE_REPLY, 0, id);
+    put_u32(out + 16, (uint32_t)info->status);
+    put_u32(out + 20, (uint32_t)(info->num_outer_iterations > 0 ? info->num_outer_iterations : 0));
+    put_u32(out + 24, (uint32_t)(info->num_inner_iterations > 0 ? info->num_inner_iterations : 0));
+    put_u32(out + 28, nz);
+    put_u32(out + 32, ny);
+    put_u32(out + 36, nu);
+    put_f64(out + 40, info->last_problem_norm_fpr);
+    put_f64(out + 48, info->delta_y_norm_over_c);
+    put_f64(out + 56, info->f2_norm);
+    put_f64(out + 64, info->cost);
+    put_f64(out + 72, info->penalty);
+    put_f64(out + 80, info->solve_time_ms);
+    b = out + MPC_UDP_REPLY_FIXED;
+    for (i = 0; i < nz; i++, b += 8) put_f64(b, z[i]);
+    for (i = 0; i < ny; i++, b += 8) put_f64(b, y[i]);
+    return (size_t)need;
+}
+
+size_t mpc_udp_encode_error(unsigned char *out, size_t cap, uint32_t id,
+                            int code, const char *message)
+{
+    size_t n = message ? strlen(message) : 0;
+    if (n > MPC_MESSAGE_MAX)
+        n = MPC_MESSAGE_MAX;
+    if (cap < MPC_UDP_ERROR_FIXED + n)
+        return 0;
+    put_header(out, MPC_UDP_ERROR, 0, id);
+    put_u32(out + 16, (uint32_t)code);
+    put_u16(out + 20, (uint16_t)n);
+    put_u16(out + 22, 0);
+    if (n)
+        memcpy(out + MPC_UDP_ERROR_FIXED, message, n);
+    return MPC_UDP_ERROR_FIXED + n;
+}
+
+/* Copy n doubles from b into dst, checking each is finite. */
+static int copy_finite(mpc_proto_work *w, const unsigned char *b, double *dst, size_t n,
+                       const char *field)
+{
+    size_t i;
+    for (i = 0; i < n; i++) {
+        double x = get_f64(b + 8 * i);
+        if (!isfinite(x))
+            return set_error(w, MPC_CODE_NOT_FINITE, "non-finite value in %s[%lu] (%s)", field,
+                             (unsigned long)i, isnan(x) ? "NaN" : "Inf");
+        dst[i] = x;
+    }
+    return 0;
+}
+
+int mpc_udp_decode_request(mpc_proto_work *w, const unsigned char *buf, size_t len)
+{
+    const mpc_solver_view *v = w->view;
+    uint8_t version, type;
+    uint16_t flags;
+    uint32_t np, nz0, ny0, reserved;
+    uint64_t expect;
+    double q0;
+
+    memset(&w->req, 0, sizeof w->req);
+    memset(&w->err, 0, sizeof w->err);
+    if (!magic_ok(buf, len)) {
+        if (len < 4)
+            return set_error(w, MPC_CODE_INVALID_REQUEST,
+                             "datagram of %lu bytes is shorter than the %d-byte header",
+                             (unsigned long)len, MPC_UDP_HEADER_SIZE);
+        return set_error(w, MPC_CODE_INVALID_REQUEST,
+                         "bad magic: expected \"MPC1\" (4d 50 43 31), got %02x %02x %02x %02x",
+                         buf[0], buf[1], buf[2], buf[3]);
+    }
+    if (len >= 12)
+        w->err.id = get_u32(buf + 8);
+    if (len < MPC_UDP_HEADER_SIZE)
+        return set_error(w, MPC_CODE_INVALID_REQUEST,
+                         "datagram of %lu bytes is shorter than the %d-byte header",
+                         (unsigned long)len, MPC_UDP_HEADER_SIZE);
+    version = buf[4];
+    type = buf[5];
+    flags = get_u16(buf + 6);
+    w->req.id = w->err.id;
+    if (version != MPC_UDP_VERSION)
+        return set_error(w, MPC_CODE_UNSUPPORTED_VERSION,
+                         "unsupported protocol version %u (this server speaks %d)", version,
+                         MPC_UDP_VERSION);
+    if (get_u32(buf + 12) != 0)
+        return set_error(w, MPC_CODE_INVALID_REQUEST, "header bytes 12-15 must be zero");
+    if (type == MPC_UDP_PING) {
+        if (flags != 0)
+            return set_error(w, MPC_CODE_INVALID_REQUEST, "ping takes no flags, got 0x%04x", flags);
+        if (len != MPC_UDP_HEADER_SIZE)
+            return set_error(w, MPC_CODE_INVALID_REQUEST,
+                             "ping datagram has %lu bytes, expected %d", (unsigned long)len,
+                             MPC_UDP_HEADER_SIZE);
+        w->req.kind = MPC_REQ_PING;
+        return 0;
+    }
+    if (type != MPC_UDP_SOLVE)
+        return set_error(w, MPC_CODE_INVALID_REQUEST, "unknown message type 0x%02x", type);
+    if (len < MPC_UDP_SOLVE_FIXED)
+        return set_error(w, MPC_CODE_INVALID_REQUEST,
+                         "solve datagram of %lu bytes is shorter than its %d-byte fixed part",
+                         (unsigned long)len, MPC_UDP_SOLVE_FIXED);
+    if (flags & ~MPC_UDP_FLAGS_KNOWN)
+        return set_error(w, MPC_CODE_INVALID_REQUEST, "unknown flag bits 0x%04x",
+                         (unsigned)(flags & ~MPC_UDP_FLAGS_KNOWN));
+    np = get_u32(buf + 16);
+    nz0 = get_u32(buf + 20);
+    ny0 = get_u32(buf + 24);
+    reserved = get_u32(buf + 28);
+    q0 = get_f64(buf + 32);
+    if (reserved != 0)
+        return set_error(w, MPC_CODE_INVALID_REQUEST, "solve bytes 28-31 must be zero");
+    expect = MPC_UDP_SOLVE_FIXED + 8 * ((uint64_t)np + nz0 + ny0);
+    if (expect != len)
+        return set_error(w, MPC_CODE_INVALID_REQUEST,
+                         "datagram has %lu bytes but its counts (np %lu, nz %lu, ny %lu) need %llu",
+                         (unsigned long)len, (unsigned long)np, (unsigned long)nz0,
+                         (unsigned long)ny0, (unsigned long long)expect);
+    if (!(flags & MPC_UDP_FLAG_INITIAL_GUESS) && nz0 != 0)
+        return set_error(w, MPC_CODE_INVALID_REQUEST,
+                         "initial guess count %lu without the initial-guess flag",
+                         (unsigned long)nz0);
+    if (!(flags & MPC_UDP_FLAG_MULTIPLIERS) && ny0 != 0)
+        return set_error(w, MPC_CODE_INVALID_REQUEST,
+                         "multiplier count %lu without the multipliers flag", (unsigned long)ny0);
+    if ((flags & MPC_UDP_FLAG_INITIAL_GUESS) && nz0 != dim(v->nz))
+        return set_error(w, MPC_CODE_INITIAL_GUESS,
+                         "initial guess has incompatible dimensions: provided %lu, expected %d",
+                         (unsigned long)nz0, v->nz);
+    if ((flags & MPC_UDP_FLAG_MULTIPLIERS) && ny0 != dim(v->ny))
+        return set_error(w, MPC_CODE_MULTIPLIERS,
+                         "wrong dimension of Lagrange multipliers: provided %lu, expected %d",
+                         (unsigned long)ny0, v->ny);
+    if (np != dim(v->np))
+        return set_error(w, MPC_CODE_PARAMETERS,
+                         "wrong number of parameters: provided %lu, expected %d",
+                         (unsigned long)np, v->np);
+    if (flags & MPC_UDP_FLAG_INITIAL_PENALTY) {
+        if (!isfinite(q0))
+            return set_error(w, MPC_CODE_NOT_FINITE, "non-finite value in initial_penalty (%s)",
+                             isnan(q0) ? "NaN" : "Inf");
+        if (!(q0 > 0.0))
+            return set_error(w, MPC_CODE_INVALID_REQUEST,
+                             "initial_penalty must be positive, got %.17g", q0);
+    }
+    if (copy_finite(w, buf + MPC_UDP_SOLVE_FIXED, w->p, np, "parameter"))
+        return -1;
+    if (copy_finite(w, buf + MPC_UDP_SOLVE_FIXED + 8 * (size_t)np, w->z0, nz0, "initial_guess"))
+        return -1;
+    if (copy_finite(w, buf + MPC_UDP_SOLVE_FIXED + 8 * ((size_t)np + nz0), w->y0, ny0,
+                    "initial_lagrange_multipliers"))
+        return -1;
+    w->req.has_z0 = (flags & MPC_UDP_FLAG_INITIAL_GUESS) != 0;
+    w->req.has_y0 = (flags & MPC_UDP_FLAG_MULTIPLIERS) != 0 && ny0 > 0;
+    w->req.has_q0 = (flags & MPC_UDP_FLAG_INITIAL_PENALTY) != 0;
+    w->req.q0 = q0;
+    w->req.kind = MPC_REQ_RUN;
+    return 0;
+}
+
+static int reply_header(const unsigned char *buf, size_t len, uint8_t type, mpc_udp_header *h)
+{
+    if (mpc_udp_read_header(buf, len, h) != 0 || h->version != MPC_UDP_VERSION || h->type != type ||
+        h->flags != 0 || get_u32(buf + 12) != 0)
+        return -1;
+    return 0;
+}
+
+int mpc_udp_decode_solve_reply(const unsigned char *buf, size_t len, mpc_udp_solve_reply *r,
+                               double *z, size_t zcap, double *y, size_t ycap)
+{
+    size_t i;
+    if (reply_header(buf, len, MPC_UDP_SOLVE_REPLY, &r->header) || len < MPC_UDP_REPLY_FIXED)
+        return -1;
+    r->status = get_u32(buf + 16);
+    r->num_outer_iterations = get_u32(buf + 20);
+    r->num_inner_iterations = get_u32(buf + 24);
+    r->nz = get_u32(buf + 28);
+    r->ny = get_u32(buf + 32);
+    r->nu = get_u32(buf + 36);
+    if ((uint64_t)len != MPC_UDP_REPLY_FIXED + 8 * ((uint64_t)r->nz + r->ny))
+        return -1;
+    r->last_problem_norm_fpr = get_f64(buf + 40);
+    r->delta_y_norm_over_c = get_f64(buf + 48);
+    r->f2_norm = get_f64(buf + 56);
+    r->cost = get_f64(buf + 64);
+    r->penalty = get_f64(buf + 72);
+    r->solve_time_ms = get_f64(buf + 80);
+    for (i = 0; z && i < r->nz && i < zcap; i++)
+        z[i] = get_f64(buf + MPC_UDP_REPLY_FIXED + 8 * i);
+    for (i = 0; y && i < r->ny && i < ycap; i++)
+        y[i] = get_f64(buf + MPC_UDP_REPLY_FIXED + 8 * ((size_t)r->nz + i));
+    return 0;
+}
+
+int mpc_udp_decode_error(const unsigned char *buf, size_t len, mpc_proto_error *e)
+{
+    mpc_udp_header h;
+    size_t n;
+    if (reply_header(buf, len, MPC_UDP_ERROR, &h) || len < MPC_UDP_ERROR_FIXED)
+        return -1;
+    n = get_u16(buf + 20);
+    if (n > MPC_MESSAGE_MAX || len != MPC_UDP_ERROR_FIXED + n || get_u16(buf + 22) != 0)
+        return -1;
+    e->id = h.id;
+    e->code = (int)get_u32(buf + 16);
+    memcpy(e->message, buf + MPC_UDP_ERROR_FIXED, n);
+    e->message[n] = '\0';
+    return 0;
+}
+
+int mpc_udp_decode_pong(const unsigned char *buf, size_t len, mpc_udp_pong *pong)
+{
+    size_t n;
+    if (reply_header(buf, len, MPC_UDP_PONG, &pong->header) || len < MPC_UDP_PONG_FIXED)
+        return -1;
+    n = get_u16(buf + 32);
+    if (n > MPC_UDP_NAME_MAX || len != MPC_UDP_PONG_FIXED + n || get_u16(buf + 34) != 0)
+        return -1;
+    pong->np = get_u32(buf + 16);
+    pong->nz = get_u32(buf + 20);
+    pong->ny = get_u32(buf + 24);
+    pong->nu = get_u32(buf + 28);
+    memcpy(pong->name, buf + MPC_UDP_PONG_FIXED, n);
+    pong->name[n] = '\0';
+    return 0;
+}
+
+size_t mpc_udp_handle(mpc_proto_work *w, const unsigned char *in, size_t len,
+                      unsigned char *out, size_t cap)
+{
+    const mpc_solver_view *v = w->view;
+    size_t n = 0;
+    if (mpc_udp_decode_request(w, in, len) == 0) {
+        if (w->req.kind == MPC_REQ_PING) {
+            n = mpc_udp_encode_pong(out, cap, w->req.id, v);
+        } else if (mpc_proto_solve(w) == 0) {
+            n = mpc_udp_encode_solve_reply(out, cap, w->req.id, &w->info, w->z, (uint32_t)dim(v->nz),
+                                           w->y, (uint32_t)dim(v->ny), (uint32_t)dim(v->nu));
+            if (n == 0)
+                set_error(w, MPC_CODE_SOLVE_FAILED, "solution too large for one datagram");
+        }
+        w->err.id = w->req.id;
+    }
+    if (n == 0)
+        n = mpc_udp_encode_error(out, cap, w->err.id, w->err.code, w->err.message);
+    return n;
+}

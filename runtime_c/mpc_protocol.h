@@ -1,0 +1,241 @@
+/*
+ * mpc_protocol.h - the two wire protocols of the solver server, without
+ * any sockets: byte buffers in, byte buffers out.
+ *
+ *  - TCP: OpEn-compatible JSON ({"Run": {...}}, {"Ping": n}, {"Kill": n}).
+ *  - UDP: a compact little-endian binary protocol, one datagram per
+ *    request and per reply (layout in docs/PROTOCOL.md).
+ *
+ * All memory is the caller's: an mpc_proto_work over a double array sized
+ * with mpc_proto_work_doubles(). Nothing here allocates or keeps global
+ * state. A request is checked completely before the solver is called, so
+ * a rejected request changes no solver state.
+ */
+#ifndef MPC_PROTOCOL_H
+#define MPC_PROTOCOL_H
+
+#include <stddef.h>
+#include <stdint.h>
+
+#include "mpc_types.h"
+
+#ifdef __cplusplus
+extern "C" {
+#endif
+
+/* ------------------------------------------------------------ error codes */
+#define MPC_CODE_INVALID_REQUEST 1000     /* malformed request (OpEn's code) */
+#define MPC_CODE_UNSUPPORTED_VERSION 1001 /* UDP: protocol version not spoken here */
+#define MPC_CODE_INITIAL_GUESS 1600       /* initial guess length != nz (OpEn's code) */
+#define MPC_CODE_MULTIPLIERS 1700         /* multipliers length != ny (OpEn's code) */
+#define MPC_CODE_NOT_FINITE 1800          /* UDP: a NaN or Inf in the request */
+#define MPC_CODE_SOLVE_FAILED 2000        /* the solver failed or gave non-finite output (OpEn's code) */
+#define MPC_CODE_PARAMETERS 3003          /* parameter length != np (OpEn's code) */
+
+/* Longest error message, in bytes (without terminator). */
+#define MPC_MESSAGE_MAX 200
+
+/* ------------------------------------------------------------ UDP layout */
+#define MPC_UDP_MAGIC0 0x4D               /* 'M' */
+#define MPC_UDP_MAGIC1 0x50               /* 'P' */
+#define MPC_UDP_MAGIC2 0x43               /* 'C' */
+#define MPC_UDP_MAGIC3 0x31               /* '1' */
+#define MPC_UDP_VERSION 1                 /* protocol version spoken */
+#define MPC_UDP_HEADER_SIZE 16            /* bytes of the common header */
+#define MPC_UDP_SOLVE_FIXED 40            /* bytes of a solve request before its arrays */
+#define MPC_UDP_REPLY_FIXED 88            /* bytes of a solve reply before its arrays */
+#define MPC_UDP_ERROR_FIXED 24            /* bytes of an error reply before its text */
+#define MPC_UDP_PONG_FIXED 36             /* bytes of a pong before the solver name */
+#define MPC_UDP_NAME_MAX 64               /* longest solver name carried by a pong */
+#define MPC_UDP_MAX_DATAGRAM 65507        /* largest UDP payload over IPv4 */
+
+/* Message types (header byte 5). */
+#define MPC_UDP_SOLVE 0x01                /* request: solve */
+#define MPC_UDP_PING 0x02                 /* request: ping */
+#define MPC_UDP_SOLVE_REPLY 0x81          /* reply: solution and statistics */
+#define MPC_UDP_PONG 0x82                 /* reply: pong with the solver's dimensions */
+#define MPC_UDP_ERROR 0x8F                /* reply: error code and text */
+
+/* Solve request flags (header bytes 6-7). */
+#define MPC_UDP_FLAG_INITIAL_GUESS 0x0001   /* z0 present; clear: warm start from the previous solution */
+#define MPC_UDP_FLAG_MULTIPLIERS 0x0002     /* y0 present */
+#define MPC_UDP_FLAG_INITIAL_PENALTY 0x0004 /* the initial_penalty field is used */
+#define MPC_UDP_FLAGS_KNOWN 0x0007          /* all defined flag bits */
+
+/* ------------------------------------------------------------ requests */
+
+/* Kind of a decoded request. */
+typedef enum {
+    MPC_REQ_NONE = 0,   /* nothing decoded (error) */
+    MPC_REQ_RUN = 1,    /* solve */
+    MPC_REQ_PING = 2,   /* ping */
+    MPC_REQ_KILL = 3    /* stop the server (TCP only) */
+} mpc_request_kind;
+
+/* A decoded, fully validated request; arrays point into the work memory. */
+typedef struct {
+    mpc_request_kind kind;  /* what is asked */
+    long value;             /* Ping/Kill integer (JSON) */
+    uint32_t id;            /* request id (UDP), echoed in the reply */
+    int has_z0;             /* 1 if an initial guess was given */
+    int has_y0;             /* 1 if multipliers were given */
+    int has_q0;             /* 1 if an initial penalty was given */
+    double q0;              /* initial penalty, when has_q0 */
+} mpc_request;
+
+/* An error to report to the client. */
+typedef struct {
+    int code;                           /* one of MPC_CODE_* */
+    uint32_t id;                        /* UDP request id to echo (0 if unreadable) */
+    char message[MPC_MESSAGE_MAX + 1];  /* NUL-terminated text */
+} mpc_proto_error;
+
+/* Work memory for decoding, solving and encoding one request at a time. */
+typedef struct {
+    const mpc_solver_view *view;  /* the solver served */
+    double *p;                    /* parameter staging (np) */
+    double *z0;                   /* initial guess staging (nz) */
+    double *y0;                   /* multiplier staging (ny) */
+    double *z;                    /* solution output (nz) */
+    double *y;                    /* multiplier output (max(ny, 1)) */
+    mpc_request req;              /* the last decoded request */
+    mpc_proto_error err;          /* the last error */
+    mpc_info info;                /* statistics of the last solve */
+    char strbuf[64];              /* JSON key scratch */
+} mpc_proto_work;
+
+/* Doubles of memory mpc_proto_work_init() needs for this view. */
+size_t mpc_proto_work_doubles(const mpc_solver_view *view);
+
+/*
+ * Set up w over mem (n doubles). Returns MPC_OK, MPC_ERR_NULL_ARGUMENT,
+ * MPC_ERR_DIMENSION (negative or zero dimensions, nu > nz) or MPC_ERR_WORKSPACE.
+ */
+int mpc_proto_work_init(mpc_proto_work *w, const mpc_solver_view *view,
+                        double *mem, size_t n);
+
+/*
+ * Solve w->req (kind MPC_REQ_RUN) with the view. Returns 0 with w->z, w->y,
+ * w->info filled and all finite, or -1 with w->err set (code 2000).
+ */
+int mpc_proto_solve(mpc_proto_work *w);
+
+/* ------------------------------------------------------------ TCP JSON */
+
+/* What the server does after mpc_json_handle(). */
+typedef enum {
+    MPC_ACTION_REPLY = 0,  /* send out[0..out_len) and close */
+    MPC_ACTION_KILL = 1    /* send nothing, close, stop the server (as OpEn) */
+} mpc_action;
+
+/* Bytes of output buffer that are always enough for any JSON reply. */
+size_t mpc_json_reply_capacity(const mpc_solver_view *view);
+
+/*
+ * Parse and check a JSON request (text need not be NUL-terminated).
+ * Returns 0 with w->req filled (arrays in w->p, w->z0, w->y0), or -1 with
+ * w->err set (1000, 1600, 1700 or 3003).
+ */
+int mpc_json_parse_request(mpc_proto_work *w, const char *text, size_t len);
+
+/* Write {"type":"Error","code":C,"message":"..."}; returns bytes, 0 if cap too small. */
+size_t mpc_json_write_error(char *out, size_t cap, int code, const char *message);
+
+/* Write {"Pong":n}; returns bytes, 0 if cap too small. */
+size_t mpc_json_write_pong(char *out, size_t cap, long n);
+
+/* Write the success reply of the last solve in w (OpEn's fields and order). */
+size_t mpc_json_write_solution(const mpc_proto_work *w, char *out, size_t cap);
+
+/*
+ * Handle one complete JSON request: parse, check, solve, encode. Writes the
+ * reply (success or error) into out and its length into *out_len.
+ * allow_kill: 0 answers Kill with error 1000.
+ */
+mpc_action mpc_json_handle(mpc_proto_work *w, const char *text, size_t len,
+                           int allow_kill, char *out, size_t cap, size_t *out_len);
+
+/* ------------------------------------------------------------ UDP binary */
+
+/* The common 16-byte header. */
+typedef struct {
+    uint8_t version;   /* protocol version */
+    uint8_t type;      /* MPC_UDP_* message type */
+    uint16_t flags;    /* MPC_UDP_FLAG_* bits (requests), 0 in replies */
+    uint32_t id;       /* request id, echoed in the reply */
+} mpc_udp_header;
+
+/* A decoded solve reply (arrays are copied by the decoder). */
+typedef struct {
+    mpc_udp_header header;          /* header of the reply */
+    uint32_t status;                /* mpc_status value */
+    uint32_t num_outer_iterations;  /* outer (penalty) iterations */
+    uint32_t num_inner_iterations;  /* inner iterations, total */
+    uint32_t nz;                    /* solution values carried */
+    uint32_t ny;                    /* multipliers carried */
+    uint32_t nu;                    /* inputs per stage (u_0 = first nu values) */
+    double last_problem_norm_fpr;   /* fixed-point residual of the last inner problem */
+    double delta_y_norm_over_c;     /* ||y+ - y|| / c */
+    double f2_norm;                 /* ||G(z)|| */
+    double cost;                    /* J(z) */
+    double penalty;                 /* penalty parameter reached */
+    double solve_time_ms;           /* solve wall time, ms */
+} mpc_udp_solve_reply;
+
+/* A decoded pong. */
+typedef struct {
+    mpc_udp_header header;            /* header of the reply */
+    uint32_t np;                      /* parameters */
+    uint32_t nz;                      /* decision variables */
+    uint32_t ny;                      /* multipliers */
+    uint32_t nu;                      /* inputs per stage */
+    char name[MPC_UDP_NAME_MAX + 1];  /* solver name, NUL-terminated */
+} mpc_udp_pong;
+
+/* Bytes of output buffer always enough for any UDP reply to this view. */
+size_t mpc_udp_reply_capacity(const mpc_solver_view *view);
+
+/* Read the header; 0 if len >= 16 and the magic matches, else -1. */
+int mpc_udp_read_header(const unsigned char *buf, size_t len, mpc_udp_header *h);
+
+/* Encoders: each returns the datagram length, or 0 if cap is too small or a count too large. */
+size_t mpc_udp_encode_ping(unsigned char *out, size_t cap, uint32_t id);
+size_t mpc_udp_encode_solve_request(unsigned char *out, size_t cap, uint32_t id,
+                                    const double *p, uint32_t np,
+                                    const double *z0, uint32_t nz0,
+                                    const double *y0, uint32_t ny0,
+                                    const double *q0);
+size_t mpc_udp_encode_pong(unsigned char *out, size_t cap, uint32_t id,
+                           const mpc_solver_view *view);
+size_t mpc_udp_encode_solve_reply(unsigned char *out, size_t cap, uint32_t id,
+                                  const mpc_info *info, const double *z, uint32_t nz,
+                                  const double *y, uint32_t ny, uint32_t nu);
+size_t mpc_udp_encode_error(unsigned char *out, size_t cap, uint32_t id,
+                            int code, const char *message);
+
+/*
+ * Decode and check a request datagram against w->view. Returns 0 with
+ * w->req filled, or -1 with w->err set (w->err.id is the id to echo).
+ */
+int mpc_udp_decode_request(mpc_proto_work *w, const unsigned char *buf, size_t len);
+
+/* Decode a solve reply; z/y receive up to zcap/ycap values. 0 or -1. */
+int mpc_udp_decode_solve_reply(const unsigned char *buf, size_t len, mpc_udp_solve_reply *r,
+                               double *z, size_t zcap, double *y, size_t ycap);
+/* Decode an error reply; 0 or -1. */
+int mpc_udp_decode_error(const unsigned char *buf, size_t len, mpc_proto_error *e);
+/* Decode a pong; 0 or -1. */
+int mpc_udp_decode_pong(const unsigned char *buf, size_t len, mpc_udp_pong *pong);
+
+/*
+ * Handle one request datagram: decode, check, solve, encode. Every input
+ * gets a reply (error replies included). Returns the reply length (0 only
+ * if cap < mpc_udp_reply_capacity()).
+ */
+size_t mpc_udp_handle(mpc_proto_work *w, const unsigned char *in, size_t len,
+                      unsigned char *out, size_t cap);
+
+#ifdef __cplusplus
+}
+#endif
+#endif /* MPC_PROTOCOL_H */

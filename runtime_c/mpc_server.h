@@ -1,0 +1,104 @@
+/*
+ * mpc_server.h - serve one mpc_solver_view over TCP (OpEn-compatible JSON)
+ * and UDP (binary datagrams) at once, single-threaded, with poll().
+ *
+ * All buffers are allocated by mpc_server_open(); serving a request
+ * allocates nothing. The library keeps no global state: a program that
+ * wants signals to stop the server passes a flag or a callback.
+ */
+#ifndef MPC_SERVER_H
+#define MPC_SERVER_H
+
+#include <signal.h>
+#include <stddef.h>
+
+#include "mpc_protocol.h"
+#include "mpc_types.h"
+
+#ifdef __cplusplus
+extern "C" {
+#endif
+
+#define MPC_SERVER_DEFAULT_BIND "127.0.0.1"        /* loopback only by default */
+#define MPC_SERVER_DEFAULT_TCP_PORT 8333            /* OpEn's default port */
+#define MPC_SERVER_DEFAULT_UDP_PORT 8334            /* the port after it */
+#define MPC_SERVER_DEFAULT_READ_TIMEOUT_MS 2000     /* whole request must arrive within this */
+#define MPC_SERVER_DEFAULT_MAX_REQUEST (1024 * 1024)/* bytes of one TCP request */
+#define MPC_SERVER_DEFAULT_MAX_CONNECTIONS 16       /* TCP connections served at once */
+#define MPC_SERVER_UDP_BURST 64                     /* datagrams handled per poll() round */
+
+/* Server settings; mpc_server_default_options() fills the defaults. */
+typedef struct {
+    const char *bind_address;   /* numeric IPv4/IPv6 address to bind ("127.0.0.1") */
+    int tcp_port;               /* TCP port, 0 disables TCP */
+    int udp_port;               /* UDP port, 0 disables UDP */
+    int read_timeout_ms;        /* a TCP request (and its reply) must complete within this */
+    int allow_kill;             /* 1: {"Kill": n} stops the server; 0: it is refused */
+    size_t max_request_bytes;   /* largest TCP request accepted */
+    int max_connections;        /* TCP connections served at once (more wait in the backlog) */
+    int quiet;                  /* 1: print nothing but the "listening" lines and errors */
+    /* Stop when *stop_flag becomes nonzero (may be NULL); set it from a signal handler. */
+    const volatile sig_atomic_t *stop_flag;
+    /* Stop when stop_requested(stop_ctx) returns nonzero (may be NULL); checked every round. */
+    int (*stop_requested)(void *stop_ctx);
+    void *stop_ctx;             /* argument of stop_requested */
+} mpc_server_options;
+
+/* One TCP connection slot. */
+typedef struct {
+    int fd;                     /* socket, -1 when the slot is free */
+    int state;                  /* internal: reading, writing, draining */
+    char *in;                   /* request buffer (max_request_bytes) */
+    size_t in_len;              /* request bytes received */
+    char *out;                  /* reply buffer */
+    size_t out_len;             /* reply bytes to send */
+    size_t out_sent;            /* reply bytes sent */
+    long long deadline_ms;      /* monotonic time when the slot is given up */
+    int close_after;            /* 1: close once the reply is sent (client already half-closed) */
+} mpc_server_conn;
+
+/* A server; fields are internal, use the functions below. */
+typedef struct {
+    mpc_server_options opt;     /* settings in force */
+    const mpc_solver_view *view;/* the solver served */
+    mpc_proto_work work;        /* protocol work memory */
+    double *work_mem;           /* backing store of work */
+    int tcp_fd;                 /* listening TCP socket, -1 if disabled */
+    int udp_fd;                 /* UDP socket, -1 if disabled */
+    int tcp_port;               /* TCP port actually bound */
+    int udp_port;               /* UDP port actually bound */
+    mpc_server_conn *conns;     /* max_connections slots */
+    size_t reply_cap;           /* size of each conn's out buffer */
+    unsigned char *udp_in;      /* datagram receive buffer (64 KiB) */
+    unsigned char *udp_out;     /* datagram reply buffer */
+    size_t udp_out_cap;         /* its size */
+    void *pollfds;              /* struct pollfd array (2 + max_connections) */
+    int *poll_slot;             /* connection slot of each pollfd entry */
+    int killed;                 /* 1 once a Kill request was accepted */
+    unsigned long requests;     /* requests answered (both protocols) */
+} mpc_server;
+
+/* Fill o with the defaults above. */
+void mpc_server_default_options(mpc_server_options *o);
+
+/*
+ * Allocate buffers, create, bind and listen on the sockets, and print
+ * "listening tcp ADDR:PORT" / "listening udp ADDR:PORT" on stdout (flushed).
+ * Returns MPC_OK, or a negative mpc_error with a message on stderr; on
+ * failure everything opened so far is closed again.
+ */
+int mpc_server_open(mpc_server *s, const mpc_solver_view *view, const mpc_server_options *opt);
+
+/*
+ * Serve until a stop condition: the stop flag or callback, or an accepted
+ * Kill request. Returns MPC_OK on a clean stop.
+ */
+int mpc_server_run(mpc_server *s);
+
+/* Close all sockets and free all buffers (safe after a failed open). */
+void mpc_server_close(mpc_server *s);
+
+#ifdef __cplusplus
+}
+#endif
+#endif /* MPC_SERVER_H */

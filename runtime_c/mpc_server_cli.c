@@ -1,0 +1,162 @@
+/*
+ * mpc_server_cli.c - argument parsing and signal handling for a solver
+ * server program (see mpc_server_cli.h).
+ *
+ * SIGINT and SIGTERM are blocked and polled with sigpending() from the
+ * server loop, so no handler and no global flag are needed; the server
+ * notices a pending signal within its 100 ms poll slice.
+ */
+#define _POSIX_C_SOURCE 200809L
+#include "mpc_server_cli.h"
+
+#include <errno.h>
+#include <limits.h>
+#include <signal.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+
+#include "mpc_server.h"
+
+static void usage(FILE *f, const char *prog)
+{
+    fprintf(f,
+            "usage: %s [--bind ADDR] [--tcp PORT] [--udp PORT] [--read-timeout-ms MS]\n"
+            "          [--max-request-bytes N] [--max-connections N] [--no-kill] [--quiet] [--help]\n"
+            "  --bind ADDR             numeric address to listen on (default %s)\n"
+            "  --tcp PORT              TCP JSON port, 0 disables (default %d)\n"
+            "  --udp PORT              UDP binary port, 0 disables (default %d)\n"
+            "  --read-timeout-ms MS    a TCP request must arrive within MS ms (default %d)\n"
+            "  --max-request-bytes N   largest TCP request (default %d)\n"
+            "  --max-connections N     TCP connections served at once (default %d)\n"
+            "  --no-kill               refuse {\"Kill\": n} requests\n"
+            "  --quiet                 print only the listening lines and errors\n"
+            "Stops on SIGINT or SIGTERM (exit code 0).\n",
+            prog, MPC_SERVER_DEFAULT_BIND, MPC_SERVER_DEFAULT_TCP_PORT,
+            MPC_SERVER_DEFAULT_UDP_PORT, MPC_SERVER_DEFAULT_READ_TIMEOUT_MS,
+            MPC_SERVER_DEFAULT_MAX_REQUEST, MPC_SERVER_DEFAULT_MAX_CONNECTIONS);
+}
+
+/* Parse a decimal integer in [lo, hi]; 0 on success. */
+static int parse_long(const char *s, long lo, long hi, long *out)
+{
+    char *end = NULL;
+    long v;
+    if (!s || !*s)
+        return -1;
+    errno = 0;
+    v = strtol(s, &end, 10);
+    if (errno != 0 || !end || *end != '\0' || v < lo || v > hi)
+        return -1;
+    *out = v;
+    return 0;
+}
+
+/* Stop callback: a blocked SIGINT or SIGTERM is pending. */
+static int signal_pending(void *ctx)
+{
+    sigset_t pending;
+    (void)ctx;
+    if (sigpending(&pending) != 0)
+        return 0;
+    return sigismember(&pending, SIGINT) == 1 || sigismember(&pending, SIGTERM) == 1;
+}
+
+int mpc_server_main(int argc, char **argv, const mpc_solver_view *view)
+{
+    mpc_server_options opt;
+    mpc_server server;
+    sigset_t set;
+    const char *prog = (argc > 0 && argv[0]) ? argv[0] : "mpc_server";
+    int i, rc;
+
+    mpc_server_default_options(&opt);
+    for (i = 1; i < argc; i++) {
+        const char *a = argv[i];
+        long v = 0;
+        if (strcmp(a, "--help") == 0 || strcmp(a, "-h") == 0) {
+            usage(stdout, prog);
+            return 0;
+        }
+        if (strcmp(a, "--no-kill") == 0) {
+            opt.allow_kill = 0;
+            continue;
+        }
+        if (strcmp(a, "--quiet") == 0) {
+            opt.quiet = 1;
+            continue;
+        }
+        if (strcmp(a, "--bind") == 0 || strcmp(a, "--tcp") == 0 || strcmp(a, "--udp") == 0 ||
+            strcmp(a, "--read-timeout-ms") == 0 || strcmp(a, "--max-request-bytes") == 0 ||
+            strcmp(a, "--max-connections") == 0) {
+            const char *val = (i + 1 < argc) ? argv[i + 1] : NULL;
+            if (!val) {
+                fprintf(stderr, "%s: error: %s needs a value\n", prog, a);
+                usage(stderr, prog);
+                return 2;
+            }
+            i++;
+            if (strcmp(a, "--bind") == 0) {
+                opt.bind_address = val;
+                continue;
+            }
+            if ((strcmp(a, "--tcp") == 0 || strcmp(a, "--udp") == 0) &&
+                parse_long(val, 0, 65535, &v) == 0) {
+                if (a[2] == 't')
+                    opt.tcp_port = (int)v;
+                else
+                    opt.udp_port = (int)v;
+                continue;
+            }
+            if (strcmp(a, "--read-timeout-ms") == 0 && parse_long(val, 1, 3600000, &v) == 0) {
+                opt.read_timeout_ms = (int)v;
+                continue;
+            }
+            if (strcmp(a, "--max-request-bytes") == 0 &&
+                parse_long(val, 16, 1024L * 1024 * 1024, &v) == 0) {
+                opt.max_request_bytes = (size_t)v;
+                continue;
+            }
+            if (strcmp(a, "--max-connections") == 0 && parse_long(val, 1, 1024, &v) == 0) {
+                opt.max_connections = (int)v;
+                continue;
+            }
+            fprintf(stderr, "%s: error: invalid value '%s' for %s\n", prog, val, a);
+            usage(stderr, prog);
+            return 2;
+        }
+        fprintf(stderr, "%s: error: unknown argument '%s'\n", prog, a);
+        usage(stderr, prog);
+        return 2;
+    }
+    if (opt.tcp_port == 0 && opt.udp_port == 0) {
+        fprintf(stderr, "%s: error: --tcp 0 and --udp 0 leave nothing to serve\n", prog);
+        return 2;
+    }
+    if (!view) {
+        fprintf(stderr, "%s: error: no solver\n", prog);
+        return 1;
+    }
+    sigemptyset(&set);
+    sigaddset(&set, SIGINT);
+    sigaddset(&set, SIGTERM);
+    if (sigprocmask(SIG_BLOCK, &set, NULL) != 0) {
+        fprintf(stderr, "%s: cannot block SIGINT/SIGTERM\n", prog);
+        return 1;
+    }
+    opt.stop_requested = signal_pending;
+    opt.stop_ctx = NULL;
+    rc = mpc_server_open(&server, view, &opt);
+    if (rc != MPC_OK) {
+        mpc_server_close(&server);
+        return 1;
+    }
+    if (!opt.quiet) {
+        printf("serving %s (nz %d, np %d, ny %d)\n", view->name ? view->name : "solver", view->nz,
+               view->np, view->ny);
+        fflush(stdout);
+    }
+    rc = mpc_server_run(&server);
+    mpc_server_close(&server);
+    return rc == MPC_OK ? 0 : 1;
+}

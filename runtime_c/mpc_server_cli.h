@@ -1,0 +1,28 @@
+/*
+ * mpc_server_cli.h - the command line of a generated solver's server.
+ *
+ * A generated <name>_server.c fills an mpc_solver_view and calls
+ * mpc_server_main(argc, argv, &view) from main().
+ */
+#ifndef MPC_SERVER_CLI_H
+#define MPC_SERVER_CLI_H
+
+#include "mpc_types.h"
+
+#ifdef __cplusplus
+extern "C" {
+#endif
+
+/*
+ * Parse [--bind ADDR] [--tcp PORT] [--udp PORT] [--read-timeout-ms MS]
+ * [--max-request-bytes N] [--max-connections N] [--no-kill] [--quiet]
+ * [--help], serve view until SIGINT, SIGTERM or an accepted Kill request.
+ * Returns the process exit code: 0 clean stop or --help, 1 start-up
+ * failure, 2 bad arguments.
+ */
+int mpc_server_main(int argc, char **argv, const mpc_solver_view *view);
+
+#ifdef __cplusplus
+}
+#endif
+#endif /* MPC_SERVER_CLI_H */
