@@ -1,0 +1,73 @@
+"""Command-line interface of the simulator."""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+from typing import Sequence
+
+from .loop import CONTROLLERS, PERCEPTIONS, RunConfig, run_scenario
+from .model import NOMINAL, NoiseModel
+from .scene import ScenarioError, load_scenario
+from .solvers import SolverUnavailable
+
+
+def _parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="python -m sim", description="Closed-loop UAV navigation simulator.")
+    sub = ap.add_subparsers(dest="command", required=True)
+    run = sub.add_parser("run", help="fly one scenario; prints a JSON summary as the last line of stdout")
+    run.add_argument("scenario", type=Path, help="scenario JSON file")
+    run.add_argument("--controller", choices=CONTROLLERS, default="nmpc")
+    run.add_argument("--perception", choices=PERCEPTIONS, default="ideal")
+    run.add_argument("--out", type=Path, default=None, help="folder for log.csv and the figures")
+    run.add_argument("--seed", type=int, default=0)
+    run.add_argument("--max-time", type=float, default=None, help="override the scenario's max_time_s")
+    run.add_argument("--substeps", type=int, default=10, help="RK4 substeps per control period")
+    run.add_argument("--damping-scale", type=float, default=1.0, help="plant damping = nominal x this")
+    run.add_argument("--tau-scale", type=float, default=1.0, help="plant attitude time constants = nominal x this")
+    run.add_argument("--noise-pos", type=float, default=0.0, help="std of the position estimate noise [m]")
+    run.add_argument("--noise-vel", type=float, default=0.0, help="std of the velocity estimate noise [m/s]")
+    run.add_argument("--noise-angle", type=float, default=0.0, help="std of the angle estimate noise [rad]")
+    run.add_argument("--generated", type=Path, default=None, help="solver folder root (default: generated/)")
+    run.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
+    demo = sub.add_parser("demo", help="the paper's three scenarios with the NMPC and both APFs")
+    demo.add_argument("--out", type=Path, default=Path("generated/report"))
+    demo.add_argument("--perception", choices=PERCEPTIONS, default="lidar")
+    demo.add_argument("--seed", type=int, default=0)
+    demo.add_argument("--generated", type=Path, default=None)
+    demo.add_argument("--no-progress", action="store_true")
+    return ap
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point; returns the process exit code (2 on a usage or scenario error)."""
+    args = _parser().parse_args(argv)
+    try:
+        if args.command == "run":
+            scenario = load_scenario(args.scenario)
+            cfg = RunConfig(
+                controller=args.controller, perception=args.perception, seed=args.seed,
+                max_time_s=args.max_time, substeps=args.substeps,
+                plant=NOMINAL.scaled(damping=args.damping_scale, time_constants=args.tau_scale),
+                noise=NoiseModel(args.noise_pos, args.noise_vel, args.noise_angle),
+                generated_dir=args.generated, progress=not args.no_progress)
+            result = run_scenario(scenario, cfg)
+            if args.out is not None:
+                from .plots import write_run_outputs
+                write_run_outputs(result, args.out)
+                (Path(args.out) / "summary.json").write_text(json.dumps(result.summary, indent=2) + "\n")
+            print(json.dumps(result.summary))
+            return 0
+        from .report import comparison_table, run_demo
+        summaries = run_demo(args.out, perception=args.perception, seed=args.seed,
+                             progress=not args.no_progress, generated_dir=args.generated)
+        print(comparison_table(summaries))
+        print(f"report: {Path(args.out) / 'report.md'}")
+        return 0
+    except ScenarioError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    except (SolverUnavailable, ValueError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 1

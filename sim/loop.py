@@ -1,0 +1,224 @@
+"""The closed navigation loop at 20 Hz: perception, controller, plant, metrics and log."""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .controllers import OUT_OF_TIME, ApfController, ControlOutput, NmpcController
+from .lidar import LidarConfig
+from .model import NOMINAL, NX, TS, U_HOVER, ModelParams, NoiseModel, Plant
+from .perception import IdealPerception, LidarPerception, Obstacles
+from .scene import UAV_RADIUS, Scenario
+from .progress import ProgressBar
+
+CONTROLLERS = ("nmpc", "apf-baseline", "apf-enhanced")
+PERCEPTIONS = ("ideal", "lidar")
+
+
+@dataclass
+class RunConfig:
+    """Options of one closed-loop run.
+
+    Attributes:
+        controller: "nmpc", "apf-baseline" or "apf-enhanced".
+        perception: "ideal" (true obstacles) or "lidar" (what the extractor finds in scans).
+        plant: model coefficients of the simulated UAV (differ from NOMINAL for mismatch).
+        noise: state-estimate noise.
+        lidar: scanner settings (lidar perception only).
+        substeps: RK4 substeps per 0.05 s control period.
+        seed: seed of the estimate noise and of the LiDAR noise.
+        goal_tolerance: the goal is reached when the UAV centre is this close (m, 3D).
+        stall_time_s, stall_progress_m: the run ends as stalled when the distance to the goal has
+            not improved by stall_progress_m during stall_time_s.
+        max_time_s: overrides the scenario's time limit when set.
+        generated_dir: where the solvers are generated (default: the repo's generated/).
+        progress: draw a progress bar on stderr.
+    """
+
+    controller: str = "nmpc"
+    perception: str = "ideal"
+    plant: ModelParams = NOMINAL
+    noise: NoiseModel = field(default_factory=NoiseModel)
+    lidar: LidarConfig = field(default_factory=LidarConfig)
+    substeps: int = 10
+    seed: int = 0
+    goal_tolerance: float = 0.1
+    stall_time_s: float = 5.0
+    stall_progress_m: float = 0.05
+    max_time_s: float | None = None
+    generated_dir: str | Path | None = None
+    progress: bool = False
+
+    def validate(self) -> None:
+        """Raise ValueError on an unknown controller or perception or a bad number."""
+        if self.controller not in CONTROLLERS:
+            raise ValueError(f"controller: expected one of {', '.join(CONTROLLERS)}, got {self.controller!r}")
+        if self.perception not in PERCEPTIONS:
+            raise ValueError(f"perception: expected one of {', '.join(PERCEPTIONS)}, got {self.perception!r}")
+        if self.substeps < 1:
+            raise ValueError(f"substeps: expected at least 1, got {self.substeps}")
+        if self.goal_tolerance <= 0 or self.stall_time_s <= 0:
+            raise ValueError("goal_tolerance and stall_time_s must be positive")
+
+
+LOG_COLUMNS = [
+    "step", "t", "px", "py", "pz", "vx", "vy", "vz", "phi", "theta",
+    "est_px", "est_py", "est_pz", "T", "phi_ref", "theta_ref", "ref_x", "ref_y", "ref_z",
+    "dist_goal", "clearance", "solve_time_ms", "exit_status", "fpr", "f2_norm", "cost",
+    "outer_iterations", "inner_iterations", "penalty", "n_circles", "n_segments",
+]
+
+
+@dataclass
+class RunResult:
+    """Outcome of a run: the summary printed by the CLI, the per-step log and the fine path."""
+
+    summary: dict[str, Any]
+    log: list[dict[str, Any]]
+    path: np.ndarray  # (k, 8) true state at every RK4 substep
+    path_t: np.ndarray  # (k,) times of `path`
+    scenario: Scenario
+    obstacles_seen: list[Obstacles] = field(default_factory=list)  # LiDAR detections, every 10th step
+
+    def column(self, name: str) -> np.ndarray:
+        """One log column as a numpy array (exit_status as strings)."""
+        vals = [row[name] for row in self.log]
+        return np.array(vals) if name == "exit_status" else np.array(vals, dtype=float)
+
+
+def make_controller(name: str, goal: np.ndarray, generated_dir: str | Path | None = None,
+                    solvers: dict[str, Any] | None = None) -> NmpcController | ApfController:
+    """Controller `name` for a goal; solvers are built or loaded on demand unless given.
+
+    `solvers` may hold already loaded solvers under "nav" and "track".
+    """
+    from .solvers import load_solver
+
+    solvers = solvers if solvers is not None else {}
+    kind = "nav" if name == "nmpc" else "track"
+    if kind not in solvers:
+        solvers[kind] = load_solver(kind, generated_dir)
+    if name == "nmpc":
+        return NmpcController(solvers["nav"], goal)
+    if name in ("apf-baseline", "apf-enhanced"):
+        return ApfController(NmpcController(solvers["track"], goal), goal, method=name.split("-", 1)[1])
+    raise ValueError(f"unknown controller {name!r}; expected one of {', '.join(CONTROLLERS)}")
+
+
+def _percentile(a: np.ndarray, q: float) -> float:
+    return float(np.percentile(a, q)) if len(a) else float("nan")
+
+
+def _finite_or_none(v: float) -> float | None:
+    return None if v is None or not math.isfinite(v) else float(v)
+
+
+def run_scenario(scenario: Scenario, config: RunConfig | None = None,
+                 controller: NmpcController | ApfController | None = None,
+                 solvers: dict[str, Any] | None = None) -> RunResult:
+    """Fly `scenario` in closed loop and measure it.
+
+    Each 0.05 s step: perception update (ideal, or a LiDAR scan when one is due), the controller
+    computes u_0 from the state estimate, the plant integrates it with RK4 substeps. The run ends
+    when the goal is reached, when it stalls, or at the time limit.
+    """
+    cfg = config or RunConfig()
+    cfg.validate()
+    if controller is None:
+        controller = make_controller(cfg.controller, scenario.goal, cfg.generated_dir, solvers)
+    controller.reset()
+    x0 = np.zeros(NX)
+    x0[:3] = scenario.start
+    plant = Plant(x0, params=cfg.plant, noise=cfg.noise, ts=TS, substeps=cfg.substeps, seed=cfg.seed)
+    if cfg.perception == "ideal":
+        perception: IdealPerception | LidarPerception = IdealPerception(scenario.scene)
+    else:
+        perception = LidarPerception(scenario.scene, cfg.lidar, seed=cfg.seed + 1)
+    max_time = cfg.max_time_s if cfg.max_time_s is not None else scenario.max_time_s
+    n_steps = int(math.ceil(max_time / TS - 1e-9))
+    bar = ProgressBar(n_steps, label=f"{scenario.name}/{cfg.controller}/{cfg.perception}", enabled=cfg.progress)
+
+    log: list[dict[str, Any]] = []
+    path = [plant.x.copy()]
+    path_t = [0.0]
+    seen: list[Obstacles] = []
+    goal = scenario.goal
+    best_dist = float(np.linalg.norm(plant.x[:3] - goal))
+    best_t = 0.0
+    reached = stalled = False
+    time_to_goal: float | None = None
+    out: ControlOutput | None = None
+    for k in range(n_steps):
+        t = k * TS
+        x_est = plant.estimate()
+        obstacles = perception.update(t, plant.x[:2], x_est[:2])
+        out = controller.compute(x_est, obstacles)
+        traj = plant.step(out.u)
+        sub_t = t + TS * np.arange(1, cfg.substeps + 1) / cfg.substeps
+        path.extend(traj[1:])
+        path_t.extend(sub_t.tolist())
+        clear = scenario.scene.clearance(plant.x[:2])
+        dist = float(np.linalg.norm(plant.x[:3] - goal))
+        x = plant.x
+        log.append({
+            "step": k, "t": round(t + TS, 10),
+            "px": x[0], "py": x[1], "pz": x[2], "vx": x[3], "vy": x[4], "vz": x[5], "phi": x[6], "theta": x[7],
+            "est_px": x_est[0], "est_py": x_est[1], "est_pz": x_est[2],
+            "T": out.u[0], "phi_ref": out.u[1], "theta_ref": out.u[2],
+            "ref_x": out.reference[0], "ref_y": out.reference[1], "ref_z": out.reference[2],
+            "dist_goal": dist, "clearance": clear, "solve_time_ms": out.solve_time_ms,
+            "exit_status": out.exit_status, "fpr": out.fpr, "f2_norm": out.f2_norm, "cost": out.cost,
+            "outer_iterations": out.outer_iterations, "inner_iterations": out.inner_iterations,
+            "penalty": out.penalty, "n_circles": len(obstacles.circles), "n_segments": len(obstacles.segments),
+        })
+        if k % 10 == 0 and cfg.perception == "lidar":
+            seen.append(obstacles)
+        bar.update(k + 1, f"t={t + TS:5.2f}s d={dist:5.2f}m")
+        if dist < best_dist - cfg.stall_progress_m:
+            best_dist, best_t = dist, t + TS
+        if dist <= cfg.goal_tolerance:
+            reached, time_to_goal = True, t + TS
+            break
+        if t + TS - best_t >= cfg.stall_time_s:
+            stalled = True
+            break
+    path_arr = np.array(path)
+    path_t_arr = np.array(path_t)
+    clearances = scenario.scene.clearance(path_arr[:, :2])
+    min_clear = float(np.min(clearances)) if np.isfinite(clearances).any() else float("inf")
+    st = np.array([r["solve_time_ms"] for r in log], dtype=float)
+    st = st[np.isfinite(st)]
+    status = [r["exit_status"] for r in log]
+    fpr = np.array([r["fpr"] for r in log], dtype=float)
+    f2 = np.array([r["f2_norm"] for r in log], dtype=float)
+    steps = len(log)
+    ended = "goal" if reached else ("stalled" if stalled else "time_limit")
+    summary: dict[str, Any] = {
+        "scenario": scenario.name,
+        "controller": getattr(controller, "name", cfg.controller),
+        "perception": cfg.perception,
+        "reached": reached,
+        "time_to_goal_s": time_to_goal,
+        "min_clearance_m": _finite_or_none(min_clear),
+        "collision": bool(min_clear < UAV_RADIUS),
+        "stalled": stalled,
+        "ended": ended,
+        "duration_s": round(steps * TS, 10),
+        "steps": steps,
+        "final_distance_m": float(np.linalg.norm(plant.x[:3] - goal)),
+        "solve_time_mean_ms": _finite_or_none(float(np.mean(st)) if len(st) else float("nan")),
+        "solve_time_median_ms": _finite_or_none(_percentile(st, 50)),
+        "solve_time_p95_ms": _finite_or_none(_percentile(st, 95)),
+        "solve_time_max_ms": _finite_or_none(float(np.max(st)) if len(st) else float("nan")),
+        "time_bound_fraction": (sum(s == OUT_OF_TIME for s in status) / steps) if steps else 0.0,
+        "converged_fraction": (sum(s == "Converged" for s in status) / steps) if steps else 0.0,
+        "max_fpr": _finite_or_none(float(np.nanmax(fpr)) if np.isfinite(fpr).any() else float("nan")),
+        "max_f2_norm": _finite_or_none(float(np.nanmax(f2)) if np.isfinite(f2).any() else float("nan")),
+    }
+    bar.close(f"{ended} t={steps * TS:.2f}s")
+    return RunResult(summary=summary, log=log, path=path_arr, path_t=path_t_arr, scenario=scenario,
+                     obstacles_seen=seen)

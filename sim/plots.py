@@ -1,0 +1,165 @@
+"""CSV log and figures of a run (matplotlib with the Agg backend)."""
+from __future__ import annotations
+
+import csv
+from pathlib import Path
+from typing import Sequence
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+from matplotlib.patches import Circle, Polygon  # noqa: E402
+
+from .loop import LOG_COLUMNS, RunResult  # noqa: E402
+from .model import U_MAX, U_MIN  # noqa: E402
+from .scene import SAFETY_DISTANCE, UAV_RADIUS, Scene  # noqa: E402
+
+TIME_BOUND_MS = 40.0
+
+
+def write_csv(result: RunResult, path: str | Path) -> Path:
+    """Write one row per control step with the columns of `LOG_COLUMNS`."""
+    path = Path(path)
+    with path.open("w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=LOG_COLUMNS)
+        w.writeheader()
+        for row in result.log:
+            w.writerow({k: (f"{v:.6g}" if isinstance(v, float) else v) for k, v in row.items()})
+    return path
+
+
+def _rectangle(seg: np.ndarray, margin: float) -> np.ndarray:
+    a, b = seg[:2], seg[2:]
+    L = np.linalg.norm(b - a)
+    t = (b - a) / L if L > 1e-9 else np.array([1.0, 0.0])
+    n = np.array([-t[1], t[0]])
+    m = 0.5 * (a + b)
+    h = 0.5 * L + margin
+    return np.array([m + h * t + margin * n, m - h * t + margin * n, m - h * t - margin * n, m + h * t - margin * n])
+
+
+def draw_scene(ax: plt.Axes, scene: Scene, safety: float = SAFETY_DISTANCE) -> None:
+    """Obstacles in grey with the safety margins the NMPC uses (dashed)."""
+    for cx, cy, r in scene.circles:
+        ax.add_patch(Circle((cx, cy), r, color="0.45", zorder=2))
+        ax.add_patch(Circle((cx, cy), r + safety, fill=False, ls="--", color="tab:red", lw=1, zorder=2))
+    for seg in scene.segments:
+        ax.plot(seg[[0, 2]], seg[[1, 3]], color="0.2", lw=3, zorder=2)
+        ax.add_patch(Polygon(_rectangle(seg, safety), closed=True, fill=False, ls="--", color="tab:red", lw=1))
+    for poly in scene.polygons:
+        ax.add_patch(Polygon(poly, closed=True, color="0.45", zorder=2))
+        for k in range(len(poly)):
+            seg = np.concatenate([poly[k], poly[(k + 1) % len(poly)]])
+            ax.add_patch(Polygon(_rectangle(seg, safety), closed=True, fill=False, ls=":", color="tab:red", lw=0.7))
+
+
+def plot_paths(results: Sequence[RunResult], path: str | Path, title: str | None = None) -> Path:
+    """Top view: the scene, its safety margins and the path of each run (same scenario)."""
+    sc = results[0].scenario
+    fig, ax = plt.subplots(figsize=(7, 5))
+    draw_scene(ax, sc.scene)
+    for res in results:
+        for obs in res.obstacles_seen:
+            for cx, cy, r in obs.circles:
+                ax.add_patch(Circle((cx, cy), r, fill=False, color="tab:green", lw=0.4, alpha=0.4))
+            for s in obs.segments:
+                ax.plot(s[[0, 2]], s[[1, 3]], color="tab:green", lw=0.6, alpha=0.35)
+    for res in results:
+        label = f"{res.summary['controller']}"
+        line, = ax.plot(res.path[:, 0], res.path[:, 1], lw=1.8, label=label, zorder=3)
+        ax.add_patch(Circle(tuple(res.path[-1, :2]), UAV_RADIUS, fill=False, color=line.get_color(), lw=0.8))
+    ax.plot(*sc.start[:2], "ko", ms=6, label="start")
+    ax.plot(*sc.goal[:2], "k*", ms=12, label="goal")
+    ax.set_aspect("equal")
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    allp = np.vstack([r.path[:, :2] for r in results] + [sc.start[None, :2], sc.goal[None, :2]])
+    lo, hi = allp.min(0) - 1.0, allp.max(0) + 1.0
+    ax.set_xlim(lo[0], hi[0])
+    ax.set_ylim(min(lo[1], -2.0), max(hi[1], 2.0))
+    ax.grid(alpha=0.3)
+    ax.legend(loc="best", fontsize=8)
+    ax.set_title(title or f"{sc.name}: path (dashed: safety margin {SAFETY_DISTANCE} m)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return Path(path)
+
+
+def _time_plot(results: Sequence[RunResult], column: str, ylabel: str, path: str | Path, title: str,
+               log: bool = False, lines: Sequence[tuple[float, str]] = ()) -> Path:
+    fig, ax = plt.subplots(figsize=(7, 3.2))
+    for res in results:
+        t = res.column("t")
+        y = res.column(column)
+        if log:
+            y = np.where(y > 0, y, np.nan)
+        ax.plot(t, y, lw=1.2, label=res.summary["controller"])
+    for value, label in lines:
+        ax.axhline(value, ls="--", color="k", lw=0.8)
+        ax.annotate(label, (0.01, value), xycoords=("axes fraction", "data"), fontsize=7, va="bottom")
+    if log:
+        ax.set_yscale("log")
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel(ylabel)
+    ax.set_title(title)
+    ax.grid(alpha=0.3)
+    if len(results) > 1:
+        ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return Path(path)
+
+
+def plot_inputs(result: RunResult, path: str | Path) -> Path:
+    """Thrust, and each angle reference with its angle state, over time."""
+    t = result.column("t")
+    fig, axs = plt.subplots(3, 1, figsize=(7, 6), sharex=True)
+    axs[0].step(t, result.column("T"), where="pre", label="T")
+    axs[0].axhline(9.81, ls=":", color="k", lw=0.8)
+    axs[0].set_ylabel("T [m/s^2]")
+    for ax, ref, state, i in ((axs[1], "phi_ref", "phi", 1), (axs[2], "theta_ref", "theta", 2)):
+        ax.step(t, result.column(ref), where="pre", label=ref)
+        ax.plot(t, result.column(state), label=state)
+        ax.axhline(U_MIN[i], ls="--", color="k", lw=0.6)
+        ax.axhline(U_MAX[i], ls="--", color="k", lw=0.6)
+        ax.set_ylabel("[rad]")
+        ax.legend(fontsize=8, loc="upper right")
+    axs[0].legend(fontsize=8, loc="upper right")
+    axs[2].set_xlabel("t [s]")
+    axs[0].set_title(f"{result.scenario.name} / {result.summary['controller']}: inputs and angles")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return Path(path)
+
+
+def write_run_outputs(result: RunResult, out_dir: str | Path) -> dict[str, Path]:
+    """CSV log and the figures of one run into out_dir; returns the files by kind."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    files = {"log": write_csv(result, out / "log.csv")}
+    files.update(figures([result], out))
+    files["inputs"] = plot_inputs(result, out / "inputs.png")
+    return files
+
+
+def figures(results: Sequence[RunResult], out: Path, prefix: str = "") -> dict[str, Path]:
+    """Path, clearance, solver time, fixed-point residual and infeasibility figures."""
+    name = results[0].scenario.name
+    return {
+        "path": plot_paths(results, out / f"{prefix}path.png"),
+        "clearance": _time_plot(results, "clearance", "clearance [m]", out / f"{prefix}clearance.png",
+                                f"{name}: distance from the UAV centre to the nearest obstacle",
+                                lines=[(SAFETY_DISTANCE, "safety distance"), (UAV_RADIUS, "UAV radius")]),
+        "solver_time": _time_plot(results, "solve_time_ms", "solve time [ms]", out / f"{prefix}solver_time.png",
+                                  f"{name}: solver time", lines=[(TIME_BOUND_MS, "time bound")]),
+        "fpr": _time_plot(results, "fpr", "||FPR||", out / f"{prefix}fpr.png",
+                          f"{name}: fixed-point residual of the last inner problem", log=True),
+        "infeasibility": _time_plot(results, "f2_norm", "||G||", out / f"{prefix}infeasibility.png",
+                                    f"{name}: constraint violation ||G||", log=True,
+                                    lines=[(1e-3, "tolerance")]),
+    }

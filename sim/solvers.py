@@ -1,0 +1,89 @@
+"""Building (on demand) and loading the generated solvers that the controllers call.
+
+Two solvers are used, both from ``examples/uav_nav.py``'s ``make_problem``:
+
+* ``uav_nav``: the flagship navigation NMPC (5 circle and 10 segment slots);
+* ``uav_track``: the same problem without obstacle slots (Nc = Nr = 0), the tracking NMPC that
+  follows the reference shaped by an artificial potential field.
+
+A solver folder is generated and compiled only if its ``manifest.json`` is missing.
+"""
+from __future__ import annotations
+
+import importlib.util
+import sys
+from pathlib import Path
+from types import ModuleType
+from typing import Any
+
+REPO_ROOT = Path(__file__).resolve().parent.parent
+DEFAULT_GENERATED = REPO_ROOT / "generated"
+EXAMPLE = REPO_ROOT / "examples" / "uav_nav.py"
+
+SOLVERS = {
+    "nav": ("uav_nav", 5, 10),
+    "track": ("uav_track", 0, 0),
+}
+
+
+class SolverUnavailable(RuntimeError):
+    """The code generator or the example problem cannot be found, or the build failed."""
+
+
+def _codegen() -> ModuleType:
+    if str(REPO_ROOT) not in sys.path:
+        sys.path.insert(0, str(REPO_ROOT))
+    try:
+        import codegen  # noqa: PLC0415
+    except ImportError as exc:
+        raise SolverUnavailable(f"cannot import the code generator 'codegen' from {REPO_ROOT}: {exc}") from exc
+    if not hasattr(codegen, "load"):
+        raise SolverUnavailable("the 'codegen' package has no 'load' function yet")
+    return codegen
+
+
+def _example() -> ModuleType:
+    if not EXAMPLE.exists():
+        raise SolverUnavailable(f"the example problem {EXAMPLE} does not exist")
+    spec = importlib.util.spec_from_file_location("_sim_uav_nav_example", EXAMPLE)
+    if spec is None or spec.loader is None:
+        raise SolverUnavailable(f"cannot import {EXAMPLE}")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def solvers_available() -> bool:
+    """True when codegen exposes `load` and examples/uav_nav.py exists."""
+    try:
+        _codegen()
+    except SolverUnavailable:
+        return False
+    return EXAMPLE.exists()
+
+
+def ensure_solver(kind: str, generated_dir: str | Path | None = None) -> Path:
+    """Folder of solver `kind` ("nav" or "track"), generating and compiling it if needed."""
+    if kind not in SOLVERS:
+        raise ValueError(f"unknown solver kind {kind!r}; expected one of {', '.join(SOLVERS)}")
+    name, n_circles, n_segments = SOLVERS[kind]
+    out_dir = Path(generated_dir) if generated_dir is not None else DEFAULT_GENERATED
+    folder = out_dir / name
+    if (folder / "manifest.json").exists():
+        return folder
+    codegen = _codegen()
+    problem = _example().make_problem(name=name, n_circles=n_circles, n_segments=n_segments)
+    try:
+        built = codegen.build(problem, out_dir=str(out_dir))
+    except Exception as exc:  # the generator's own error, reported with context
+        raise SolverUnavailable(f"building solver '{name}' into {out_dir} failed: {exc}") from exc
+    folder = Path(built)
+    if not (folder / "manifest.json").exists():
+        raise SolverUnavailable(f"building solver '{name}' produced no manifest.json in {folder}")
+    return folder
+
+
+def load_solver(kind: str, generated_dir: str | Path | None = None) -> Any:
+    """Build if needed and load solver `kind`; returns the object of `codegen.load`."""
+    folder = ensure_solver(kind, generated_dir)
+    return _codegen().load(str(folder))
