@@ -1,11 +1,17 @@
-# Top-level entry points. `make demo` and `make test` set up everything they need.
+# Top-level entry points. `make demo` and `make test` set up everything they
+# need on a fresh machine: the virtual environment with pinned dependencies,
+# and Debian packages (valgrind, clang, qemu-user, cross compilers) when missing.
 SHELL := /bin/bash
 PY_SYS ?= python3
 VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.stamp
+SOLVER ?= uav_nav
+TARGET ?= native
+# Debian packages the tests use (installed when missing, as root)
+DEB_PACKAGES ?= valgrind clang llvm libclang-rt-14-dev qemu-user gcc-aarch64-linux-gnu libc6-dev-arm64-cross
 
-.PHONY: venv demo test build clean
+.PHONY: venv deps demo test test-fast build bench clean fuzz cross bundle bench-open test-open
 
 venv: $(STAMP)
 $(STAMP): requirements.txt
@@ -14,8 +20,31 @@ $(STAMP): requirements.txt
 	$(PY) -m pip install -q -r requirements.txt
 	touch $(STAMP)
 
+# Debian packages: install only what is missing (needs root and apt-get).
+deps:
+	@missing=""; for p in $(DEB_PACKAGES); do dpkg -s $$p >/dev/null 2>&1 || missing="$$missing $$p"; done; \
+	if [ -n "$$missing" ]; then \
+	  echo "installing Debian packages:$$missing"; \
+	  if [ "$$(id -u)" = 0 ]; then apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq $$missing >/dev/null; \
+	  else sudo apt-get update -qq && sudo DEBIAN_FRONTEND=noninteractive apt-get install -y -qq $$missing >/dev/null; fi; \
+	fi
+
 build: venv
 	$(PY) -m codegen build examples/uav_nav.py
+
+demo: venv
+	$(PY) -m codegen build examples/uav_nav.py
+	$(PY) examples/solve_flagship.py generated/uav_nav
+	@if [ -f sim/__main__.py ]; then $(PY) -m sim demo --out generated/report; fi
+
+test: venv deps
+	$(PY) -m pytest -q tests
+
+bench: venv
+	$(PY) bench/bench_solver.py
+
+fuzz: venv deps
+	bash fuzz/run.sh $${SECONDS_EACH:-60}
 
 clean:
 	rm -rf generated/*/ $(VENV)
