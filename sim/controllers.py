@@ -109,7 +109,8 @@ class ApfGains:
     L_a: attractive gain; L_r: repulsive gains of the (baseline, enhanced) method; L_offset: offset
     in the repulsive denominator; L_s: longest reference step (m); r_F: influence distance (m);
     r_s: safety distance (m); F_max: saturation of the repulsive force; dF_max: largest change of
-    the repulsive force per control step.
+    the repulsive force per control step; swirl: weight of the tangential part of the enhanced
+    method's repulsion (1: at 45 degrees to the radial direction).
     """
 
     L_a: float = 1.0
@@ -120,6 +121,7 @@ class ApfGains:
     r_s: float = 0.4
     F_max: float = 6.0
     dF_max: float = 0.5
+    swirl: float = 1.0
 
 
 class ApfController:
@@ -138,7 +140,10 @@ class ApfController:
     Baseline (the paper's eq. 14, classical reference shaping): L_r = L_r[0] and
     p_ref = p + F_a + F_r.
 
-    Enhanced (eq. 15 with Algorithm 1): L_r = L_r[1], then
+    Enhanced (eq. 15 with Algorithm 1): L_r = L_r[1], and each obstacle's repulsion gets a
+    tangential part that steers round the obstacle on the goal's side, e_i <- e_i + swirl s_i t_i
+    with t_i = e_i turned by +90 degrees and s_i = sign(t_i . (g - p)) (swirl = 1: 45 degrees);
+    this is what lets the field leave the local minima in front of walls. Then
       1. saturation: F_r <- F_r * min(1, F_max / ||F_r||);
       2. rate limit: F_r <- F_r_prev + D * min(1, dF_max / ||D||), D = F_r - F_r_prev;
       3. normalisation: F = F_a + F_r, F <- F * min(1, L_s / ||F||);
@@ -191,7 +196,13 @@ class ApfController:
         rho_n = np.maximum(rho[near], 1e-9)
         e = d[near] / rho_n[:, None]
         mag = L_r * (1.0 / np.maximum(rho_n - g.r_s + g.L_offset, 1e-3) - 1.0 / (g.r_F - g.r_s + g.L_offset))
-        return (mag[:, None] * e).sum(axis=0)
+        direction = e
+        if self.method == "enhanced" and g.swirl > 0:
+            tang = np.column_stack([-e[:, 1], e[:, 0]])  # e turned +90 degrees
+            to_goal = self.goal[:2] - p
+            side = np.where(tang @ to_goal >= 0.0, 1.0, -1.0)
+            direction = e + g.swirl * side[:, None] * tang
+        return (mag[:, None] * direction).sum(axis=0)
 
     def reference(self, position: np.ndarray, obstacles: Obstacles) -> np.ndarray:
         """Shaped position reference (x, y, z) for the tracking NMPC; updates the filter state."""
