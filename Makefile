@@ -48,3 +48,15 @@ fuzz: venv deps
 
 clean:
 	rm -rf generated/*/ $(VENV)
+
+# Cross-compile the generated solver's server and self-test (static) for a target:
+#   make cross TARGET=atom-x5|aarch64|native SOLVER=uav_nav
+generated/$(SOLVER)/manifest.json:
+	$(MAKE) venv
+	$(PY) -m codegen build examples/$(SOLVER).py
+
+cross: venv deps generated/$(SOLVER)/manifest.json
+	$(PY) -m codegen.cross build --target $(TARGET) --solver $(SOLVER)
+
+bundle: venv deps generated/$(SOLVER)/manifest.json
+	$(PY) -m codegen.cross bundle --target $(TARGET) --solver $(SOLVER)
