@@ -83,6 +83,42 @@ class SolverResult:
         return self.exit_status == "Converged"
 
 
+def pack_parameters(manifest: Dict[str, Any], blocks: Dict[str, Any]) -> np.ndarray:
+    """p from named blocks by a solver's manifest; obstacle blocks padded, defaults filled in.
+
+    Raises :class:`SolverError` naming the block that is unknown, too long or missing.
+    """
+    p = np.zeros(manifest["np"])
+    known = {b["name"]: b for b in manifest["parameters"]}
+    for k in blocks:
+        if k not in known:
+            raise SolverError(f"unknown parameter block {k!r}; blocks: {', '.join(known)}")
+    for name, b in known.items():
+        off, size = b["offset"], b["size"]
+        if name in blocks:
+            val = blocks[name]
+            if b["kind"] in ("circles", "segments"):
+                items = [list(map(float, it)) for it in val]
+                if len(items) > b["count"]:
+                    raise SolverError(f"{name}: {len(items)} items but only {b['count']} slots")
+                for i, it in enumerate(items):
+                    if len(it) != b["item"]:
+                        raise SolverError(f"{name}[{i}]: expected {b['item']} numbers, got {len(it)}")
+                flat = [v for it in items for v in it] + b["pad"] * (b["count"] - len(items))
+            else:
+                flat = list(np.asarray(val, dtype=float).reshape(-1))
+            if len(flat) != size:
+                raise SolverError(f"{name}: wrong length: provided {len(flat)}, expected {size}")
+            p[off:off + size] = flat
+        elif "default" in b:
+            p[off:off + size] = b["default"]
+        elif b["kind"] in ("circles", "segments"):
+            p[off:off + size] = b["pad"] * b["count"]
+        elif size:
+            raise SolverError(f"parameter block {name!r} is missing and has no default")
+    return p
+
+
 class Solver:
     """A generated solver loaded in-process. Use :func:`load`."""
 
@@ -192,33 +228,8 @@ class Solver:
         Obstacle blocks accept fewer items than slots (padded as unused);
         blocks left out take their default.
         """
-        p = np.zeros(self.np)
-        known = {b["name"]: b for b in self.manifest["parameters"]}
-        for k in blocks:
-            if k not in known:
-                raise SolverError(f"unknown parameter block {k!r}; blocks: {', '.join(known)}")
-        for name, b in known.items():
-            off, size = b["offset"], b["size"]
-            if name in blocks:
-                val = blocks[name]
-                if b["kind"] in ("circles", "segments"):
-                    items = [list(map(float, it)) for it in val]
-                    if len(items) > b["count"]:
-                        raise SolverError(f"{name}: {len(items)} items but only {b['count']} slots")
-                    for i, it in enumerate(items):
-                        if len(it) != b["item"]:
-                            raise SolverError(f"{name}[{i}]: expected {b['item']} numbers, got {len(it)}")
-                    flat = [v for it in items for v in it] + b["pad"] * (b["count"] - len(items))
-                    p[off:off + size] = self._vector(flat, size, name)
-                else:
-                    p[off:off + size] = self._vector(val, size, name)
-            elif "default" in b:
-                p[off:off + size] = b["default"]
-            elif b["kind"] in ("circles", "segments"):
-                p[off:off + size] = b["pad"] * b["count"]
-            elif size:
-                raise SolverError(f"parameter block {name!r} is missing and has no default")
-        return p
+        p = pack_parameters(self.manifest, blocks)
+        return self._vector(p, self.np, "parameter")
 
     # ---------------------------------------------------------------- solve
     def solve(self, p: Optional[Sequence[float]] = None, initial_guess: Optional[Sequence[float]] = None,

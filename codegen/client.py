@@ -1,0 +1,226 @@
+"""Clients of a generated solver's server (docs/PROTOCOL.md): TCP JSON and UDP binary.
+
+    from codegen.client import UdpClient, TcpClient
+    c = UdpClient("127.0.0.1", 8334, manifest="generated/uav_nav/manifest.json")
+    r = c.solve(x0=[...], xref=[...], circles=[(3, 0.1, 0.7)])
+    r.solution[:3]          # u_0
+
+Both return :class:`codegen.SolverResult` with OpEn's field names; server
+errors raise :class:`ServerError` with the server's code and message;
+timeouts raise :class:`ServerTimeout`.
+"""
+from __future__ import annotations
+
+import itertools
+import json
+import math
+import socket
+import struct
+from pathlib import Path
+from typing import Any, Dict, Optional, Sequence, Union
+
+import numpy as np
+
+from .binding import STATUS_NAMES, SolverResult, pack_parameters
+from .errors import CodegenError
+
+MAGIC = b"MPC1"
+VERSION = 1
+T_SOLVE, T_PING, T_SOLVE_REPLY, T_PONG, T_ERROR = 0x01, 0x02, 0x81, 0x82, 0x8F
+F_GUESS, F_MULT, F_PENALTY = 0x1, 0x2, 0x4
+
+
+class ServerError(CodegenError):
+    """The server answered with an error reply."""
+
+    def __init__(self, code: int, message: str):
+        super().__init__(f"server error {code}: {message}")
+        self.code = code  #: the protocol's error code (1000, 1600, 1700, 1800, 2000, 3003, ...)
+        self.message = message  #: the server's message
+
+
+class ServerTimeout(CodegenError):
+    """No reply within the timeout."""
+
+
+class _Named:
+    """Named-parameter packing from a manifest (shared by both clients)."""
+
+    manifest: Optional[Dict[str, Any]]
+
+    def _load_manifest(self, manifest: Union[None, str, Path, Dict[str, Any]]) -> None:
+        if manifest is None or isinstance(manifest, dict):
+            self.manifest = manifest
+        else:
+            self.manifest = json.loads(Path(manifest).read_text())
+
+    def parameter_vector(self, **blocks: Any) -> np.ndarray:
+        """Build p from named blocks using the manifest (obstacle blocks padded)."""
+        if self.manifest is None:
+            raise CodegenError("named parameters need the solver's manifest (manifest=...)")
+        return pack_parameters(self.manifest, blocks)
+
+    def _params(self, p, blocks) -> np.ndarray:
+        if p is None:
+            if not blocks:
+                raise CodegenError("solve: give the parameter vector p or named blocks")
+            return self.parameter_vector(**blocks)
+        if blocks:
+            raise CodegenError("solve: give either p or named blocks, not both")
+        return np.asarray(p, dtype=float).reshape(-1)
+
+
+class UdpClient(_Named):
+    """Client of the compact binary UDP protocol (one datagram per request and reply)."""
+
+    def __init__(self, host: str = "127.0.0.1", port: int = 8334, timeout: float = 1.0,
+                 manifest: Union[None, str, Path, Dict[str, Any]] = None, retries: int = 0):
+        self.addr = (host, port)
+        self.timeout = timeout
+        self.retries = retries
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.settimeout(timeout)
+        self._ids = itertools.count(1)
+        self._load_manifest(manifest)
+
+    def close(self) -> None:
+        """Close the socket."""
+        self.sock.close()
+
+    def __enter__(self) -> "UdpClient":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    @staticmethod
+    def header(kind: int, flags: int, request_id: int) -> bytes:
+        """The 16-byte common header."""
+        return MAGIC + struct.pack("<BBHII", VERSION, kind, flags, request_id, 0)
+
+    def _exchange(self, msg: bytes, rid: int) -> bytes:
+        for attempt in range(self.retries + 1):
+            self.sock.sendto(msg, self.addr)
+            try:
+                while True:
+                    r = self.sock.recv(65536)
+                    if len(r) >= 16 and r[:4] == MAGIC and struct.unpack_from("<I", r, 8)[0] in (rid, 0):
+                        return r
+            except socket.timeout:
+                continue
+        raise ServerTimeout(f"no UDP reply from {self.addr[0]}:{self.addr[1]} within {self.timeout} s")
+
+    @staticmethod
+    def _check_error(r: bytes) -> None:
+        if r[5] == T_ERROR:
+            code, n = struct.unpack_from("<IH", r, 16)
+            raise ServerError(code, r[24:24 + n].decode("utf-8", "replace"))
+
+    def ping(self) -> Dict[str, Any]:
+        """Ping; returns the solver's name and dimensions."""
+        rid = next(self._ids)
+        r = self._exchange(self.header(T_PING, 0, rid), rid)
+        self._check_error(r)
+        np_, nz, ny, nu, nlen = struct.unpack_from("<IIIIH", r, 16)
+        return {"name": r[36:36 + nlen].decode(), "np": np_, "nz": nz, "ny": ny, "nu": nu}
+
+    def encode_solve(self, p: Sequence[float], initial_guess=None, initial_lagrange_multipliers=None,
+                     initial_penalty: Optional[float] = None, request_id: int = 1) -> bytes:
+        """The solve-request datagram (for tests and other tools)."""
+        p = list(map(float, p))
+        z0 = [] if initial_guess is None else list(map(float, initial_guess))
+        y0 = [] if initial_lagrange_multipliers is None else list(map(float, initial_lagrange_multipliers))
+        flags = (F_GUESS if initial_guess is not None else 0) | \
+                (F_MULT if initial_lagrange_multipliers is not None else 0) | \
+                (F_PENALTY if initial_penalty is not None else 0)
+        body = struct.pack("<IIIId", len(p), len(z0), len(y0), 0,
+                           float(initial_penalty) if initial_penalty is not None else 0.0)
+        vals = p + z0 + y0
+        return self.header(T_SOLVE, flags, request_id) + body + struct.pack(f"<{len(vals)}d", *vals)
+
+    @staticmethod
+    def decode_reply(r: bytes) -> SolverResult:
+        """A solve-reply datagram as a SolverResult (raises ServerError for an error reply)."""
+        UdpClient._check_error(r)
+        if r[5] != T_SOLVE_REPLY or len(r) < 88:
+            raise CodegenError(f"unexpected reply type 0x{r[5]:02x} ({len(r)} bytes)")
+        status, outer, inner, nz, ny, nu = struct.unpack_from("<6I", r, 16)
+        fpr, dy, f2, cost, penalty, ms = struct.unpack_from("<6d", r, 40)
+        if len(r) != 88 + 8 * (nz + ny):
+            raise CodegenError(f"reply of {len(r)} bytes, expected {88 + 8 * (nz + ny)}")
+        z = np.array(struct.unpack_from(f"<{nz}d", r, 88))
+        y = list(struct.unpack_from(f"<{ny}d", r, 88 + 8 * nz))
+        res = SolverResult(exit_status=STATUS_NAMES.get(status, str(status)), num_outer_iterations=outer,
+                           num_inner_iterations=inner, last_problem_norm_fpr=fpr, delta_y_norm_over_c=dy,
+                           f2_norm=f2, solve_time_ms=ms, penalty=penalty, solution=z,
+                           lagrange_multipliers=y, cost=cost, psi=math.nan,
+                           num_gradient_evaluations=-1, num_cost_evaluations=-1)
+        res._nu = nu
+        return res
+
+    def solve(self, p: Optional[Sequence[float]] = None, initial_guess=None,
+              initial_lagrange_multipliers=None, initial_penalty: Optional[float] = None,
+              **blocks: Any) -> SolverResult:
+        """Solve; without ``initial_guess`` the server warm-starts from its last solution."""
+        pv = self._params(p, blocks)
+        rid = next(self._ids) & 0xFFFFFFFF
+        msg = self.encode_solve(pv, initial_guess, initial_lagrange_multipliers, initial_penalty, rid)
+        return self.decode_reply(self._exchange(msg, rid))
+
+
+class TcpClient(_Named):
+    """Client of the OpEn-compatible JSON protocol over TCP (one request per connection)."""
+
+    def __init__(self, host: str = "127.0.0.1", port: int = 8333, timeout: float = 5.0,
+                 manifest: Union[None, str, Path, Dict[str, Any]] = None):
+        self.addr = (host, port)
+        self.timeout = timeout
+        self._load_manifest(manifest)
+
+    def request(self, obj: Any) -> Any:
+        """Send one JSON request, return the parsed reply (None when the server sent nothing)."""
+        data = json.dumps(obj).encode() if not isinstance(obj, (bytes, bytearray)) else bytes(obj)
+        try:
+            with socket.create_connection(self.addr, timeout=self.timeout) as s:
+                s.sendall(data)
+                s.shutdown(socket.SHUT_WR)
+                chunks = []
+                while True:
+                    c = s.recv(65536)
+                    if not c:
+                        break
+                    chunks.append(c)
+        except socket.timeout:
+            raise ServerTimeout(f"no TCP reply from {self.addr[0]}:{self.addr[1]} within {self.timeout} s") from None
+        raw = b"".join(chunks)
+        return json.loads(raw) if raw else None
+
+    def ping(self, n: int = 1) -> int:
+        """Ping; returns the echoed number."""
+        return self.request({"Ping": n})["Pong"]
+
+    def kill(self) -> None:
+        """Ask the server to exit (if it allows Kill)."""
+        self.request({"Kill": 1})
+
+    def solve(self, p: Optional[Sequence[float]] = None, initial_guess=None,
+              initial_lagrange_multipliers=None, initial_penalty: Optional[float] = None,
+              **blocks: Any) -> SolverResult:
+        """Solve; without ``initial_guess`` the server warm-starts from its last solution."""
+        pv = self._params(p, blocks)
+        run = {"parameter": [float(v) for v in pv],
+               "initial_guess": None if initial_guess is None else [float(v) for v in initial_guess],
+               "initial_lagrange_multipliers": None if initial_lagrange_multipliers is None
+               else [float(v) for v in initial_lagrange_multipliers],
+               "initial_penalty": None if initial_penalty is None else float(initial_penalty)}
+        d = self.request({"Run": run})
+        if isinstance(d, dict) and d.get("type") == "Error":
+            raise ServerError(int(d["code"]), str(d["message"]))
+        return SolverResult(exit_status=d["exit_status"], num_outer_iterations=d["num_outer_iterations"],
+                            num_inner_iterations=d["num_inner_iterations"],
+                            last_problem_norm_fpr=d["last_problem_norm_fpr"],
+                            delta_y_norm_over_c=d["delta_y_norm_over_c"], f2_norm=d["f2_norm"],
+                            solve_time_ms=d["solve_time_ms"], penalty=d["penalty"],
+                            solution=np.array(d["solution"]), lagrange_multipliers=d["lagrange_multipliers"],
+                            cost=d["cost"], psi=math.nan, num_gradient_evaluations=-1,
+                            num_cost_evaluations=-1)
