@@ -1,0 +1,182 @@
+"""The closed loop, its metrics, logs, figures and command line; APF formulas; closed-loop results
+with the generated solvers (skipped while the code generator is unavailable)."""
+import csv
+import json
+import subprocess
+import sys
+import types
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from sim.controllers import ApfController, ApfGains, NmpcController
+from sim.loop import RunConfig, run_scenario
+from sim.perception import Obstacles
+from sim.plots import write_run_outputs
+from sim.scene import load_scenario
+from sim.solvers import solvers_available
+
+ROOT = Path(__file__).resolve().parent.parent
+SCEN = ROOT / "scenarios"
+PAPER = ("cylinder", "two_walls", "opening")
+
+
+class FakeSolver:
+    """Stand-in with the codegen.load API: a PD law towards xref, the same input on every stage."""
+
+    def __init__(self, n_circles=5, n_segments=10, hover_only=False):
+        blocks, off = [], 0
+        for name, size in (("x0", 8), ("xref", 8), ("uref", 3), ("uprev", 3),
+                           ("circles", 3 * n_circles), ("segments", 4 * n_segments)):
+            blocks.append({"name": name, "offset": off, "size": size})
+            off += size
+        self.manifest = {"nz": 120, "np": off, "nx": 8, "nu": 3, "N": 40, "Ts": 0.05, "parameters": blocks}
+        self.hover_only = hover_only
+        self.calls = []
+
+    def solve(self, p, initial_guess=None):
+        self.calls.append((np.array(p), None if initial_guess is None else np.array(initial_guess)))
+        x, xref = p[:8], p[8:16]
+        u = np.array([9.81, 0.0, 0.0])
+        if not self.hover_only:
+            e = xref[:3] - x[:3]
+            u[2] = np.clip(0.3 * e[0] - 0.6 * x[3], -0.2, 0.2)
+            u[1] = np.clip(-(0.3 * e[1] - 0.6 * x[4]), -0.2, 0.2)
+            u[0] = 9.81 + 2.0 * e[2] - 2.0 * x[5]
+        return types.SimpleNamespace(solution=np.tile(u, 40), exit_status="Converged", cost=1.0, f2_norm=0.0,
+                                     last_problem_norm_fpr=1e-5, solve_time_ms=0.1, num_outer_iterations=1,
+                                     num_inner_iterations=3, penalty=1e3)
+
+
+def test_loop_with_a_stand_in_solver(tmp_path):
+    sc = load_scenario(SCEN / "opening.json")
+    solver = FakeSolver()
+    ctrl = NmpcController(solver, sc.goal)
+    res = run_scenario(sc, RunConfig(perception="lidar", max_time_s=4.0), controller=ctrl)
+    s = res.summary
+    assert s["steps"] == 80 and s["ended"] == "time_limit" and not s["reached"]
+    assert s["solve_time_mean_ms"] == pytest.approx(0.1) and s["converged_fraction"] == 1.0
+    p0, guess0 = solver.calls[0]
+    assert np.allclose(p0[:3], sc.start) and np.allclose(p0[8:11], sc.goal) and np.allclose(p0[16:22], [9.81, 0, 0] * 2)
+    assert np.allclose(guess0, np.tile([9.81, 0, 0], 40))
+    # uprev of step k+1 is u_0 of step k
+    u0 = solver.calls[0][0]  # parameter of step 0
+    p1 = solver.calls[1][0]
+    assert np.allclose(p1[19:22], res.log[0]["T"] * np.array([1, 0, 0]) + [0, res.log[0]["phi_ref"], res.log[0]["theta_ref"]])
+    assert u0.shape == (77,)
+    files = write_run_outputs(res, tmp_path)
+    for f in files.values():
+        assert f.exists() and f.stat().st_size > 0
+    rows = list(csv.DictReader(open(files["log"])))
+    assert len(rows) == 80 and float(rows[-1]["t"]) == pytest.approx(4.0)
+
+
+def test_stall_ends_the_run():
+    sc = load_scenario(SCEN / "cylinder.json")
+    ctrl = NmpcController(FakeSolver(hover_only=True), sc.goal)
+    res = run_scenario(sc, RunConfig(stall_time_s=2.0), controller=ctrl)
+    assert res.summary["stalled"] and res.summary["ended"] == "stalled"
+    assert res.summary["duration_s"] == pytest.approx(2.0)
+    assert res.summary["min_clearance_m"] == pytest.approx(np.hypot(3.0, 0.1) - 0.3)
+
+
+def test_apf_reference_formulas():
+    goal = np.array([6.0, 0.0, 1.0])
+    g = ApfGains()
+    for method in ("baseline", "enhanced"):
+        apf = ApfController(NmpcController(FakeSolver(0, 0), goal), goal, method=method)
+        # free space: the attraction, limited to L_s
+        assert np.allclose(apf.reference(np.array([0.0, 0.0]), Obstacles()), [g.L_s, 0.0, 1.0])
+        assert np.allclose(apf.reference(np.array([5.5, 0.2]), Obstacles()), [6.0, 0.0, 1.0])
+        # beyond r_F no repulsion; inside, it points away from the obstacle
+        far = Obstacles([[0.0, 2.0, 0.3]])
+        assert np.allclose(apf.repulsive_force(np.zeros(2), far), 0.0)
+    base = ApfController(NmpcController(FakeSolver(0, 0), goal), goal, method="baseline")
+    near = Obstacles([[0.0, 0.8, 0.3]])                 # surface 0.5 m above the UAV
+    F = base.repulsive_force(np.zeros(2), near)
+    expect = g.L_r[0] * (1 / (0.5 - g.r_s + g.L_offset) - 1 / (g.r_F - g.r_s + g.L_offset))
+    assert np.allclose(F, [0.0, -expect])
+    # enhanced: saturation and rate limit of the repulsion
+    enh = ApfController(NmpcController(FakeSolver(0, 0), goal), goal, method="enhanced")
+    very_near = Obstacles([[0.0, 0.72, 0.3]])
+    assert np.linalg.norm(enh.repulsive_force(np.zeros(2), very_near)) > g.F_max
+    enh.reference(np.zeros(2), very_near)
+    assert np.linalg.norm(enh.F_r_prev) == pytest.approx(g.dF_max)
+    for _ in range(30):
+        ref = enh.reference(np.zeros(2), very_near)
+    assert np.linalg.norm(enh.F_r_prev) == pytest.approx(g.F_max)
+    assert np.linalg.norm(ref[:2]) == pytest.approx(g.L_s)       # normalised step
+    with pytest.raises(ValueError, match="APF method"):
+        ApfController(NmpcController(FakeSolver(0, 0), goal), goal, method="fancy")
+
+
+def test_cli_rejects_bad_scenario(tmp_path):
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps({"name": "x", "start": [0, 0, 1], "goal": [6, 0], "max_time_s": 5}))
+    r = subprocess.run([sys.executable, "-m", "sim", "run", str(bad)], cwd=ROOT, capture_output=True, text=True)
+    assert r.returncode == 2 and "goal" in r.stderr
+
+
+# ---------------------------------------------------------------- with the generated solvers
+
+needs_solver = pytest.mark.skipif(not solvers_available(), reason="codegen or examples/uav_nav.py not available")
+_cache = {}
+
+
+def run(name, controller, perception):
+    key = (name, controller, perception)
+    if key not in _cache:
+        sc = load_scenario(SCEN / f"{name}.json")
+        _cache[key] = run_scenario(sc, RunConfig(controller=controller, perception=perception),
+                                   solvers=_cache.setdefault("solvers", {})).summary
+    return _cache[key]
+
+
+@needs_solver
+@pytest.mark.parametrize("name", PAPER)
+def test_nmpc_ideal_perception(name):
+    s = run(name, "nmpc", "ideal")
+    assert s["reached"], s
+    assert not s["collision"]
+    assert s["min_clearance_m"] >= 0.37, s
+
+
+@needs_solver
+@pytest.mark.parametrize("name", PAPER)
+def test_nmpc_lidar_perception(name):
+    s = run(name, "nmpc", "lidar")
+    assert s["reached"], s
+    assert not s["collision"], s
+
+
+@needs_solver
+@pytest.mark.parametrize("name", PAPER)
+def test_nmpc_sooner_than_enhanced_apf(name):
+    nmpc = run(name, "nmpc", "lidar")
+    apf = run(name, "apf-enhanced", "lidar")
+    assert nmpc["reached"]
+    assert (not apf["reached"]) or nmpc["time_to_goal_s"] < apf["time_to_goal_s"], (nmpc, apf)
+
+
+@needs_solver
+def test_nmpc_cluttered_selection():
+    s = run("cluttered", "nmpc", "lidar")
+    assert s["reached"] and not s["collision"], s
+
+
+@needs_solver
+def test_cli_run_writes_outputs(tmp_path):
+    out = tmp_path / "run"
+    r = subprocess.run([sys.executable, "-m", "sim", "run", str(SCEN / "cylinder.json"), "--controller", "apf-enhanced",
+                        "--perception", "lidar", "--out", str(out)], cwd=ROOT, capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    summary = json.loads(r.stdout.strip().splitlines()[-1])
+    for key in ("reached", "time_to_goal_s", "min_clearance_m", "collision", "stalled", "solve_time_mean_ms",
+                "solve_time_median_ms", "solve_time_p95_ms", "solve_time_max_ms", "time_bound_fraction",
+                "max_fpr", "max_f2_norm"):
+        assert key in summary
+    assert "%" in r.stderr                       # the progress bar
+    for f in ("log.csv", "path.png", "clearance.png", "solver_time.png", "fpr.png", "infeasibility.png",
+              "inputs.png"):
+        assert (out / f).stat().st_size > 0
