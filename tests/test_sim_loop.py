@@ -99,7 +99,7 @@ def test_apf_reference_formulas():
     assert np.allclose(F, [0.0, -expect])
     # enhanced: saturation and rate limit of the repulsion
     enh = ApfController(NmpcController(FakeSolver(0, 0), goal), goal, method="enhanced")
-    very_near = Obstacles([[0.0, 0.72, 0.3]])
+    very_near = Obstacles([[0.0, 0.68, 0.3]])   # surface 0.38 m away
     assert np.linalg.norm(enh.repulsive_force(np.zeros(2), very_near)) > g.F_max
     enh.reference(np.zeros(2), very_near)
     assert np.linalg.norm(enh.F_r_prev) == pytest.approx(g.dF_max)
