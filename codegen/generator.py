@@ -88,6 +88,7 @@ def _manifest(fp: FinalProblem, s, work_doubles: int, extra: Dict) -> Dict:
             d["pad"] = b.pad
         if hasattr(b, "safety"):
             d["safety"] = b.safety
+            d["shape"] = getattr(b, "shape", "rectangle")
         blocks.append(d)
     return {
         "name": fp.name,

@@ -283,18 +283,31 @@ class Problem:
         return blk.symbol
 
     def segments(self, n: int, safety: Number, name: str = "segments",
-                 position: Tuple[int, int] = (0, 1), group: str = "obstacles") -> ca.SX:
+                 position: Tuple[int, int] = (0, 1), group: str = "obstacles",
+                 shape: str = "rectangle") -> ca.SX:
         """n wall-like segments (x1, y1, x2, y2) as a parameter block, grown by ``safety``.
 
-        The entry is the product of four line terms with unit tangent t and
-        normal n, midpoint m, length L: ``[L/2 + d - a]+ [L/2 + d + a]+ [d - b]+ [d + b]+``,
-        a = t.(p - m), b = n.(p - m), the same set for every slope. A
-        zero-length segment gives a square of side 2d. Unused slot: far away.
+        ``shape="rectangle"`` (the paper's): the entry is the product of four
+        line terms with unit tangent t and normal n, midpoint m, length L:
+        ``[L/2 + d - a]+ [L/2 + d + a]+ [d - b]+ [d + b]+``, a = t.(p - m),
+        b = n.(p - m), the same set for every slope. A zero-length segment
+        gives a square of side 2d.
+
+        ``shape="capsule"``: the points within d of the segment, as the
+        inequality ``d^2 - dist(p, segment)^2 <= 0``; its squared penalty
+        ``[d^2 - dist^2]+^2`` has a Lipschitz gradient everywhere. A
+        zero-length segment gives a disc of radius d.
+
+        Unused slot: far away.
         """
         self._check_count("segments", n)
         self._check_position("segments", position)
         if not isinstance(safety, (int, float)) or not math.isfinite(safety) or safety < 0:
             raise ProblemError(f"segments: safety must be a finite distance >= 0, got {safety!r}")
+        if shape not in ("rectangle", "capsule"):
+            raise ProblemError(f"segments: shape must be 'rectangle' or 'capsule', got {shape!r}")
+        if shape == "capsule":
+            return self._capsules(n, float(safety), name, position, group)
         blk = self._add_block(name, 4 * n, "segments", pad=[1000.0, 1000.0, 1000.001, 1000.0], item=4)
         blk.safety = float(safety)  # type: ignore[attr-defined]
         if n == 0:
@@ -322,6 +335,32 @@ class Problem:
             return ca.vertcat(*ent)
 
         self._constraints.append(ConstraintSet(group, "ineq", build, f"segments({name})"))
+        return blk.symbol
+
+    def _capsules(self, n: int, d: float, name: str, position: Tuple[int, int], group: str) -> ca.SX:
+        blk = self._add_block(name, 4 * n, "segments", pad=[1000.0, 1000.0, 1000.001, 1000.0], item=4)
+        blk.safety = d  # type: ignore[attr-defined]
+        blk.shape = "capsule"  # type: ignore[attr-defined]
+        if n == 0:
+            return blk.symbol
+        sym = blk.symbol
+        ix, iy = position
+
+        def build(s: Stage) -> ca.SX:
+            px, py = s.x_next[ix], s.x_next[iy]
+            ent = []
+            for j in range(n):
+                x1, y1, x2, y2 = (sym[4 * j + i] for i in range(4))
+                dx, dy = x2 - x1, y2 - y1
+                L2 = dx * dx + dy * dy
+                inv = ca.if_else(L2 < 1e-18, 0.0, 1.0 / ca.if_else(L2 < 1e-18, 1.0, L2))
+                t = ((px - x1) * dx + (py - y1) * dy) * inv
+                t = pos(t) - pos(t - 1.0)  # clamp to [0, 1] without branches
+                ex, ey = px - (x1 + t * dx), py - (y1 + t * dy)
+                ent.append(d * d - ex * ex - ey * ey)
+            return ca.vertcat(*ent)
+
+        self._constraints.append(ConstraintSet(group, "ineq", build, f"segments({name}, capsule)"))
         return blk.symbol
 
     def initial_guess(self, u_stage: Sequence[Number]) -> None:

@@ -48,9 +48,13 @@ def dynamics(x: ca.SX, u: ca.SX, p: Any) -> ca.SX:
 
 
 def make_problem(name: str = "uav_nav", n_circles: int = 5, n_segments: int = 10,
-                 tuning: Optional[Dict[str, Any]] = None, tunable: bool = False) -> codegen.Problem:
+                 tuning: Optional[Dict[str, Any]] = None, tunable: bool = False,
+                 segment_shape: str = "rectangle", outer_method: str = "penalty") -> codegen.Problem:
     """The flagship problem; ``n_circles = n_segments = 0`` gives the tracking-only NMPC.
 
+    ``segment_shape``: "rectangle" (the paper's product of four line terms) or
+    "capsule" (points within d_s of the segment). ``outer_method``: "penalty"
+    (the paper's) or "alm" (augmented Lagrangian shifts).
     ``tuning``: weights {"Qx": [...], "Qu": [...], "Qdu": [...]} replacing the
     paper's; ``tunable``: the weights become runtime parameter blocks (with
     these values as defaults) appended after the paper's 77 numbers.
@@ -71,7 +75,7 @@ def make_problem(name: str = "uav_nav", n_circles: int = 5, n_segments: int = 10
     prob.initial_state("x0")
     prob.previous_input("uprev")
     prob.circles(n_circles)
-    prob.segments(n_segments, safety=SAFETY)
+    prob.segments(n_segments, safety=SAFETY, shape=segment_shape)
     if tunable:
         Qx = ca.diag(prob.weight("qx", w["Qx"]))
         Qu = ca.diag(prob.weight("qu", w["Qu"]))
@@ -92,7 +96,7 @@ def make_problem(name: str = "uav_nav", n_circles: int = 5, n_segments: int = 10
     prob.initial_guess([G, 0.0, 0.0])
     prob.settings(initial_penalty=1e3, penalty_factor=4.0, max_outer_iterations=4,
                   tolerance=1e-4, constraint_tolerance=1e-3, lbfgs_memory=10,
-                  max_inner_iterations=500, time_budget_ms=40.0)
+                  max_inner_iterations=500, time_budget_ms=40.0, outer_method=outer_method)
     return prob
 
 
