@@ -30,6 +30,8 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--noise-vel", type=float, default=0.0, help="std of the velocity estimate noise [m/s]")
     run.add_argument("--noise-angle", type=float, default=0.0, help="std of the angle estimate noise [rad]")
     run.add_argument("--generated", type=Path, default=None, help="solver folder root (default: generated/)")
+    run.add_argument("--server", default=None, metavar="URL",
+                     help="use a running solver server, udp://HOST:PORT or tcp://HOST:PORT (default: in-process)")
     run.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
     demo = sub.add_parser("demo", help="the paper's three scenarios with the NMPC and both APFs")
     demo.add_argument("--out", type=Path, default=Path("generated/report"))
@@ -51,7 +53,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 max_time_s=args.max_time, substeps=args.substeps,
                 plant=NOMINAL.scaled(damping=args.damping_scale, time_constants=args.tau_scale),
                 noise=NoiseModel(args.noise_pos, args.noise_vel, args.noise_angle),
-                generated_dir=args.generated, progress=not args.no_progress)
+                generated_dir=args.generated, server=args.server, progress=not args.no_progress)
             result = run_scenario(scenario, cfg)
             if args.out is not None:
                 from .plots import write_run_outputs

@@ -36,6 +36,8 @@ class RunConfig:
             not improved by stall_progress_m during stall_time_s.
         max_time_s: overrides the scenario's time limit when set.
         generated_dir: where the solvers are generated (default: the repo's generated/).
+        server: address of a running solver server (udp://HOST:PORT or tcp://HOST:PORT) to use
+            instead of the in-process solver.
         progress: draw a progress bar on stderr.
     """
 
@@ -51,6 +53,7 @@ class RunConfig:
     stall_progress_m: float = 0.05
     max_time_s: float | None = None
     generated_dir: str | Path | None = None
+    server: str | None = None
     progress: bool = False
 
     def validate(self) -> None:
@@ -91,16 +94,24 @@ class RunResult:
 
 
 def make_controller(name: str, goal: np.ndarray, generated_dir: str | Path | None = None,
-                    solvers: dict[str, Any] | None = None) -> NmpcController | ApfController:
+                    solvers: dict[str, Any] | None = None, server: str | None = None
+                    ) -> NmpcController | ApfController:
     """Controller `name` for a goal; solvers are built or loaded on demand unless given.
 
-    `solvers` may hold already loaded solvers under "nav" and "track".
+    `solvers` may hold already loaded solvers under "nav" and "track". With `server`
+    (``udp://HOST:PORT`` or ``tcp://HOST:PORT``) the controller's solver (the flagship for "nmpc",
+    the tracking NMPC for the APFs) is a socket client of that running server instead.
     """
-    from .solvers import load_solver
+    from .solvers import connect_solver, load_solver
 
+    if name not in CONTROLLERS:
+        raise ValueError(f"unknown controller {name!r}; expected one of {', '.join(CONTROLLERS)}")
     solvers = solvers if solvers is not None else {}
     kind = "nav" if name == "nmpc" else "track"
-    if kind not in solvers:
+    if server is not None:
+        solvers = dict(solvers)
+        solvers[kind] = connect_solver(kind, server, generated_dir)
+    elif kind not in solvers:
         solvers[kind] = load_solver(kind, generated_dir)
     if name == "nmpc":
         return NmpcController(solvers["nav"], goal)
@@ -129,7 +140,7 @@ def run_scenario(scenario: Scenario, config: RunConfig | None = None,
     cfg = config or RunConfig()
     cfg.validate()
     if controller is None:
-        controller = make_controller(cfg.controller, scenario.goal, cfg.generated_dir, solvers)
+        controller = make_controller(cfg.controller, scenario.goal, cfg.generated_dir, solvers, cfg.server)
     controller.reset()
     x0 = np.zeros(NX)
     x0[:3] = scenario.start
@@ -202,7 +213,7 @@ def run_scenario(scenario: Scenario, config: RunConfig | None = None,
         "controller": getattr(controller, "name", cfg.controller),
         "perception": cfg.perception,
         "reached": reached,
-        "time_to_goal_s": time_to_goal,
+        "time_to_goal_s": None if time_to_goal is None else round(time_to_goal, 10),
         "min_clearance_m": _finite_or_none(min_clear),
         "collision": bool(min_clear < UAV_RADIUS),
         "stalled": stalled,

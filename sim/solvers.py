@@ -11,6 +11,7 @@ A solver folder is generated and compiled only if its ``manifest.json`` is missi
 from __future__ import annotations
 
 import importlib.util
+import json
 import sys
 from pathlib import Path
 from types import ModuleType
@@ -87,3 +88,21 @@ def load_solver(kind: str, generated_dir: str | Path | None = None) -> Any:
     """Build if needed and load solver `kind`; returns the object of `codegen.load`."""
     folder = ensure_solver(kind, generated_dir)
     return _codegen().load(str(folder))
+
+
+def connect_solver(kind: str, url: str, generated_dir: str | Path | None = None) -> Any:
+    """A socket client of a running solver server, e.g. ``udp://127.0.0.1:8334`` or ``tcp://host:8333``.
+
+    The manifest (parameter layout) is read from the local solver folder of `kind`, built if needed;
+    the client has the same ``manifest`` and ``solve(p, initial_guess)`` as a loaded solver.
+    """
+    scheme, sep, rest = url.partition("://")
+    host, colon, port = rest.rpartition(":")
+    if not sep or scheme not in ("udp", "tcp") or not colon or not port.isdigit() or not host:
+        raise ValueError(f"solver server address {url!r}: expected udp://HOST:PORT or tcp://HOST:PORT")
+    manifest = json.loads((ensure_solver(kind, generated_dir) / "manifest.json").read_text())
+    _codegen()
+    from codegen.client import TcpClient, UdpClient  # noqa: PLC0415
+
+    cls = UdpClient if scheme == "udp" else TcpClient
+    return cls(host, int(port), manifest=manifest)

@@ -124,18 +124,27 @@ needs_solver = pytest.mark.skipif(not solvers_available(), reason="codegen or ex
 _cache = {}
 
 
+@pytest.fixture(scope="module")
+def gen_dir(tmp_path_factory):
+    """Private solver builds, so a concurrent rebuild of generated/ cannot swap a loaded library."""
+    from sim.solvers import load_solver
+    d = tmp_path_factory.mktemp("generated")
+    _cache["solvers"] = {"nav": load_solver("nav", d), "track": load_solver("track", d)}
+    return d
+
+
 def run(name, controller, perception):
     key = (name, controller, perception)
     if key not in _cache:
         sc = load_scenario(SCEN / f"{name}.json")
         _cache[key] = run_scenario(sc, RunConfig(controller=controller, perception=perception),
-                                   solvers=_cache.setdefault("solvers", {})).summary
+                                   solvers=_cache["solvers"]).summary
     return _cache[key]
 
 
 @needs_solver
 @pytest.mark.parametrize("name", PAPER)
-def test_nmpc_ideal_perception(name):
+def test_nmpc_ideal_perception(name, gen_dir):
     s = run(name, "nmpc", "ideal")
     assert s["reached"], s
     assert not s["collision"]
@@ -144,7 +153,7 @@ def test_nmpc_ideal_perception(name):
 
 @needs_solver
 @pytest.mark.parametrize("name", PAPER)
-def test_nmpc_lidar_perception(name):
+def test_nmpc_lidar_perception(name, gen_dir):
     s = run(name, "nmpc", "lidar")
     assert s["reached"], s
     assert not s["collision"], s
@@ -152,7 +161,7 @@ def test_nmpc_lidar_perception(name):
 
 @needs_solver
 @pytest.mark.parametrize("name", PAPER)
-def test_nmpc_sooner_than_enhanced_apf(name):
+def test_nmpc_sooner_than_enhanced_apf(name, gen_dir):
     nmpc = run(name, "nmpc", "lidar")
     apf = run(name, "apf-enhanced", "lidar")
     assert nmpc["reached"]
@@ -160,16 +169,16 @@ def test_nmpc_sooner_than_enhanced_apf(name):
 
 
 @needs_solver
-def test_nmpc_cluttered_selection():
+def test_nmpc_cluttered_selection(gen_dir):
     s = run("cluttered", "nmpc", "lidar")
     assert s["reached"] and not s["collision"], s
 
 
 @needs_solver
-def test_cli_run_writes_outputs(tmp_path):
+def test_cli_run_writes_outputs(tmp_path, gen_dir):
     out = tmp_path / "run"
     r = subprocess.run([sys.executable, "-m", "sim", "run", str(SCEN / "cylinder.json"), "--controller", "apf-enhanced",
-                        "--perception", "lidar", "--out", str(out)], cwd=ROOT, capture_output=True, text=True)
+                        "--perception", "lidar", "--out", str(out), "--generated", str(gen_dir)], cwd=ROOT, capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
     summary = json.loads(r.stdout.strip().splitlines()[-1])
     for key in ("reached", "time_to_goal_s", "min_clearance_m", "collision", "stalled", "solve_time_mean_ms",
@@ -180,3 +189,34 @@ def test_cli_run_writes_outputs(tmp_path):
     for f in ("log.csv", "path.png", "clearance.png", "solver_time.png", "fpr.png", "infeasibility.png",
               "inputs.png"):
         assert (out / f).stat().st_size > 0
+
+
+def _free_port(kind):
+    import socket
+    with socket.socket(socket.AF_INET, kind) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@needs_solver
+def test_nmpc_over_the_socket_matches_in_process(gen_dir):
+    import socket
+    import time
+    from sim.solvers import ensure_solver
+    exe = ensure_solver("nav", gen_dir) / "uav_nav_server"
+    if not exe.exists():
+        pytest.skip("no solver server executable")
+    tcp, udp = _free_port(socket.SOCK_STREAM), _free_port(socket.SOCK_DGRAM)
+    proc = subprocess.Popen([str(exe), "--tcp", str(tcp), "--udp", str(udp), "--quiet"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    try:
+        time.sleep(0.3)
+        sc = load_scenario(SCEN / "cylinder.json")
+        remote = run_scenario(sc, RunConfig(server=f"udp://127.0.0.1:{udp}", max_time_s=3.0,
+                                            generated_dir=gen_dir))
+        local = run_scenario(sc, RunConfig(max_time_s=3.0), solvers=_cache["solvers"])
+        a, b = remote.path[-1], local.path[-1]
+        assert np.allclose(a, b, atol=1e-6), (a, b)
+    finally:
+        proc.terminate()
+        proc.wait(timeout=5)
