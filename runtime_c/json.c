@@ -588,6 +588,19 @@ static void w_quoted(mpcj_writer *w, const char *s, size_t n)
         unsigned char c = (unsigned char)s[i];
         char esc[6];
         size_t k = 0;
+        if (c >= 0x80) {
+            /* Invalid UTF-8 becomes '?', so the output is always valid JSON. */
+            size_t k8 = utf8_seq((const unsigned char *)s + i, n - i);
+            if (k8 == 0) {
+                w_put(w, s + i - run, run);
+                run = 0;
+                w_put(w, "?", 1);
+            } else {
+                run += k8;
+                i += k8 - 1;
+            }
+            continue;
+        }
         if (c == '"' || c == '\\') {
             esc[0] = '\\';
             esc[1] = (char)c;

@@ -47,14 +47,33 @@ int mpc_proto_work_init(mpc_proto_work *w, const mpc_solver_view *view,
     return MPC_OK;
 }
 
+/* Length of s[0..n) without a UTF-8 sequence cut off at its end. */
+static size_t utf8_clip(const char *s, size_t n)
+{
+    size_t k = n, lead;
+    unsigned char c;
+    while (k > 0 && ((unsigned char)s[k - 1] & 0xC0) == 0x80 && n - k < 3)
+        k--;
+    if (k == 0)
+        return n;
+    c = (unsigned char)s[k - 1];
+    if (c < 0x80)
+        return n;
+    lead = c >= 0xF0 ? 4 : c >= 0xE0 ? 3 : c >= 0xC0 ? 2 : 1;
+    return (n - (k - 1) >= lead) ? n : k - 1;
+}
+
 /* Set w->err (code and printf-style message); returns -1. */
 static int set_error(mpc_proto_work *w, int code, const char *fmt, ...)
 {
     va_list ap;
+    size_t n;
     w->err.code = code;
     va_start(ap, fmt);
     vsnprintf(w->err.message, sizeof w->err.message, fmt, ap);
     va_end(ap);
+    n = strlen(w->err.message);
+    w->err.message[utf8_clip(w->err.message, n)] = '\0';
     w->req.kind = MPC_REQ_NONE;
     return -1;
 }
@@ -130,10 +149,12 @@ static int key_is(const mpcj_parser *p, const char *name)
     return p->str_len == n && memcmp(p->str, name, n) == 0;
 }
 
-/* Printable copy of the current key for messages (cut short, controls replaced). */
+/* Printable copy of the current key for messages (cut short on a UTF-8
+ * boundary, control characters replaced). */
 static void key_copy(const mpcj_parser *p, char *buf, size_t cap)
 {
     size_t i, n = p->str_len < cap - 1 ? p->str_len : cap - 1;
+    n = utf8_clip(p->str, n);
     for (i = 0; i < n; i++) {
         unsigned char c = (unsigned char)p->str[i];
         buf[i] = (c < 0x20 || c == 0x7F) ? '?' : (char)c;
@@ -607,7 +628,7 @@ size_t mpc_udp_encode_error(unsigned char *out, size_t cap, uint32_t id,
 {
     size_t n = message ? strlen(message) : 0;
     if (n > MPC_MESSAGE_MAX)
-        n = MPC_MESSAGE_MAX;
+        n = utf8_clip(message, MPC_MESSAGE_MAX);
     if (cap < MPC_UDP_ERROR_FIXED + n)
         return 0;
     put_header(out, MPC_UDP_ERROR, 0, id);

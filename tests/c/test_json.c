@@ -220,6 +220,11 @@ static void test_writer(void)
         char err[160];
         CHECK(parse_all(buf, strlen(buf), err, sizeof err), "writer output parses: %s", err);
     }
+    /* invalid UTF-8 is replaced, valid multi-byte text kept */
+    mpcj_writer_init(&w, buf, sizeof buf);
+    mpcj_w_string(&w, "a\xc3\xa9\xff\xf0\x9f\x98");
+    CHECK(mpcj_w_finish(&w) == 0 && strcmp(buf, "\"a\xc3\xa9??\"") != 0, "utf8 writer");
+    CHECK(strcmp(buf, "\"a\xc3\xa9????\"") == 0, "invalid UTF-8 replaced: %s", buf);
     /* non-finite refused */
     mpcj_writer_init(&w, buf, sizeof buf);
     mpcj_w_begin_array(&w);

@@ -13,6 +13,7 @@
 #include <string.h>
 
 #include "fake_solver.h"
+#include "json.h"
 #include "mpc_protocol.h"
 
 static int failures = 0;
@@ -442,6 +443,27 @@ static void test_json_requests(void)
     json_expect(&f, "{\"Run\": {\"parameter\": [5, 5], \"initial_guess\": [9, 9, 9, 9]}}", 3003,
                 "wrong number of parameters");
     json_expect(&f, "{\"Run\": {\"parameter\": [1, 2, 3]}}", 0, "\"cost\":0}");
+    /* long multi-byte names are cut on a character boundary: the reply stays valid UTF-8 */
+    {
+        int d;
+        for (d = 30; d < 40; d++) {
+            char req[160];
+            mpcj_parser jp;
+            char sb[256];
+            mpcj_event e;
+            int guard = 0;
+            snprintf(req, sizeof req, "{\"Run\": {\"%.*s\\ud83d\\ude00\xc3\xa9\": 1}}", d,
+                     "DDDDDDDDDDDDDDDDDDDDDDDDDDDDDDDDDDDDDDDDDDDDDD");
+            mpc_json_handle(&f.w, req, strlen(req), 1, out, sizeof out, &n);
+            mpcj_init(&jp, out, n, sb, sizeof sb);
+            do {
+                e = mpcj_next(&jp);
+            } while (e != MPCJ_END && e != MPCJ_ERROR && ++guard < 1000);
+            CHECK(e == MPCJ_END, "reply is not valid JSON/UTF-8: %.*s", (int)n, out);
+            CHECK(strstr(out, "unknown field 'DDDD") != NULL, "unknown field reply: %.*s", (int)n,
+                  out);
+        }
+    }
     /* Kill */
     {
         mpc_action a = mpc_json_handle(&f.w, "{\"Kill\": 1}", 11, 1, out, sizeof out, &n);
