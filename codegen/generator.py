@@ -144,8 +144,8 @@ def generate(problem: Union[Problem, FinalProblem], out_dir: Union[str, Path] = 
     casadi_w = max(f.sz_w() for f in funcs.values())
     casadi_iw = max(f.sz_iw() for f in funcs.values())
     for f in funcs.values():
-        if f.sz_arg() > 7 or f.sz_res() > 5:
-            raise BuildError(f"kernel {f.name()} needs {f.sz_arg()} argument pointers; the glue has 7")
+        if f.sz_arg() > 8 or f.sz_res() > 5:
+            raise BuildError(f"kernel {f.name()} needs {f.sz_arg()} argument pointers; the glue has 8")
     log.step("CasADi code generation (per-stage kernels)", t)
 
     t = time.perf_counter()
@@ -161,7 +161,7 @@ def generate(problem: Union[Problem, FinalProblem], out_dir: Union[str, Path] = 
     NAME = fp.name.upper()
     ctx = dict(
         name=fp.name, NAME=NAME, version=__version__, casadi_version=ca.__version__,
-        nx=fp.nx, nu=fp.nu, N=fp.N, ts=c_float(fp.ts), nz=fp.nz, np=fp.np,
+        nd=fp.nd, nx=fp.nx, nu=fp.nu, N=fp.N, ts=c_float(fp.ts), nz=fp.nz, np=fp.np,
         nh_stage=fp.nh_stage, nh=nh, ngroups=len(fp.group_names), groups=fp.group_names,
         ny=nh if s.outer_method == "alm" else 0,
         blocks=fp.blocks, x0_offset=fp.x0_offset, uprev_offset=fp.uprev_offset,

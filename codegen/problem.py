@@ -127,6 +127,7 @@ class Problem:
         self._upper: Optional[List[float]] = None
         self._constraints: List[ConstraintSet] = []
         self._initial_guess: Optional[List[float]] = None
+        self._derived: List[Tuple[str, ca.SX, ca.SX]] = []
         self.settings_obj = SolverSettings()
         self._final = None
 
@@ -173,6 +174,19 @@ class Problem:
     def p(self) -> Params:
         """The parameter blocks' symbols."""
         return Params(self.blocks)
+
+    def derived(self, name: str, expr: ca.SX) -> ca.SX:
+        """A quantity computed from the parameters alone, once per solve instead of per stage.
+
+        Returns symbols standing for ``expr`` (a column of parameter-block
+        expressions) in stage functions; the generated code evaluates ``expr``
+        once when a solve starts.
+        """
+        expr = _as_column(expr, f"derived {name!r}")
+        sym = ca.SX.sym(name, expr.shape[0])
+        self._derived.append((name, sym, expr))
+        self._final = None
+        return sym
 
     def initial_state(self, block: str) -> None:
         """Bind the parameter block holding the measured state x_0 (size nx)."""
@@ -316,21 +330,25 @@ class Problem:
         ix, iy = position
         d = float(safety)
 
+        # per segment, from the parameters once per solve: unit tangent, midpoint, L/2 + d
+        geom = []
+        for j in range(n):
+            x1, y1, x2, y2 = (sym[4 * j + i] for i in range(4))
+            dx, dy = x2 - x1, y2 - y1
+            L = ca.sqrt(dx * dx + dy * dy)
+            small = L < 1e-9
+            Ls = ca.if_else(small, 1.0, L)
+            geom += [ca.if_else(small, 1.0, dx / Ls), ca.if_else(small, 0.0, dy / Ls),
+                     0.5 * (x1 + x2), 0.5 * (y1 + y2), 0.5 * L + d]
+        gs = self.derived(f"{name}_geometry", ca.vertcat(*geom))
+
         def build(s: Stage) -> ca.SX:
             px, py = s.x_next[ix], s.x_next[iy]
             ent = []
             for j in range(n):
-                x1, y1, x2, y2 = (sym[4 * j + i] for i in range(4))
-                dx, dy = x2 - x1, y2 - y1
-                L = ca.sqrt(dx * dx + dy * dy)
-                small = L < 1e-9
-                Ls = ca.if_else(small, 1.0, L)
-                tx = ca.if_else(small, 1.0, dx / Ls)
-                ty = ca.if_else(small, 0.0, dy / Ls)
-                mx, my = 0.5 * (x1 + x2), 0.5 * (y1 + y2)
+                tx, ty, mx, my, half = (gs[5 * j + i] for i in range(5))
                 a = tx * (px - mx) + ty * (py - my)
                 b = -ty * (px - mx) + tx * (py - my)
-                half = 0.5 * L + d
                 ent.append(pos(half - a) * pos(half + a) * pos(d - b) * pos(d + b))
             return ca.vertcat(*ent)
 
@@ -346,15 +364,21 @@ class Problem:
         sym = blk.symbol
         ix, iy = position
 
+        # per segment, from the parameters once per solve: 1 / L^2 (0 for a point)
+        inv = []
+        for j in range(n):
+            x1, y1, x2, y2 = (sym[4 * j + i] for i in range(4))
+            L2 = (x2 - x1) ** 2 + (y2 - y1) ** 2
+            inv.append(ca.if_else(L2 < 1e-18, 0.0, 1.0 / ca.if_else(L2 < 1e-18, 1.0, L2)))
+        invs = self.derived(f"{name}_inv_length2", ca.vertcat(*inv))
+
         def build(s: Stage) -> ca.SX:
             px, py = s.x_next[ix], s.x_next[iy]
             ent = []
             for j in range(n):
                 x1, y1, x2, y2 = (sym[4 * j + i] for i in range(4))
                 dx, dy = x2 - x1, y2 - y1
-                L2 = dx * dx + dy * dy
-                inv = ca.if_else(L2 < 1e-18, 0.0, 1.0 / ca.if_else(L2 < 1e-18, 1.0, L2))
-                t = ((px - x1) * dx + (py - y1) * dy) * inv
+                t = ((px - x1) * dx + (py - y1) * dy) * invs[j]
                 t = pos(t) - pos(t - 1.0)  # clamp to [0, 1] without branches
                 ex, ey = px - (x1 + t * dx), py - (y1 + t * dy)
                 ent.append(d * d - ex * ex - ey * ey)
@@ -463,6 +487,14 @@ class FinalProblem:
         up_ = ca.SX.sym("u_prev", P.nu)
         psyms = [b.symbol for b in self.blocks]
         p = ca.vertcat(*psyms) if psyms else ca.SX(0, 1)
+        self.d = ca.vertcat(*[ds for _, ds, _ in P._derived]) if P._derived else ca.SX(0, 1)
+        self.d_expr = ca.vertcat(*[de for _, _, de in P._derived]) if P._derived else ca.SX(0, 1)
+        self.nd = int(self.d.shape[0])
+        if self.nd:
+            pset = set(ca.symvar(p)) if p.numel() else set()
+            extra = [str(v) for v in ca.symvar(self.d_expr) if v not in pset]
+            if extra:
+                raise ProblemError(f"derived: depends on symbols that are not parameter blocks: {', '.join(extra)}")
         params = Params(P.blocks)
         self.x, self.u, self.u_prev, self.p = x, u, up_, p
 
@@ -537,7 +569,7 @@ class FinalProblem:
             self.group_names = ["none"]
 
         # what may each function depend on
-        allowed = set(ca.symvar(ca.vertcat(x, u, up_, p)))
+        allowed = set(ca.symvar(ca.vertcat(x, u, up_, p, self.d)))
         for what, e in (("stage_cost", l), ("terminal_cost", V), ("constraints", self.h),
                         ("dynamics", xn)):
             extra = [str(s) for s in ca.symvar(e) if s not in allowed] if e.numel() else []
@@ -582,13 +614,15 @@ class FinalProblem:
         lam = ca.SX.sym("lam", self.nx)
         phi = self.l + self.pen_expr(w, s) + ca.dot(lam, self.x_next)
         g_x, g_u, g_up = ca.gradient(phi, x), ca.gradient(phi, u), ca.gradient(phi, up_)
+        d = self.d
         return {
-            "dyn": ca.Function(f"{n}_dyn", [x, u, p], [self.x_next]),
-            "stage_val": ca.Function(f"{n}_stage_val", [x, u, up_, p], [self.x_next, self.l, self.h]),
-            "stage_adj": ca.Function(f"{n}_stage_adj", [x, u, up_, p, w, s, lam],
+            "prep": ca.Function(f"{n}_prep", [p], [self.d_expr]),
+            "dyn": ca.Function(f"{n}_dyn", [x, u, p, d], [self.x_next]),
+            "stage_val": ca.Function(f"{n}_stage_val", [x, u, up_, p, d], [self.x_next, self.l, self.h]),
+            "stage_adj": ca.Function(f"{n}_stage_adj", [x, u, up_, p, d, w, s, lam],
                                      [self.l, self.h, g_x, g_u, g_up]),
-            "term_val": ca.Function(f"{n}_term_val", [x, p], [self.V]),
-            "term_adj": ca.Function(f"{n}_term_adj", [x, p], [self.V, ca.gradient(self.V, x)]),
+            "term_val": ca.Function(f"{n}_term_val", [x, p, d], [self.V]),
+            "term_adj": ca.Function(f"{n}_term_adj", [x, p, d], [self.V, ca.gradient(self.V, x)]),
         }
 
     def horizon_functions(self) -> Dict[str, ca.Function]:
@@ -599,17 +633,18 @@ class FinalProblem:
         z = ca.SX.sym("z", self.nz)
         p = self.p
         F = self.functions()
+        d = F["prep"](p)
         xk = p[self.x0_offset:self.x0_offset + self.nx]
         uprev = p[self.uprev_offset:self.uprev_offset + self.nu] if self.uprev_offset >= 0 else ca.SX.zeros(self.nu)
         J = 0
         hs = []
         for k in range(self.N):
             uk = z[k * self.nu:(k + 1) * self.nu]
-            xn, lk, hk = F["stage_val"](xk, uk, uprev, p)
+            xn, lk, hk = F["stage_val"](xk, uk, uprev, p, d)
             J = J + lk
             hs.append(hk)
             xk, uprev = xn, uk
-        J = J + F["term_val"](xk, p)
+        J = J + F["term_val"](xk, p, d)
         h = ca.vertcat(*hs) if self.nh else ca.SX(0, 1)
         eq = self.is_eq_stage * self.N
         G = ca.vertcat(*[h[i] if eq[i] else pos(h[i]) for i in range(self.nh)]) if self.nh else ca.SX(0, 1)

@@ -263,7 +263,7 @@ static void keep_best(panoc_state *st)
  * st->hbest and st->cost_best belong to it. Returns an mpc_status;
  * *iters receives the iterations taken.
  */
-static mpc_status panoc_inner(panoc_state *st, double tol, int max_iter, int *iters)
+static mpc_status panoc_inner(panoc_state *st, double tol, int max_iter, double L_init, int *iters)
 {
     int n = st->nz, i, k;
     double psi_bar = 0.0;
@@ -283,8 +283,12 @@ static mpc_status panoc_inner(panoc_state *st, double tol, int max_iter, int *it
     memcpy(st->hbest, st->h, sizeof(double) * (size_t)st->nh);
     st->cost_best = st->cost;
 
-    /* L0 = ||grad(z + delta) - grad(z)|| / ||delta||, delta_i = 1e-6 max(|z_i|, 1) */
-    {
+    /* L0 = ||grad(z + delta) - grad(z)|| / ||delta||, delta_i = 1e-6 max(|z_i|, 1),
+       unless the caller carries an estimate over from the previous outer iteration */
+    if (L_init > 0.0) {
+        st->L = L_init < PANOC_L_MIN ? PANOC_L_MIN : (L_init > PANOC_L_MAX ? PANOC_L_MAX : L_init);
+        st->gamma = PANOC_ALPHA / st->L;
+    } else {
         double dn2 = 0.0, gn2 = 0.0, psit, costt, L;
         for (i = 0; i < n; ++i) {
             double di = PANOC_FD_REL * (fabs(st->z[i]) > 1.0 ? fabs(st->z[i]) : 1.0);
@@ -324,11 +328,12 @@ static mpc_status panoc_inner(panoc_state *st, double tol, int max_iter, int *it
          * Quadratic upper bound: psi(zbar) <= psi(z) - <grad, fpr>
          *   + alpha/(2 gamma) ||fpr||^2 + 1e-6 |psi(z)|; else L <- 2L, gamma <- gamma/2.
          */
-        for (j = 0; j < PANOC_MAX_L_UPDATES && st->L < PANOC_L_MAX; ++j) {
+        /* (a non-finite psi(zbar) keeps halving gamma past the 10-update limit, up to L_max) */
+        for (j = 0; st->L < PANOC_L_MAX; ++j) {
             double bound = st->psi - dot(st->grad, st->fpr, n)
                 + PANOC_ALPHA / (2.0 * st->gamma) * st->nfpr * st->nfpr
                 + PANOC_QUB_SLACK * fabs(st->psi);
-            if (finite_bar && psi_bar <= bound) break;
+            if (finite_bar && (psi_bar <= bound || j >= PANOC_MAX_L_UPDATES)) break;
             st->L *= 2.0;
             st->gamma *= 0.5;
             lbfgs_reset(st);
@@ -434,7 +439,7 @@ int mpc_solve(const mpc_problem *prob, const mpc_settings *set,
     panoc_state st;
     double t0 = mpc_now_ms();
     double q[MPC_MAX_GROUPS], gn[MPC_MAX_GROUPS], gprev = INFINITY, q_init;
-    double *w, *s, *ynew, *base = work;
+    double *w, *s, *ynew, *base = work, L_carry = 0.0;
     int nz, nh, mem, outer, i, g, total_inner = 0;
     mpc_status status = MPC_NOT_CONVERGED_ITERATIONS;
 
@@ -509,7 +514,7 @@ int mpc_solve(const mpc_problem *prob, const mpc_settings *set,
             w[i] = q[prob->group[i]];
             s[i] = (set->use_multipliers && y) ? y[i] / (2.0 * w[i]) : 0.0;
         }
-        inner = panoc_inner(&st, set->tolerance, set->max_inner_iterations, &iters);
+        inner = panoc_inner(&st, set->tolerance, set->max_inner_iterations, L_carry, &iters);
         total_inner += iters;
         memcpy(st.z, st.best, sizeof(double) * (size_t)nz); /* warm start of the next one */
         gnorm = g_norm(prob, st.hbest, gn);
@@ -560,6 +565,12 @@ int mpc_solve(const mpc_problem *prob, const mpc_settings *set,
             double fac = set->group_factor ? set->group_factor[g] : set->penalty_factor;
             if (gn[g] > tol_g) q[g] *= fac;
         }
+        /*
+         * The next inner problem starts from this one's Lipschitz estimate
+         * (the quadratic-upper-bound test raises it as the penalty grows):
+         * no finite-difference estimate, no extra gradient evaluation.
+         */
+        L_carry = st.L;
         if (out_of_time(&st)) {
             status = MPC_NOT_CONVERGED_OUT_OF_TIME;
             break;
