@@ -422,6 +422,13 @@ static void serve_accept(mpc_server *s, long long now)
             return;
         fd = accept(s->tcp_fd, NULL, NULL);
         if (fd < 0) {
+            if (errno == EMFILE || errno == ENFILE || errno == ENOBUFS || errno == ENOMEM) {
+                /* Out of descriptors: leave the backlog alone for a while instead of spinning. */
+                s->accept_resume_ms = now + POLL_SLICE_MS;
+                if (!s->opt.quiet)
+                    fprintf(stderr, "mpc_server: accept: %s (pausing)\n", strerror(errno));
+                return;
+            }
             if (errno != EAGAIN && errno != EWOULDBLOCK && errno != EINTR &&
                 errno != ECONNABORTED && !s->opt.quiet)
                 fprintf(stderr, "mpc_server: accept: %s\n", strerror(errno));
@@ -462,7 +469,7 @@ int mpc_server_run(mpc_server *s)
     while (!should_stop(s)) {
         int nfds = 0, timeout = POLL_SLICE_MS, rc, tcp_idx = -1, udp_idx = -1;
         long long now = now_ms();
-        if (s->tcp_fd >= 0 && free_slot(s)) {
+        if (s->tcp_fd >= 0 && now >= s->accept_resume_ms && free_slot(s)) {
             pf[nfds].fd = s->tcp_fd;
             pf[nfds].events = POLLIN;
             pf[nfds].revents = 0;

@@ -74,6 +74,7 @@ typedef struct {
     size_t udp_out_cap;         /* its size */
     void *pollfds;              /* struct pollfd array (2 + max_connections) */
     int *poll_slot;             /* connection slot of each pollfd entry */
+    long long accept_resume_ms; /* accept() paused until then after running out of fds */
     int killed;                 /* 1 once a Kill request was accepted */
     unsigned long requests;     /* requests answered (both protocols) */
 } mpc_server;
