@@ -7,6 +7,7 @@ import sys
 from pathlib import Path
 from typing import Sequence
 
+from .lidar import LidarConfig
 from .loop import CONTROLLERS, PERCEPTIONS, RunConfig, run_scenario
 from .model import NOMINAL, NoiseModel
 from .scene import ScenarioError, load_scenario
@@ -29,6 +30,9 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--noise-pos", type=float, default=0.0, help="std of the position estimate noise [m]")
     run.add_argument("--noise-vel", type=float, default=0.0, help="std of the velocity estimate noise [m/s]")
     run.add_argument("--noise-angle", type=float, default=0.0, help="std of the angle estimate noise [rad]")
+    run.add_argument("--lidar-beams", type=int, default=720, help="LiDAR beams per revolution")
+    run.add_argument("--lidar-noise", type=float, default=0.01, help="std of the LiDAR range noise [m]")
+    run.add_argument("--scan-rate", type=float, default=10.0, help="LiDAR revolutions per second")
     run.add_argument("--generated", type=Path, default=None, help="solver folder root (default: generated/)")
     run.add_argument("--server", default=None, metavar="URL",
                      help="use a running solver server, udp://HOST:PORT or tcp://HOST:PORT (default: in-process)")
@@ -53,6 +57,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 max_time_s=args.max_time, substeps=args.substeps,
                 plant=NOMINAL.scaled(damping=args.damping_scale, time_constants=args.tau_scale),
                 noise=NoiseModel(args.noise_pos, args.noise_vel, args.noise_angle),
+                lidar=LidarConfig(beams=args.lidar_beams, noise_std=args.lidar_noise, scan_rate_hz=args.scan_rate),
                 generated_dir=args.generated, server=args.server, progress=not args.no_progress)
             result = run_scenario(scenario, cfg)
             if args.out is not None:

@@ -66,6 +66,8 @@ class RunConfig:
             raise ValueError(f"substeps: expected at least 1, got {self.substeps}")
         if self.goal_tolerance <= 0 or self.stall_time_s <= 0:
             raise ValueError("goal_tolerance and stall_time_s must be positive")
+        if self.lidar.beams < 3 or self.lidar.scan_rate_hz <= 0 or self.lidar.noise_std < 0:
+            raise ValueError("lidar: expected at least 3 beams, a positive scan rate and a noise std >= 0")
 
 
 LOG_COLUMNS = [

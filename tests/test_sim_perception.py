@@ -178,3 +178,18 @@ def test_parameter_layout_packs_by_blocks():
     p = track.pack(x0=np.zeros(8), xref=np.zeros(8), uref=np.zeros(3), uprev=np.zeros(3),
                    circles=np.zeros((0, 3)), segments=np.zeros((0, 4)))
     assert p.shape == (22,)
+
+
+def test_lidar_perception_on_a_polygon_scans_at_its_rate():
+    from sim.perception import LidarPerception
+    poly = [[2.0, -1.0], [3.0, -1.0], [3.0, 1.0], [2.0, 1.0]]
+    per = LidarPerception(Scene(polygons=[poly]), LidarConfig(noise_std=0.005, scan_rate_hz=10.0), seed=0)
+    first = per.update(0.0, np.zeros(2), np.zeros(2))
+    assert len(first.circles) == 0
+    # the facing edge x = 2 is found; the hidden edges are not
+    assert match_segment(first.segments, np.array([2.0, -1.0, 2.0, 1.0])) < 0.08
+    assert np.all(first.segments[:, [0, 2]] < 2.2)
+    scan0 = per.last_scan
+    assert per.update(0.05, np.zeros(2), np.zeros(2)) is first and per.last_scan is scan0   # held
+    per.update(0.1, np.zeros(2), np.zeros(2))
+    assert per.last_scan is not scan0                                                       # new scan
