@@ -279,6 +279,8 @@ static void conn_close(mpc_server_conn *c)
     c->close_after = 0;
 }
 
+static void conn_write(mpc_server *s, mpc_server_conn *c, long long now);
+
 /* Queue a reply; close_after: the client already half-closed. */
 static void conn_reply(mpc_server *s, mpc_server_conn *c, size_t n, int close_after, long long now)
 {
@@ -310,6 +312,7 @@ static void conn_request(mpc_server *s, mpc_server_conn *c, long long now)
         return;
     }
     conn_reply(s, c, n, 1, now);
+    conn_write(s, c, now); /* usually completes at once: no extra poll round */
 }
 
 static void conn_read(mpc_server *s, mpc_server_conn *c, long long now)
@@ -327,6 +330,7 @@ static void conn_read(mpc_server *s, mpc_server_conn *c, long long now)
                 snprintf(msg, sizeof msg, "invalid request: request larger than %lu bytes",
                          (unsigned long)s->opt.max_request_bytes);
                 conn_error(s, c, msg, now);
+                conn_write(s, c, now);
                 return;
             }
         }

@@ -9,6 +9,7 @@
 #define _POSIX_C_SOURCE 200809L
 #include "mpc_server_cli.h"
 
+#include <arpa/inet.h>
 #include <errno.h>
 #include <limits.h>
 #include <signal.h>
@@ -97,6 +98,13 @@ int mpc_server_main(int argc, char **argv, const mpc_solver_view *view)
             }
             i++;
             if (strcmp(a, "--bind") == 0) {
+                unsigned char addr[16];
+                if (inet_pton(AF_INET, val, addr) != 1 && inet_pton(AF_INET6, val, addr) != 1) {
+                    fprintf(stderr, "%s: error: --bind needs a numeric IPv4 or IPv6 address, "
+                                    "got '%s'\n", prog, val);
+                    usage(stderr, prog);
+                    return 2;
+                }
                 opt.bind_address = val;
                 continue;
             }

@@ -661,9 +661,9 @@ def test_cli_arguments(server_bin, build_dir):
         r = subprocess.run([str(server_bin), "--bind", HOST, "--tcp", str(port), "--udp", "0"],
                            capture_output=True, text=True, timeout=20)
         assert r.returncode == 1 and "cannot bind tcp" in r.stderr, r.stderr
-    r = subprocess.run([str(server_bin), "--bind", "not-an-address", "--udp", "0"],
+    r = subprocess.run([str(server_bin), "--bind", "localhost", "--udp", "0"],
                        capture_output=True, text=True, timeout=20)
-    assert r.returncode == 1 and "bad tcp bind address" in r.stderr, r.stderr
+    assert r.returncode == 2 and "numeric IPv4 or IPv6 address" in r.stderr, r.stderr
 
 
 def test_single_protocol_modes(server_bin, build_dir):
