@@ -60,3 +60,17 @@ cross: venv deps generated/$(SOLVER)/manifest.json
 
 bundle: venv deps generated/$(SOLVER)/manifest.json
 	$(PY) -m codegen.cross bundle --target $(TARGET) --solver $(SOLVER)
+
+# Side by side with OpEn (opengen from PyPI, Rust from crates.io; see bench/open/README.md).
+# The OpEn build (~16 min on 2 cores) is reused when present; OPEN_REBUILD=1 forces it.
+OPEN_BIN := bench/open_build/target/release
+bench-open: venv
+	$(PY) -m pip install -q -r bench/open/requirements.txt
+	@if [ "$(OPEN_REBUILD)" = 1 ] || [ ! -x $(OPEN_BIN)/tcp_iface_uav_nav_open ] || [ ! -x $(OPEN_BIN)/open_driver ]; then \
+	  $(PY) bench/open/build_open.py --python-bindings --jobs $${CARGO_BUILD_JOBS:-2}; fi
+	@test -f bench/data/instances.npz || $(PY) bench/make_instances.py
+	$(PY) bench/bench_open.py
+
+test-open: venv
+	$(PY) -m pip install -q -r bench/open/requirements.txt
+	OPEN_TESTS=1 $(PY) -m pytest -q tests/test_open.py
