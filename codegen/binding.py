@@ -22,7 +22,8 @@ import numpy as np
 from .errors import SolverError
 
 STATUS_NAMES = {0: "Converged", 1: "NotConvergedIterations", 2: "NotConvergedOutOfTime",
-                3: "NotFiniteInput", 4: "NotConvergedNotFiniteComputation"}
+                3: "NotFiniteInput", 4: "NotConvergedNotFiniteComputation",
+                5: "GuardPreviousPlan", 6: "GuardFallback"}
 
 
 class _Info(C.Structure):
@@ -153,6 +154,8 @@ class Solver:
         self._group_array = getattr(L, f"{n}_group_array")
         self._group_array.restype = C.POINTER(C.c_double)
         self._use_groups = getattr(L, f"{n}_use_group_settings")
+        self._set_guard = getattr(L, f"{n}_set_guard")
+        self._set_guard.argtypes = [C.c_void_p, C.c_int, C.c_double]
         dp = C.POINTER(C.c_double)
         for f in (self._init, self._reset, self._solve, self._evaluate, self._evaluate_grad):
             f.restype = C.c_int
@@ -204,6 +207,10 @@ class Solver:
                     raise SolverError(f"unknown constraint group {g!r}; groups: {', '.join(self.groups)}")
                 arr[self.groups.index(g)] = float(v)
         self._use_groups(self._ptr, 1 if enable else 0)
+
+    def set_guard(self, enabled: bool, tolerance: Optional[float] = None) -> None:
+        """Turn the safety guard on or off; ``tolerance`` on the guarded group's G entries."""
+        self._set_guard(self._ptr, 1 if enabled else 0, -1.0 if tolerance is None else float(tolerance))
 
     def reset(self) -> None:
         """Forget the warm start (the next solve without a guess starts cold)."""

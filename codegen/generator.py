@@ -161,7 +161,7 @@ def generate(problem: Union[Problem, FinalProblem], out_dir: Union[str, Path] = 
     NAME = fp.name.upper()
     ctx = dict(
         name=fp.name, NAME=NAME, version=__version__, casadi_version=ca.__version__,
-        nd=fp.nd, nx=fp.nx, nu=fp.nu, N=fp.N, ts=c_float(fp.ts), nz=fp.nz, np=fp.np,
+        nd=fp.nd, guard_group=fp.guard_group_index, nx=fp.nx, nu=fp.nu, N=fp.N, ts=c_float(fp.ts), nz=fp.nz, np=fp.np,
         nh_stage=fp.nh_stage, nh=nh, ngroups=len(fp.group_names), groups=fp.group_names,
         ny=nh if s.outer_method == "alm" else 0,
         blocks=fp.blocks, x0_offset=fp.x0_offset, uprev_offset=fp.uprev_offset,

@@ -128,6 +128,7 @@ class Problem:
         self._constraints: List[ConstraintSet] = []
         self._initial_guess: Optional[List[float]] = None
         self._derived: List[Tuple[str, ca.SX, ca.SX]] = []
+        self._fallback: Optional[Callable[[ca.SX, Params], ca.SX]] = None
         self.settings_obj = SolverSettings()
         self._final = None
 
@@ -387,6 +388,12 @@ class Problem:
         self._constraints.append(ConstraintSet(group, "ineq", build, f"segments({name}, capsule)"))
         return blk.symbol
 
+    def fallback_input(self, fn: Callable[[ca.SX, Params], ca.SX]) -> None:
+        """u = fn(x_0, p): the input the safety guard applies on every stage when it
+        has no safe plan (for a vehicle: a braking input). Default: the initial guess."""
+        self._fallback = fn
+        self._final = None
+
     def initial_guess(self, u_stage: Sequence[Number]) -> None:
         """Input used on every stage for a cold start (default: 0 projected on the box)."""
         self._initial_guess = [float(v) for v in u_stage]
@@ -540,6 +547,14 @@ class FinalProblem:
         else:
             V = ca.SX(0.0)
         self.l, self.V = l, V
+        if P._fallback is not None:
+            try:
+                fb = P._fallback(x, params)
+            except Exception as e:
+                raise ProblemError(f"fallback_input: evaluating the function failed: {e}") from e
+            self.fallback = _as_column(fb, "fallback_input", P.nu)
+        else:
+            self.fallback = ca.DM(self.initial_guess)
 
         # constraints
         hs, kinds, groups, self.constraint_layout = [], [], [], []
@@ -567,11 +582,16 @@ class FinalProblem:
         self.group_stage = groups
         if not self.group_names:
             self.group_names = ["none"]
+        gg = self.settings.guard_group
+        self.guard_group_index = self.group_names.index(gg) if gg in self.group_names else -1
+        if self.settings.safety_guard and self.guard_group_index < 0:
+            raise ProblemError(f"settings.safety_guard: the guarded group {gg!r} has no constraints; "
+                               f"groups: {', '.join(self.group_names)}")
 
         # what may each function depend on
         allowed = set(ca.symvar(ca.vertcat(x, u, up_, p, self.d)))
         for what, e in (("stage_cost", l), ("terminal_cost", V), ("constraints", self.h),
-                        ("dynamics", xn)):
+                        ("dynamics", xn), ("fallback_input", ca.SX(self.fallback))):
             extra = [str(s) for s in ca.symvar(e) if s not in allowed] if e.numel() else []
             if extra:
                 raise ProblemError(f"{what}: depends on symbols that are not the state, input or a "
@@ -615,14 +635,16 @@ class FinalProblem:
         phi = self.l + self.pen_expr(w, s) + ca.dot(lam, self.x_next)
         g_x, g_u, g_up = ca.gradient(phi, x), ca.gradient(phi, u), ca.gradient(phi, up_)
         d = self.d
+        o = {"cse": True}  # common subexpressions eliminated: ~5% fewer operations per kernel
         return {
-            "prep": ca.Function(f"{n}_prep", [p], [self.d_expr]),
-            "dyn": ca.Function(f"{n}_dyn", [x, u, p, d], [self.x_next]),
-            "stage_val": ca.Function(f"{n}_stage_val", [x, u, up_, p, d], [self.x_next, self.l, self.h]),
+            "prep": ca.Function(f"{n}_prep", [p], [self.d_expr], o),
+            "dyn": ca.Function(f"{n}_dyn", [x, u, p, d], [self.x_next], o),
+            "stage_val": ca.Function(f"{n}_stage_val", [x, u, up_, p, d], [self.x_next, self.l, self.h], o),
             "stage_adj": ca.Function(f"{n}_stage_adj", [x, u, up_, p, d, w, s, lam],
-                                     [self.l, self.h, g_x, g_u, g_up]),
-            "term_val": ca.Function(f"{n}_term_val", [x, p, d], [self.V]),
-            "term_adj": ca.Function(f"{n}_term_adj", [x, p, d], [self.V, ca.gradient(self.V, x)]),
+                                     [self.l, self.h, g_x, g_u, g_up], o),
+            "term_val": ca.Function(f"{n}_term_val", [x, p, d], [self.V], o),
+            "term_adj": ca.Function(f"{n}_term_adj", [x, p, d], [self.V, ca.gradient(self.V, x)], o),
+            "fallback": ca.Function(f"{n}_fallback", [x, p, d], [ca.SX(self.fallback)], o),
         }
 
     def horizon_functions(self) -> Dict[str, ca.Function]:

@@ -39,6 +39,14 @@ class SolverSettings:
     time_budget_ms: float = 40.0
     #: Outer method: "penalty" (quadratic penalty) or "alm" (augmented Lagrangian shifts).
     outer_method: str = "penalty"
+    #: Safety guard: when a solve did not converge and the plan violates the guarded
+    #: constraint group by more than guard_tolerance, fall back (previous plan shifted,
+    #: else the fallback input) and say so in the status.
+    safety_guard: bool = False
+    #: Largest entry of the guarded group's G tolerated before the guard falls back.
+    guard_tolerance: float = 1e-2
+    #: The constraint group the guard checks.
+    guard_group: str = "obstacles"
 
     def validate(self) -> None:
         """Raise :class:`ProblemError` naming the first setting out of range."""
@@ -65,6 +73,11 @@ class SolverSettings:
                 or self.time_budget_ms < 0:
             raise ProblemError(
                 f"settings.time_budget_ms: expected a finite number >= 0 (0: no budget), got {self.time_budget_ms!r}")
+        if not isinstance(self.safety_guard, bool):
+            raise ProblemError(f"settings.safety_guard: expected True or False, got {self.safety_guard!r}")
+        if not isinstance(self.guard_tolerance, (int, float)) or not (self.guard_tolerance >= 0) \
+                or not math.isfinite(self.guard_tolerance):
+            raise ProblemError(f"settings.guard_tolerance: expected a finite number >= 0, got {self.guard_tolerance!r}")
         if self.outer_method not in ("penalty", "alm"):
             raise ProblemError(
                 f"settings.outer_method: expected 'penalty' or 'alm', got {self.outer_method!r}")

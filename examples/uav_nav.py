@@ -49,12 +49,15 @@ def dynamics(x: ca.SX, u: ca.SX, p: Any) -> ca.SX:
 
 def make_problem(name: str = "uav_nav", n_circles: int = 5, n_segments: int = 10,
                  tuning: Optional[Dict[str, Any]] = None, tunable: bool = False,
-                 segment_shape: str = "rectangle", outer_method: str = "penalty") -> codegen.Problem:
+                 segment_shape: str = "rectangle", outer_method: str = "penalty",
+                 safety_guard: bool = False) -> codegen.Problem:
     """The flagship problem; ``n_circles = n_segments = 0`` gives the tracking-only NMPC.
 
     ``segment_shape``: "rectangle" (the paper's product of four line terms) or
     "capsule" (points within d_s of the segment). ``outer_method``: "penalty"
-    (the paper's) or "alm" (augmented Lagrangian shifts).
+    (the paper's) or "alm" (augmented Lagrangian shifts). ``safety_guard``: check
+    unconverged plans against the obstacles and fall back (previous plan shifted,
+    else braking).
     ``tuning``: weights {"Qx": [...], "Qu": [...], "Qdu": [...]} replacing the
     paper's; ``tunable``: the weights become runtime parameter blocks (with
     these values as defaults) appended after the paper's 77 numbers.
@@ -94,9 +97,16 @@ def make_problem(name: str = "uav_nav", n_circles: int = 5, n_segments: int = 10
     prob.input_bounds(U_MIN, U_MAX)
     prob.rate_limit([1, 2], RATE)
     prob.initial_guess([G, 0.0, 0.0])
+
+    def braking(x: ca.SX, p: Any) -> ca.SX:
+        # tilt against the horizontal velocity (the box clips the angles), hold altitude
+        return ca.vertcat(G, 0.5 * x[4], -0.5 * x[3])
+
+    prob.fallback_input(braking)
     prob.settings(initial_penalty=1e3, penalty_factor=4.0, max_outer_iterations=4,
                   tolerance=1e-4, constraint_tolerance=1e-3, lbfgs_memory=10,
-                  max_inner_iterations=500, time_budget_ms=40.0, outer_method=outer_method)
+                  max_inner_iterations=500, time_budget_ms=40.0, outer_method=outer_method,
+                  safety_guard=safety_guard)
     return prob
 
 

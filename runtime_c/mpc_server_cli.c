@@ -23,13 +23,15 @@ static void usage(FILE *f, const char *prog)
 {
     fprintf(f,
             "usage: %s [--bind ADDR] [--tcp PORT] [--udp PORT] [--read-timeout-ms MS]\n"
-            "          [--max-request-bytes N] [--max-connections N] [--no-kill] [--quiet] [--help]\n"
+            "          [--max-request-bytes N] [--max-connections N] [--time-budget-ms MS]\n"
+            "          [--no-kill] [--quiet] [--help]\n"
             "  --bind ADDR             numeric address to listen on (default %s)\n"
             "  --tcp PORT              TCP JSON port, 0 disables (default %d)\n"
             "  --udp PORT              UDP binary port, 0 disables (default %d)\n"
             "  --read-timeout-ms MS    a TCP request must arrive within MS ms (default %d)\n"
             "  --max-request-bytes N   largest TCP request (default %d)\n"
             "  --max-connections N     TCP connections served at once (default %d)\n"
+            "  --time-budget-ms MS     solver time budget per solve, 0 for none (default: as generated)\n"
             "  --no-kill               refuse {\"Kill\": n} requests\n"
             "  --quiet                 print only the listening lines and errors\n"
             "Stops on SIGINT or SIGTERM (exit code 0).\n",
@@ -70,6 +72,7 @@ int mpc_server_main(int argc, char **argv, const mpc_solver_view *view)
     sigset_t set;
     const char *prog = (argc > 0 && argv[0]) ? argv[0] : "mpc_server";
     int i, rc;
+    double time_budget = -1.0;
 
     mpc_server_default_options(&opt);
     for (i = 1; i < argc; i++) {
@@ -89,7 +92,7 @@ int mpc_server_main(int argc, char **argv, const mpc_solver_view *view)
         }
         if (strcmp(a, "--bind") == 0 || strcmp(a, "--tcp") == 0 || strcmp(a, "--udp") == 0 ||
             strcmp(a, "--read-timeout-ms") == 0 || strcmp(a, "--max-request-bytes") == 0 ||
-            strcmp(a, "--max-connections") == 0) {
+            strcmp(a, "--max-connections") == 0 || strcmp(a, "--time-budget-ms") == 0) {
             const char *val = (i + 1 < argc) ? argv[i + 1] : NULL;
             if (!val) {
                 fprintf(stderr, "%s: error: %s needs a value\n", prog, a);
@@ -125,6 +128,10 @@ int mpc_server_main(int argc, char **argv, const mpc_solver_view *view)
                 opt.max_request_bytes = (size_t)v;
                 continue;
             }
+            if (strcmp(a, "--time-budget-ms") == 0 && parse_long(val, 0, 3600000, &v) == 0) {
+                time_budget = (double)v;
+                continue;
+            }
             if (strcmp(a, "--max-connections") == 0 && parse_long(val, 1, 1024, &v) == 0) {
                 opt.max_connections = (int)v;
                 continue;
@@ -144,6 +151,13 @@ int mpc_server_main(int argc, char **argv, const mpc_solver_view *view)
     if (!view) {
         fprintf(stderr, "%s: error: no solver\n", prog);
         return 1;
+    }
+    if (time_budget >= 0.0) {
+        if (!view->time_budget_ms) {
+            fprintf(stderr, "%s: error: this solver's time budget cannot be changed\n", prog);
+            return 2;
+        }
+        *view->time_budget_ms = time_budget;
     }
     sigemptyset(&set);
     sigaddset(&set, SIGINT);

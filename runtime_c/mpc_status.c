@@ -17,6 +17,10 @@ const char *mpc_status_name(mpc_status status)
         return "NotFiniteInput";
     case MPC_NOT_FINITE_COMPUTATION:
         return "NotConvergedNotFiniteComputation";
+    case MPC_GUARD_PREVIOUS_PLAN:
+        return "GuardPreviousPlan";
+    case MPC_GUARD_FALLBACK:
+        return "GuardFallback";
     }
     return "UnknownStatus";
 }

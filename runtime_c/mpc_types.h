@@ -25,7 +25,9 @@ typedef enum {
     MPC_NOT_CONVERGED_ITERATIONS = 1,/* inner or outer iteration limit reached */
     MPC_NOT_CONVERGED_OUT_OF_TIME = 2,/* time budget used up; best iterate returned */
     MPC_NOT_FINITE_INPUT = 3,        /* parameter or initial guess held NaN/Inf; nothing solved */
-    MPC_NOT_FINITE_COMPUTATION = 4   /* cost or gradient not finite even at the safe step */
+    MPC_NOT_FINITE_COMPUTATION = 4,  /* cost or gradient not finite even at the safe step */
+    MPC_GUARD_PREVIOUS_PLAN = 5,     /* safety guard: solve unsafe, previous plan shifted returned */
+    MPC_GUARD_FALLBACK = 6           /* safety guard: no safe plan, the fallback input returned */
 } mpc_status;
 
 /* Statistics of one solve; field names follow OpEn's so its users feel at home. */
@@ -69,6 +71,7 @@ typedef struct {
     int (*solve)(void *solver, const double *p, const double *z0,
                  const double *y0, const double *q0,
                  double *z_out, double *y_out, mpc_info *info);
+    double *time_budget_ms; /* the solver's time budget setting (NULL: not adjustable) */
 } mpc_solver_view;
 
 #ifdef __cplusplus
