@@ -1,0 +1,756 @@
+/*
+ * mpc_client.h - header-only C99 client of the solver server (docs/PROTOCOL.md).
+ *
+ *   UDP, binary (protocol version 1): solve and ping, one datagram each way,
+ *   a poll() timeout and optional retries, replies matched by request_id.
+ *   TCP, OpEn-compatible JSON: ping and solve (one request per connection).
+ *
+ * POSIX sockets, no malloc, no global state: every buffer is the caller's.
+ * Integers and reals are encoded and decoded byte by byte (little-endian,
+ * IEEE-754 binary64), never through a struct cast, so this works on any
+ * host byte order and alignment.
+ *
+ * Include this header before any system header (it asks for POSIX.1-2008),
+ * or define _POSIX_C_SOURCE 200809L yourself.
+ *
+ *     mpcc_udp c;
+ *     uint8_t buf[MPCC_UDP_BUFFER_BYTES(77, 120, 0)];
+ *     double z[120];
+ *     mpcc_request req = {0};
+ *     mpcc_result res;
+ *     mpcc_error err;
+ *     mpcc_udp_open(&c, "127.0.0.1", 8334, 100);
+ *     req.parameter = p; req.np = 77;            (no initial_guess: warm start)
+ *     mpcc_result_init(&res, z, 120, NULL, 0);
+ *     rc = mpcc_udp_solve(&c, &req, &res, &err, buf, sizeof buf);
+ *     rc == MPCC_OK: z[0 .. res.nu) is u_0; rc == MPCC_E_SERVER: err.code, err.message
+ *     mpcc_udp_close(&c);
+ *
+ * Return codes: MPCC_OK (0), MPCC_E_SERVER (1: the server replied with an
+ * error, see mpcc_error), or a negative client-side failure (MPCC_E_*).
+ */
+#ifndef MPC_CLIENT_H
+#define MPC_CLIENT_H
+
+#ifndef _POSIX_C_SOURCE
+#define _POSIX_C_SOURCE 200809L
+#endif
+
+#include <errno.h>
+#include <stddef.h>
+#include <stdint.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+#include <time.h>
+
+#include <arpa/inet.h>
+#include <netinet/in.h>
+#include <poll.h>
+#include <fcntl.h>
+#include <sys/socket.h>
+#include <sys/uio.h>
+#include <sys/types.h>
+#include <unistd.h>
+
+#ifdef __cplusplus
+extern "C" {
+#endif
+
+#define MPCC_API static inline
+
+/* ------------------------------------------------------------ constants */
+#define MPCC_VERSION 1u              /* UDP protocol version spoken */
+#define MPCC_HEADER_BYTES 16u        /* common header */
+#define MPCC_SOLVE_FIXED 40u         /* solve request before its arrays */
+#define MPCC_REPLY_FIXED 88u         /* solve reply before its arrays */
+#define MPCC_PONG_FIXED 36u          /* pong before the solver name */
+#define MPCC_ERROR_FIXED 24u         /* error reply before its message */
+#define MPCC_NAME_MAX 64u            /* longest solver name in a pong */
+#define MPCC_MESSAGE_MAX 200u        /* longest error message */
+#define MPCC_MAX_DATAGRAM 65507u     /* largest UDP payload over IPv4 */
+
+#define MPCC_T_SOLVE 0x01u
+#define MPCC_T_PING 0x02u
+#define MPCC_T_SOLVE_REPLY 0x81u
+#define MPCC_T_PONG 0x82u
+#define MPCC_T_ERROR 0x8Fu
+
+#define MPCC_F_INITIAL_GUESS 0x0001u   /* clear: warm start from the previous solution */
+#define MPCC_F_MULTIPLIERS 0x0002u
+#define MPCC_F_INITIAL_PENALTY 0x0004u
+
+/* Server error codes (docs/PROTOCOL.md section 1). */
+#define MPCC_CODE_INVALID_REQUEST 1000u
+#define MPCC_CODE_UNSUPPORTED_VERSION 1001u
+#define MPCC_CODE_INITIAL_GUESS 1600u
+#define MPCC_CODE_MULTIPLIERS 1700u
+#define MPCC_CODE_NOT_FINITE 1800u
+#define MPCC_CODE_SOLVE_FAILED 2000u
+#define MPCC_CODE_PARAMETERS 3003u
+
+/* Sizes of datagrams, and of a buffer that holds any of them for one solver. */
+#define MPCC_SOLVE_REQUEST_BYTES(np, nz0, ny0) (MPCC_SOLVE_FIXED + 8u * ((np) + (nz0) + (ny0)))
+#define MPCC_SOLVE_REPLY_BYTES(nz, ny) (MPCC_REPLY_FIXED + 8u * ((nz) + (ny)))
+#define MPCC_MAX2_(a, b) ((a) > (b) ? (a) : (b))
+#define MPCC_UDP_BUFFER_BYTES(np, nz, ny)                                      \
+    MPCC_MAX2_(MPCC_MAX2_(MPCC_SOLVE_REQUEST_BYTES(np, nz, ny),                \
+                          MPCC_SOLVE_REPLY_BYTES(nz, ny)),                     \
+               MPCC_ERROR_FIXED + MPCC_MESSAGE_MAX)
+
+/* Return codes. */
+#define MPCC_OK 0              /* success */
+#define MPCC_E_SERVER 1        /* the server sent an error reply (mpcc_error filled) */
+#define MPCC_E_TIMEOUT (-1)    /* no (matching) reply within the timeout */
+#define MPCC_E_SYSTEM (-2)     /* a socket call failed (errno kept) */
+#define MPCC_E_BUFFER (-3)     /* a caller buffer or array is too small */
+#define MPCC_E_PROTOCOL (-4)   /* the reply is malformed or of an unexpected type */
+#define MPCC_E_ARGUMENT (-5)   /* bad argument (address, lengths, NULL) */
+
+/* ------------------------------------------------------------ types */
+
+/* A solve request. initial_guess NULL: warm start from the server's previous
+ * solution. initial_multipliers NULL: none. has_penalty 0: the solver's own. */
+typedef struct {
+    const double *parameter;            /* np values */
+    uint32_t np;
+    const double *initial_guess;        /* nz0 values, or NULL */
+    uint32_t nz0;
+    const double *initial_multipliers;  /* ny0 values, or NULL */
+    uint32_t ny0;
+    int has_penalty;                    /* 1: send initial_penalty */
+    double initial_penalty;             /* must be finite and > 0 when sent */
+} mpcc_request;
+
+/* A decoded solve reply. Set solution/solution_cap (and multipliers/
+ * multipliers_cap) to caller arrays before decoding: mpcc_result_init(). */
+typedef struct {
+    uint32_t request_id;
+    uint32_t status;                    /* 0 Converged, 1 NotConvergedIterations, ... */
+    uint32_t num_outer_iterations;
+    uint32_t num_inner_iterations;
+    uint32_t nz, ny, nu;                /* counts in the reply (u_0 = solution[0 .. nu)) */
+    double last_problem_norm_fpr;
+    double delta_y_norm_over_c;
+    double f2_norm;                     /* ||G(z)|| */
+    double cost;
+    double penalty;
+    double solve_time_ms;
+    double *solution;                   /* caller array: nz values are written */
+    size_t solution_cap;
+    double *multipliers;                /* caller array (may be NULL when ny = 0) */
+    size_t multipliers_cap;
+} mpcc_result;
+
+/* An error reply: the server's code and message (NUL-terminated). */
+typedef struct {
+    uint32_t request_id;
+    uint32_t code;
+    char message[MPCC_MESSAGE_MAX + 1];
+} mpcc_error;
+
+/* A pong: the solver's dimensions and name (NUL-terminated). */
+typedef struct {
+    uint32_t request_id;
+    uint32_t np, nz, ny, nu;
+    char name[MPCC_NAME_MAX + 1];
+} mpcc_pong;
+
+/* A UDP client: one connected socket. */
+typedef struct {
+    int fd;
+    int timeout_ms;     /* per attempt */
+    int retries;        /* extra attempts after a timeout (0: one try) */
+    uint32_t next_id;   /* request ids, from 1, wrapping (0 is never used) */
+} mpcc_udp;
+
+/* ------------------------------------------------------------ byte order */
+MPCC_API void mpcc_put_u16(uint8_t *b, uint16_t v) {
+    b[0] = (uint8_t)(v & 0xFFu);
+    b[1] = (uint8_t)((v >> 8) & 0xFFu);
+}
+MPCC_API void mpcc_put_u32(uint8_t *b, uint32_t v) {
+    int i;
+    for (i = 0; i < 4; ++i) b[i] = (uint8_t)((v >> (8 * i)) & 0xFFu);
+}
+MPCC_API void mpcc_put_u64(uint8_t *b, uint64_t v) {
+    int i;
+    for (i = 0; i < 8; ++i) b[i] = (uint8_t)((v >> (8 * i)) & 0xFFu);
+}
+MPCC_API void mpcc_put_f64(uint8_t *b, double x) {
+    uint64_t v;
+    memcpy(&v, &x, sizeof v); /* the IEEE-754 bits, then byte by byte */
+    mpcc_put_u64(b, v);
+}
+MPCC_API uint16_t mpcc_get_u16(const uint8_t *b) {
+    return (uint16_t)((unsigned)b[0] | ((unsigned)b[1] << 8));
+}
+MPCC_API uint32_t mpcc_get_u32(const uint8_t *b) {
+    return (uint32_t)b[0] | ((uint32_t)b[1] << 8) | ((uint32_t)b[2] << 16) | ((uint32_t)b[3] << 24);
+}
+MPCC_API uint64_t mpcc_get_u64(const uint8_t *b) {
+    uint64_t v = 0;
+    int i;
+    for (i = 7; i >= 0; --i) v = (v << 8) | (uint64_t)b[i];
+    return v;
+}
+MPCC_API double mpcc_get_f64(const uint8_t *b) {
+    uint64_t v = mpcc_get_u64(b);
+    double x;
+    memcpy(&x, &v, sizeof x);
+    return x;
+}
+
+/* ------------------------------------------------------------ encoding */
+
+/* The 16-byte common header. */
+MPCC_API void mpcc_encode_header(uint8_t *b, unsigned type, unsigned flags, uint32_t request_id) {
+    b[0] = 0x4D; b[1] = 0x50; b[2] = 0x43; b[3] = 0x31; /* "MPC1" */
+    b[4] = (uint8_t)MPCC_VERSION;
+    b[5] = (uint8_t)type;
+    mpcc_put_u16(b + 6, (uint16_t)flags);
+    mpcc_put_u32(b + 8, request_id);
+    mpcc_put_u32(b + 12, 0u);
+}
+
+/* A ping datagram (16 bytes) into buf. Returns its length, or MPCC_E_BUFFER. */
+MPCC_API long mpcc_encode_ping(uint8_t *buf, size_t cap, uint32_t request_id) {
+    if (buf == NULL || cap < MPCC_HEADER_BYTES) return MPCC_E_BUFFER;
+    mpcc_encode_header(buf, MPCC_T_PING, 0u, request_id);
+    return (long)MPCC_HEADER_BYTES;
+}
+
+/* A solve-request datagram into buf. Returns its length, or MPCC_E_BUFFER /
+ * MPCC_E_ARGUMENT. Values are sent as given (the server checks them). */
+MPCC_API long mpcc_encode_solve(uint8_t *buf, size_t cap, uint32_t request_id, const mpcc_request *req) {
+    uint32_t nz0, ny0, i;
+    unsigned flags = 0;
+    size_t need;
+    uint8_t *q;
+    if (buf == NULL || req == NULL || (req->np > 0 && req->parameter == NULL)) return MPCC_E_ARGUMENT;
+    nz0 = req->initial_guess != NULL ? req->nz0 : 0u;
+    ny0 = req->initial_multipliers != NULL ? req->ny0 : 0u;
+    if ((size_t)req->np + nz0 + ny0 > (MPCC_MAX_DATAGRAM - MPCC_SOLVE_FIXED) / 8u) return MPCC_E_ARGUMENT;
+    need = MPCC_SOLVE_FIXED + 8u * ((size_t)req->np + nz0 + ny0);
+    if (cap < need) return MPCC_E_BUFFER;
+    if (req->initial_guess != NULL) flags |= MPCC_F_INITIAL_GUESS;
+    if (req->initial_multipliers != NULL) flags |= MPCC_F_MULTIPLIERS;
+    if (req->has_penalty) flags |= MPCC_F_INITIAL_PENALTY;
+    mpcc_encode_header(buf, MPCC_T_SOLVE, flags, request_id);
+    mpcc_put_u32(buf + 16, req->np);
+    mpcc_put_u32(buf + 20, nz0);
+    mpcc_put_u32(buf + 24, ny0);
+    mpcc_put_u32(buf + 28, 0u);
+    mpcc_put_f64(buf + 32, req->has_penalty ? req->initial_penalty : 0.0);
+    q = buf + MPCC_SOLVE_FIXED;
+    for (i = 0; i < req->np; ++i, q += 8) mpcc_put_f64(q, req->parameter[i]);
+    for (i = 0; i < nz0; ++i, q += 8) mpcc_put_f64(q, req->initial_guess[i]);
+    for (i = 0; i < ny0; ++i, q += 8) mpcc_put_f64(q, req->initial_multipliers[i]);
+    return (long)need;
+}
+
+/* ------------------------------------------------------------ decoding */
+
+/* Point a result at caller arrays (solution: nz values; multipliers: ny, may be NULL/0). */
+MPCC_API void mpcc_result_init(mpcc_result *r, double *solution, size_t solution_cap,
+                               double *multipliers, size_t multipliers_cap) {
+    memset(r, 0, sizeof *r);
+    r->solution = solution;
+    r->solution_cap = solution_cap;
+    r->multipliers = multipliers;
+    r->multipliers_cap = multipliers_cap;
+}
+
+/* The header's magic and version; returns the message type or MPCC_E_PROTOCOL. */
+MPCC_API int mpcc_check_header(const uint8_t *b, size_t len) {
+    if (b == NULL || len < MPCC_HEADER_BYTES) return MPCC_E_PROTOCOL;
+    if (b[0] != 0x4D || b[1] != 0x50 || b[2] != 0x43 || b[3] != 0x31) return MPCC_E_PROTOCOL;
+    if (b[4] != MPCC_VERSION) return MPCC_E_PROTOCOL;
+    return (int)b[5];
+}
+
+/* An error reply into err. Returns MPCC_E_SERVER when it is one, else MPCC_E_PROTOCOL. */
+MPCC_API int mpcc_decode_error(const uint8_t *b, size_t len, mpcc_error *err) {
+    size_t n;
+    if (mpcc_check_header(b, len) != (int)MPCC_T_ERROR || len < MPCC_ERROR_FIXED) return MPCC_E_PROTOCOL;
+    n = mpcc_get_u16(b + 20);
+    if (n > MPCC_MESSAGE_MAX || len != MPCC_ERROR_FIXED + n) return MPCC_E_PROTOCOL;
+    if (err != NULL) {
+        err->request_id = mpcc_get_u32(b + 8);
+        err->code = mpcc_get_u32(b + 16);
+        memcpy(err->message, b + MPCC_ERROR_FIXED, n);
+        err->message[n] = '\0';
+    }
+    return MPCC_E_SERVER;
+}
+
+/* A solve reply into res (arrays set by mpcc_result_init), or an error reply
+ * into err. Returns MPCC_OK, MPCC_E_SERVER, MPCC_E_BUFFER (an array too
+ * small; the statistics are filled) or MPCC_E_PROTOCOL. */
+MPCC_API int mpcc_decode_solve_reply(const uint8_t *b, size_t len, mpcc_result *res, mpcc_error *err) {
+    int type = mpcc_check_header(b, len);
+    uint32_t i;
+    if (type == (int)MPCC_T_ERROR) return mpcc_decode_error(b, len, err);
+    if (type != (int)MPCC_T_SOLVE_REPLY || len < MPCC_REPLY_FIXED || res == NULL) return MPCC_E_PROTOCOL;
+    res->request_id = mpcc_get_u32(b + 8);
+    res->status = mpcc_get_u32(b + 16);
+    res->num_outer_iterations = mpcc_get_u32(b + 20);
+    res->num_inner_iterations = mpcc_get_u32(b + 24);
+    res->nz = mpcc_get_u32(b + 28);
+    res->ny = mpcc_get_u32(b + 32);
+    res->nu = mpcc_get_u32(b + 36);
+    res->last_problem_norm_fpr = mpcc_get_f64(b + 40);
+    res->delta_y_norm_over_c = mpcc_get_f64(b + 48);
+    res->f2_norm = mpcc_get_f64(b + 56);
+    res->cost = mpcc_get_f64(b + 64);
+    res->penalty = mpcc_get_f64(b + 72);
+    res->solve_time_ms = mpcc_get_f64(b + 80);
+    if (res->nz > MPCC_MAX_DATAGRAM / 8u || res->ny > MPCC_MAX_DATAGRAM / 8u ||
+        len != MPCC_REPLY_FIXED + 8u * ((size_t)res->nz + res->ny) || res->nu > res->nz)
+        return MPCC_E_PROTOCOL;
+    if (res->nz > res->solution_cap || (res->nz > 0 && res->solution == NULL) ||
+        res->ny > res->multipliers_cap || (res->ny > 0 && res->multipliers == NULL))
+        return MPCC_E_BUFFER;
+    for (i = 0; i < res->nz; ++i) res->solution[i] = mpcc_get_f64(b + MPCC_REPLY_FIXED + 8u * i);
+    for (i = 0; i < res->ny; ++i)
+        res->multipliers[i] = mpcc_get_f64(b + MPCC_REPLY_FIXED + 8u * ((size_t)res->nz + i));
+    return MPCC_OK;
+}
+
+/* A pong into out, or an error reply into err. */
+MPCC_API int mpcc_decode_pong(const uint8_t *b, size_t len, mpcc_pong *out, mpcc_error *err) {
+    int type = mpcc_check_header(b, len);
+    size_t n;
+    if (type == (int)MPCC_T_ERROR) return mpcc_decode_error(b, len, err);
+    if (type != (int)MPCC_T_PONG || len < MPCC_PONG_FIXED || out == NULL) return MPCC_E_PROTOCOL;
+    n = mpcc_get_u16(b + 32);
+    if (n > MPCC_NAME_MAX || len != MPCC_PONG_FIXED + n) return MPCC_E_PROTOCOL;
+    out->request_id = mpcc_get_u32(b + 8);
+    out->np = mpcc_get_u32(b + 16);
+    out->nz = mpcc_get_u32(b + 20);
+    out->ny = mpcc_get_u32(b + 24);
+    out->nu = mpcc_get_u32(b + 28);
+    memcpy(out->name, b + MPCC_PONG_FIXED, n);
+    out->name[n] = '\0';
+    return MPCC_OK;
+}
+
+/* Name of an exit status (docs/PROTOCOL.md section 1). */
+MPCC_API const char *mpcc_status_name(uint32_t status) {
+    switch (status) {
+    case 0: return "Converged";
+    case 1: return "NotConvergedIterations";
+    case 2: return "NotConvergedOutOfTime";
+    case 3: return "NotFiniteInput";
+    case 4: return "NotConvergedNotFiniteComputation";
+    default: return "Unknown";
+    }
+}
+
+/* Text of a return code. */
+MPCC_API const char *mpcc_strerror(int rc) {
+    switch (rc) {
+    case MPCC_OK: return "ok";
+    case MPCC_E_SERVER: return "server error reply";
+    case MPCC_E_TIMEOUT: return "timeout";
+    case MPCC_E_SYSTEM: return "socket error";
+    case MPCC_E_BUFFER: return "buffer too small";
+    case MPCC_E_PROTOCOL: return "malformed reply";
+    case MPCC_E_ARGUMENT: return "bad argument";
+    default: return "unknown";
+    }
+}
+
+/* ------------------------------------------------------------ sockets */
+
+MPCC_API long mpcc_now_ms_(void) {
+    struct timespec ts;
+    clock_gettime(CLOCK_MONOTONIC, &ts);
+    return (long)ts.tv_sec * 1000L + (long)(ts.tv_nsec / 1000000L);
+}
+
+/* Waits until fd is readable (events POLLIN) or writable (POLLOUT), at most
+ * until the monotonic deadline. Returns 1 ready, 0 timeout, MPCC_E_SYSTEM. */
+MPCC_API int mpcc_wait_(int fd, short events, long deadline_ms) {
+    for (;;) {
+        struct pollfd pfd;
+        long left = deadline_ms - mpcc_now_ms_();
+        int n;
+        if (left < 0) left = 0;
+        pfd.fd = fd;
+        pfd.events = events;
+        pfd.revents = 0;
+        n = poll(&pfd, 1, (int)(left > 0x7FFFFFFFL ? 0x7FFFFFFFL : left));
+        if (n > 0) return 1;
+        if (n == 0) return 0;
+        if (errno != EINTR) return MPCC_E_SYSTEM;
+    }
+}
+
+MPCC_API int mpcc_addr_(struct sockaddr_in *sa, const char *host, uint16_t port) {
+    memset(sa, 0, sizeof *sa);
+    sa->sin_family = AF_INET;
+    sa->sin_port = htons(port);
+    if (host == NULL || inet_pton(AF_INET, host, &sa->sin_addr) != 1) return MPCC_E_ARGUMENT;
+    return MPCC_OK;
+}
+
+/* Opens a UDP socket connected to host:port (dotted IPv4). timeout_ms per
+ * attempt; c->retries may be raised afterwards (default 0). */
+MPCC_API int mpcc_udp_open(mpcc_udp *c, const char *host, uint16_t port, int timeout_ms) {
+    struct sockaddr_in sa;
+    if (c == NULL) return MPCC_E_ARGUMENT;
+    c->fd = -1;
+    c->timeout_ms = timeout_ms > 0 ? timeout_ms : 1000;
+    c->retries = 0;
+    c->next_id = 1;
+    if (mpcc_addr_(&sa, host, port) != MPCC_OK) return MPCC_E_ARGUMENT;
+    c->fd = socket(AF_INET, SOCK_DGRAM, 0);
+    if (c->fd < 0) return MPCC_E_SYSTEM;
+    if (connect(c->fd, (const struct sockaddr *)&sa, sizeof sa) != 0) {
+        int e = errno;
+        close(c->fd);
+        c->fd = -1;
+        errno = e;
+        return MPCC_E_SYSTEM;
+    }
+    return MPCC_OK;
+}
+
+MPCC_API void mpcc_udp_close(mpcc_udp *c) {
+    if (c != NULL && c->fd >= 0) {
+        close(c->fd);
+        c->fd = -1;
+    }
+}
+
+MPCC_API uint32_t mpcc_udp_next_id_(mpcc_udp *c) {
+    uint32_t id = c->next_id++;
+    if (c->next_id == 0) c->next_id = 1;
+    return id;
+}
+
+/* Sends the datagram req[0 .. req_len) and waits for the reply carrying
+ * request_id (or an error reply with id 0); stale replies are dropped
+ * unread. Retries c->retries times after a timeout. reply may be the same
+ * buffer as req. Returns MPCC_OK with *reply_len set, MPCC_E_TIMEOUT,
+ * MPCC_E_SYSTEM or MPCC_E_BUFFER. */
+MPCC_API int mpcc_udp_exchange(mpcc_udp *c, const uint8_t *req, size_t req_len, uint32_t request_id,
+                               uint8_t *reply, size_t reply_cap, size_t *reply_len) {
+    int attempt, k;
+    uint8_t junk[1];
+    if (c == NULL || c->fd < 0 || req == NULL || reply == NULL || reply_len == NULL) return MPCC_E_ARGUMENT;
+    /* drop replies left over from earlier timed-out requests (bounded) */
+    for (k = 0; k < 256 && mpcc_wait_(c->fd, POLLIN, 0) == 1; ++k)
+        if (recv(c->fd, junk, sizeof junk, 0) < 0 && errno != EINTR) break;
+    for (attempt = 0; attempt <= c->retries; ++attempt) {
+        long deadline = mpcc_now_ms_() + c->timeout_ms;
+        ssize_t sent = send(c->fd, req, req_len, 0);
+        if (sent < 0 || (size_t)sent != req_len) return MPCC_E_SYSTEM;
+        for (;;) {
+            uint8_t head[MPCC_HEADER_BYTES];
+            struct iovec iov;
+            struct msghdr msg;
+            ssize_t n;
+            uint32_t id;
+            int w = mpcc_wait_(c->fd, POLLIN, deadline);
+            if (w == 0) break;
+            if (w < 0) return MPCC_E_SYSTEM;
+            /* look at the header first, so that a stale reply never overwrites req (req may be reply) */
+            n = recv(c->fd, head, sizeof head, MSG_PEEK);
+            if (n < 0) {
+                if (errno == EINTR || errno == EAGAIN || errno == EWOULDBLOCK) continue;
+                return MPCC_E_SYSTEM; /* e.g. ECONNREFUSED: nothing listens there */
+            }
+            id = (size_t)n == sizeof head ? mpcc_get_u32(head + 8) : 0u;
+            if ((size_t)n < sizeof head || head[0] != 0x4D || head[1] != 0x50 || head[2] != 0x43 ||
+                head[3] != 0x31 || !(id == request_id || (id == 0 && head[5] == MPCC_T_ERROR))) {
+                if (recv(c->fd, junk, sizeof junk, 0) < 0 && errno != EINTR && errno != EAGAIN) return MPCC_E_SYSTEM;
+                continue; /* not ours: dropped */
+            }
+            memset(&msg, 0, sizeof msg);
+            iov.iov_base = reply;
+            iov.iov_len = reply_cap;
+            msg.msg_iov = &iov;
+            msg.msg_iovlen = 1;
+            n = recvmsg(c->fd, &msg, 0);
+            if (n < 0) {
+                if (errno == EINTR || errno == EAGAIN || errno == EWOULDBLOCK) continue;
+                return MPCC_E_SYSTEM;
+            }
+            if (msg.msg_flags & MSG_TRUNC) return MPCC_E_BUFFER;
+            *reply_len = (size_t)n;
+            return MPCC_OK;
+        }
+    }
+    return MPCC_E_TIMEOUT;
+}
+
+/* Solves over UDP. buf: work memory for the request and the reply, at least
+ * MPCC_UDP_BUFFER_BYTES(np, nz, ny) bytes. res arrays set with mpcc_result_init. */
+MPCC_API int mpcc_udp_solve(mpcc_udp *c, const mpcc_request *req, mpcc_result *res, mpcc_error *err,
+                            uint8_t *buf, size_t cap) {
+    uint32_t id;
+    long len;
+    size_t rlen = 0;
+    int rc;
+    if (c == NULL) return MPCC_E_ARGUMENT;
+    id = mpcc_udp_next_id_(c);
+    len = mpcc_encode_solve(buf, cap, id, req);
+    if (len < 0) return (int)len;
+    rc = mpcc_udp_exchange(c, buf, (size_t)len, id, buf, cap, &rlen);
+    if (rc != MPCC_OK) return rc;
+    return mpcc_decode_solve_reply(buf, rlen, res, err);
+}
+
+/* Pings over UDP: the solver's name and dimensions into out. */
+MPCC_API int mpcc_udp_ping(mpcc_udp *c, mpcc_pong *out, mpcc_error *err) {
+    uint8_t req[MPCC_HEADER_BYTES];
+    uint8_t reply[MPCC_ERROR_FIXED + MPCC_MESSAGE_MAX + MPCC_PONG_FIXED + MPCC_NAME_MAX];
+    size_t rlen = 0;
+    uint32_t id;
+    int rc;
+    if (c == NULL) return MPCC_E_ARGUMENT;
+    id = mpcc_udp_next_id_(c);
+    mpcc_encode_ping(req, sizeof req, id);
+    rc = mpcc_udp_exchange(c, req, sizeof req, id, reply, sizeof reply, &rlen);
+    if (rc != MPCC_OK) return rc;
+    return mpcc_decode_pong(reply, rlen, out, err);
+}
+
+/* ------------------------------------------------------------ TCP JSON */
+
+/* One TCP exchange: connect, send req, half-close, read the reply until the
+ * server closes, all within timeout_ms. The reply is NUL-terminated in
+ * reply[0 .. *reply_len). */
+MPCC_API int mpcc_tcp_exchange(const char *host, uint16_t port, int timeout_ms, const char *req, size_t req_len,
+                               char *reply, size_t reply_cap, size_t *reply_len) {
+    struct sockaddr_in sa;
+    long deadline = mpcc_now_ms_() + (timeout_ms > 0 ? timeout_ms : 5000);
+    size_t off = 0, got = 0;
+    int fd, rc = MPCC_OK;
+    if (req == NULL || reply == NULL || reply_cap < 1 || reply_len == NULL) return MPCC_E_ARGUMENT;
+    if (mpcc_addr_(&sa, host, port) != MPCC_OK) return MPCC_E_ARGUMENT;
+    fd = socket(AF_INET, SOCK_STREAM, 0);
+    if (fd < 0) return MPCC_E_SYSTEM;
+    if (fcntl(fd, F_SETFL, fcntl(fd, F_GETFL) | O_NONBLOCK) != 0) {
+        rc = MPCC_E_SYSTEM;
+        goto done;
+    }
+    if (connect(fd, (const struct sockaddr *)&sa, sizeof sa) != 0) {
+        int w, e = 0;
+        socklen_t el = sizeof e;
+        if (errno != EINPROGRESS) { rc = MPCC_E_SYSTEM; goto done; }
+        w = mpcc_wait_(fd, POLLOUT, deadline);
+        if (w <= 0) { rc = w == 0 ? MPCC_E_TIMEOUT : MPCC_E_SYSTEM; goto done; }
+        if (getsockopt(fd, SOL_SOCKET, SO_ERROR, &e, &el) != 0 || e != 0) {
+            errno = e;
+            rc = MPCC_E_SYSTEM;
+            goto done;
+        }
+    }
+    while (off < req_len) {
+        ssize_t n;
+        int w = mpcc_wait_(fd, POLLOUT, deadline);
+        if (w <= 0) { rc = w == 0 ? MPCC_E_TIMEOUT : MPCC_E_SYSTEM; goto done; }
+        n = send(fd, req + off, req_len - off, MSG_NOSIGNAL);
+        if (n < 0) {
+            if (errno == EINTR || errno == EAGAIN || errno == EWOULDBLOCK) continue;
+            rc = MPCC_E_SYSTEM;
+            goto done;
+        }
+        off += (size_t)n;
+    }
+    shutdown(fd, SHUT_WR);
+    for (;;) {
+        ssize_t n;
+        int w = mpcc_wait_(fd, POLLIN, deadline);
+        if (w <= 0) { rc = w == 0 ? MPCC_E_TIMEOUT : MPCC_E_SYSTEM; goto done; }
+        if (got + 1 >= reply_cap) { rc = MPCC_E_BUFFER; goto done; }
+        n = recv(fd, reply + got, reply_cap - 1 - got, 0);
+        if (n == 0) break;
+        if (n < 0) {
+            if (errno == EINTR || errno == EAGAIN || errno == EWOULDBLOCK) continue;
+            rc = MPCC_E_SYSTEM;
+            goto done;
+        }
+        got += (size_t)n;
+    }
+done:
+    reply[got < reply_cap ? got : reply_cap - 1] = '\0';
+    *reply_len = got;
+    close(fd);
+    return rc;
+}
+
+/* Finds "key": in a compact JSON object text; returns a pointer to its value or NULL. */
+MPCC_API const char *mpcc_json_field_(const char *json, const char *key) {
+    size_t k = strlen(key);
+    const char *p = json;
+    while ((p = strchr(p, '"')) != NULL) {
+        if (strncmp(p + 1, key, k) == 0 && p[1 + k] == '"') {
+            const char *q = p + 2 + k;
+            while (*q == ' ') ++q;
+            if (*q == ':') {
+                ++q;
+                while (*q == ' ') ++q;
+                return q;
+            }
+        }
+        ++p;
+    }
+    return NULL;
+}
+
+/* Parses a JSON array of numbers at s into out (at most cap). Returns the count or -1. */
+MPCC_API long mpcc_json_array_(const char *s, double *out, size_t cap) {
+    size_t n = 0;
+    if (s == NULL || *s != '[') return -1;
+    ++s;
+    while (*s == ' ') ++s;
+    if (*s == ']') return 0;
+    for (;;) {
+        char *end;
+        double v = strtod(s, &end);
+        if (end == s) return -1;
+        if (n < cap && out != NULL) out[n] = v;
+        ++n;
+        s = end;
+        while (*s == ' ') ++s;
+        if (*s == ']') break;
+        if (*s != ',') return -1;
+        ++s;
+    }
+    return (long)n;
+}
+
+/* An error reply {"type":"Error","code":N,"message":"..."} into err (message
+ * unescaped for \" and \\ only). Returns MPCC_E_SERVER, or 0 if not an error. */
+MPCC_API int mpcc_json_error_(const char *json, mpcc_error *err) {
+    const char *t = mpcc_json_field_(json, "type");
+    const char *c, *m;
+    size_t n = 0;
+    if (t == NULL || strncmp(t, "\"Error\"", 7) != 0) return 0;
+    if (err == NULL) return MPCC_E_SERVER;
+    err->request_id = 0;
+    c = mpcc_json_field_(json, "code");
+    err->code = c != NULL ? (uint32_t)strtoul(c, NULL, 10) : 0u;
+    err->message[0] = '\0';
+    m = mpcc_json_field_(json, "message");
+    if (m != NULL && *m == '"') {
+        for (++m; *m != '\0' && *m != '"' && n < MPCC_MESSAGE_MAX; ++m) {
+            if (*m == '\\' && m[1] != '\0') ++m;
+            err->message[n++] = *m;
+        }
+        err->message[n] = '\0';
+    }
+    return MPCC_E_SERVER;
+}
+
+/* TCP ping {"Ping": value}; *pong receives the echoed value. */
+MPCC_API int mpcc_tcp_ping(const char *host, uint16_t port, int timeout_ms, int value, int *pong) {
+    char req[48], reply[512];
+    size_t n = 0;
+    const char *v;
+    int rc;
+    snprintf(req, sizeof req, "{\"Ping\":%d}", value);
+    rc = mpcc_tcp_exchange(host, port, timeout_ms, req, strlen(req), reply, sizeof reply, &n);
+    if (rc != MPCC_OK) return rc;
+    v = mpcc_json_field_(reply, "Pong");
+    if (v == NULL) return MPCC_E_PROTOCOL;
+    if (pong != NULL) *pong = (int)strtol(v, NULL, 10);
+    return MPCC_OK;
+}
+
+/* Appends ,"name":[v0,...] (%.17g, so the values parse back to the same doubles). */
+MPCC_API int mpcc_json_put_array_(char *buf, size_t cap, size_t *off, const char *name, const double *v, uint32_t n) {
+    uint32_t i;
+    int w = snprintf(buf + *off, cap - *off, "%s\"%s\":[", *off > 8 ? "," : "", name);
+    if (w < 0 || (size_t)w >= cap - *off) return MPCC_E_BUFFER;
+    *off += (size_t)w;
+    for (i = 0; i < n; ++i) {
+        w = snprintf(buf + *off, cap - *off, "%s%.17g", i ? "," : "", v[i]);
+        if (w < 0 || (size_t)w >= cap - *off) return MPCC_E_BUFFER;
+        *off += (size_t)w;
+    }
+    if (*off + 1 >= cap) return MPCC_E_BUFFER;
+    buf[(*off)++] = ']';
+    buf[*off] = '\0';
+    return MPCC_OK;
+}
+
+/* Solves over TCP JSON ({"Run": ...}). buf: work memory for the request and
+ * the reply text (about 26 bytes per value: 26 * (np + 2 nz + 2 ny) + 512 is
+ * ample). Values must be finite (JSON cannot carry NaN or Inf). */
+MPCC_API int mpcc_tcp_solve(const char *host, uint16_t port, int timeout_ms, const mpcc_request *req,
+                            mpcc_result *res, mpcc_error *err, char *buf, size_t cap) {
+    static const char *const names[] = {"Converged", "NotConvergedIterations", "NotConvergedOutOfTime",
+                                        "NotFiniteInput", "NotConvergedNotFiniteComputation"};
+    size_t off, n = 0;
+    long cnt;
+    int rc, w;
+    uint32_t i;
+    const char *v;
+    if (req == NULL || res == NULL || buf == NULL || cap < 16) return MPCC_E_ARGUMENT;
+    off = (size_t)snprintf(buf, cap, "{\"Run\":{");
+    if ((rc = mpcc_json_put_array_(buf, cap, &off, "parameter", req->parameter, req->np)) != MPCC_OK) return rc;
+    if (req->initial_guess != NULL &&
+        (rc = mpcc_json_put_array_(buf, cap, &off, "initial_guess", req->initial_guess, req->nz0)) != MPCC_OK)
+        return rc;
+    if (req->initial_multipliers != NULL &&
+        (rc = mpcc_json_put_array_(buf, cap, &off, "initial_lagrange_multipliers", req->initial_multipliers,
+                                   req->ny0)) != MPCC_OK)
+        return rc;
+    if (req->has_penalty) {
+        w = snprintf(buf + off, cap - off, ",\"initial_penalty\":%.17g", req->initial_penalty);
+        if (w < 0 || (size_t)w >= cap - off) return MPCC_E_BUFFER;
+        off += (size_t)w;
+    }
+    if (off + 3 > cap) return MPCC_E_BUFFER;
+    buf[off++] = '}';
+    buf[off++] = '}';
+    buf[off] = '\0';
+    /* the reply may overwrite the request: it is sent before the reply is read */
+    rc = mpcc_tcp_exchange(host, port, timeout_ms, buf, off, buf, cap, &n);
+    if (rc != MPCC_OK) return rc;
+    if (mpcc_json_error_(buf, err) == MPCC_E_SERVER) return MPCC_E_SERVER;
+    v = mpcc_json_field_(buf, "exit_status");
+    if (v == NULL || *v != '"') return MPCC_E_PROTOCOL;
+    res->status = 99;
+    for (i = 0; i < 5; ++i) {
+        size_t k = strlen(names[i]);
+        if (strncmp(v + 1, names[i], k) == 0 && v[1 + k] == '"') res->status = i;
+    }
+#define MPCC_JSON_NUM_(field, conv)                                  \
+    do {                                                             \
+        const char *f_ = mpcc_json_field_(buf, #field);              \
+        if (f_ == NULL) return MPCC_E_PROTOCOL;                      \
+        res->field = conv;                                           \
+    } while (0)
+    MPCC_JSON_NUM_(num_outer_iterations, (uint32_t)strtoul(f_, NULL, 10));
+    MPCC_JSON_NUM_(num_inner_iterations, (uint32_t)strtoul(f_, NULL, 10));
+    MPCC_JSON_NUM_(last_problem_norm_fpr, strtod(f_, NULL));
+    MPCC_JSON_NUM_(delta_y_norm_over_c, strtod(f_, NULL));
+    MPCC_JSON_NUM_(f2_norm, strtod(f_, NULL));
+    MPCC_JSON_NUM_(solve_time_ms, strtod(f_, NULL));
+    MPCC_JSON_NUM_(penalty, strtod(f_, NULL));
+    MPCC_JSON_NUM_(cost, strtod(f_, NULL));
+#undef MPCC_JSON_NUM_
+    res->request_id = 0;
+    res->nu = 0; /* not carried by the JSON protocol */
+    cnt = mpcc_json_array_(mpcc_json_field_(buf, "solution"), res->solution, res->solution_cap);
+    if (cnt < 0) return MPCC_E_PROTOCOL;
+    res->nz = (uint32_t)cnt;
+    if ((size_t)cnt > res->solution_cap) return MPCC_E_BUFFER;
+    cnt = mpcc_json_array_(mpcc_json_field_(buf, "lagrange_multipliers"), res->multipliers, res->multipliers_cap);
+    if (cnt < 0) return MPCC_E_PROTOCOL;
+    res->ny = (uint32_t)cnt;
+    if ((size_t)cnt > res->multipliers_cap) return MPCC_E_BUFFER;
+    return MPCC_OK;
+}
+
+#ifdef __cplusplus
+}
+#endif
+
+#endif /* MPC_CLIENT_H */
