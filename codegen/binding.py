@@ -98,7 +98,8 @@ def pack_parameters(manifest: Dict[str, Any], blocks: Dict[str, Any]) -> np.ndar
         off, size = b["offset"], b["size"]
         if name in blocks:
             val = blocks[name]
-            if b["kind"] in ("circles", "segments"):
+            flat_given = np.ndim(val) == 1 and len(val) == size and b["kind"] in ("circles", "segments")
+            if b["kind"] in ("circles", "segments") and not flat_given:
                 items = [list(map(float, it)) for it in val]
                 if len(items) > b["count"]:
                     raise SolverError(f"{name}: {len(items)} items but only {b['count']} slots")
