@@ -1,0 +1,3 @@
+module mpcclient
+
+go 1.22

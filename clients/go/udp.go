@@ -1,0 +1,118 @@
+package mpcclient
+
+import (
+	"errors"
+	"net"
+	"os"
+	"sync"
+	"time"
+)
+
+// UDPClient talks the binary UDP protocol over one connected socket. It is
+// safe for concurrent use (requests are serialised).
+type UDPClient struct {
+	conn    *net.UDPConn
+	mu      sync.Mutex
+	nextID  uint32
+	buf     []byte
+	Timeout time.Duration // per attempt
+	// Retries is the number of extra attempts after a timeout. A retried
+	// warm-start solve may be solved twice by the server (the reply was
+	// late, not lost), which moves its warm start: keep 0 when that matters.
+	Retries int
+}
+
+// DialUDP connects a UDP client to addr ("127.0.0.1:8334").
+func DialUDP(addr string, timeout time.Duration) (*UDPClient, error) {
+	ua, err := net.ResolveUDPAddr("udp", addr)
+	if err != nil {
+		return nil, err
+	}
+	conn, err := net.DialUDP("udp", nil, ua)
+	if err != nil {
+		return nil, err
+	}
+	if timeout <= 0 {
+		timeout = time.Second
+	}
+	return &UDPClient{conn: conn, Timeout: timeout, buf: make([]byte, MaxDatagram+1)}, nil
+}
+
+// Close closes the socket.
+func (c *UDPClient) Close() error { return c.conn.Close() }
+
+func (c *UDPClient) id() uint32 {
+	c.nextID++
+	if c.nextID == 0 {
+		c.nextID = 1
+	}
+	return c.nextID
+}
+
+// Exchange sends one datagram and returns the reply carrying id (or an
+// error reply with id 0); stale replies to earlier requests are dropped.
+func (c *UDPClient) Exchange(msg []byte, id uint32) ([]byte, error) {
+	c.mu.Lock()
+	defer c.mu.Unlock()
+	return c.exchange(msg, id)
+}
+
+func (c *UDPClient) exchange(msg []byte, id uint32) ([]byte, error) {
+	for attempt := 0; attempt <= c.Retries; attempt++ {
+		if _, err := c.conn.Write(msg); err != nil {
+			return nil, err
+		}
+		deadline := time.Now().Add(c.Timeout)
+		if err := c.conn.SetReadDeadline(deadline); err != nil {
+			return nil, err
+		}
+		for {
+			n, err := c.conn.Read(c.buf)
+			if err != nil {
+				if errors.Is(err, os.ErrDeadlineExceeded) {
+					break
+				}
+				return nil, err
+			}
+			r := c.buf[:n]
+			if n > MaxDatagram {
+				return nil, malformed("reply larger than a datagram")
+			}
+			if n >= HeaderBytes && [4]byte(r[0:4]) == Magic {
+				rid := RequestID(r)
+				if rid == id || (rid == 0 && r[5] == TypeError) {
+					return append([]byte(nil), r...), nil
+				}
+			}
+		}
+	}
+	return nil, ErrTimeout
+}
+
+// Ping asks for the solver's name and dimensions.
+func (c *UDPClient) Ping() (*Pong, error) {
+	c.mu.Lock()
+	defer c.mu.Unlock()
+	id := c.id()
+	r, err := c.exchange(EncodePing(id), id)
+	if err != nil {
+		return nil, err
+	}
+	return DecodePong(r)
+}
+
+// Solve sends one solve request; a server error is returned as *ServerError.
+func (c *UDPClient) Solve(req Request) (*Result, error) {
+	c.mu.Lock()
+	defer c.mu.Unlock()
+	id := c.id()
+	msg, err := EncodeSolve(req, id)
+	if err != nil {
+		return nil, err
+	}
+	r, err := c.exchange(msg, id)
+	if err != nil {
+		return nil, err
+	}
+	return DecodeSolveReply(r)
+}
