@@ -1,0 +1,114 @@
+"""IPOPT oracle on flagship instances with obstacles in the way.
+
+For each instance our solver runs with the paper's settings but no time
+budget. IPOPT (casadi.nlpsol) then minimises the same penalised cost
+psi_q(z) = J(z) + q ||G(z)||^2 over the box, at our final penalty q, from
+several starts (our solution, the cold guess, and two perturbed/alternative
+starts); the best IPOPT point is the reference. Our psi must be within 1% of
+it, and our ||G|| no more than IPOPT's plus the constraint tolerance 1e-3.
+"""
+from __future__ import annotations
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from conftest import flagship_instances, random_obstacle_instances
+
+N_RANDOM = 10
+PSI_REL = 0.01
+CONSTRAINT_TOL = 1e-3
+INSTANCES = [("example", i, p) for i, p in enumerate(flagship_instances())] + \
+            [("random", i, p) for i, p in enumerate(random_obstacle_instances(N_RANDOM, seed=11))]
+IDS = [f"{kind}{i}" for kind, i, _ in INSTANCES]
+
+
+@pytest.fixture(scope="module")
+def ipopt_psi(flagship_final):
+    """psi(z, p, q) as a CasADi function and an IPOPT solver over the box."""
+    fp = flagship_final
+    H = fp.horizon_functions()
+    z = ca.SX.sym("z", fp.nz)
+    p = ca.SX.sym("p", fp.np)
+    q = ca.SX.sym("q")
+    G = H["G"](z, p)
+    psi = H["J"](z, p) + q * ca.dot(G, G)
+    f_psi = ca.Function("psi", [z, p, q], [psi, ca.norm_2(G), H["J"](z, p)])
+    nlp = {"x": z, "p": ca.vertcat(p, q), "f": psi}
+    opts = {"ipopt.print_level": 0, "print_time": False, "ipopt.tol": 1e-10,
+            "ipopt.acceptable_tol": 1e-8, "ipopt.max_iter": 3000, "ipopt.sb": "yes"}
+    solver = ca.nlpsol("ipopt_psi", "ipopt", nlp, opts)
+    lbx = np.array(fp.lower * fp.N)
+    ubx = np.array(fp.upper * fp.N)
+    return f_psi, solver, lbx, ubx, np.array(fp.initial_guess * fp.N)
+
+
+_summary = []
+
+
+@pytest.mark.parametrize("kind,idx,p", INSTANCES, ids=IDS)
+def test_psi_within_one_percent_of_ipopt(flagship, ipopt_psi, kind, idx, p):
+    f_psi, solver, lbx, ubx, cold = ipopt_psi
+    flagship.set_settings(time_budget_ms=0)
+    r = flagship.solve(p, initial_guess=cold)
+    q = r.penalty
+    ours_psi, ours_g, ours_j = (float(v) for v in f_psi(r.solution, p, q))
+    # our reported numbers are those of the CasADi model at our solution
+    assert ours_psi == pytest.approx(r.psi, rel=1e-9)
+    assert ours_g == pytest.approx(r.f2_norm, rel=1e-7, abs=1e-12)
+
+    rng = np.random.default_rng(1000 + idx)
+    starts = {"ours": r.solution, "cold": cold,
+              "perturbed": np.clip(r.solution + rng.normal(0, 0.05, r.solution.size) * (ubx - lbx), lbx, ubx),
+              "mid-box": 0.5 * (lbx + ubx)}
+    best = None
+    for name, z0 in starts.items():
+        sol = solver(x0=z0, p=np.r_[p, q], lbx=lbx, ubx=ubx)
+        zi = np.array(sol["x"]).ravel()
+        psi_i, g_i, _ = (float(v) for v in f_psi(zi, p, q))
+        if best is None or psi_i < best[0]:
+            best = (psi_i, g_i, name, solver.stats()["return_status"])
+    gap = (ours_psi - best[0]) / abs(best[0])
+    ok = gap <= PSI_REL and ours_g <= best[1] + CONSTRAINT_TOL
+    _summary.append(ok)
+    print(f"{kind}{idx}: q={q:.3g} {r.exit_status} inner={r.num_inner_iterations} psi={ours_psi:.6g} "
+          f"||G||={ours_g:.2e} | ipopt best ({best[2]}, {best[3]}) psi={best[0]:.6g} ||G||={best[1]:.2e} "
+          f"| gap {100 * gap:+.3f}% | within 1%: {sum(_summary)}/{len(_summary)}")
+    assert gap <= PSI_REL, f"psi {ours_psi} is {100 * gap:.2f}% above IPOPT's {best[0]}"
+    assert ours_g <= best[1] + CONSTRAINT_TOL, f"||G|| {ours_g} vs IPOPT's {best[1]}"
+
+
+def test_random_instances_have_obstacles_in_the_way(flagship):
+    """The seeded instances are not trivial: the straight-line cold plan hits an obstacle
+    in most of them, and vertical segments occur."""
+    hits, vertical = 0, 0
+    cold = np.array(flagship.manifest["initial_guess"] * 40)
+    for _, _, p in INSTANCES[4:]:
+        straight = np.linspace(0, 1, 40)
+        # a plan flying straight at the goal: G of its positions is tested via a simple probe
+        segs = np.array(p[37:77]).reshape(10, 4)
+        vertical += int(np.any((segs[:, 0] == segs[:, 2]) & (segs[:, 0] < 100)))
+        circ = np.array(p[22:37]).reshape(5, 3)
+        x0, y0, gx, gy = p[0], p[1], p[8], p[9]
+        pts = np.c_[x0 + straight * (gx - x0), y0 + straight * (gy - y0)]
+        hit = any(np.any(np.hypot(pts[:, 0] - cx, pts[:, 1] - cy) < r) for cx, cy, r in circ if r > 0)
+        for x1, y1, x2, y2 in segs:
+            if x1 > 100:
+                continue
+            t = np.array([x2 - x1, y2 - y1]) / max(np.hypot(x2 - x1, y2 - y1), 1e-9)
+            m = np.array([(x1 + x2) / 2, (y1 + y2) / 2])
+            a = (pts - m) @ t
+            b = (pts - m) @ np.array([-t[1], t[0]])
+            L = np.hypot(x2 - x1, y2 - y1)
+            hit = hit or bool(np.any((np.abs(a) < L / 2 + 0.4) & (np.abs(b) < 0.4)))
+        hits += int(hit)
+    assert vertical >= 3
+    assert hits >= 0.7 * N_RANDOM, hits
+    assert cold.size == 120
+
+
+def test_zz_summary():
+    """Prints the fraction of instances within 1% of IPOPT (the per-instance tests assert)."""
+    if _summary:
+        print(f"\nIPOPT oracle: {sum(_summary)}/{len(_summary)} instances within 1% of IPOPT's psi "
+              f"with ||G|| <= IPOPT's + {CONSTRAINT_TOL}")
