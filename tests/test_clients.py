@@ -1,0 +1,510 @@
+"""The clients of the solver server against the real generated flagship server.
+
+The flagship's ``uav_nav_server`` (built once per session, tests/conftest.py)
+is started on free loopback ports. For the same request (parameter and
+initial guess, then a warm-started solve) every client must get the same
+bits as the in-process solve doing the same sequence:
+
+* Python's UdpClient and TcpClient (codegen/client.py), and across protocols
+  (the warm start is shared by both);
+* the C client (clients/c/mpc_client.h) through clients/c/example.c over UDP,
+  and through a small probe program over TCP; the probe also checks the C
+  encoder and decoders against the hex vectors of docs/PROTOCOL.md 3.7;
+* the Go client (clients/go) through its mpcsolve command over UDP and TCP,
+  and its own ``go test`` (which reads the same vectors from the doc).
+
+Error replies (wrong parameter count: 3003, wrong initial guess length: 1600)
+must reach each client with the server's code. The server's time budget is
+lifted when the server accepts --time-budget-ms (and in-process likewise), so
+that the comparison cannot depend on timing; otherwise a sequence that ran
+out of time on either side is repeated (a few times at most).
+"""
+from __future__ import annotations
+
+import json
+import os
+import re
+import shutil
+import signal
+import socket
+import subprocess
+import tempfile
+import time
+from pathlib import Path
+from typing import Dict, List, Optional
+
+import numpy as np
+import pytest
+
+from codegen.client import ServerError, TcpClient, UdpClient
+from conftest import ROOT, cc_compile, flagship_instances, random_obstacle_instances, run
+
+import codegen
+
+HOST = "127.0.0.1"
+CLIENTS_C = ROOT / "clients" / "c"
+CLIENTS_GO = ROOT / "clients" / "go"
+PROTOCOL_MD = ROOT / "docs" / "PROTOCOL.md"
+OUT_OF_TIME = "NotConvergedOutOfTime"
+ATTEMPTS = 3  # repeats of a sequence that ran out of time (only with a time budget)
+STATUS = {0: "Converged", 1: "NotConvergedIterations", 2: "NotConvergedOutOfTime", 3: "NotFiniteInput",
+          4: "NotConvergedNotFiniteComputation"}
+
+
+# ---------------------------------------------------------------- the server
+
+def _free_port(kind: int) -> int:
+    with socket.socket(socket.AF_INET, kind) as s:
+        s.bind((HOST, 0))
+        return s.getsockname()[1]
+
+
+class Server:
+    """A running flagship server on free loopback ports (stdout to a file)."""
+
+    def __init__(self, exe: Path, workdir: Path, extra: List[str]):
+        last = ""
+        for attempt in range(3):  # a free port may be taken between the probe and the bind
+            self.tcp, self.udp = _free_port(socket.SOCK_STREAM), _free_port(socket.SOCK_DGRAM)
+            self.log = workdir / f"server-{self.tcp}.out"
+            with open(self.log, "w") as out:
+                self.proc = subprocess.Popen([str(exe), "--bind", HOST, "--tcp", str(self.tcp), "--udp", str(self.udp),
+                                              "--quiet", *extra], stdout=out, stderr=subprocess.STDOUT)
+            deadline = time.monotonic() + 10
+            while time.monotonic() < deadline and self.proc.poll() is None:
+                last = self.log.read_text()
+                if "listening udp" in last:
+                    return
+                time.sleep(0.02)
+            self.stop()
+        raise RuntimeError(f"server did not start: {last}")
+
+    def stop(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGTERM)
+            try:
+                self.proc.wait(5)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait(5)
+
+
+def _takes_budget_option(exe: Path) -> bool:
+    r = run([exe, "--help"], timeout=10)
+    return "--time-budget-ms" in (r.stdout + r.stderr)
+
+
+@pytest.fixture(scope="module")
+def budget_lifted(flagship_folder) -> bool:
+    """True when the server's time budget can be lifted (then both sides solve without one)."""
+    return _takes_budget_option(flagship_folder / "uav_nav_server")
+
+
+@pytest.fixture(scope="module")
+def server(flagship_folder, tmp_path_factory, budget_lifted):
+    exe = flagship_folder / "uav_nav_server"
+    srv = Server(exe, tmp_path_factory.mktemp("server"), ["--time-budget-ms", "0"] if budget_lifted else [])
+    yield srv
+    srv.stop()
+    assert srv.proc.returncode == 0, srv.log.read_text()
+
+
+@pytest.fixture
+def reference(flagship_folder, budget_lifted):
+    """A fresh in-process solver with the server's settings."""
+    s = codegen.load(flagship_folder)
+    if budget_lifted:
+        s.set_settings(time_budget_ms=0)
+    return s
+
+
+@pytest.fixture(scope="module")
+def cases() -> List[Dict]:
+    """(parameter, initial guess, second parameter for the warm-started solve)."""
+    ps = flagship_instances() + random_obstacle_instances(2, seed=11)
+    rng = np.random.default_rng(3)
+    hover = [9.81, 0.0, 0.0] * 40
+    out = []
+    for i, p in enumerate(ps):
+        guess = hover if i % 2 == 0 else list(np.array(hover) + rng.normal(0, 0.2, 120))
+        out.append({"p": [float(v) for v in p], "z0": [float(v) for v in guess],
+                    "p2": [float(v) for v in ps[(i + 1) % len(ps)]]})
+    return out
+
+
+# ---------------------------------------------------------------- comparison
+
+def _key(r) -> Dict:
+    """The bits a client must reproduce (everything but the solve time)."""
+    d = r if isinstance(r, dict) else {k: getattr(r, k) for k in (
+        "exit_status", "num_outer_iterations", "num_inner_iterations", "last_problem_norm_fpr",
+        "delta_y_norm_over_c", "f2_norm", "cost", "penalty", "solution")}
+    out = {k: d[k] for k in d if k != "solution"}
+    for k in ("last_problem_norm_fpr", "delta_y_norm_over_c", "f2_norm", "cost", "penalty"):
+        if k in out:
+            out[k] = float(out[k]).hex()
+    out["solution"] = np.asarray(d["solution"], dtype=np.float64).tobytes().hex()
+    return out
+
+
+def _same_sequence(run_client, run_reference) -> None:
+    """Run a request sequence through a client and in-process; the bits must agree."""
+    for attempt in range(ATTEMPTS):
+        got, want = run_client(), run_reference()
+        got_k, want_k = [_key(r) for r in got], [_key(r) for r in want]
+        if any(k["exit_status"] == OUT_OF_TIME for k in got_k + want_k) and attempt + 1 < ATTEMPTS:
+            continue  # timing decided the result on one side; not a protocol question
+        assert len(got_k) == len(want_k)
+        for i, (g, w) in enumerate(zip(got_k, want_k)):
+            missing = {"exit_status", "num_inner_iterations", "f2_norm", "cost", "solution"} - set(g)
+            assert not missing, f"solve {i}: the client gave no {sorted(missing)}"
+            diff = {k: (g.get(k), w[k]) for k in w if k in g and g[k] != w[k]}
+            assert not diff, f"solve {i} differs from the in-process solve: {sorted(diff)}"
+        return
+
+
+def _ref_sequence(solver, steps):
+    """steps: [(p, guess or None), ...] in-process, in order."""
+    return [solver.solve(p, initial_guess=z) for p, z in steps]
+
+
+# ---------------------------------------------------------------- Python clients
+
+def test_python_clients_same_bits_as_in_process(server, reference, cases, flagship_folder):
+    manifest = flagship_folder / "manifest.json"
+    with UdpClient(HOST, server.udp, timeout=5.0, manifest=manifest) as udp:
+        tcp = TcpClient(HOST, server.tcp, timeout=10.0, manifest=manifest)
+        for c in cases:
+            steps = [(c["p"], c["z0"]), (c["p2"], None)]
+            for client in (udp, tcp):
+                _same_sequence(lambda: [client.solve(p, initial_guess=z) for p, z in steps],
+                               lambda: _ref_sequence(reference, steps))
+            # the warm start is the server's, whichever protocol produced it
+            _same_sequence(lambda: [udp.solve(c["p"], initial_guess=c["z0"]), tcp.solve(c["p2"]),
+                                    udp.solve(c["p"])],
+                           lambda: _ref_sequence(reference, steps + [(c["p"], None)]))
+
+
+def test_python_clients_error_codes_keep_warm_start(server, reference, cases):
+    c = cases[1]
+    with UdpClient(HOST, server.udp, timeout=5.0) as udp:
+        tcp = TcpClient(HOST, server.tcp, timeout=10.0)
+        for client in (udp, tcp):
+            def sequence():
+                out = [client.solve(c["p"], initial_guess=c["z0"])]
+                with pytest.raises(ServerError) as e:
+                    client.solve(c["p"][:-1])
+                assert e.value.code == 3003
+                assert e.value.message == "wrong number of parameters: provided 76, expected 77"
+                with pytest.raises(ServerError) as e:
+                    client.solve(c["p"], initial_guess=c["z0"][:3])
+                assert e.value.code == 1600
+                out.append(client.solve(c["p2"]))  # rejected requests changed nothing
+                return out
+            _same_sequence(sequence, lambda: _ref_sequence(reference, [(c["p"], c["z0"]), (c["p2"], None)]))
+        assert udp.ping() == {"name": "uav_nav", "np": 77, "nz": 120, "ny": 0, "nu": 3}
+        assert tcp.ping(5) == 5
+
+
+# ---------------------------------------------------------------- C client
+
+def _cc():
+    cc = os.environ.get("CC", "cc")
+    if shutil.which(cc) is None:
+        pytest.skip(f"no C compiler ({cc}) on PATH")
+
+
+@pytest.fixture(scope="module")
+def c_example(tmp_path_factory) -> Path:
+    _cc()
+    out = tmp_path_factory.mktemp("c_client") / "mpc_example"
+    return cc_compile([CLIENTS_C / "example.c"], out, extra=["-O2"], include=[CLIENTS_C], libs=())
+
+
+def _parse_example(text: str) -> List[Dict]:
+    """The result lines of example.c (-z): 'status ...', 'u0 ...', 'z ...'."""
+    out = []
+    for line in text.splitlines():
+        f = line.split()
+        if not f:
+            continue
+        if f[0] == "status":
+            kv = dict(zip(f[3::2], f[4::2]))
+            assert STATUS[int(f[1])] == f[2]
+            out.append({"exit_status": f[2], "num_outer_iterations": int(f[4]),
+                        "num_inner_iterations": int(kv["inner"]), "last_problem_norm_fpr": float(kv["fpr"]),
+                        "f2_norm": float(kv["f2_norm"]), "cost": float(kv["cost"]),
+                        "penalty": float(kv["penalty"])})
+        elif f[0] == "u0":
+            out[-1]["u0"] = [float(v) for v in f[1:]]
+        elif f[0] == "z":
+            out[-1]["solution"] = [float(v) for v in f[1:]]
+    return out
+
+
+def _values(*vs) -> str:
+    return " ".join(repr(float(v)) for vec in vs for v in vec)
+
+
+def test_c_example_same_bits_as_in_process(server, reference, cases, c_example):
+    for c in cases[:4]:
+        def client():
+            r = subprocess.run([str(c_example), "-p", str(server.udp), "-t", "5000", "-g", "-z", "-n", "2"],
+                               input=_values(c["p"], c["z0"]), capture_output=True, text=True, timeout=30)
+            assert r.returncode == 0, r.stdout + r.stderr
+            assert r.stdout.splitlines()[0] == "pong uav_nav np 77 nz 120 ny 0 nu 3"
+            res = _parse_example(r.stdout)
+            for x in res:
+                assert x.pop("u0") == x["solution"][:3]  # u_0 first
+            return res
+        _same_sequence(client, lambda: _ref_sequence(reference, [(c["p"], c["z0"]), (c["p"], None)]))
+    # the parameter on the command line, warm start
+    r = run([c_example, "-p", server.udp, "-t", "5000", *[repr(v) for v in cases[0]["p"]]], timeout=30)
+    assert r.returncode == 0 and re.search(r"^u0( \S+){3}$", r.stdout, re.M), r.stdout + r.stderr
+
+
+def test_c_example_error_reply(server, c_example, cases):
+    r = run([c_example, "-p", server.udp, "-t", "5000", *[repr(v) for v in cases[0]["p"][:70]]], timeout=30)
+    assert r.returncode == 3, r.stdout + r.stderr
+    assert "error 3003: wrong number of parameters: provided 70, expected 77" in r.stdout
+    r = subprocess.run([str(c_example), "-p", str(server.udp), "-t", "5000", "-g"],
+                       input=_values(cases[0]["p"][:76], cases[0]["z0"]), capture_output=True, text=True, timeout=30)
+    assert r.returncode == 3 and "error 3003: wrong number of parameters: provided 76" in r.stdout, r.stdout
+
+
+def test_c_example_timeout_without_server(c_example):
+    port = _free_port(socket.SOCK_DGRAM)  # nothing listens: no reply (or a refused port)
+    t0 = time.monotonic()
+    r = run([c_example, "-p", port, "-t", "200", "1", "2"], timeout=30)
+    assert r.returncode == 1 and ("timeout" in r.stderr or "socket error" in r.stderr), r.stderr
+    assert time.monotonic() - t0 < 5
+
+
+def _doc_vectors() -> Dict[str, bytes]:
+    """The `<!-- vector: NAME -->` hex blocks of docs/PROTOCOL.md."""
+    text = PROTOCOL_MD.read_text()
+    out = {}
+    for m in re.finditer(r"<!-- vector: ([\w-]+) -->\s*```text\n(.*?)```", text, re.S):
+        data = b""
+        for line in m.group(2).strip().splitlines():
+            off, hexes = line.split(":", 1)
+            assert int(off, 16) == len(data), f"vector {m.group(1)}: offset {off}"
+            data += bytes.fromhex(hexes)
+        out[m.group(1)] = data
+    return out
+
+
+PROBE_C = r"""
+#include "mpc_client.h"
+%(vectors)s
+static int fails = 0;
+#define CHECK(c) do { if (!(c)) { printf("FAIL line %%d: %%s\n", __LINE__, #c); ++fails; } } while (0)
+
+static int vectors(void) {
+    uint8_t b[256];
+    double p[3] = {1.0, -2.0, 0.5}, z0[4] = {0, 0, 0, 0}, p2[2] = {1.0, 2.0}, z[4], y[1];
+    mpcc_request req;
+    mpcc_result res;
+    mpcc_error err;
+    mpcc_pong pong;
+    long n = mpcc_encode_ping(b, sizeof b, 42);
+    CHECK(n == (long)sizeof v_ping && memcmp(b, v_ping, sizeof v_ping) == 0);
+    memset(&req, 0, sizeof req);
+    req.parameter = p; req.np = 3; req.initial_guess = z0; req.nz0 = 4;
+    req.has_penalty = 1; req.initial_penalty = 100.0;
+    n = mpcc_encode_solve(b, sizeof b, 7, &req);
+    CHECK(n == (long)sizeof v_solve_request && memcmp(b, v_solve_request, sizeof v_solve_request) == 0);
+    CHECK(mpcc_encode_solve(b, 40, 7, &req) == MPCC_E_BUFFER);
+    memset(&req, 0, sizeof req);
+    req.parameter = p2; req.np = 2;
+    n = mpcc_encode_solve(b, sizeof b, 9, &req);
+    CHECK(n == (long)sizeof v_solve_request_wrong_count &&
+          memcmp(b, v_solve_request_wrong_count, sizeof v_solve_request_wrong_count) == 0);
+    CHECK(mpcc_decode_pong(v_pong, sizeof v_pong, &pong, &err) == MPCC_OK);
+    CHECK(pong.request_id == 42 && pong.np == 3 && pong.nz == 4 && pong.ny == 1 && pong.nu == 2 &&
+          strcmp(pong.name, "fake") == 0);
+    mpcc_result_init(&res, z, 4, y, 1);
+    CHECK(mpcc_decode_solve_reply(v_solve_reply, sizeof v_solve_reply, &res, &err) == MPCC_OK);
+    CHECK(res.request_id == 7 && res.status == 0 && res.num_outer_iterations == 1 &&
+          res.num_inner_iterations == 3 && res.nz == 4 && res.ny == 1 && res.nu == 2);
+    CHECK(res.last_problem_norm_fpr == 1e-6 && res.delta_y_norm_over_c == 0 && res.f2_norm == 0 &&
+          res.cost == 6.25 && res.penalty == 100 && res.solve_time_ms == 0.25);
+    CHECK(z[0] == 1.0 && z[1] == -2.0 && z[2] == 0.5 && z[3] == -1.0 && y[0] == 0.5);
+    mpcc_result_init(&res, z, 3, y, 1);
+    CHECK(mpcc_decode_solve_reply(v_solve_reply, sizeof v_solve_reply, &res, &err) == MPCC_E_BUFFER);
+    mpcc_result_init(&res, z, 4, y, 1);
+    CHECK(mpcc_decode_solve_reply(v_solve_reply, sizeof v_solve_reply - 1, &res, &err) == MPCC_E_PROTOCOL);
+    CHECK(mpcc_decode_solve_reply(v_error_reply, sizeof v_error_reply, &res, &err) == MPCC_E_SERVER);
+    CHECK(err.request_id == 9 && err.code == 3003 &&
+          strcmp(err.message, "wrong number of parameters: provided 2, expected 3") == 0);
+    CHECK(mpcc_decode_pong(v_error_reply_version, sizeof v_error_reply_version, &pong, &err) == MPCC_E_SERVER);
+    CHECK(err.request_id == 5 && err.code == 1001 &&
+          strcmp(err.message, "unsupported protocol version 2 (this server speaks 1)") == 0);
+    CHECK(mpcc_decode_pong(v_solve_reply, sizeof v_solve_reply, &pong, &err) == MPCC_E_PROTOCOL);
+    printf("vectors %%s\n", fails ? "FAILED" : "ok");
+    return fails ? 1 : 0;
+}
+
+static double vals[1024], sol[1024];
+static char work[200000];
+
+/* probe tcp PORT NP [values...]: TCP ping, then solve with the first NP values as the parameter and
+   the rest (if any) as the initial guess, then a warm solve with the same parameter. */
+static int tcp(int argc, char **argv) {
+    uint16_t port = (uint16_t)atoi(argv[2]);
+    uint32_t np = (uint32_t)atoi(argv[3]), i, k;
+    int n = argc - 4, pong = 0, rc;
+    mpcc_request req;
+    mpcc_result res;
+    mpcc_error err;
+    for (i = 0; i < (uint32_t)n; ++i) vals[i] = strtod(argv[4 + i], NULL);
+    rc = mpcc_tcp_ping("127.0.0.1", port, 5000, 17, &pong);
+    printf("ping %%d %%d\n", rc, pong);
+    memset(&req, 0, sizeof req);
+    req.parameter = vals; req.np = np;
+    if ((uint32_t)n > np) { req.initial_guess = vals + np; req.nz0 = (uint32_t)n - np; }
+    for (k = 0; k < 2; ++k) {
+        mpcc_result_init(&res, sol, 1024, NULL, 0);
+        rc = mpcc_tcp_solve("127.0.0.1", port, 10000, &req, &res, &err, work, sizeof work);
+        if (rc == MPCC_E_SERVER) { printf("error %%u: %%s\n", (unsigned)err.code, err.message); return 3; }
+        if (rc != MPCC_OK) { printf("failed %%s\n", mpcc_strerror(rc)); return 1; }
+        printf("status %%u %%s outer %%u inner %%u fpr %%.17g f2_norm %%.17g cost %%.17g penalty %%.17g\n",
+               (unsigned)res.status, mpcc_status_name(res.status), (unsigned)res.num_outer_iterations,
+               (unsigned)res.num_inner_iterations, res.last_problem_norm_fpr, res.f2_norm, res.cost, res.penalty);
+        printf("z");
+        for (i = 0; i < res.nz; ++i) printf(" %%.17g", sol[i]);
+        printf("\n");
+        req.initial_guess = NULL; req.nz0 = 0;
+    }
+    return 0;
+}
+
+int main(int argc, char **argv) {
+    if (argc > 3 && strcmp(argv[1], "tcp") == 0) return tcp(argc, argv);
+    return vectors();
+}
+"""
+
+
+@pytest.fixture(scope="module")
+def c_probe(tmp_path_factory) -> Path:
+    _cc()
+    vecs = _doc_vectors()
+    arrays = "\n".join("static const uint8_t v_%s[] = {%s};" % (name.replace("-", "_"),
+                                                                 ", ".join(str(b) for b in data))
+                       for name, data in vecs.items())
+    d = tmp_path_factory.mktemp("c_probe")
+    src = d / "probe.c"
+    src.write_text(PROBE_C % {"vectors": arrays})
+    return cc_compile([src], d / "probe", extra=["-O1"], include=[CLIENTS_C], libs=())
+
+
+def test_c_client_against_doc_vectors(c_probe):
+    r = run([c_probe], timeout=30)
+    assert r.returncode == 0 and "vectors ok" in r.stdout, r.stdout + r.stderr
+
+
+def test_c_client_header_compiles_cleanly(tmp_path):
+    """Strict C99 with gcc and clang, and C++11 with g++, when present (the header must not depend on one)."""
+    body = '#include "mpc_client.h"\nint main(void) { return mpcc_get_u16((const uint8_t *)"\\1\\0") == 1 ? 0 : 1; }\n'
+    done = 0
+    for cc, std, ext in (("gcc", "-std=c99", "c"), ("clang", "-std=c99", "c"), ("g++", "-std=c++11", "cpp")):
+        if shutil.which(cc) is None:
+            continue
+        src = tmp_path / f"inc.{ext}"
+        src.write_text(body)
+        extra = ["-Wstrict-prototypes"] if ext == "c" else []
+        r = run([cc, std, "-Wall", "-Wextra", "-Werror", "-pedantic", "-Wshadow", *extra,
+                 f"-I{CLIENTS_C}", src, "-o", tmp_path / f"inc_{cc}"], timeout=60)
+        assert r.returncode == 0, r.stderr
+        assert run([tmp_path / f"inc_{cc}"]).returncode == 0
+        done += 1
+    if not done:
+        pytest.skip("neither gcc nor clang")
+
+
+def test_c_tcp_helper_same_bits_as_in_process(server, reference, cases, c_probe):
+    c = cases[3]
+
+    def client():
+        r = run([c_probe, "tcp", server.tcp, len(c["p"]), *[repr(v) for v in c["p"] + c["z0"]]], timeout=60)
+        assert r.returncode == 0, r.stdout + r.stderr
+        assert r.stdout.splitlines()[0] == "ping 0 17"
+        return _parse_example(r.stdout)
+    _same_sequence(client, lambda: _ref_sequence(reference, [(c["p"], c["z0"]), (c["p"], None)]))
+    r = run([c_probe, "tcp", server.tcp, 3, 1, 2, 3], timeout=60)
+    assert r.returncode == 3 and "error 3003: wrong number of parameters: provided 3, expected 77" in r.stdout
+
+
+# ---------------------------------------------------------------- Go client
+
+def _go() -> Optional[str]:
+    return shutil.which("go") or next((g for g in ("/usr/local/go/bin/go",) if os.access(g, os.X_OK)), None)
+
+
+@pytest.fixture(scope="module")
+def go_env(tmp_path_factory) -> Dict[str, str]:
+    go = _go()
+    if go is None:
+        pytest.skip("the Go toolchain (go) is not installed")
+    gopath = tmp_path_factory.mktemp("gopath")
+    env = dict(os.environ)
+    # the build cache is kept in the system's temporary folder between runs (a cold one takes tens of seconds)
+    env.update(GOPATH=str(gopath), GOCACHE=os.environ.get("MPC_GOCACHE", str(Path(tempfile.gettempdir()) / "mpcclient-gocache")),
+               GOFLAGS="-mod=mod", GOPROXY="off", GOTOOLCHAIN="local", CGO_ENABLED="0", GO=go)
+    return env
+
+
+@pytest.fixture(scope="module")
+def go_cmd(go_env, tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("go_bin") / "mpcsolve"
+    r = run([go_env["GO"], "build", "-o", out, "./cmd/mpcsolve"], cwd=CLIENTS_GO, env=go_env, timeout=300)
+    assert r.returncode == 0, r.stdout + r.stderr
+    return out
+
+
+def test_go_unit_tests_against_doc_vectors(go_env):
+    r = run([go_env["GO"], "test", "-count=1", "./..."], cwd=CLIENTS_GO, env=go_env, timeout=300)
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert re.search(r"^ok\s+mpcclient\s", r.stdout, re.M), r.stdout
+
+
+def _go_solve(go_cmd, args, request, timeout=30):
+    return subprocess.run([str(go_cmd), *args], input=json.dumps(request), capture_output=True, text=True,
+                          timeout=timeout)
+
+
+def test_go_command_same_bits_as_in_process(server, reference, cases, go_cmd):
+    for proto, addr in (("-udp", f"{HOST}:{server.udp}"), ("-tcp", f"{HOST}:{server.tcp}")):
+        for c in cases[:4]:
+            def client():
+                r = _go_solve(go_cmd, [proto, addr, "-timeout", "10s", "-n", "2", "-ping"],
+                              {"parameter": c["p"], "initial_guess": c["z0"]})
+                assert r.returncode == 0, r.stdout + r.stderr
+                lines = [json.loads(x) for x in r.stdout.splitlines()]
+                if proto == "-udp":
+                    assert lines[0] == {"name": "uav_nav", "np": 77, "nz": 120, "ny": 0, "nu": 3}
+                    assert all(x["nu"] == 3 for x in lines[1:])
+                else:
+                    assert lines[0] == {"Pong": 1}
+                for x in lines[1:]:
+                    assert STATUS[x.pop("status")] == x["exit_status"]
+                    x.pop("solve_time_ms"), x.pop("nu", None)
+                    assert x.pop("lagrange_multipliers") == []
+                return lines[1:]
+            _same_sequence(client, lambda: _ref_sequence(reference, [(c["p"], c["z0"]), (c["p"], None)]))
+
+
+def test_go_command_error_replies(server, cases, go_cmd):
+    p = cases[0]["p"]
+    for proto, addr in (("-udp", f"{HOST}:{server.udp}"), ("-tcp", f"{HOST}:{server.tcp}")):
+        r = _go_solve(go_cmd, [proto, addr, "-timeout", "10s"], {"parameter": p[:-2]})
+        assert r.returncode == 3, r.stdout + r.stderr
+        assert json.loads(r.stdout) == {"type": "Error", "code": 3003,
+                                        "message": "wrong number of parameters: provided 75, expected 77"}
+        r = _go_solve(go_cmd, [proto, addr, "-timeout", "10s"], {"parameter": p, "initial_guess": [0.0] * 7})
+        assert r.returncode == 3 and json.loads(r.stdout)["code"] == 1600, r.stdout + r.stderr
+    # plain numbers on the command line
+    r = subprocess.run([str(go_cmd), "-udp", f"{HOST}:{server.udp}", *map(repr, p)], capture_output=True,
+                       text=True, timeout=30)
+    assert r.returncode == 0 and len(json.loads(r.stdout)["solution"]) == 120, r.stdout + r.stderr
