@@ -36,6 +36,8 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--generated", type=Path, default=None, help="solver folder root (default: generated/)")
     run.add_argument("--server", default=None, metavar="URL",
                      help="use a running solver server, udp://HOST:PORT or tcp://HOST:PORT (default: in-process)")
+    run.add_argument("--escape", action="store_true",
+                     help="stall detection and escape supervisor around the NMPC (sim/supervisor.py)")
     run.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
     demo = sub.add_parser("demo", help="the paper's three scenarios with the NMPC and both APFs")
     demo.add_argument("--out", type=Path, default=Path("generated/report"))
@@ -43,6 +45,23 @@ def _parser() -> argparse.ArgumentParser:
     demo.add_argument("--seed", type=int, default=0)
     demo.add_argument("--generated", type=Path, default=None)
     demo.add_argument("--no-progress", action="store_true")
+    sw = sub.add_parser("sweep", help="closed loop over a grid of weights (tunable build, no rebuild)")
+    sw.add_argument("--grid", action="append", required=True, metavar="BLOCK.INDEX=V1,V2,...",
+                    help="a grid axis, e.g. qx.2=20,40,80 (0-based index; qx.0:2=... sets entries 0 and 1)")
+    sw.add_argument("--scenarios", default="cylinder,two_walls,opening", help="comma-separated scenario names")
+    sw.add_argument("--perception", choices=PERCEPTIONS, default="ideal")
+    sw.add_argument("--workers", type=int, default=None, help="worker processes (default: 2, both cores)")
+    sw.add_argument("--seed", type=int, default=0)
+    sw.add_argument("--tuning", type=Path, default=None,
+                    help="TOML of default weights (default: examples/uav_nav.tuning.toml)")
+    sw.add_argument("--out", type=Path, default=Path("generated/report/sweep"))
+    sw.add_argument("--generated", type=Path, default=None)
+    be = sub.add_parser("beyond", help="the study of the features beyond the paper (report.md per item)")
+    be.add_argument("--out", type=Path, default=Path("generated/report/beyond"))
+    be.add_argument("--perception", choices=PERCEPTIONS, default="ideal")
+    be.add_argument("--workers", type=int, default=None)
+    be.add_argument("--items", default="1,2,3,4,5,6", help="comma-separated item numbers to run")
+    be.add_argument("--generated", type=Path, default=None)
     return ap
 
 
@@ -58,13 +77,32 @@ def main(argv: Sequence[str] | None = None) -> int:
                 plant=NOMINAL.scaled(damping=args.damping_scale, time_constants=args.tau_scale),
                 noise=NoiseModel(args.noise_pos, args.noise_vel, args.noise_angle),
                 lidar=LidarConfig(beams=args.lidar_beams, noise_std=args.lidar_noise, scan_rate_hz=args.scan_rate),
-                generated_dir=args.generated, server=args.server, progress=not args.no_progress)
+                generated_dir=args.generated, server=args.server, progress=not args.no_progress,
+                escape=args.escape)
             result = run_scenario(scenario, cfg)
             if args.out is not None:
                 from .plots import write_run_outputs
                 write_run_outputs(result, args.out)
                 (Path(args.out) / "summary.json").write_text(json.dumps(result.summary, indent=2) + "\n")
             print(json.dumps(result.summary))
+            return 0
+        if args.command == "sweep":
+            from .sweep import parse_axis, run_sweep, sweep_table
+            from .variants import load_tuning
+            axes = [parse_axis(g) for g in args.grid]
+            tuning = load_tuning(args.tuning) if args.tuning is not None else None
+            scen = [x.strip() for x in args.scenarios.split(",") if x.strip()]
+            rows = run_sweep(axes, scen, perception=args.perception, workers=args.workers, seed=args.seed,
+                             generated_dir=args.generated, tuning=tuning, out_dir=args.out)
+            print(sweep_table(rows, [a.key for a in axes]))
+            print(f"results: {Path(args.out) / 'sweep.json'}, {Path(args.out) / 'sweep.md'}")
+            return 0
+        if args.command == "beyond":
+            from .beyond import run_beyond
+            items = [int(x) for x in args.items.split(",") if x.strip()]
+            path = run_beyond(args.out, perception=args.perception, workers=args.workers, items=items,
+                              generated_dir=args.generated)
+            print(f"report: {path}")
             return 0
         from .report import comparison_table, run_demo
         summaries = run_demo(args.out, perception=args.perception, seed=args.seed,

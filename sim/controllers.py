@@ -35,6 +35,8 @@ class ControlOutput:
     outer_iterations: int = 0
     inner_iterations: int = 0
     penalty: float = float("nan")
+    group_norms: dict[str, float] = field(default_factory=dict)
+    mode: str = "goal"
     circles: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
     segments: np.ndarray = field(default_factory=lambda: np.zeros((0, 4)))
 
@@ -46,14 +48,32 @@ class NmpcController:
         solver: an object of `codegen.load` (``manifest`` and ``solve(p, initial_guess)``).
         goal: goal position (x, y, z); xref is the goal with zero velocity and angles.
         uref: input reference, hover (9.81, 0, 0) by default.
+        weights: values of the solver's runtime weight blocks (manifest kind "weight", e.g. "qx",
+            "qu", "qdu" of a tunable build), by block name; blocks left out take their defaults.
+        multipliers: warm start of the Lagrange multipliers of an augmented-Lagrangian build
+            (manifest ny > 0): "solver" (the solver keeps its own from the last solve), "shift"
+            (the last multipliers shifted by one stage, like the inputs) or "zero" (every solve
+            starts from y = 0). Ignored when the solver has no multipliers.
     """
+
+    MULTIPLIER_MODES = ("solver", "shift", "zero")
 
     name = "nmpc"
 
-    def __init__(self, solver: Any, goal: np.ndarray, uref: np.ndarray = U_HOVER) -> None:
+    def __init__(self, solver: Any, goal: np.ndarray, uref: np.ndarray = U_HOVER,
+                 weights: dict[str, Any] | None = None, multipliers: str = "solver") -> None:
+        if multipliers not in self.MULTIPLIER_MODES:
+            raise ValueError(f"multipliers: expected one of {', '.join(self.MULTIPLIER_MODES)}, got {multipliers!r}")
         self.solver = solver
         man = solver.manifest
+        self.multipliers = multipliers
+        self.ny = int(man.get("ny", 0) or 0)
+        self.nh_stage = int(man.get("nh_stage", 0) or 0)
         self.layout = ParameterLayout.from_manifest(man)
+        self.weight_defaults = {b["name"]: np.asarray(b["default"], dtype=float).reshape(-1)
+                                for b in man["parameters"] if b.get("kind") == "weight"}
+        self.weights: dict[str, np.ndarray] = {}
+        self.set_weights(**(weights or {}))
         self.nu = int(man.get("nu", NU))
         self.N = int(man["N"])
         self.nz = int(man.get("nz", self.N * self.nu))
@@ -65,10 +85,28 @@ class NmpcController:
         self.uref = np.asarray(uref, dtype=float).reshape(NU)
         self.reset()
 
+    def set_weights(self, **blocks: Any) -> None:
+        """Set runtime weight blocks (full vectors); the others keep their manifest defaults.
+
+        Raises ValueError for a block the solver does not have as a weight, or a wrong length.
+        """
+        new = {k: v.copy() for k, v in self.weight_defaults.items()}
+        new.update(self.weights)
+        for name, value in blocks.items():
+            if name not in self.weight_defaults:
+                known = ", ".join(self.weight_defaults) or "none"
+                raise ValueError(f"the solver has no runtime weight block {name!r} (weight blocks: {known})")
+            v = np.asarray(value, dtype=float).reshape(-1)
+            if v.size != self.weight_defaults[name].size:
+                raise ValueError(f"weight block {name!r} needs {self.weight_defaults[name].size} numbers, got {v.size}")
+            new[name] = v.copy()
+        self.weights = new
+
     def reset(self, u_prev: np.ndarray = U_HOVER) -> None:
         """Forget the warm start; the next solve starts from u_prev on every stage."""
         self.u_prev = np.asarray(u_prev, dtype=float).reshape(NU).copy()
         self.guess = np.tile(self.u_prev, self.N)
+        self.y_guess = np.zeros(self.ny)
 
     def goal_reference(self) -> np.ndarray:
         """xref: the goal position with zero velocity and angles."""
@@ -81,8 +119,15 @@ class NmpcController:
             obstacles = Obstacles()
         circ, seg = select_obstacles(x_est[:2], obstacles, self.n_circles, self.n_segments)
         p = self.layout.pack(x0=x_est, xref=xref, uref=self.uref, uprev=self.u_prev,
-                             circles=circ, segments=seg)
-        res = self.solver.solve(p, initial_guess=self.guess)
+                             circles=circ, segments=seg, **self.weights)
+        if self.ny and self.multipliers != "solver":
+            res = self.solver.solve(p, initial_guess=self.guess, initial_lagrange_multipliers=self.y_guess)
+            y = getattr(res, "lagrange_multipliers", None)
+            y = np.asarray([] if y is None else y, dtype=float).reshape(-1)
+            if self.multipliers == "shift" and y.size == self.ny and np.all(np.isfinite(y)) and self.nh_stage:
+                self.y_guess = np.concatenate([y[self.nh_stage:], y[-self.nh_stage:]])
+        else:
+            res = self.solver.solve(p, initial_guess=self.guess)
         z = np.asarray(res.solution, dtype=float).reshape(-1)
         if z.size != self.nz or not np.all(np.isfinite(z)):
             # keep flying the previous plan: shifted warm start
@@ -95,7 +140,9 @@ class NmpcController:
             solve_time_ms=float(res.solve_time_ms), exit_status=str(res.exit_status),
             fpr=float(res.last_problem_norm_fpr), f2_norm=float(res.f2_norm), cost=float(res.cost),
             outer_iterations=int(res.num_outer_iterations), inner_iterations=int(res.num_inner_iterations),
-            penalty=float(getattr(res, "penalty", float("nan"))), circles=circ, segments=seg)
+            penalty=float(getattr(res, "penalty", float("nan"))),
+            group_norms={str(k): float(v) for k, v in (getattr(res, "group_norms", None) or {}).items()},
+            circles=circ, segments=seg)
 
     def compute(self, x_est: np.ndarray, obstacles: Obstacles) -> ControlOutput:
         """Input to apply now: the first stage of the NMPC solution."""

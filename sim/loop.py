@@ -33,12 +33,15 @@ class RunConfig:
         seed: seed of the estimate noise and of the LiDAR noise.
         goal_tolerance: the goal is reached when the UAV centre is this close (m, 3D).
         stall_time_s, stall_progress_m: the run ends as stalled when the distance to the goal has
-            not improved by stall_progress_m during stall_time_s.
+            not improved by stall_progress_m during stall_time_s. With a controller that tracks an
+            intermediate set-point (attribute ``target``, e.g. the escape supervisor), progress is
+            measured towards that set-point and the clock restarts when it changes.
         max_time_s: overrides the scenario's time limit when set.
         generated_dir: where the solvers are generated (default: the repo's generated/).
         server: address of a running solver server (udp://HOST:PORT or tcp://HOST:PORT) to use
             instead of the in-process solver.
         progress: draw a progress bar on stderr.
+        escape: wrap the NMPC in the stall-detection and escape supervisor (`sim.supervisor`).
     """
 
     controller: str = "nmpc"
@@ -55,6 +58,7 @@ class RunConfig:
     generated_dir: str | Path | None = None
     server: str | None = None
     progress: bool = False
+    escape: bool = False
 
     def validate(self) -> None:
         """Raise ValueError on an unknown controller or perception or a bad number."""
@@ -75,7 +79,11 @@ LOG_COLUMNS = [
     "est_px", "est_py", "est_pz", "T", "phi_ref", "theta_ref", "ref_x", "ref_y", "ref_z",
     "dist_goal", "clearance", "solve_time_ms", "exit_status", "fpr", "f2_norm", "cost",
     "outer_iterations", "inner_iterations", "penalty", "n_circles", "n_segments",
+    "g_obstacles", "g_rate", "mode",
 ]
+
+#: exit statuses of the safety guard (the solve did not converge and its plan was unsafe)
+GUARD_STATUSES = ("GuardPreviousPlan", "GuardFallback")
 
 
 @dataclass
@@ -96,13 +104,14 @@ class RunResult:
 
 
 def make_controller(name: str, goal: np.ndarray, generated_dir: str | Path | None = None,
-                    solvers: dict[str, Any] | None = None, server: str | None = None
-                    ) -> NmpcController | ApfController:
+                    solvers: dict[str, Any] | None = None, server: str | None = None,
+                    escape: bool = False) -> Any:
     """Controller `name` for a goal; solvers are built or loaded on demand unless given.
 
     `solvers` may hold already loaded solvers under "nav" and "track". With `server`
     (``udp://HOST:PORT`` or ``tcp://HOST:PORT``) the controller's solver (the flagship for "nmpc",
     the tracking NMPC for the APFs) is a socket client of that running server instead.
+    With `escape`, the NMPC is wrapped in the stall-detection and escape supervisor.
     """
     from .solvers import connect_solver, load_solver
 
@@ -116,7 +125,12 @@ def make_controller(name: str, goal: np.ndarray, generated_dir: str | Path | Non
     elif kind not in solvers:
         solvers[kind] = load_solver(kind, generated_dir)
     if name == "nmpc":
+        if escape:
+            from .supervisor import EscapeSupervisor
+            return EscapeSupervisor(NmpcController(solvers["nav"], goal), goal)
         return NmpcController(solvers["nav"], goal)
+    if escape:
+        raise ValueError("the escape supervisor wraps the NMPC controller only")
     if name in ("apf-baseline", "apf-enhanced"):
         return ApfController(NmpcController(solvers["track"], goal), goal, method=name.split("-", 1)[1])
     raise ValueError(f"unknown controller {name!r}; expected one of {', '.join(CONTROLLERS)}")
@@ -142,7 +156,8 @@ def run_scenario(scenario: Scenario, config: RunConfig | None = None,
     cfg = config or RunConfig()
     cfg.validate()
     if controller is None:
-        controller = make_controller(cfg.controller, scenario.goal, cfg.generated_dir, solvers, cfg.server)
+        controller = make_controller(cfg.controller, scenario.goal, cfg.generated_dir, solvers, cfg.server,
+                                     escape=cfg.escape)
     controller.reset()
     x0 = np.zeros(NX)
     x0[:3] = scenario.start
@@ -160,7 +175,8 @@ def run_scenario(scenario: Scenario, config: RunConfig | None = None,
     path_t = [0.0]
     seen: list[Obstacles] = []
     goal = scenario.goal
-    best_dist = float(np.linalg.norm(plant.x[:3] - goal))
+    target = np.asarray(getattr(controller, "target", goal), dtype=float).copy()
+    best_dist = float(np.linalg.norm(plant.x[:3] - target))
     best_t = 0.0
     reached = stalled = False
     time_to_goal: float | None = None
@@ -187,12 +203,19 @@ def run_scenario(scenario: Scenario, config: RunConfig | None = None,
             "exit_status": out.exit_status, "fpr": out.fpr, "f2_norm": out.f2_norm, "cost": out.cost,
             "outer_iterations": out.outer_iterations, "inner_iterations": out.inner_iterations,
             "penalty": out.penalty, "n_circles": len(obstacles.circles), "n_segments": len(obstacles.segments),
+            "g_obstacles": out.group_norms.get("obstacles", float("nan")),
+            "g_rate": out.group_norms.get("rate", float("nan")), "mode": out.mode,
         })
         if k % 10 == 0 and cfg.perception == "lidar":
             seen.append(obstacles)
         bar.update(k + 1, f"t={t + TS:5.2f}s d={dist:5.2f}m")
-        if dist < best_dist - cfg.stall_progress_m:
-            best_dist, best_t = dist, t + TS
+        new_target = np.asarray(getattr(controller, "target", goal), dtype=float)
+        dist_target = float(np.linalg.norm(plant.x[:3] - new_target))
+        if not np.array_equal(new_target, target):
+            target = new_target.copy()
+            best_dist, best_t = dist_target, t + TS
+        elif dist_target < best_dist - cfg.stall_progress_m:
+            best_dist, best_t = dist_target, t + TS
         if dist <= cfg.goal_tolerance:
             reached, time_to_goal = True, t + TS
             break
@@ -209,6 +232,8 @@ def run_scenario(scenario: Scenario, config: RunConfig | None = None,
     fpr = np.array([r["fpr"] for r in log], dtype=float)
     f2 = np.array([r["f2_norm"] for r in log], dtype=float)
     steps = len(log)
+    inner = np.array([r["inner_iterations"] for r in log], dtype=float)
+    events = [dict(e) for e in getattr(controller, "events", [])]
     ended = "goal" if reached else ("stalled" if stalled else "time_limit")
     summary: dict[str, Any] = {
         "scenario": scenario.name,
@@ -231,7 +256,18 @@ def run_scenario(scenario: Scenario, config: RunConfig | None = None,
         "converged_fraction": (sum(s == "Converged" for s in status) / steps) if steps else 0.0,
         "max_fpr": _finite_or_none(float(np.nanmax(fpr)) if np.isfinite(fpr).any() else float("nan")),
         "max_f2_norm": _finite_or_none(float(np.nanmax(f2)) if np.isfinite(f2).any() else float("nan")),
+        "inner_iterations_mean": float(np.mean(inner)) if len(inner) else 0.0,
+        "fallbacks": sum(s in GUARD_STATUSES for s in status),
+        "guard_previous_plan": sum(s == "GuardPreviousPlan" for s in status),
+        "guard_fallback": sum(s == "GuardFallback" for s in status),
+        "stall_events": sum(e.get("kind") == "stall" for e in events),
+        "escape_events": sum(e.get("kind") == "escape_start" for e in events),
+        "escape_time_s": round(sum(r["mode"] == "escape" for r in log) * TS, 10),
+        "events": events,
     }
+    for g in ("obstacles", "rate"):
+        col = np.array([r[f"g_{g}"] for r in log], dtype=float)
+        summary[f"max_g_{g}"] = _finite_or_none(float(np.nanmax(col)) if np.isfinite(col).any() else float("nan"))
     bar.close(f"{ended} t={steps * TS:.2f}s")
     return RunResult(summary=summary, log=log, path=path_arr, path_t=path_t_arr, scenario=scenario,
                      obstacles_seen=seen)

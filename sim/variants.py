@@ -1,0 +1,110 @@
+"""Build variants of the flagship solver for the studies beyond the paper's formulation.
+
+Each variant is one set of ``make_problem`` options of ``examples/uav_nav.py``, generated into its
+own folder (``generated/<name>``):
+
+| key       | folder            | options                                              |
+|-----------|-------------------|------------------------------------------------------|
+| paper     | uav_nav           | the paper's formulation (77 parameters)              |
+| tune      | uav_nav_tune      | ``tunable=True``: weights qx, qu, qdu as parameters  |
+| capsule   | uav_nav_capsule   | ``segment_shape="capsule"``                          |
+| alm       | uav_nav_alm       | ``outer_method="alm"``                               |
+| guard     | uav_nav_guard     | ``safety_guard=True``                                |
+
+A folder is (re)built only when its manifest is missing or does not match the variant (parameter
+count, weight defaults, segment shape, outer method, guard); see `manifest_matches`.
+"""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+from .solvers import DEFAULT_GENERATED, REPO_ROOT, SolverUnavailable, _codegen, _example
+
+TUNING_FILE = REPO_ROOT / "examples" / "uav_nav.tuning.toml"
+
+VARIANTS: dict[str, dict[str, Any]] = {
+    "paper": {"name": "uav_nav"},
+    "tune": {"name": "uav_nav_tune", "tunable": True},
+    "capsule": {"name": "uav_nav_capsule", "segment_shape": "capsule"},
+    "alm": {"name": "uav_nav_alm", "outer_method": "alm"},
+    "guard": {"name": "uav_nav_guard", "safety_guard": True},
+}
+
+
+def load_tuning(path: str | Path | None = None) -> dict[str, list[float]]:
+    """Weights of a tuning TOML file (default: the flagship's examples/uav_nav.tuning.toml)."""
+    import tomllib
+
+    with open(path or TUNING_FILE, "rb") as fh:
+        data = tomllib.load(fh)
+    return {k: [float(x) for x in v] for k, v in data.items()}
+
+
+def variant_options(key: str, tuning: dict[str, list[float]] | None = None) -> dict[str, Any]:
+    """make_problem keyword arguments of variant `key` (tuning: weights, tunable variant only)."""
+    if key not in VARIANTS:
+        raise ValueError(f"unknown solver variant {key!r}; expected one of {', '.join(VARIANTS)}")
+    opts = dict(VARIANTS[key])
+    if tuning is not None:
+        if not opts.get("tunable"):
+            raise ValueError(f"variant {key!r} has fixed weights; a tuning file applies to the 'tune' variant")
+        opts["tuning"] = {k: list(v) for k, v in tuning.items()}
+    return opts
+
+
+def _expected(opts: dict[str, Any]) -> dict[str, Any]:
+    ex = _example()
+    weights = {k: list(v) for k, v in ex.WEIGHTS.items()}
+    weights.update(opts.get("tuning") or {})
+    tunable = bool(opts.get("tunable"))
+    return {
+        "np": 77 + (14 if tunable else 0),
+        "weights": ({"qx": weights["Qx"], "qu": weights["Qu"], "qdu": weights["Qdu"]} if tunable else {}),
+        "shape": opts.get("segment_shape", "rectangle"),
+        "outer_method": opts.get("outer_method", "penalty"),
+        "safety_guard": bool(opts.get("safety_guard", False)),
+    }
+
+
+def manifest_matches(manifest: dict[str, Any], opts: dict[str, Any]) -> bool:
+    """True when a built manifest is the one make_problem(**opts) gives (layout and options)."""
+    exp = _expected(opts)
+    blocks = {b["name"]: b for b in manifest.get("parameters", [])}
+    weights = {n: [float(x) for x in b.get("default", [])] for n, b in blocks.items() if b.get("kind") == "weight"}
+    seg = blocks.get("segments", {})
+    settings = manifest.get("settings", {})
+    return (manifest.get("np") == exp["np"] and weights == exp["weights"]
+            and seg.get("shape", "rectangle") == exp["shape"]
+            and settings.get("outer_method", "penalty") == exp["outer_method"]
+            and bool(settings.get("safety_guard", False)) == exp["safety_guard"]
+            and (Path(manifest.get("_folder", ".")) / manifest.get("library", "")).exists())
+
+
+def ensure_variant(key: str, generated_dir: str | Path | None = None,
+                   tuning: dict[str, list[float]] | None = None) -> Path:
+    """Folder of variant `key`, generated and compiled when missing or stale."""
+    opts = variant_options(key, tuning)
+    out_dir = Path(generated_dir) if generated_dir is not None else DEFAULT_GENERATED
+    folder = out_dir / opts["name"]
+    mpath = folder / "manifest.json"
+    if mpath.exists():
+        man = json.loads(mpath.read_text())
+        man["_folder"] = str(folder)
+        if manifest_matches(man, opts):
+            return folder
+    codegen = _codegen()
+    try:
+        built = Path(codegen.build(_example().make_problem(**opts), out_dir=str(out_dir)))
+    except Exception as exc:
+        raise SolverUnavailable(f"building solver variant {key!r} ({opts['name']}) into {out_dir} failed: {exc}") from exc
+    if not (built / "manifest.json").exists():
+        raise SolverUnavailable(f"building solver variant {key!r} produced no manifest.json in {built}")
+    return built
+
+
+def load_variant(key: str, generated_dir: str | Path | None = None,
+                 tuning: dict[str, list[float]] | None = None) -> Any:
+    """Build if needed and load variant `key` (a fresh solver object with default settings)."""
+    return _codegen().load(str(ensure_variant(key, generated_dir, tuning)))
