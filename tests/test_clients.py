@@ -179,6 +179,11 @@ def test_python_clients_same_bits_as_in_process(server, reference, cases, flagsh
             for client in (udp, tcp):
                 _same_sequence(lambda: [client.solve(p, initial_guess=z) for p, z in steps],
                                lambda: _ref_sequence(reference, steps))
+                # an initial penalty, then a warm start
+                _same_sequence(lambda: [client.solve(c["p"], initial_guess=c["z0"], initial_penalty=100.0),
+                                        client.solve(c["p2"])],
+                               lambda: [reference.solve(c["p"], initial_guess=c["z0"], initial_penalty=100.0),
+                                        reference.solve(c["p2"])])
             # the warm start is the server's, whichever protocol produced it
             _same_sequence(lambda: [udp.solve(c["p"], initial_guess=c["z0"]), tcp.solve(c["p2"]),
                                     udp.solve(c["p"])],
@@ -477,9 +482,12 @@ def _go_solve(go_cmd, args, request, timeout=30):
 def test_go_command_same_bits_as_in_process(server, reference, cases, go_cmd):
     for proto, addr in (("-udp", f"{HOST}:{server.udp}"), ("-tcp", f"{HOST}:{server.tcp}")):
         for c in cases[:4]:
+            req = {"parameter": c["p"], "initial_guess": c["z0"]}
+            if c is cases[1]:
+                req["initial_penalty"] = 100.0
+
             def client():
-                r = _go_solve(go_cmd, [proto, addr, "-timeout", "10s", "-n", "2", "-ping"],
-                              {"parameter": c["p"], "initial_guess": c["z0"]})
+                r = _go_solve(go_cmd, [proto, addr, "-timeout", "10s", "-n", "2", "-ping"], req)
                 assert r.returncode == 0, r.stdout + r.stderr
                 lines = [json.loads(x) for x in r.stdout.splitlines()]
                 if proto == "-udp":
@@ -492,7 +500,9 @@ def test_go_command_same_bits_as_in_process(server, reference, cases, go_cmd):
                     x.pop("solve_time_ms"), x.pop("nu", None)
                     assert x.pop("lagrange_multipliers") == []
                 return lines[1:]
-            _same_sequence(client, lambda: _ref_sequence(reference, [(c["p"], c["z0"]), (c["p"], None)]))
+            _same_sequence(client, lambda: [reference.solve(c["p"], initial_guess=c["z0"],
+                                                            initial_penalty=req.get("initial_penalty")),
+                                            reference.solve(c["p"])])
 
 
 def test_go_command_error_replies(server, cases, go_cmd):
