@@ -3,8 +3,8 @@
 For each instance our solver runs with the paper's settings but no time
 budget. IPOPT (casadi.nlpsol) then minimises the same penalised cost
 psi_q(z) = J(z) + q ||G(z)||^2 over the box, at our final penalty q, from
-several starts (our solution, the cold guess, and two perturbed/alternative
-starts); the best IPOPT point is the reference. Our psi must be within 1% of
+several starts (our solution, the cold guess, the middle of the box and a
+tilted hover); the best IPOPT point is the reference. Our psi must be within 1% of
 it, and our ||G|| no more than IPOPT's plus the constraint tolerance 1e-3.
 """
 from __future__ import annotations
@@ -57,10 +57,8 @@ def test_psi_within_one_percent_of_ipopt(flagship, ipopt_psi, kind, idx, p):
     assert ours_psi == pytest.approx(r.psi, rel=1e-9)
     assert ours_g == pytest.approx(r.f2_norm, rel=1e-7, abs=1e-12)
 
-    rng = np.random.default_rng(1000 + idx)
-    starts = {"ours": r.solution, "cold": cold,
-              "perturbed": np.clip(r.solution + rng.normal(0, 0.05, r.solution.size) * (ubx - lbx), lbx, ubx),
-              "mid-box": 0.5 * (lbx + ubx)}
+    starts = {"ours": r.solution, "cold": cold, "mid-box": 0.5 * (lbx + ubx),
+              "hover-tilted": np.clip(cold + np.tile([0.0, 0.1, 0.1], cold.size // 3), lbx, ubx)}
     best = None
     for name, z0 in starts.items():
         sol = solver(x0=z0, p=np.r_[p, q], lbx=lbx, ubx=ubx)
