@@ -100,7 +100,8 @@ def _manifest(fp: FinalProblem, s, work_doubles: int, extra: Dict) -> Dict:
         "parameters": blocks,
         "x0_block": fp.src._x0_block, "uprev_block": fp.src._uprev_block,
         "groups": fp.group_names,
-        "constraints_per_stage": fp.constraint_layout,
+        "constraints_per_stage": [{k: v for k, v in c.items() if not k.startswith("_")}
+                                  for c in fp.constraint_layout],
         "u_min": fp.lower, "u_max": fp.upper,
         "initial_guess": fp.initial_guess,
         "settings": s.as_dict(),
@@ -146,6 +147,8 @@ def generate(problem: Union[Problem, FinalProblem], out_dir: Union[str, Path] = 
     for f in funcs.values():
         if f.sz_arg() > 8 or f.sz_res() > 5:
             raise BuildError(f"kernel {f.name()} needs {f.sz_arg()} argument pointers; the glue has 8")
+    csets = [{"index": j, "offset": c["offset"], "count": c["count"], "eq": c["kind"] == "eq",
+              "label": c["label"]} for j, c in enumerate(fp.constraint_layout)]
     log.step("CasADi code generation (per-stage kernels)", t)
 
     t = time.perf_counter()
@@ -161,7 +164,8 @@ def generate(problem: Union[Problem, FinalProblem], out_dir: Union[str, Path] = 
     NAME = fp.name.upper()
     ctx = dict(
         name=fp.name, NAME=NAME, version=__version__, casadi_version=ca.__version__,
-        nd=fp.nd, guard_group=fp.guard_group_index, nx=fp.nx, nu=fp.nu, N=fp.N, ts=c_float(fp.ts), nz=fp.nz, np=fp.np,
+        nd=fp.nd, guard_group=fp.guard_group_index, csets=csets,
+        max_cset=max([c["count"] for c in csets] + [1]), nx=fp.nx, nu=fp.nu, N=fp.N, ts=c_float(fp.ts), nz=fp.nz, np=fp.np,
         nh_stage=fp.nh_stage, nh=nh, ngroups=len(fp.group_names), groups=fp.group_names,
         ny=nh if s.outer_method == "alm" else 0,
         blocks=fp.blocks, x0_offset=fp.x0_offset, uprev_offset=fp.uprev_offset,
@@ -222,7 +226,10 @@ def compile_folder(folder: Union[str, Path], verbose: bool = False, log: Optiona
     for prod in (f"lib{name}.so", f"{name}_server", f"{name}_selftest"):
         src = folder / "build" / "native" / prod
         if src.exists():
-            shutil.copy2(src, folder / prod)
+            # copy then rename: a running server or a loaded library keeps its old file
+            tmp = folder / f".{prod}.tmp"
+            shutil.copy2(src, tmp)
+            os.replace(tmp, folder / prod)
     log.step("compiled with the C compiler (make -j2)", t)
 
 

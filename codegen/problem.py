@@ -530,7 +530,11 @@ class FinalProblem:
         except Exception as e:  # CasADi shape errors and the like
             raise ProblemError(f"dynamics: evaluating the function failed: {e}") from e
         self.x_next = xn
-        stage = Stage(x, u, up_, xn, params)
+        # costs and constraints are built on a free symbol for x_{k+1}, so their
+        # reverse-mode products need no second pass through the dynamics
+        xn_s = ca.SX.sym("x_next", P.nx)
+        self.xn_sym = xn_s
+        stage = Stage(x, u, up_, xn_s, params)
 
         # cost
         try:
@@ -546,7 +550,8 @@ class FinalProblem:
             V = self._scalar(V, "terminal_cost")
         else:
             V = ca.SX(0.0)
-        self.l, self.V = l, V
+        self.l_free = l
+        self.l, self.V = ca.substitute(l, xn_s, xn), V
         if P._fallback is not None:
             try:
                 fb = P._fallback(x, params)
@@ -573,9 +578,10 @@ class FinalProblem:
             self.constraint_layout.append({"label": cs.label, "group": cs.group, "kind": cs.kind,
                                            "offset": len(kinds), "count": int(e.shape[0])})
             hs.append(e)
+            self.constraint_layout[-1]["_expr"] = e
             kinds += [1 if cs.kind == "eq" else 0] * e.shape[0]
             groups += [gi] * e.shape[0]
-        self.h = ca.vertcat(*hs) if hs else ca.SX(0, 1)
+        self.h = ca.substitute(ca.vertcat(*hs), xn_s, xn) if hs else ca.SX(0, 1)
         self.nh_stage = int(self.h.shape[0])
         self.nh = self.nh_stage * P.N
         self.is_eq_stage = kinds
@@ -590,14 +596,14 @@ class FinalProblem:
 
         # what may each function depend on
         allowed = set(ca.symvar(ca.vertcat(x, u, up_, p, self.d)))
-        for what, e in (("stage_cost", l), ("terminal_cost", V), ("constraints", self.h),
+        for what, e in (("stage_cost", self.l), ("terminal_cost", V), ("constraints", self.h),
                         ("dynamics", xn), ("fallback_input", ca.SX(self.fallback))):
             extra = [str(s) for s in ca.symvar(e) if s not in allowed] if e.numel() else []
             if extra:
                 raise ProblemError(f"{what}: depends on symbols that are not the state, input or a "
                                    f"parameter block: {', '.join(extra)}")
         if self.uprev_offset < 0:
-            uses = [what for what, e in (("stage_cost", l), ("constraints", self.h))
+            uses = [what for what, e in (("stage_cost", self.l), ("constraints", self.h))
                     if e.numel() and ca.depends_on(e, up_)]
             if uses:
                 raise ProblemError(f"previous_input: {' and '.join(uses)} use u_prev, so u_(-1) is needed; "
@@ -626,26 +632,39 @@ class FinalProblem:
         return ca.sum1(ca.vertcat(*terms)) if terms else ca.SX(0.0)
 
     def functions(self) -> Dict[str, ca.Function]:
-        """The per-stage kernels the generated C calls (names prefixed with the solver name)."""
+        """The per-stage kernels the generated C calls (names prefixed with the solver name).
+
+        - ``prep(p) -> d``: parameter-only quantities, once per solve;
+        - ``stage_val(x, u, u_prev, p, d) -> (x_next, l, h)``: the forward pass;
+        - ``core_adj(x, u, u_prev, p, d, lam) -> (g_x, g_u, g_up)``: gradient of
+          l + lam' F(x, u) (cost and dynamics, no constraints);
+        - ``cset<j>_adj(x, u, u_prev, x_next, p, d, mu) -> (g_x, g_u, g_up, g_xn)``:
+          gradient of mu' h_j for constraint set j, called only for stages where
+          some entry of the set is active (mu != 0): an inactive inequality adds
+          exactly nothing to the gradient;
+        - ``term_val``, ``term_adj``, ``fallback``.
+        """
         n = self.name
-        x, u, up_, p = self.x, self.u, self.u_prev, self.p
-        w = ca.SX.sym("w", self.nh_stage)
-        s = ca.SX.sym("s", self.nh_stage)
+        x, u, up_, p, d, xn_s = self.x, self.u, self.u_prev, self.p, self.d, self.xn_sym
         lam = ca.SX.sym("lam", self.nx)
-        phi = self.l + self.pen_expr(w, s) + ca.dot(lam, self.x_next)
-        g_x, g_u, g_up = ca.gradient(phi, x), ca.gradient(phi, u), ca.gradient(phi, up_)
-        d = self.d
-        o = {"cse": True}  # common subexpressions eliminated: ~5% fewer operations per kernel
-        return {
+        core = self.l + ca.dot(lam, self.x_next)
+        o = {"cse": True}  # common subexpressions eliminated
+        F = {
             "prep": ca.Function(f"{n}_prep", [p], [self.d_expr], o),
-            "dyn": ca.Function(f"{n}_dyn", [x, u, p, d], [self.x_next], o),
             "stage_val": ca.Function(f"{n}_stage_val", [x, u, up_, p, d], [self.x_next, self.l, self.h], o),
-            "stage_adj": ca.Function(f"{n}_stage_adj", [x, u, up_, p, d, w, s, lam],
-                                     [self.l, self.h, g_x, g_u, g_up], o),
+            "core_adj": ca.Function(f"{n}_core_adj", [x, u, up_, p, d, lam],
+                                    [ca.gradient(core, x), ca.gradient(core, u), ca.gradient(core, up_)], o),
             "term_val": ca.Function(f"{n}_term_val", [x, p, d], [self.V], o),
             "term_adj": ca.Function(f"{n}_term_adj", [x, p, d], [self.V, ca.gradient(self.V, x)], o),
             "fallback": ca.Function(f"{n}_fallback", [x, p, d], [ca.SX(self.fallback)], o),
         }
+        for j, c in enumerate(self.constraint_layout):
+            mu = ca.SX.sym("mu", c["count"])
+            e = ca.dot(mu, c["_expr"])
+            F[f"cset{j}_adj"] = ca.Function(
+                f"{n}_cset{j}_adj", [x, u, up_, xn_s, p, d, mu],
+                [ca.gradient(e, x), ca.gradient(e, u), ca.gradient(e, up_), ca.gradient(e, xn_s)], o)
+        return F
 
     def horizon_functions(self) -> Dict[str, ca.Function]:
         """Whole-horizon CasADi functions of (z, p): cost J, constraint vector h and G.

@@ -24,7 +24,7 @@
 /* Constants of the method (see the reference notes on OpEn's PANOC). */
 #define PANOC_ALPHA 0.95            /* gamma = alpha / L */
 #define PANOC_L_MIN 1e-6            /* floor of the Lipschitz estimate */
-#define PANOC_L_MAX 1e9             /* ceiling of the Lipschitz estimate */
+#define PANOC_L_MAX 1e300           /* ceiling of the Lipschitz estimate (no practical cap) */
 #define PANOC_FD_REL 1e-6           /* finite-difference step, relative to max(|z_i|, 1) */
 #define PANOC_QUB_SLACK 1e-6        /* relative slack in the quadratic upper bound test */
 #define PANOC_MAX_L_UPDATES 10      /* L doublings per iteration at most */
@@ -106,7 +106,7 @@ static int all_finite(const double *a, int n)
     return 1;
 }
 
-/* Penalty term sum_i w_i pen_i(h_i + s_i); pen = [v]+^2 or v^2. */
+/* Penalty term sum_i w_i pen_i(h_i + s_i); pen = [v]+^2 or v^2 (branch-free). */
 static double penalty_term(const mpc_problem *p, const double *w, const double *s,
                            const double *h)
 {
@@ -114,7 +114,8 @@ static double penalty_term(const mpc_problem *p, const double *w, const double *
     int i;
     for (i = 0; i < p->nh; ++i) {
         double v = h[i] + s[i];
-        if (!p->is_eq[i] && v < 0.0) v = 0.0;
+        double lo = p->is_eq[i] ? v : 0.0;
+        v = v > lo ? v : lo;
         r += w[i] * v * v;
     }
     return r;
@@ -148,9 +149,10 @@ static int eval_grad(panoc_state *st, const double *x, double *psi, double *cost
                      double *h, double *g)
 {
     const mpc_problem *p = st->prob;
+    double pen = 0.0;
     st->n_grad++;
-    if (p->value_grad(p->ctx, x, st->w, st->s, cost, h, g) != MPC_EVAL_OK) return 0;
-    *psi = *cost + penalty_term(p, st->w, st->s, h);
+    if (p->value_grad(p->ctx, x, st->w, st->s, cost, &pen, h, g) != MPC_EVAL_OK) return 0;
+    *psi = *cost + pen;
     return isfinite(*psi) && all_finite(g, st->nz);
 }
 
@@ -158,9 +160,10 @@ static int eval_grad(panoc_state *st, const double *x, double *psi, double *cost
 static int eval_value(panoc_state *st, const double *x, double *psi, double *cost, double *h)
 {
     const mpc_problem *p = st->prob;
+    double pen = 0.0;
     st->n_cost++;
-    if (p->value(p->ctx, x, cost, h) != MPC_EVAL_OK) return 0;
-    *psi = *cost + penalty_term(p, st->w, st->s, h);
+    if (p->value(p->ctx, x, st->w, st->s, cost, &pen, h) != MPC_EVAL_OK) return 0;
+    *psi = *cost + pen;
     return isfinite(*psi);
 }
 

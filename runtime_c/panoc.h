@@ -34,14 +34,18 @@ typedef struct {
     const unsigned char *is_eq;/* per entry: 1 equality (h = 0), 0 inequality (h <= 0) */
     const int *group;          /* per entry: penalty group index in [0, ngroups) */
     int ngroups;               /* number of constraint groups (at least 1 when nh > 0) */
-    /* J(z) and h(z): cost without penalty and the raw constraint vector. */
-    int (*value)(void *ctx, const double *z, double *cost, double *h);
     /*
-     * J(z), h(z) and the gradient of J + sum_i w_i pen_i(h_i + s_i) in one
+     * J(z) (cost without penalty), the penalty term sum_i w_i pen_i(h_i + s_i)
+     * and the raw constraint vector h(z). w == NULL: no penalty (pen = 0).
+     */
+    int (*value)(void *ctx, const double *z, const double *w, const double *s,
+                 double *cost, double *pen, double *h);
+    /*
+     * The same and the gradient of J + sum_i w_i pen_i(h_i + s_i), in one
      * forward rollout and one backward sweep.
      */
-    int (*value_grad)(void *ctx, const double *z, const double *w,
-                      const double *s, double *cost, double *h, double *grad);
+    int (*value_grad)(void *ctx, const double *z, const double *w, const double *s,
+                      double *cost, double *pen, double *h, double *grad);
 } mpc_problem;
 
 /* Settings of one solve; defaults come from the generated header. */

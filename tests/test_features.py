@@ -201,7 +201,9 @@ def test_guard_falls_back_only_when_unconverged_and_unsafe(variants, uav):
 
 def test_parameter_geometry_is_computed_once_per_solve(flagship_folder):
     src = (flagship_folder / "uav_nav_kernels.c").read_text()
-    adj = src[src.index("uav_nav_stage_adj:"):]
-    adj = adj[:adj.index("CASADI_SYMBOL_EXPORT")]
-    assert "sqrt(" not in adj  # segment lengths come from the per-solve prep kernel
-    assert "uav_nav_prep" in src
+    for kernel in ("uav_nav_stage_val:", "uav_nav_cset1_adj:"):
+        body = src[src.index(kernel):]
+        body = body[:body.index("CASADI_SYMBOL_EXPORT")]
+        assert "sqrt(" not in body  # segment lengths come from the per-solve prep kernel
+    prep = src[src.index("uav_nav_prep:"):]
+    assert "sqrt(" in prep[:prep.index("CASADI_SYMBOL_EXPORT")]

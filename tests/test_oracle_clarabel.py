@@ -85,7 +85,8 @@ def dsl_problem(m: LinearModel, **settings) -> codegen.Problem:
 
 #: tight settings: augmented Lagrangian (a pure penalty needs q ~ 1e9 here), no time budget
 TIGHT = dict(outer_method="alm", tolerance=1e-8, constraint_tolerance=1e-8, initial_penalty=1e3,
-             penalty_factor=4.0, max_outer_iterations=30, max_inner_iterations=5000, time_budget_ms=0.0)
+             penalty_factor=4.0, sufficient_decrease=0.25, max_outer_iterations=30, max_inner_iterations=5000,
+             time_budget_ms=0.0)
 
 
 @pytest.fixture(scope="module")

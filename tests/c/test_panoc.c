@@ -132,16 +132,32 @@ static void h_fn(const ctx_t *c, const double *z, double *h)
 static unsigned char IS_EQ[NH_MAX];
 static int GROUP[NH_MAX];
 
-static int o_value(void *vctx, const double *z, double *cost, double *h)
+/* sum_i w_i pen_i(h_i + s_i), 0 without weights */
+static double o_penalty(const ctx_t *c, const double *w, const double *s, const double *h)
+{
+    double r = 0.0;
+    int i;
+    if (!w) return 0.0;
+    for (i = 0; i < c->nh; ++i) {
+        double v = h[i] + s[i];
+        if (!IS_EQ[i] && v < 0.0) v = 0.0;
+        r += w[i] * v * v;
+    }
+    return r;
+}
+
+static int o_value(void *vctx, const double *z, const double *w, const double *s,
+                   double *cost, double *pen, double *h)
 {
     ctx_t *c = (ctx_t *)vctx;
     *cost = cost_fn(c, z, NULL);
     h_fn(c, z, h);
+    *pen = o_penalty(c, w, s, h);
     return MPC_EVAL_OK;
 }
 
 static int o_value_grad(void *vctx, const double *z, const double *w, const double *s,
-                        double *cost, double *h, double *grad)
+                        double *cost, double *pen, double *h, double *grad)
 {
     ctx_t *c = (ctx_t *)vctx;
     int i, j;
@@ -152,6 +168,7 @@ static int o_value_grad(void *vctx, const double *z, const double *w, const doub
         if (!IS_EQ[i] && v < 0.0) v = 0.0;
         for (j = 0; j < c->nz; ++j) grad[j] += 2.0 * w[i] * v * c->a[i][j];
     }
+    *pen = o_penalty(c, w, s, h);
     return MPC_EVAL_OK;
 }
 
