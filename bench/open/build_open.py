@@ -7,11 +7,15 @@ the same, and the penalty schedule and tolerances match ours (see README.md).
     python bench/open/build_open.py [--out bench/open_build] [--generate-only]
                                     [--python-bindings] [--jobs 1]
 
-opengen writes the Rust crates; this script then compiles them with cargo in
-release mode, the main crate, the TCP server, the callgrind driver
-(bench/open/driver) and optionally the Python bindings, all in one shared
-cargo target directory so the 12 MB of CasADi C is compiled once. Build times
-are written to <out>/build_times.json.
+opengen writes the Rust crates; this script then makes the generated crate the
+root of a cargo workspace whose members are the TCP server, the callgrind
+driver (a copy of bench/open/driver) and the Python bindings, and compiles
+them with cargo in release mode. opengen's own build compiles each crate in its
+own target directory, and even a shared target directory does not help (cargo
+hashes path dependencies relative to the workspace root), so the 21 MB of
+CasADi C would be compiled once per crate (25 min each here); in one workspace
+it is compiled once. Build times: <out>/build_times.json (this run) and
+<out>/build_history.json (all runs).
 """
 from __future__ import annotations
 
@@ -30,9 +34,9 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "examples"))
 
 NAME = "uav_nav_open"
-#: optimization_engine crate matching opengen 0.11.0 (the last release before the
-#: crate became generic over the float type; same algorithm and constants)
-OPEN_VERSION = "0.11.1"
+#: optimization_engine crate for opengen 0.11.0: its TCP server template needs
+#: Display on SolverError, which 0.11.1 lacks and 0.12.0 has
+OPEN_VERSION = "0.12.0"
 #: max_duration for the compiled OpEn solver: effectively none (ours runs with
 #: time_budget_ms=0 in every measurement)
 MAX_DURATION_MICROS = 3_600_000_000
@@ -96,11 +100,31 @@ def generate(out: Path, python_bindings: bool, tuning=None, port: int = 8333) ->
     print(f"generated {out / NAME} (nz={nz}, np={npar}, n_F2={n2})", flush=True)
 
 
-def cargo(crate_dir: Path, target_dir: Path, jobs: int, log) -> float:
-    env = dict(os.environ, CARGO_TARGET_DIR=str(target_dir), CARGO_BUILD_JOBS=str(jobs))
+def make_workspace(crate: Path, members) -> None:
+    """Make the generated crate a workspace root with `members`; copy the driver in."""
+    drv = crate / "open_driver"
+    (drv / "src").mkdir(parents=True, exist_ok=True)
+    toml = (HERE / "driver" / "Cargo.toml").read_text().replace(
+        'path = "../../open_build/uav_nav_open"', 'path = ".."')
+    for name, text in (("Cargo.toml", toml), ("src/main.rs", (HERE / "driver" / "src" / "main.rs").read_text())):
+        dst = drv / name
+        if not dst.exists() or dst.read_text() != text:  # keep mtimes when unchanged
+            dst.write_text(text)
+    cargo_toml = crate / "Cargo.toml"
+    text = cargo_toml.read_text()
+    if "[workspace]" not in text:
+        text += "\n[workspace]\nmembers = [" + ", ".join(f'"{m}"' for m in members) + "]\n"
+        cargo_toml.write_text(text)
+
+
+def cargo(crate_dir: Path, target_dir: Path, jobs: int, log, package=None) -> float:
+    env = dict(os.environ, CARGO_TARGET_DIR=str(target_dir), CARGO_BUILD_JOBS=str(jobs),
+               PYO3_PYTHON=sys.executable)
     t0 = time.perf_counter()
-    cmd = ["nice", "-n", "10", "cargo", "build", "--release"]
+    cmd = ["nice", "-n", "10", "cargo", "build", "--release"] + (["-p", package] if package else [])
     print(f"[{time.strftime('%H:%M:%S')}] {' '.join(cmd)} in {crate_dir}", flush=True)
+    log.write(f"\n=== {' '.join(cmd)} in {crate_dir}\n")
+    log.flush()
     r = subprocess.run(cmd, cwd=crate_dir, env=env, stdout=log, stderr=subprocess.STDOUT)
     dt = time.perf_counter() - t0
     if r.returncode != 0:
@@ -113,6 +137,8 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--out", default=str(ROOT / "bench" / "open_build"))
     ap.add_argument("--generate-only", action="store_true")
+    ap.add_argument("--no-generate", action="store_true",
+                    help="reuse the generated crate (regenerating rewrites the C and forces a full compile)")
     ap.add_argument("--python-bindings", action="store_true")
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--target-dir", default=None, help="cargo target dir (default <out>/target)")
@@ -125,8 +151,14 @@ def main(argv=None) -> int:
     tuning = json.loads(a.tuning) if a.tuning else None
     times = {}
     t0 = time.perf_counter()
-    generate(out, a.python_bindings, tuning)
-    times["generate_s"] = time.perf_counter() - t0
+    if not (a.no_generate and (out / NAME / "Cargo.toml").exists()):
+        generate(out, a.python_bindings, tuning)
+        times["generate_s"] = time.perf_counter() - t0
+    crate = out / NAME
+    members = [f"tcp_iface_{NAME}", "open_driver"]
+    if (crate / f"python_bindings_{NAME}").exists():
+        members.append(f"python_bindings_{NAME}")
+    make_workspace(crate, members)
     c_bytes = sum(f.stat().st_size for f in (out / NAME).rglob("*.c"))
     times["generated_c_bytes"] = c_bytes
     if a.generate_only:
@@ -134,15 +166,14 @@ def main(argv=None) -> int:
         return 0
     skip = set(filter(None, a.skip.split(",")))
     with open(out / "cargo.log", "a") as log:
-        times["cargo_main_s"] = cargo(out / NAME, target, a.jobs, log)
+        times["cargo_main_s"] = cargo(crate, target, a.jobs, log, NAME)
         if "tcp" not in skip:
-            times["cargo_tcp_s"] = cargo(out / NAME / f"tcp_iface_{NAME}", target, a.jobs, log)
+            times["cargo_tcp_s"] = cargo(crate, target, a.jobs, log, f"tcp_iface_{NAME}")
         if "driver" not in skip:
-            drv = HERE / "driver"
-            times["cargo_driver_s"] = cargo(drv, target, a.jobs, log)
+            times["cargo_driver_s"] = cargo(crate, target, a.jobs, log, "open_driver")
         if a.python_bindings and "python" not in skip:
             try:
-                times["cargo_python_s"] = cargo(out / NAME / f"python_bindings_{NAME}", target, a.jobs, log)
+                times["cargo_python_s"] = cargo(crate, target, a.jobs, log, f"python_bindings_{NAME}")
                 so = target / "release" / f"lib{NAME}.so"
                 shutil.copyfile(so, out / NAME / f"{NAME}.so")
             except SystemExit as e:
@@ -150,7 +181,13 @@ def main(argv=None) -> int:
                 print(f"python bindings: {e}", flush=True)
     times["total_s"] = time.perf_counter() - t0
     times["jobs"] = a.jobs
+    times["date"] = time.strftime("%Y-%m-%d %H:%M:%S")
+    times["tuning"] = tuning
     (out / "build_times.json").write_text(json.dumps(times, indent=1))
+    hist = out / "build_history.json"
+    runs = json.loads(hist.read_text()) if hist.exists() else []
+    runs.append(times)
+    hist.write_text(json.dumps(runs, indent=1))
     print(json.dumps(times, indent=1))
     return 0
 
