@@ -233,6 +233,7 @@ def run_scenario(scenario: Scenario, config: RunConfig | None = None,
     f2 = np.array([r["f2_norm"] for r in log], dtype=float)
     steps = len(log)
     inner = np.array([r["inner_iterations"] for r in log], dtype=float)
+    pen = np.array([r["penalty"] for r in log], dtype=float)
     events = [dict(e) for e in getattr(controller, "events", [])]
     ended = "goal" if reached else ("stalled" if stalled else "time_limit")
     summary: dict[str, Any] = {
@@ -257,6 +258,7 @@ def run_scenario(scenario: Scenario, config: RunConfig | None = None,
         "max_fpr": _finite_or_none(float(np.nanmax(fpr)) if np.isfinite(fpr).any() else float("nan")),
         "max_f2_norm": _finite_or_none(float(np.nanmax(f2)) if np.isfinite(f2).any() else float("nan")),
         "inner_iterations_mean": float(np.mean(inner)) if len(inner) else 0.0,
+        "penalty_mean": _finite_or_none(float(np.nanmean(pen)) if np.isfinite(pen).any() else float("nan")),
         "fallbacks": sum(s in GUARD_STATUSES for s in status),
         "guard_previous_plan": sum(s == "GuardPreviousPlan" for s in status),
         "guard_fallback": sum(s == "GuardFallback" for s in status),

@@ -11,11 +11,15 @@ own folder (``generated/<name>``):
 | alm       | uav_nav_alm       | ``outer_method="alm"``                               |
 | guard     | uav_nav_guard     | ``safety_guard=True``                                |
 
-A folder is (re)built only when its manifest is missing or does not match the variant (parameter
-count, weight defaults, segment shape, outer method, guard); see `manifest_matches`.
+A folder is (re)built only when its manifest is missing or stale: it does not match the variant
+(parameter count, weight defaults, segment shape, outer method, guard; see `manifest_matches`), or
+it was built from other sources than the current code generator, runtime, templates and example
+(`source_fingerprint`, kept in the folder's ``sim_build.json``; a folder without it is stale when
+a source file is newer than its library). So every variant of a study comes from the same code.
 """
 from __future__ import annotations
 
+import hashlib
 import json
 from pathlib import Path
 from typing import Any
@@ -31,6 +35,40 @@ VARIANTS: dict[str, dict[str, Any]] = {
     "alm": {"name": "uav_nav_alm", "outer_method": "alm"},
     "guard": {"name": "uav_nav_guard", "safety_guard": True},
 }
+
+
+SOURCE_GLOBS = ("codegen/*.py", "templates/*", "runtime_c/*.c", "runtime_c/*.h", "examples/uav_nav.py")
+FINGERPRINT_FILE = "sim_build.json"
+
+
+def _sources() -> list[Path]:
+    files: set[Path] = set()
+    for g in SOURCE_GLOBS:
+        files.update(p for p in REPO_ROOT.glob(g) if p.is_file())
+    return sorted(files)
+
+
+def source_fingerprint() -> str:
+    """SHA-256 over the generator, runtime, templates and example sources (names and contents)."""
+    h = hashlib.sha256()
+    for f in _sources():
+        h.update(str(f.relative_to(REPO_ROOT)).encode())
+        h.update(f.read_bytes())
+    return h.hexdigest()
+
+
+def _built_from_current_sources(folder: Path, library: str) -> bool:
+    side = folder / FINGERPRINT_FILE
+    lib = folder / library
+    if not lib.exists():
+        return False
+    if side.exists():
+        try:
+            return json.loads(side.read_text()).get("sources") == source_fingerprint()
+        except (OSError, ValueError):
+            return False
+    newest = max((f.stat().st_mtime for f in _sources()), default=0.0)
+    return lib.stat().st_mtime >= newest
 
 
 def load_tuning(path: str | Path | None = None) -> dict[str, list[float]]:
@@ -78,8 +116,7 @@ def manifest_matches(manifest: dict[str, Any], opts: dict[str, Any]) -> bool:
     return (manifest.get("np") == exp["np"] and weights == exp["weights"]
             and seg.get("shape", "rectangle") == exp["shape"]
             and settings.get("outer_method", "penalty") == exp["outer_method"]
-            and bool(settings.get("safety_guard", False)) == exp["safety_guard"]
-            and (Path(manifest.get("_folder", ".")) / manifest.get("library", "")).exists())
+            and bool(settings.get("safety_guard", False)) == exp["safety_guard"])
 
 
 def ensure_variant(key: str, generated_dir: str | Path | None = None,
@@ -91,8 +128,7 @@ def ensure_variant(key: str, generated_dir: str | Path | None = None,
     mpath = folder / "manifest.json"
     if mpath.exists():
         man = json.loads(mpath.read_text())
-        man["_folder"] = str(folder)
-        if manifest_matches(man, opts):
+        if manifest_matches(man, opts) and _built_from_current_sources(folder, man.get("library", "")):
             return folder
     codegen = _codegen()
     try:
@@ -101,6 +137,7 @@ def ensure_variant(key: str, generated_dir: str | Path | None = None,
         raise SolverUnavailable(f"building solver variant {key!r} ({opts['name']}) into {out_dir} failed: {exc}") from exc
     if not (built / "manifest.json").exists():
         raise SolverUnavailable(f"building solver variant {key!r} produced no manifest.json in {built}")
+    (built / FINGERPRINT_FILE).write_text(json.dumps({"sources": source_fingerprint(), "options": opts}) + "\n")
     return built
 
 
