@@ -70,6 +70,50 @@ def table(rows: Sequence[dict[str, Any]], columns: Sequence[tuple[str, str, int]
     return "\n".join(out)
 
 
+def versus_paper(rows: Sequence[dict[str, Any]], group: Sequence[str] = ("scenario",)) -> str:
+    """Markdown table: each configuration against the paper row of the same group (scenario, ...).
+
+    Per configuration: goals reached (its own and the paper's), mean change of the time to goal
+    over the scenarios both reached, mean change of the min clearance, inner iterations and mean
+    solve time relative to the paper's, mean converged fraction (its own and the paper's).
+    """
+    refs = {tuple(r[g] for g in group): r for r in rows if str(r["config"]).startswith("paper")}
+    agg: dict[str, dict[str, list]] = {}
+    for r in rows:
+        ref = refs.get(tuple(r[g] for g in group))
+        if ref is None or r is ref:
+            continue
+        a = agg.setdefault(r["config"], {k: [] for k in ("reach", "reach_p", "dt", "dc", "it", "st", "cv", "cv_p")})
+        a["reach"].append(bool(r["reached"]))
+        a["reach_p"].append(bool(ref["reached"]))
+        if r["reached"] and ref["reached"]:
+            a["dt"].append(r["time_to_goal_s"] - ref["time_to_goal_s"])
+        if r.get("min_clearance_m") is not None and ref.get("min_clearance_m") is not None:
+            a["dc"].append(r["min_clearance_m"] - ref["min_clearance_m"])
+        if ref["inner_iterations_mean"]:
+            a["it"].append(r["inner_iterations_mean"] / ref["inner_iterations_mean"])
+        if ref.get("solve_time_mean_ms"):
+            a["st"].append(r["solve_time_mean_ms"] / ref["solve_time_mean_ms"])
+        a["cv"].append(r["converged_fraction"])
+        a["cv_p"].append(ref["converged_fraction"])
+    if not agg:
+        return ""
+
+    def m(v: list, d: int, sign: bool = False) -> str:
+        if not v:
+            return "-"
+        x = float(np.mean(v))
+        return f"{x:+.{d}f}" if sign else f"{x:.{d}f}"
+
+    out = ["| configuration | reached (paper) | Δ time to goal [s] | Δ min clearance [m] | inner it. / paper "
+           "| solve mean / paper | converged (paper) |", "|---|---|---|---|---|---|---|"]
+    for cfg, a in agg.items():
+        out.append(f"| {cfg} | {sum(a['reach'])}/{len(a['reach'])} ({sum(a['reach_p'])}/{len(a['reach_p'])}) "
+                   f"| {m(a['dt'], 2, True)} | {m(a['dc'], 3, True)} | {m(a['it'], 2)} | {m(a['st'], 2)} "
+                   f"| {m(a['cv'], 2)} ({m(a['cv_p'], 2)}) |")
+    return "Against the paper's formulation (means over the rows above):\n\n" + "\n".join(out)
+
+
 def _row(item: dict[str, Any]) -> dict[str, Any]:
     spec, s = item["spec"], item["summary"]
     r = dict(s)
@@ -286,7 +330,7 @@ def run_beyond(out_dir: str | Path = "generated/report/beyond", perception: str 
             f"{g['tolerance']['obstacles']:g}. The third configuration also starts the obstacles 4x higher "
             f"(q0 = {1e3 * gh['penalty_scale']['obstacles']:g}). max ‖G_obs‖, max ‖G_rate‖: largest per-group "
             "norm the solver reported over the run; mean q: the largest group penalty reached, averaged over the steps.", "",
-            table(rows, cols + EXTRA[2]), "",
+            table(rows, cols + EXTRA[2]), "", versus_paper(rows), "",
         ]
     # ---------------------------------------------------------------- item 3
     if 3 in by_item:
@@ -303,7 +347,7 @@ def run_beyond(out_dir: str | Path = "generated/report/beyond", perception: str 
             "## 3. Capsule walls", "",
             "Paper: each wall segment grown into a rectangle with margin d_s (product of four line terms). "
             "Capsule: `[d_s^2 - dist(p, segment)^2]+`, smooth, no corners beyond the ends. Every shipped scenario:", "",
-            table(rows, cols + EXTRA[6][:1]), "", *figs, "",
+            table(rows, cols + EXTRA[6][:1]), "", versus_paper(rows), "", *figs, "",
         ]
     # ---------------------------------------------------------------- item 4
     if 4 in by_item:
@@ -314,7 +358,7 @@ def run_beyond(out_dir: str | Path = "generated/report/beyond", perception: str 
             "with y updated after each outer iteration, same penalty schedule. Multipliers in closed loop: "
             "\"y shifted\" warm-starts each solve with the last multipliers shifted one stage (like the inputs); "
             "\"y from 0\" starts every solve at y = 0.", "",
-            table(rows, cols + EXTRA[4] + EXTRA[6][:1]), "",
+            table(rows, cols + EXTRA[4] + EXTRA[6][:1]), "", versus_paper(rows), "",
         ]
     # ---------------------------------------------------------------- item 5
     if 5 in by_item:
@@ -331,6 +375,7 @@ def run_beyond(out_dir: str | Path = "generated/report/beyond", perception: str 
             "within the tolerance, else the braking input on every stage (`GuardFallback`). Fallbacks: steps "
             "with either status. The starved rows limit each inner PANOC problem to 3 or 10 iterations (of 500).", "",
             table(rows, cols + EXTRA[5], lead=(("scenario", "scenario"), ("budget", "inner it."), ("config", "configuration"))), "",
+            versus_paper(rows, ("scenario", "budget")), "",
         ]
     # ---------------------------------------------------------------- item 6
     if 6 in by_item:
@@ -359,7 +404,7 @@ def run_beyond(out_dir: str | Path = "generated/report/beyond", perception: str 
             "set-point (the farthest path point in line of sight, at most 2.5 m along the path, re-planned every "
             "0.5 s) until the goal itself is in line of sight. The loop ends a run as stalled after 5 s without "
             "progress (towards the goal, or the current set-point while escaping).", "",
-            table(rows, cols + EXTRA[6] + EXTRA[5][:1]), "", *figs,
+            table(rows, cols + EXTRA[6] + EXTRA[5][:1]), "", versus_paper(rows), "", *figs,
         ]
     path = out / "report.md"
     path.write_text("\n".join(sec) + "\n")
