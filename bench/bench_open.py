@@ -119,6 +119,16 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
+def open_crate_version() -> str:
+    lock = OPEN_DIR / "Cargo.lock"
+    if lock.exists():
+        lines = lock.read_text().splitlines()
+        for i, line in enumerate(lines):
+            if line.strip() == 'name = "optimization_engine"' and i + 1 < len(lines):
+                return lines[i + 1].split('"')[1]
+    return "unknown"
+
+
 # ----------------------------------------------------------------------------- solvers
 def build_ours(out_dir: Path, tuning=None):
     import codegen
@@ -530,7 +540,7 @@ def main(argv=None) -> int:
 
     res = {"machine": {"cpu": cpu_model(), "cores": os.cpu_count(), "git": git_state(),
                        "date": time.strftime("%Y-%m-%d %H:%M:%S")},
-           "open": {"opengen": md.version("opengen"), "crate": "0.11.1"},
+           "open": {"opengen": md.version("opengen"), "crate": open_crate_version()},
            "repeats": a.repeats,
            "instances": {"n": len(P), "closed_loop": len(sets["closed_loop"]), "cold": len(sets["cold"]),
                          "scenarios": sorted(set(inst["scenario"].tolist()))},
@@ -628,22 +638,26 @@ def main(argv=None) -> int:
         w["Qx"][0] *= 1.5
         _, t_ours_re = build_ours(tmp / "ours_tuned", tuning=w)
         rows_b.append(("ours", "regenerate + rebuild after one weight change (Qx[0] x 1.5)", t_ours_re))
-    bt_file = BUILD / "build_times.json"
     t_open = t_open_re = None
-    if bt_file.exists():
-        bt = json.loads(bt_file.read_text())
-        t_open = bt.get("generate_s", 0) + bt.get("cargo_main_s", 0) + bt.get("cargo_tcp_s", 0)
-        rows_b.append(("OpEn", f"generate + cargo build --release, solver crate + TCP server "
-                               f"({bt.get('jobs', '?')} jobs, one shared target dir)", t_open))
-        for k2, what in (("cargo_driver_s", "cargo build of the callgrind driver (reuses the above)"),
-                         ("cargo_python_s", "cargo build of the Python bindings (reuses the above)")):
-            if k2 in bt:
-                rows_b.append(("OpEn", what, bt[k2]))
-    rb_file = BUILD / "rebuild_times.json"
+    hist_file = BUILD / "build_history.json"
+    if hist_file.exists():
+        runs = [r for r in json.loads(hist_file.read_text()) if not r.get("tuning")]
+        full = max(runs, key=lambda r: r.get("cargo_main_s", 0))  # the run that compiled the C
+        last = runs[-1]
+        t_open = full.get("generate_s", 0) + full.get("cargo_main_s", 0) + last.get("cargo_tcp_s", 0)
+        rows_b.append(("OpEn", f"generate ({full.get('generate_s', 0):.1f} s) + cargo build --release of the solver "
+                               f"crate ({full.get('cargo_main_s', 0):.0f} s, {full.get('jobs', '?')} jobs) + TCP server "
+                               f"reusing it ({last.get('cargo_tcp_s', 0):.1f} s)", t_open))
+        for k2, what in (("cargo_driver_s", "cargo build of the callgrind driver (reuses the solver crate)"),
+                         ("cargo_python_s", "cargo build of the Python bindings (reuses the solver crate)")):
+            if k2 in last:
+                rows_b.append(("OpEn", what, last[k2]))
+    rb_file = BUILD / "rebuild" / "build_times.json"
     if rb_file.exists():
         rbt = json.loads(rb_file.read_text())
         t_open_re = rbt.get("generate_s", 0) + rbt.get("cargo_main_s", 0) + rbt.get("cargo_tcp_s", 0)
-        rows_b.append(("OpEn", "regenerate + rebuild after one weight change (measured)", t_open_re))
+        rows_b.append(("OpEn", "regenerate + rebuild (solver crate + TCP server) after one weight change "
+                               "(Qx[0] x 1.5), measured", t_open_re))
     ref = t_open_re if t_open_re is not None else t_open
     res["build"] = {"rows": rows_b, "ours_rebuild_s": t_ours_re, "open_build_s": t_open, "open_rebuild_s": t_open_re,
                     "ratio": (ref / t_ours_re) if (ref and t_ours_re) else None,
