@@ -301,10 +301,14 @@ def native(ours_exe: Path, open_exe: Path, P, Z, repeats: int, passes: int, tmp:
     return res["ours"], res["open"]
 
 
-def callgrind_ir(exe: Path, inst: Path, tmp: Path, tag: str) -> int:
+#: the solve call of each driver: callgrind counts only inside it (no file I/O or formatting)
+SOLVE_FUNCTION = {"ours": "uav_nav_solve", "open": "uav_nav_open::solve*"}
+
+
+def callgrind_ir(exe: Path, inst: Path, tmp: Path, tag: str, toggle: str) -> int:
     out = tmp / f"cg_{tag}.out"
-    cmd = ["valgrind", "--tool=callgrind", f"--callgrind-out-file={out}", str(exe), str(inst),
-           str(tmp / f"cg_{tag}.txt"), "1"]
+    cmd = ["valgrind", "--tool=callgrind", f"--toggle-collect={toggle}", f"--callgrind-out-file={out}",
+           str(exe), str(inst), str(tmp / f"cg_{tag}.txt"), "1"]
     subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     for line in out.read_text().splitlines():
         if line.startswith("summary:") or line.startswith("totals:"):
@@ -313,20 +317,45 @@ def callgrind_ir(exe: Path, inst: Path, tmp: Path, tag: str) -> int:
 
 
 def instructions(ours_exe, open_exe, P, Z, idx, tmp: Path):
-    sub = tmp / "cg_sub.bin"
-    empty = tmp / "cg_empty.bin"
-    write_bin(sub, P[idx], Z[idx])
-    write_bin(empty, P[:0], Z[:0])
+    """Callgrind instruction counts inside the solve call, instance by instance."""
     out = {}
     for name, exe in (("ours", ours_exe), ("open", open_exe)):
-        base = callgrind_ir(exe, empty, tmp, f"{name}_empty")
-        tot = callgrind_ir(exe, sub, tmp, f"{name}_sub")
-        per = (tot - base) / len(idx)
-        rows = read_driver_out(tmp / f"cg_{name}_sub.txt", name == "ours")
-        out[name] = {"instructions_per_solve": per, "startup_instructions": base,
-                     "inner_iterations": int(sum(r["inner"] for r in rows)),
-                     "instructions_per_inner_iteration": (tot - base) / max(1, sum(r["inner"] for r in rows))}
+        per, inner = [], []
+        for i in idx:
+            one = tmp / f"cg_one_{i}.bin"
+            write_bin(one, P[[i]], Z[[i]])
+            per.append(callgrind_ir(exe, one, tmp, f"{name}_one", SOLVE_FUNCTION[name]))
+            inner.append(read_driver_out(tmp / f"cg_{name}_one.txt", name == "ours")[0]["inner"])
+        out[name] = {"instructions_per_solve": float(np.mean(per)), "per_instance": per, "inner": inner,
+                     "counted_function": SOLVE_FUNCTION[name], "inner_iterations": int(sum(inner)),
+                     "instructions_per_inner_iteration": float(sum(per)) / max(1, sum(inner))}
+    ratios = np.array(out["open"]["per_instance"], float) / np.array(out["ours"]["per_instance"], float)
     out["ratio_open_over_ours"] = out["open"]["instructions_per_solve"] / out["ours"]["instructions_per_solve"]
+    out["ratio_per_instance"] = ratios.tolist()
+    out["ratio_per_instance_median"] = float(np.median(ratios))
+    out["ratio_per_instance_min_max"] = [float(ratios.min()), float(ratios.max())]
+    out["instances"] = [int(i) for i in idx]
+    return out
+
+
+def icache(ours_exe, open_exe, P, Z, idx, tmp: Path):
+    """cachegrind's simulated I1/D1 figures for a whole driver run on instances idx (I/O included)."""
+    inst = tmp / "cache.bin"
+    write_bin(inst, P[idx], Z[idx])
+    out = {}
+    for name, exe in (("ours", ours_exe), ("open", open_exe)):
+        r = subprocess.run(["valgrind", "--tool=cachegrind", "--cache-sim=yes", "--cachegrind-out-file=/dev/null",
+                            str(exe), str(inst), str(tmp / f"cache_{name}.txt"), "1"], capture_output=True, text=True)
+        d = {}
+        for line in r.stderr.splitlines():
+            t = " ".join(line.split("==", 2)[-1].split())
+            for key, label in (("I refs:", "I_refs"), ("I1 misses:", "I1_misses"), ("D refs:", "D_refs"),
+                               ("D1 misses:", "D1_misses")):
+                if t.startswith(key):
+                    d[label] = int(t[len(key):].split()[0].replace(",", ""))
+        if "I_refs" in d and "I1_misses" in d:
+            d["I1_miss_rate"] = d["I1_misses"] / d["I_refs"]
+        out[name] = d
     out["instances"] = [int(i) for i in idx]
     return out
 
@@ -468,7 +497,8 @@ def markdown(res) -> str:
     L.append("")
     ins = res.get("instructions")
     if ins:
-        L.append(f"## Instructions per solve (callgrind, {len(ins['instances'])} instances, native drivers, no time budget)")
+        L.append(f"## Instructions per solve (callgrind inside the solve call, {len(ins['instances'])} closed-loop "
+                 f"instances spread over the set, native drivers, no time budget)")
         L.append("")
         L.append("| solver | instructions per solve | per inner iteration | inner iterations (sum) |")
         L.append("|---|---|---|---|")
@@ -476,7 +506,23 @@ def markdown(res) -> str:
             x = ins[name]
             L.append(f"| {name} | {x['instructions_per_solve'] / 1e6:.2f} M | {x['instructions_per_inner_iteration'] / 1e3:.0f} k | "
                      f"{x['inner_iterations']} |")
-        L.append(f"| OpEn / ours | **{ins['ratio_open_over_ours']:.2f}x** | | |")
+        L.append(f"| OpEn / ours, mean per solve | **{ins['ratio_open_over_ours']:.2f}x** | | |")
+        lo, hi = ins["ratio_per_instance_min_max"]
+        L.append(f"| OpEn / ours, per instance: median (min, max) | {ins['ratio_per_instance_median']:.2f}x "
+                 f"({lo:.2f}, {hi:.2f}) | | |")
+        L.append("")
+        L.append("| instance | " + " | ".join(str(i) for i in ins["instances"]) + " |")
+        L.append("|---" * (len(ins["instances"]) + 1) + "|")
+        L.append("| inner ours / OpEn | " + " | ".join(f"{a} / {b}" for a, b in zip(ins["ours"]["inner"], ins["open"]["inner"])) + " |")
+        L.append("| M instructions ours / OpEn | " + " | ".join(
+            f"{a / 1e6:.2f} / {b / 1e6:.2f}" for a, b in zip(ins["ours"]["per_instance"], ins["open"]["per_instance"])) + " |")
+        L.append("")
+    c = res.get("cache")
+    if c and all("I1_miss_rate" in c[n] for n in ("ours", "open")):
+        L.append(f"Simulated caches (cachegrind, whole driver run on instances {c['instances']}): "
+                 f"I1 miss rate ours {100 * c['ours']['I1_miss_rate']:.2f}%, OpEn {100 * c['open']['I1_miss_rate']:.2f}%; "
+                 f"I1 misses ours {c['ours']['I1_misses']:,}, OpEn {c['open']['I1_misses']:,}; "
+                 f"data references ours {c['ours'].get('D_refs', 0) / 1e6:.1f} M, OpEn {c['open'].get('D_refs', 0) / 1e6:.1f} M.")
         L.append("")
     bt = res["build"]
     L.append("## Regenerate and rebuild")
@@ -510,7 +556,7 @@ def main(argv=None) -> int:
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--passes", type=int, default=3, help="native driver passes (alternating)")
     ap.add_argument("--limit", type=int, default=None, help="first N instances only")
-    ap.add_argument("--callgrind", type=int, default=10, help="instances for callgrind (0: skip)")
+    ap.add_argument("--callgrind", type=int, default=12, help="instances for callgrind (0: skip)")
     ap.add_argument("--no-tcp", action="store_true")
     ap.add_argument("--no-native", action="store_true")
     ap.add_argument("--no-inprocess", action="store_true")
@@ -628,6 +674,7 @@ def main(argv=None) -> int:
         idx = np.array([cl[int(j)] for j in np.linspace(0, len(cl) - 1, k)])
         print(f"callgrind on instances {idx.tolist()}", flush=True)
         res["instructions"] = instructions(ours_exe, open_exe, P, Z, idx, tmp)
+        res["cache"] = icache(ours_exe, open_exe, P, Z, idx[:4], tmp)
 
     # build times
     rows_b = [("ours", "generate + compile (codegen.build, from scratch)", t_ours_full)]
@@ -677,7 +724,9 @@ def main(argv=None) -> int:
                        "figure": f"{b['ratio_of_p99']:.2f}x", "met": b["ratio_of_p99"] >= 2})
     if "instructions" in res:
         r = res["instructions"]["ratio_open_over_ours"]
-        tg.append({"target": ">= 3x fewer instructions per solve", "figure": f"{r:.2f}x", "met": r >= 3})
+        tg.append({"target": ">= 3x fewer instructions per solve (mean over the callgrind subset)",
+                   "figure": f"{r:.2f}x (per-instance median {res['instructions']['ratio_per_instance_median']:.2f}x)",
+                   "met": r >= 3})
     qa = res["quality"]["all"]["at_least_as_good"]
     tg.append({"target": "ours at least as good on >= 95% of instances", "figure": f"{100 * qa:.1f}%", "met": qa >= 0.95})
     if res["build"]["ratio"] is not None:
