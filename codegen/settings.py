@@ -40,10 +40,11 @@ class SolverSettings:
     #: Outer method: "penalty" (quadratic penalty) or "alm" (augmented Lagrangian shifts).
     outer_method: str = "penalty"
     #: Safety guard: when a solve did not converge and the plan violates the guarded
-    #: constraint group by more than guard_tolerance, fall back (previous plan shifted,
-    #: else the fallback input) and say so in the status.
+    #: constraint group by more than guard_tolerance, return the least violating of the
+    #: plan, the previous plan shifted and the fallback input, and say so in the status.
     safety_guard: bool = False
-    #: Largest entry of the guarded group's G tolerated before the guard falls back.
+    #: Largest entry of the guarded group's G tolerated before the guard looks for a safer
+    #: plan, in the units of G (for a circle r^2 - d^2: 1e-2 m^2 is about 7 mm at r = 0.7 m).
     guard_tolerance: float = 1e-2
     #: The constraint group the guard checks.
     guard_group: str = "obstacles"

@@ -168,6 +168,12 @@ def test_guard_falls_back_only_when_unconverged_and_unsafe(variants, uav):
     g.set_settings(max_outer_iterations=1, max_inner_iterations=2)
     r = g.solve(p)
     assert r.exit_status == "GuardFallback"
+    # the guard only ever returns a plan that violates the obstacles less than the solver's
+    plain = codegen.load(variants["guard"])
+    plain.set_guard(False)
+    plain.set_settings(max_outer_iterations=1, max_inner_iterations=2)
+    worst = lambda z: g.evaluate(p, z)[2].reshape(40, 19)[:, :15].max()  # noqa: E731
+    assert worst(r.solution) < worst(plain.solve(p).solution)
     u = r.solution.reshape(40, 3)
     assert np.all(u == u[0]) and u[0, 2] == -0.2  # braking: pitch back against vx, clipped to the box
     # the previous plan, shifted, is used when it is safe
