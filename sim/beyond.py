@@ -371,8 +371,9 @@ def run_beyond(out_dir: str | Path = "generated/report/beyond", perception: str 
         sec += [
             "## 5. Safety guard", "",
             "Guard build (`safety_guard=True`): when a solve did not converge and the largest obstacle entry of G "
-            "exceeds 1e-2, the runtime returns the previous plan shifted (`GuardPreviousPlan`) when that plan is "
-            "within the tolerance, else the braking input on every stage (`GuardFallback`). Fallbacks: steps "
+            "exceeds 1e-2, the runtime compares it with the previous plan shifted and the braking input on every "
+            "stage and returns the least violating of the three (`GuardPreviousPlan`, `GuardFallback`, or the "
+            "solver's plan when neither is better). Fallbacks: steps "
             "with either status. The starved rows limit each inner PANOC problem to 3 or 10 iterations (of 500).", "",
             table(rows, cols + EXTRA[5], lead=(("scenario", "scenario"), ("budget", "inner it."), ("config", "configuration"))), "",
             versus_paper(rows, ("scenario", "budget")), "",
