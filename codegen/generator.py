@@ -56,6 +56,22 @@ def _env() -> jinja2.Environment:
     return env
 
 
+def source_fingerprint() -> str:
+    """SHA-256 over the generator's own sources (codegen/, templates/, runtime_c/).
+
+    Written into every manifest, so a tool can tell a folder built by other
+    generator sources from a current one.
+    """
+    import hashlib
+    h = hashlib.sha256()
+    files = sorted(list((ROOT / "codegen").glob("*.py")) + list(TEMPLATES.glob("*.j2")) +
+                   list(RUNTIME.glob("*.[ch]")))
+    for f in files:
+        h.update(f.name.encode())
+        h.update(f.read_bytes())
+    return h.hexdigest()
+
+
 def workspace_doubles(nz: int, nh: int, memory: int) -> int:
     """The same formula as the runtime's mpc_workspace_doubles()."""
     return 11 * nz + 2 * memory * nz + 2 * memory + 7 * nh
@@ -93,6 +109,7 @@ def _manifest(fp: FinalProblem, s, work_doubles: int, extra: Dict) -> Dict:
     return {
         "name": fp.name,
         "codegen_version": __version__,
+        "source_fingerprint": source_fingerprint(),
         "casadi_version": ca.__version__,
         "nx": fp.nx, "nu": fp.nu, "N": fp.N, "Ts": fp.ts,
         "nz": fp.nz, "np": fp.np, "nh": fp.nh, "nh_stage": fp.nh_stage,

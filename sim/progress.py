@@ -17,18 +17,21 @@ class ProgressBar:
         self.enabled = enabled
         self.every = max(int(every), 1)
         self.calls = 0
+        # on a terminal the line is redrawn; into a file or a pipe only the final state is written
+        isatty = getattr(self.stream, "isatty", None)
+        self.redraw = bool(isatty and isatty())
 
     def update(self, done: int, extra: str = "", force: bool = False) -> None:
         """Show `done` of `total` with an optional note."""
         if not self.enabled:
             return
         self.calls += 1
-        if not force and self.calls % self.every:
+        if not force and (self.calls % self.every or not self.redraw):
             return
         frac = min(max(done / self.total, 0.0), 1.0)
         fill = int(round(frac * self.width))
         bar = "#" * fill + "." * (self.width - fill)
-        self.stream.write(f"\r{self.label} [{bar}] {100 * frac:3.0f}% {extra:<40}")
+        self.stream.write(f"{chr(13) if self.redraw else ''}{self.label} [{bar}] {100 * frac:3.0f}% {extra:<40}")
         self.stream.flush()
 
     def close(self, extra: str = "") -> None:

@@ -6,7 +6,8 @@ Two solvers are used, both from ``examples/uav_nav.py``'s ``make_problem``:
 * ``uav_track``: the same problem without obstacle slots (Nc = Nr = 0), the tracking NMPC that
   follows the reference shaped by an artificial potential field.
 
-A solver folder is generated and compiled only if its ``manifest.json`` is missing.
+A solver folder is generated and compiled when its ``manifest.json`` is missing or was written by
+other generator sources (the manifest's ``source_fingerprint``).
 """
 from __future__ import annotations
 
@@ -70,9 +71,15 @@ def ensure_solver(kind: str, generated_dir: str | Path | None = None) -> Path:
     name, n_circles, n_segments = SOLVERS[kind]
     out_dir = Path(generated_dir) if generated_dir is not None else DEFAULT_GENERATED
     folder = out_dir / name
-    if (folder / "manifest.json").exists():
-        return folder
     codegen = _codegen()
+    mpath = folder / "manifest.json"
+    if mpath.exists():
+        try:
+            current = json.loads(mpath.read_text()).get("source_fingerprint")
+        except (OSError, ValueError):
+            current = None
+        if current == codegen.generator.source_fingerprint():
+            return folder
     problem = _example().make_problem(name=name, n_circles=n_circles, n_segments=n_segments)
     try:
         built = codegen.build(problem, out_dir=str(out_dir))
