@@ -35,7 +35,8 @@ build: venv
 demo: venv
 	$(PY) -m codegen build examples/uav_nav.py
 	$(PY) examples/solve_flagship.py generated/uav_nav
-	@if [ -f sim/__main__.py ]; then $(PY) -m sim demo --out generated/report; fi
+	$(PY) -m sim demo --out generated/report
+	$(PY) -m sim beyond --out generated/report/beyond
 
 test: venv deps
 	$(PY) -m pytest -q tests

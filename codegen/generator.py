@@ -12,6 +12,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -46,6 +47,24 @@ def c_float(v: float) -> str:
     if "e" not in r and "." not in r and "inf" not in r:
         r += ".0"
     return r
+
+
+_ARG_CHECK = re.compile(r"arg\[(\d+)\]\? arg\[\1\]\[(\d+)\] : 0")
+_RES_CHECK = re.compile(r"if \(res\[(\d+)\]!=0\) (res\[\1\]\[\d+\]=)")
+
+
+def _strip_null_checks(path: Path) -> None:
+    """Drop CasADi's per-element NULL tests of argument and result pointers.
+
+    CasADi guards every element access (``arg[3]? arg[3][8] : 0``) so that a
+    caller may pass NULL for an input or an output it does not need. The
+    generated glue always passes every pointer, so the tests only cost
+    branches: about 10% of the flagship's instructions per solve.
+    """
+    src = path.read_text()
+    src = _ARG_CHECK.sub(r"arg[\1][\2]", src)
+    src = _RES_CHECK.sub(r"\2", src)
+    path.write_text(src)
 
 
 def _env() -> jinja2.Environment:
@@ -159,6 +178,7 @@ def generate(problem: Union[Problem, FinalProblem], out_dir: Union[str, Path] = 
     for f in funcs.values():
         cg.add(f)
     cg.generate(str(folder) + os.sep)
+    _strip_null_checks(folder / f"{fp.name}_kernels.c")
     casadi_w = max(f.sz_w() for f in funcs.values())
     casadi_iw = max(f.sz_iw() for f in funcs.values())
     for f in funcs.values():
