@@ -64,7 +64,7 @@ def build_target(folder: Path, target: Target, jobs: int = 2) -> Path:
                          f"(make deps installs it)")
     out = Path("build") / target.name
     cmd = ["make", "-s", f"-j{jobs}", f"BUILD={out}", f"CC={target.cc}", f"TARGET_FLAGS={target.flags}",
-           "STATIC=1", "OPT=-O2", "all"]
+           "STATIC=1", "all"]
     r = subprocess.run(cmd, cwd=folder, capture_output=True, text=True)
     if r.returncode != 0:
         raise BuildError(f"cross build for {target.name} failed ({' '.join(cmd)}):\n{r.stdout}{r.stderr}")
