@@ -562,7 +562,14 @@ def main(argv=None) -> int:
     ap.add_argument("--no-inprocess", action="store_true")
     ap.add_argument("--no-rebuild", action="store_true", help="skip timing our rebuild after a weight change")
     ap.add_argument("--out", default=str(RESULTS))
+    ap.add_argument("--report", action="store_true", help="only rewrite open.md from open.json")
     a = ap.parse_args(argv)
+    if a.report:
+        res = json.loads((Path(a.out) / "open.json").read_text())
+        md_text = markdown(res)
+        (Path(a.out) / "open.md").write_text(md_text + "\n")
+        print(md_text)
+        return 0
 
     import importlib.metadata as md
 
@@ -677,7 +684,8 @@ def main(argv=None) -> int:
         res["cache"] = icache(ours_exe, open_exe, P, Z, idx[:4], tmp)
 
     # build times
-    rows_b = [("ours", "generate + compile (codegen.build, from scratch)", t_ours_full)]
+    rows_b = [("ours", "generate + compile into bench/open_build/ours (codegen.build; unchanged objects may be reused)",
+               t_ours_full)]
     t_ours_re = None
     if not a.no_rebuild:
         import uav_nav
