@@ -10,19 +10,7 @@
 
 #include "json.h"
 
-static int failures = 0;
-static int checks = 0;
-
-#define CHECK(cond, ...)                                       \
-    do {                                                       \
-        checks++;                                              \
-        if (!(cond)) {                                         \
-            failures++;                                        \
-            fprintf(stderr, "%s:%d: FAIL: ", __FILE__, __LINE__); \
-            fprintf(stderr, __VA_ARGS__);                      \
-            fprintf(stderr, "\n");                             \
-        }                                                      \
-    } while (0)
+#include "check.h"
 
 /* Parse text to the end; returns 1 if valid. Error text into err. */
 static int parse_all(const char *text, size_t len, char *err, size_t errcap)

@@ -16,19 +16,7 @@
 #include "json.h"
 #include "mpc_protocol.h"
 
-static int failures = 0;
-static int checks = 0;
-
-#define CHECK(cond, ...)                                          \
-    do {                                                          \
-        checks++;                                                 \
-        if (!(cond)) {                                            \
-            failures++;                                           \
-            fprintf(stderr, "%s:%d: FAIL: ", __FILE__, __LINE__); \
-            fprintf(stderr, __VA_ARGS__);                         \
-            fprintf(stderr, "\n");                                \
-        }                                                         \
-    } while (0)
+#include "check.h"
 
 /* Everything a test needs: the fake solver, its view, protocol work memory. */
 typedef struct {
