@@ -70,6 +70,7 @@ class SolverResult:
     num_gradient_evaluations: int  #: cost+gradient evaluations
     num_cost_evaluations: int  #: cost-only evaluations
     group_norms: Dict[str, float] = field(default_factory=dict)  #: ||G|| per constraint group
+    group_penalties: Dict[str, float] = field(default_factory=dict)  #: penalty reached per group
 
     @property
     def u0(self) -> np.ndarray:
@@ -279,6 +280,7 @@ class Solver:
             raise SolverError(f"solve rejected the request (code {rc}, status "
                               f"{STATUS_NAMES.get(info.status, info.status)})")
         norms = self._group_array(self._ptr, 3)
+        pens = self._group_array(self._ptr, 4)
         res = SolverResult(
             exit_status=STATUS_NAMES.get(info.status, str(info.status)),
             num_outer_iterations=info.num_outer_iterations,
@@ -290,7 +292,8 @@ class Solver:
             cost=info.cost, psi=info.psi,
             num_gradient_evaluations=info.num_gradient_evaluations,
             num_cost_evaluations=info.num_cost_evaluations,
-            group_norms={g: norms[i] for i, g in enumerate(self.groups)})
+            group_norms={g: norms[i] for i, g in enumerate(self.groups)},
+            group_penalties={g: pens[i] for i, g in enumerate(self.groups)})
         res._nu = self.nu
         return res
 

@@ -437,12 +437,14 @@ static double g_norm(const mpc_problem *p, const double *h, double *group_norms)
 
 int mpc_solve(const mpc_problem *prob, const mpc_settings *set,
               double *z, double *y, const double *q0,
-              double *work, long work_len, mpc_info *info, double *group_norms)
+              double *work, long work_len, mpc_info *info, double *group_norms,
+              double *group_penalties)
 {
     panoc_state st;
     double t0 = mpc_now_ms();
     double q[MPC_MAX_GROUPS], gn[MPC_MAX_GROUPS], gprev = INFINITY, q_init;
     double *w, *s, *ynew, *base = work, L_carry = 0.0;
+    double q_used[MPC_MAX_GROUPS];
     int nz, nh, mem, outer, i, g, total_inner = 0;
     mpc_status status = MPC_NOT_CONVERGED_ITERATIONS;
 
@@ -521,8 +523,10 @@ int mpc_solve(const mpc_problem *prob, const mpc_settings *set,
         total_inner += iters;
         memcpy(st.z, st.best, sizeof(double) * (size_t)nz); /* warm start of the next one */
         gnorm = g_norm(prob, st.hbest, gn);
-        for (g = 0; g < prob->ngroups; ++g)
+        for (g = 0; g < prob->ngroups; ++g) {
+            q_used[g] = q[g];
             if (q[g] > qmax) qmax = q[g];
+        }
         info->num_outer_iterations = outer;
         info->last_problem_norm_fpr = st.best_nfpr;
         info->f2_norm = gnorm;
@@ -585,8 +589,9 @@ int mpc_solve(const mpc_problem *prob, const mpc_settings *set,
         for (i = 0; i < nz; ++i) z[i] = st.z[i];
         status = MPC_NOT_FINITE_COMPUTATION;
     }
-    if (group_norms) {
-        for (g = 0; g < prob->ngroups; ++g) group_norms[g] = gn[g];
+    for (g = 0; g < prob->ngroups; ++g) {
+        if (group_norms) group_norms[g] = gn[g];
+        if (group_penalties) group_penalties[g] = q_used[g];
     }
     info->status = status;
     info->num_inner_iterations = total_inner;

@@ -73,12 +73,14 @@ long mpc_workspace_doubles(int nz, int nh, int lbfgs_memory);
  * solution, always finite when the return value is MPC_OK. y: multipliers
  * (nh, may be NULL; used and updated when use_multipliers is 1). q0: initial
  * penalty, overriding the setting when not NULL. group_norms: out, ||G|| per
- * group (ngroups, may be NULL). work: mpc_workspace_doubles(...) doubles.
+ * group (ngroups, may be NULL). group_penalties: out, the penalty q each group
+ * reached (ngroups, may be NULL). work: mpc_workspace_doubles(...) doubles.
  * Returns an mpc_error; the way the solve ended is info->status.
  */
 int mpc_solve(const mpc_problem *prob, const mpc_settings *settings,
               double *z, double *y, const double *q0,
-              double *work, long work_len, mpc_info *info, double *group_norms);
+              double *work, long work_len, mpc_info *info, double *group_norms,
+              double *group_penalties);
 
 /* Monotonic clock in milliseconds (for budgets and statistics). */
 double mpc_now_ms(void);

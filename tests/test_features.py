@@ -88,6 +88,8 @@ def test_group_schedules_raise_only_the_failing_group(flagship, uav):
     # the rate group kept its small penalty, so its violation is larger than with one schedule
     assert r.group_norms["rate"] > base.group_norms["rate"]
     assert r.penalty == pytest.approx(1e3 * 4 ** (r.num_outer_iterations - 1))
+    assert r.group_penalties["obstacles"] == pytest.approx(r.penalty)
+    assert r.group_penalties["rate"] == pytest.approx(1e3 * 0.1)  # met at once: never raised
     flagship.set_group_settings(enable=False)
     again = flagship.solve(p, initial_guess=[9.81, 0, 0] * 40)
     assert again.solution.tobytes() == base.solution.tobytes()
