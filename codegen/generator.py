@@ -185,7 +185,8 @@ def generate(problem: Union[Problem, FinalProblem], out_dir: Union[str, Path] = 
         if f.sz_arg() > 8 or f.sz_res() > 5:
             raise BuildError(f"kernel {f.name()} needs {f.sz_arg()} argument pointers; the glue has 8")
     csets = [{"index": j, "offset": c["offset"], "count": c["count"], "eq": c["kind"] == "eq",
-              "label": c["label"]} for j, c in enumerate(fp.constraint_layout)]
+              "label": c["label"], "bbox": c.get("bbox_offset", -1), "pos": c.get("position", [0, 0]),
+              "base": c.get("base_offset", -1)} for j, c in enumerate(fp.constraint_layout)]
     log.step("CasADi code generation (per-stage kernels)", t)
 
     t = time.perf_counter()
@@ -202,7 +203,7 @@ def generate(problem: Union[Problem, FinalProblem], out_dir: Union[str, Path] = 
     ctx = dict(
         name=fp.name, NAME=NAME, version=__version__, casadi_version=ca.__version__,
         nd=fp.nd, guard_group=fp.guard_group_index, csets=csets,
-        max_cset=max([c["count"] for c in csets] + [1]), nx=fp.nx, nu=fp.nu, N=fp.N, ts=c_float(fp.ts), nz=fp.nz, np=fp.np,
+        max_cset=max([c["count"] for c in csets] + [1]), nh_base=fp.nh_base, nx=fp.nx, nu=fp.nu, N=fp.N, ts=c_float(fp.ts), nz=fp.nz, np=fp.np,
         nh_stage=fp.nh_stage, nh=nh, ngroups=len(fp.group_names), groups=fp.group_names,
         ny=nh if s.outer_method == "alm" else 0,
         blocks=fp.blocks, x0_offset=fp.x0_offset, uprev_offset=fp.uprev_offset,

@@ -28,6 +28,10 @@ ExprFn = Callable[["Stage"], ca.SX]
 
 _NAME_RE = re.compile(r"^[a-z_][a-z0-9_]*$")
 
+#: margin of obstacle bounding boxes: a position farther outside than this is
+#: inactive beyond rounding, so the generated code skips the obstacle there
+BBOX_MARGIN = 1e-6
+
 
 def pos(h: ca.SX) -> ca.SX:
     """[h]+ = max(h, 0), written as 0.5 (h + |h|).
@@ -88,6 +92,8 @@ class ConstraintSet:
     kind: str  #: "ineq" or "eq"
     build: ExprFn  #: stage -> column of entries
     label: str  #: where it came from, for messages
+    bbox: Optional[ca.SX] = None  #: derived (xmin, xmax, ymin, ymax): outside it every entry is inactive
+    position: Optional[Tuple[int, int]] = None  #: state indices the bounding box refers to (of x_{k+1})
 
 
 class Problem:
@@ -285,16 +291,17 @@ class Problem:
             return blk.symbol
         sym = blk.symbol
         ix, iy = position
+        for c in range(n):
+            cx, cy, r = sym[3 * c], sym[3 * c + 1], sym[3 * c + 2]
+            ext = ca.fabs(r) + BBOX_MARGIN
+            bbox = self.derived(f"{name}_{c}_bbox", ca.vertcat(cx - ext, cx + ext, cy - ext, cy + ext))
 
-        def build(s: Stage) -> ca.SX:
-            px, py = s.x_next[ix], s.x_next[iy]
-            ent = []
-            for c in range(n):
-                cx, cy, r = sym[3 * c], sym[3 * c + 1], sym[3 * c + 2]
-                ent.append(r * r - (px - cx) ** 2 - (py - cy) ** 2)
-            return ca.vertcat(*ent)
+            def build(s: Stage, cx=cx, cy=cy, r=r) -> ca.SX:
+                px, py = s.x_next[ix], s.x_next[iy]
+                return r * r - (px - cx) ** 2 - (py - cy) ** 2
 
-        self._constraints.append(ConstraintSet(group, "ineq", build, f"circles({name})"))
+            self._constraints.append(ConstraintSet(group, "ineq", build, f"circles({name})[{c}]",
+                                                   bbox=bbox, position=(ix, iy)))
         return blk.symbol
 
     def segments(self, n: int, safety: Number, name: str = "segments",
@@ -343,17 +350,22 @@ class Problem:
                      0.5 * (x1 + x2), 0.5 * (y1 + y2), 0.5 * L + d]
         gs = self.derived(f"{name}_geometry", ca.vertcat(*geom))
 
-        def build(s: Stage) -> ca.SX:
-            px, py = s.x_next[ix], s.x_next[iy]
-            ent = []
-            for j in range(n):
-                tx, ty, mx, my, half = (gs[5 * j + i] for i in range(5))
+        for j in range(n):
+            tx, ty, mx, my, half = (gs[5 * j + i] for i in range(5))
+            # the rectangle's corners are m +- half t +- d n, n = (-ty, tx) (from the parameters)
+            gtx, gty, gmx, gmy, ghalf = geom[5 * j:5 * j + 5]
+            ex = ca.fabs(gtx) * ghalf + ca.fabs(gty) * d + BBOX_MARGIN
+            ey = ca.fabs(gty) * ghalf + ca.fabs(gtx) * d + BBOX_MARGIN
+            bbox = self.derived(f"{name}_{j}_bbox", ca.vertcat(gmx - ex, gmx + ex, gmy - ey, gmy + ey))
+
+            def build(s: Stage, tx=tx, ty=ty, mx=mx, my=my, half=half) -> ca.SX:
+                px, py = s.x_next[ix], s.x_next[iy]
                 a = tx * (px - mx) + ty * (py - my)
                 b = -ty * (px - mx) + tx * (py - my)
-                ent.append(pos(half - a) * pos(half + a) * pos(d - b) * pos(d + b))
-            return ca.vertcat(*ent)
+                return pos(half - a) * pos(half + a) * pos(d - b) * pos(d + b)
 
-        self._constraints.append(ConstraintSet(group, "ineq", build, f"segments({name})"))
+            self._constraints.append(ConstraintSet(group, "ineq", build, f"segments({name})[{j}]",
+                                                   bbox=bbox, position=(ix, iy)))
         return blk.symbol
 
     def _capsules(self, n: int, d: float, name: str, position: Tuple[int, int], group: str) -> ca.SX:
@@ -373,19 +385,22 @@ class Problem:
             inv.append(ca.if_else(L2 < 1e-18, 0.0, 1.0 / ca.if_else(L2 < 1e-18, 1.0, L2)))
         invs = self.derived(f"{name}_inv_length2", ca.vertcat(*inv))
 
-        def build(s: Stage) -> ca.SX:
-            px, py = s.x_next[ix], s.x_next[iy]
-            ent = []
-            for j in range(n):
-                x1, y1, x2, y2 = (sym[4 * j + i] for i in range(4))
+        for j in range(n):
+            x1, y1, x2, y2 = (sym[4 * j + i] for i in range(4))
+            m = d + BBOX_MARGIN
+            bbox = self.derived(f"{name}_{j}_bbox", ca.vertcat(ca.fmin(x1, x2) - m, ca.fmax(x1, x2) + m,
+                                                              ca.fmin(y1, y2) - m, ca.fmax(y1, y2) + m))
+
+            def build(s: Stage, x1=x1, y1=y1, x2=x2, y2=y2, inv=invs[j]) -> ca.SX:
+                px, py = s.x_next[ix], s.x_next[iy]
                 dx, dy = x2 - x1, y2 - y1
-                t = ((px - x1) * dx + (py - y1) * dy) * invs[j]
+                t = ((px - x1) * dx + (py - y1) * dy) * inv
                 t = pos(t) - pos(t - 1.0)  # clamp to [0, 1] without branches
                 ex, ey = px - (x1 + t * dx), py - (y1 + t * dy)
-                ent.append(d * d - ex * ex - ey * ey)
-            return ca.vertcat(*ent)
+                return d * d - ex * ex - ey * ey
 
-        self._constraints.append(ConstraintSet(group, "ineq", build, f"segments({name}, capsule)"))
+            self._constraints.append(ConstraintSet(group, "ineq", build, f"segments({name}, capsule)[{j}]",
+                                                   bbox=bbox, position=(ix, iy)))
         return blk.symbol
 
     def fallback_input(self, fn: Callable[[ca.SX, Params], ca.SX]) -> None:
@@ -579,9 +594,21 @@ class FinalProblem:
                                            "offset": len(kinds), "count": int(e.shape[0])})
             hs.append(e)
             self.constraint_layout[-1]["_expr"] = e
+            if cs.bbox is not None:
+                self.constraint_layout[-1]["bbox_offset"] = self._derived_offset(cs.bbox)
+                self.constraint_layout[-1]["position"] = list(cs.position)
             kinds += [1 if cs.kind == "eq" else 0] * e.shape[0]
             groups += [gi] * e.shape[0]
         self.h = ca.substitute(ca.vertcat(*hs), xn_s, xn) if hs else ca.SX(0, 1)
+        # sets without a bounding box are computed by the stage kernel; the others by
+        # their own kernels, only where x_{k+1} is inside the box
+        base = [c for c in self.constraint_layout if "bbox_offset" not in c]
+        off = 0
+        for c in base:
+            c["base_offset"] = off
+            off += c["count"]
+        self.nh_base = off
+        self.h_base = ca.substitute(ca.vertcat(*[c["_expr"] for c in base]), xn_s, xn) if base else ca.SX(0, 1)
         self.nh_stage = int(self.h.shape[0])
         self.nh = self.nh_stage * P.N
         self.is_eq_stage = kinds
@@ -609,6 +636,15 @@ class FinalProblem:
                 raise ProblemError(f"previous_input: {' and '.join(uses)} use u_prev, so u_(-1) is needed; "
                                    f"bind a parameter block of size {P.nu} with previous_input(name)")
 
+    def _derived_offset(self, sym: ca.SX) -> int:
+        """Index in d of the first entry of a derived symbol vector."""
+        off = 0
+        for _, ds, _ in self.src._derived:
+            if ds.shape == sym.shape and ca.is_equal(ds, sym):
+                return off
+            off += ds.shape[0]
+        raise ProblemError("internal: a bounding box is not among the derived quantities")
+
     @staticmethod
     def _scalar(e, what: str) -> ca.SX:
         if isinstance(e, (int, float)):
@@ -635,7 +671,11 @@ class FinalProblem:
         """The per-stage kernels the generated C calls (names prefixed with the solver name).
 
         - ``prep(p) -> d``: parameter-only quantities, once per solve;
-        - ``stage_val(x, u, u_prev, p, d) -> (x_next, l, h)``: the forward pass;
+        - ``stage_val(x, u, u_prev, p, d) -> (x_next, l, h_base)``: the forward pass, with
+          the entries of the constraint sets that have no bounding box;
+        - ``cset<j>_val(x, u, u_prev, x_next, p, d) -> h_j``: a set with a bounding box
+          (an obstacle), called only where x_{k+1} is inside the box: outside it every
+          entry is inactive, so G and the gradient are exactly those of h_j = 0;
         - ``core_adj(x, u, u_prev, p, d, lam) -> (g_x, g_u, g_up)``: gradient of
           l + lam' F(x, u) (cost and dynamics, no constraints);
         - ``cset<j>_adj(x, u, u_prev, x_next, p, d, mu) -> (g_x, g_u, g_up, g_xn)``:
@@ -651,7 +691,7 @@ class FinalProblem:
         o = {"cse": True}  # common subexpressions eliminated
         F = {
             "prep": ca.Function(f"{n}_prep", [p], [self.d_expr], o),
-            "stage_val": ca.Function(f"{n}_stage_val", [x, u, up_, p, d], [self.x_next, self.l, self.h], o),
+            "stage_val": ca.Function(f"{n}_stage_val", [x, u, up_, p, d], [self.x_next, self.l, self.h_base], o),
             "core_adj": ca.Function(f"{n}_core_adj", [x, u, up_, p, d, lam],
                                     [ca.gradient(core, x), ca.gradient(core, u), ca.gradient(core, up_)], o),
             "term_val": ca.Function(f"{n}_term_val", [x, p, d], [self.V], o),
@@ -661,6 +701,8 @@ class FinalProblem:
         for j, c in enumerate(self.constraint_layout):
             mu = ca.SX.sym("mu", c["count"])
             e = ca.dot(mu, c["_expr"])
+            if "bbox_offset" in c:
+                F[f"cset{j}_val"] = ca.Function(f"{n}_cset{j}_val", [x, u, up_, xn_s, p, d], [c["_expr"]], o)
             F[f"cset{j}_adj"] = ca.Function(
                 f"{n}_cset{j}_adj", [x, u, up_, xn_s, p, d, mu],
                 [ca.gradient(e, x), ca.gradient(e, u), ca.gradient(e, up_), ca.gradient(e, xn_s)], o)
@@ -681,9 +723,13 @@ class FinalProblem:
         hs = []
         for k in range(self.N):
             uk = z[k * self.nu:(k + 1) * self.nu]
-            xn, lk, hk = F["stage_val"](xk, uk, uprev, p, d)
+            xn, lk, hb = F["stage_val"](xk, uk, uprev, p, d)
             J = J + lk
-            hs.append(hk)
+            for j, c in enumerate(self.constraint_layout):
+                if "bbox_offset" in c:
+                    hs.append(F[f"cset{j}_val"](xk, uk, uprev, xn, p, d))
+                else:
+                    hs.append(hb[c["base_offset"]:c["base_offset"] + c["count"]])
             xk, uprev = xn, uk
         J = J + F["term_val"](xk, p, d)
         h = ca.vertcat(*hs) if self.nh else ca.SX(0, 1)
