@@ -202,7 +202,7 @@ def generate(problem: Union[Problem, FinalProblem], out_dir: Union[str, Path] = 
     NAME = fp.name.upper()
     ctx = dict(
         name=fp.name, NAME=NAME, version=__version__, casadi_version=ca.__version__,
-        nd=fp.nd, guard_group=fp.guard_group_index, csets=csets,
+        nd=fp.nd, ntrig=fp.ntrig, guard_group=fp.guard_group_index, csets=csets,
         max_cset=max([c["count"] for c in csets] + [1]), nh_base=fp.nh_base,
         bbox_positions=sorted({i for c in csets if c["bbox"] >= 0 for i in c["pos"]}), nx=fp.nx, nu=fp.nu, N=fp.N, ts=c_float(fp.ts), nz=fp.nz, np=fp.np,
         nh_stage=fp.nh_stage, nh=nh, ngroups=len(fp.group_names), groups=fp.group_names,

@@ -457,6 +457,61 @@ def _as_column(expr, what: str, rows: Optional[int] = None) -> ca.SX:
     return expr
 
 
+class _StateTrig:
+    """While the dynamics are built, casadi.sin and casadi.cos of a state element
+    return symbols (S_j, C_j), so that the generated backward kernel can take
+    their values from the forward pass instead of calling sin and cos again."""
+
+    def __init__(self, x: ca.SX):
+        self.x = x
+        self.used: Dict[int, Tuple[ca.SX, ca.SX]] = {}
+        self._orig = (ca.sin, ca.cos)
+
+    def _index(self, a) -> Optional[int]:
+        if not isinstance(a, ca.SX) or a.shape != (1, 1) or not a.is_symbolic():
+            return None
+        for j in range(self.x.shape[0]):
+            if ca.is_equal(a, self.x[j]):
+                return j
+        return None
+
+    def _pair(self, j: int) -> Tuple[ca.SX, ca.SX]:
+        if j not in self.used:
+            self.used[j] = (ca.SX.sym(f"sin_x{j}"), ca.SX.sym(f"cos_x{j}"))
+        return self.used[j]
+
+    def __enter__(self) -> "_StateTrig":
+        sin0, cos0 = self._orig
+
+        def sin(a):
+            j = self._index(a)
+            return sin0(a) if j is None else self._pair(j)[0]
+
+        def cos(a):
+            j = self._index(a)
+            return cos0(a) if j is None else self._pair(j)[1]
+
+        ca.sin, ca.cos = sin, cos
+        return self
+
+    def __exit__(self, *exc) -> None:
+        ca.sin, ca.cos = self._orig
+
+    def states(self) -> List[int]:
+        """The state indices whose sin and cos were taken, in T's order."""
+        return sorted(self.used)
+
+    def symbols(self) -> Tuple[ca.SX, ca.SX]:
+        """T (S_j, C_j per state, in order) and its expression (sin x_j, cos x_j)."""
+        js = self.states()
+        if not js:
+            return ca.SX(0, 1), ca.SX(0, 1)
+        sin0, cos0 = self._orig
+        sym = ca.vertcat(*[v for j in js for v in self.used[j]])
+        expr = ca.vertcat(*[v for j in js for v in (sin0(self.x[j]), cos0(self.x[j]))])
+        return sym, expr
+
+
 class FinalProblem:
     """A checked problem with its per-stage CasADi functions, ready for the generator."""
 
@@ -520,9 +575,12 @@ class FinalProblem:
         params = Params(P.blocks)
         self.x, self.u, self.u_prev, self.p = x, u, up_, p
 
-        # dynamics
+        # dynamics; sin and cos of a state are handed over as symbols T, so the
+        # backward kernel takes their values from the forward pass
         kind, f, integ, sub = P._dyn
+        trig = _StateTrig(x)
         try:
+            trig.__enter__()
             if kind == "discrete":
                 xn = _as_column(f(x, u, params), "discrete dynamics F(x, u, p)", P.nx)
             else:
@@ -544,7 +602,14 @@ class FinalProblem:
             raise
         except Exception as e:  # CasADi shape errors and the like
             raise ProblemError(f"dynamics: evaluating the function failed: {e}") from e
-        self.x_next = xn
+        finally:
+            trig.__exit__()
+        self.trig_sym, self.trig_expr = trig.symbols()
+        self.ntrig = int(self.trig_sym.shape[0])
+        self.trig_states = trig.states()
+        self.x_next_T = xn
+        self.x_next = ca.substitute(xn, self.trig_sym, self.trig_expr) if self.ntrig else xn
+        xn = self.x_next
         # costs and constraints are built on a free symbol for x_{k+1}, so their
         # reverse-mode products need no second pass through the dynamics
         xn_s = ca.SX.sym("x_next", P.nx)
@@ -687,13 +752,24 @@ class FinalProblem:
         n = self.name
         x, u, up_, p, d, xn_s = self.x, self.u, self.u_prev, self.p, self.d, self.xn_sym
         lam = ca.SX.sym("lam", self.nx)
-        core = self.l + ca.dot(lam, self.x_next)
+        T = self.trig_sym
+        # l + lam' F with sin/cos of the states as inputs T; d/dx_j adds the chain
+        # rule through T: dS_j/dx_j = C_j, dC_j/dx_j = -S_j
+        core = ca.substitute(self.l_free, self.xn_sym, self.x_next_T) + ca.dot(lam, self.x_next_T)
+        g_x = ca.gradient(core, x)
+        if self.ntrig:
+            gT = ca.gradient(core, T)
+            extra = [ca.SX(0)] * self.nx
+            for k, j in enumerate(self.trig_states):
+                extra[j] = extra[j] + gT[2 * k] * T[2 * k + 1] - gT[2 * k + 1] * T[2 * k]
+            g_x = g_x + ca.vertcat(*extra)
         o = {"cse": True}  # common subexpressions eliminated
         F = {
             "prep": ca.Function(f"{n}_prep", [p], [self.d_expr], o),
-            "stage_val": ca.Function(f"{n}_stage_val", [x, u, up_, p, d], [self.x_next, self.l, self.h_base], o),
-            "core_adj": ca.Function(f"{n}_core_adj", [x, u, up_, p, d, lam],
-                                    [ca.gradient(core, x), ca.gradient(core, u), ca.gradient(core, up_)], o),
+            "stage_val": ca.Function(f"{n}_stage_val", [x, u, up_, p, d],
+                                     [self.x_next, self.l, self.h_base, self.trig_expr], o),
+            "core_adj": ca.Function(f"{n}_core_adj", [x, u, up_, p, d, lam, T],
+                                    [g_x, ca.gradient(core, u), ca.gradient(core, up_)], o),
             "term_val": ca.Function(f"{n}_term_val", [x, p, d], [self.V], o),
             "term_adj": ca.Function(f"{n}_term_adj", [x, p, d], [self.V, ca.gradient(self.V, x)], o),
             "fallback": ca.Function(f"{n}_fallback", [x, p, d], [ca.SX(self.fallback)], o),
@@ -723,7 +799,7 @@ class FinalProblem:
         hs = []
         for k in range(self.N):
             uk = z[k * self.nu:(k + 1) * self.nu]
-            xn, lk, hb = F["stage_val"](xk, uk, uprev, p, d)
+            xn, lk, hb, _ = F["stage_val"](xk, uk, uprev, p, d)
             J = J + lk
             for j, c in enumerate(self.constraint_layout):
                 if "bbox_offset" in c:
