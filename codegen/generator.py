@@ -164,8 +164,8 @@ def generate(problem: Union[Problem, FinalProblem], out_dir: Union[str, Path] = 
     log.step("checked the problem, built CasADi functions", t)
     s = fp.settings
     if instances is None:
-        instances = [default_parameter(fp)] if all(
-            b.default is not None or b.kind in ("circles", "segments") for b in fp.blocks) else []
+        # the blocks' defaults, obstacle slots unused, zeros elsewhere: the self-test always has one
+        instances = [default_parameter(fp)]
     for i, p in enumerate(instances):
         if len(p) != fp.np:
             raise ProblemError(f"instances[{i}]: expected {fp.np} parameters, got {len(p)}")
