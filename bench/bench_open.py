@@ -181,8 +181,8 @@ class TcpJson:
     def __init__(self, name: str, port: int):
         self.name, self.port = name, port
 
-    def request(self, obj) -> dict:
-        data = json.dumps(obj).encode()
+    def _exchange(self, data: bytes) -> bytes:
+        """One request per connection, ended by the half-close (OpEn's framing)."""
         with socket.create_connection(("127.0.0.1", self.port), timeout=30) as s:
             s.sendall(data)
             s.shutdown(socket.SHUT_WR)
@@ -192,23 +192,18 @@ class TcpJson:
                 if not b:
                     break
                 chunks.append(b)
-        return json.loads(b"".join(chunks))
+        return b"".join(chunks)
+
+    def request(self, obj) -> dict:
+        return json.loads(self._exchange(json.dumps(obj).encode()))
 
     def solve(self, p, z0):
         req = {"Run": {"parameter": [float(x) for x in p], "initial_guess": [float(x) for x in z0]}}
         data = json.dumps(req).encode()
         t0 = time.perf_counter()
-        with socket.create_connection(("127.0.0.1", self.port), timeout=30) as s:
-            s.sendall(data)
-            s.shutdown(socket.SHUT_WR)
-            chunks = []
-            while True:
-                b = s.recv(65536)
-                if not b:
-                    break
-                chunks.append(b)
+        raw = self._exchange(data)
         wall = (time.perf_counter() - t0) * 1e3
-        r = json.loads(b"".join(chunks))
+        r = json.loads(raw)
         if "solution" not in r:
             return {"status": f"Error{r.get('code')}", "outer": 0, "inner": 0, "own_ms": float("nan"),
                     "wall_ms": wall, "f2": float("nan"), "cost": float("nan"), "penalty": float("nan"),

@@ -138,6 +138,13 @@ class Solver:
         self.nz, self.np, self.nu, self.nx, self.N = m["nz"], m["np"], m["nu"], m["nx"], m["N"]
         self.nh, self.ny = m["nh"], m["ny"]
         self.groups: List[str] = m["groups"]
+        #: per entry of h: True for an equality (G = h), False for an inequality (G = [h]+)
+        self._is_eq = np.zeros(self.nh, dtype=bool)
+        for c in m["constraints_per_stage"]:
+            if c["kind"] == "eq":
+                for k in range(self.N):
+                    o = k * m["nh_stage"] + c["offset"]
+                    self._is_eq[o:o + c["count"]] = True
         lib = folder / m["library"]
         if not lib.exists():
             raise SolverError(f"{lib}: missing; compile the folder (make -C {folder})")
@@ -310,13 +317,7 @@ class Solver:
         if rc != 0:
             raise SolverError(f"evaluate failed with code {rc}")
         h = h[: self.nh]
-        eq = np.zeros(self.nh, dtype=bool)
-        for c in self.manifest["constraints_per_stage"]:
-            if c["kind"] == "eq":
-                for k in range(self.N):
-                    o = k * self.manifest["nh_stage"] + c["offset"]
-                    eq[o:o + c["count"]] = True
-        G = np.where(eq, h, np.maximum(h, 0.0))
+        G = np.where(self._is_eq, h, np.maximum(h, 0.0))
         return cost.value, h, G
 
     def evaluate_psi_grad(self, p: Sequence[float], z: Sequence[float], q: float) -> tuple:

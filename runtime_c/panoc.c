@@ -332,8 +332,9 @@ static mpc_status panoc_inner(panoc_state *st, double tol, int max_iter, double 
          *   + alpha/(2 gamma) ||fpr||^2 + 1e-6 |psi(z)|; else L <- 2L, gamma <- gamma/2.
          */
         /* (a non-finite psi(zbar) keeps halving gamma past the 10-update limit, up to L_max) */
+        fpr_dot_grad = dot(st->grad, st->fpr, n);
         for (j = 0; st->L < PANOC_L_MAX; ++j) {
-            double bound = st->psi - dot(st->grad, st->fpr, n)
+            double bound = st->psi - fpr_dot_grad
                 + PANOC_ALPHA / (2.0 * st->gamma) * st->nfpr * st->nfpr
                 + PANOC_QUB_SLACK * fabs(st->psi);
             if (finite_bar && (psi_bar <= bound || j >= PANOC_MAX_L_UPDATES)) break;
@@ -341,6 +342,7 @@ static mpc_status panoc_inner(panoc_state *st, double tol, int max_iter, double 
             st->gamma *= 0.5;
             lbfgs_reset(st);
             st->nfpr = fb_step(st, st->z, st->grad, st->zbar, st->fpr);
+            fpr_dot_grad = dot(st->grad, st->fpr, n);
             finite_bar = eval_value(st, st->zbar, &psi_bar, &st->cost_bar, st->hbar);
         }
         if (finite_bar) keep_best(st);
@@ -351,7 +353,6 @@ static mpc_status panoc_inner(panoc_state *st, double tol, int max_iter, double 
         /* sigma = (1 - alpha) / (4 gamma) */
         sigma = (1.0 - PANOC_ALPHA) / (4.0 * st->gamma);
         nfpr2 = st->nfpr * st->nfpr;
-        fpr_dot_grad = dot(st->grad, st->fpr, n);
         /* FBE(z) = psi(z) - <grad, fpr> + ||fpr||^2 / (2 gamma) */
         fbe = st->psi - fpr_dot_grad + nfpr2 / (2.0 * st->gamma);
         rhs = fbe - sigma * nfpr2 + 10.0 * DBL_EPSILON * (1.0 + fabs(fbe));

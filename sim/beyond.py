@@ -127,7 +127,7 @@ def _plot_paths(results: Sequence[Any], labels: Sequence[str], path: Path, title
     import matplotlib.pyplot as plt
     from matplotlib.patches import Circle
 
-    from .plots import draw_scene
+    from .plots import draw_scene, finish_path_axes
     from .scene import SAFETY_DISTANCE, UAV_RADIUS
 
     sc = results[0].scenario
@@ -157,16 +157,7 @@ def _plot_paths(results: Sequence[Any], labels: Sequence[str], path: Path, title
             ax.plot(*e["position"], mark[0], ms=9, label=mark[1], zorder=4)
         if e["kind"] == "escape_start" and "waypoint" in e:
             ax.plot(*e["waypoint"], "o", color="tab:orange", ms=6, label="first set-point", zorder=4)
-    ax.plot(*sc.start[:2], "ko", ms=6, label="start")
-    ax.plot(*sc.goal[:2], "k*", ms=12, label="goal")
-    ax.set_aspect("equal")
-    allp = np.vstack([r.path[:, :2] for r in results] + [sc.start[None, :2], sc.goal[None, :2]])
-    lo, hi = allp.min(0) - 1.0, allp.max(0) + 1.0
-    ax.set_xlim(lo[0], hi[0])
-    ax.set_ylim(min(lo[1], -2.2), max(hi[1], 2.2))
-    ax.grid(alpha=0.3)
-    ax.legend(loc="best", fontsize=7)
-    ax.set_title(title, fontsize=9)
+    finish_path_axes(ax, sc, results, title, y_span=2.2, fontsize=7, title_size=9)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)

@@ -55,6 +55,22 @@ def draw_scene(ax: plt.Axes, scene: Scene, safety: float = SAFETY_DISTANCE) -> N
             ax.add_patch(Polygon(_rectangle(seg, safety), closed=True, fill=False, ls=":", color="tab:red", lw=0.7))
 
 
+def finish_path_axes(ax: plt.Axes, sc, results: Sequence[RunResult], title: str, y_span: float = 2.0,
+                     fontsize: int = 8, title_size: float | None = None) -> None:
+    """Start and goal marks, equal aspect, limits around every path (at least +-y_span in y),
+    grid, legend and title of a top-view path plot."""
+    ax.plot(*sc.start[:2], "ko", ms=6, label="start")
+    ax.plot(*sc.goal[:2], "k*", ms=12, label="goal")
+    ax.set_aspect("equal")
+    allp = np.vstack([r.path[:, :2] for r in results] + [sc.start[None, :2], sc.goal[None, :2]])
+    lo, hi = allp.min(0) - 1.0, allp.max(0) + 1.0
+    ax.set_xlim(lo[0], hi[0])
+    ax.set_ylim(min(lo[1], -y_span), max(hi[1], y_span))
+    ax.grid(alpha=0.3)
+    ax.legend(loc="best", fontsize=fontsize)
+    ax.set_title(title, fontsize=title_size)
+
+
 def plot_paths(results: Sequence[RunResult], path: str | Path, title: str | None = None) -> Path:
     """Top view: the scene, its safety margins and the path of each run (same scenario)."""
     sc = results[0].scenario
@@ -70,18 +86,10 @@ def plot_paths(results: Sequence[RunResult], path: str | Path, title: str | None
         label = f"{res.summary['controller']}"
         line, = ax.plot(res.path[:, 0], res.path[:, 1], lw=1.8, label=label, zorder=3)
         ax.add_patch(Circle(tuple(res.path[-1, :2]), UAV_RADIUS, fill=False, color=line.get_color(), lw=0.8))
-    ax.plot(*sc.start[:2], "ko", ms=6, label="start")
-    ax.plot(*sc.goal[:2], "k*", ms=12, label="goal")
-    ax.set_aspect("equal")
+    finish_path_axes(ax, sc, results, title or f"{sc.name}: path (dashed: safety margin {SAFETY_DISTANCE} m)",
+                     y_span=2.0, fontsize=8)
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
-    allp = np.vstack([r.path[:, :2] for r in results] + [sc.start[None, :2], sc.goal[None, :2]])
-    lo, hi = allp.min(0) - 1.0, allp.max(0) + 1.0
-    ax.set_xlim(lo[0], hi[0])
-    ax.set_ylim(min(lo[1], -2.0), max(hi[1], 2.0))
-    ax.grid(alpha=0.3)
-    ax.legend(loc="best", fontsize=8)
-    ax.set_title(title or f"{sc.name}: path (dashed: safety margin {SAFETY_DISTANCE} m)")
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
