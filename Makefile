@@ -43,6 +43,7 @@ test: venv deps
 
 bench: venv
 	$(PY) bench/bench_solver.py
+	$(PY) bench/bench_quality.py
 
 fuzz: venv deps
 	bash fuzz/run.sh $${SECONDS_EACH:-60}

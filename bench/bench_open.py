@@ -127,7 +127,8 @@ def build_ours(out_dir: Path, tuning=None):
     import codegen
     import uav_nav
 
-    prob = uav_nav.make_problem(tuning=tuning)
+    # the paper's formulation: the same J, G and penalty schedule as OpEn's build
+    prob = uav_nav.make_problem(tuning=tuning, formulation="paper")
     prob.settings(time_budget_ms=0.0)
     t0 = time.perf_counter()
     folder = codegen.build(prob, str(out_dir))

@@ -23,7 +23,11 @@ from .errors import SolverError
 
 STATUS_NAMES = {0: "Converged", 1: "NotConvergedIterations", 2: "NotConvergedOutOfTime",
                 3: "NotFiniteInput", 4: "NotConvergedNotFiniteComputation",
-                5: "GuardPreviousPlan", 6: "GuardFallback"}
+                5: "GuardPreviousPlan", 6: "GuardFallback", 7: "NotConvergedInfeasible"}
+
+#: mpc_error codes of the C API
+ERR_NOT_FINITE = -4
+ERR_PARAMETER_RANGE = -6
 
 
 class _Info(C.Structure):
@@ -32,7 +36,8 @@ class _Info(C.Structure):
                 ("delta_y_norm_over_c", C.c_double), ("f2_norm", C.c_double),
                 ("cost", C.c_double), ("psi", C.c_double), ("penalty", C.c_double),
                 ("solve_time_ms", C.c_double), ("num_gradient_evaluations", C.c_int),
-                ("num_cost_evaluations", C.c_int)]
+                ("num_cost_evaluations", C.c_int), ("max_violation", C.c_double),
+                ("constraints_met", C.c_int), ("error_index", C.c_int)]
 
 
 class _Settings(C.Structure):
@@ -42,7 +47,7 @@ class _Settings(C.Structure):
                 ("max_inner_iterations", C.c_int), ("lbfgs_memory", C.c_int),
                 ("time_budget_ms", C.c_double), ("use_multipliers", C.c_int),
                 ("group_penalty_scale", C.c_void_p), ("group_factor", C.c_void_p),
-                ("group_tolerance", C.c_void_p)]
+                ("group_tolerance", C.c_void_p), ("scaled_residual", C.c_int), ("grow_all_groups", C.c_int)]
 
 
 #: settings that may be changed at run time (the workspace fixes lbfgs_memory)
@@ -71,6 +76,13 @@ class SolverResult:
     num_cost_evaluations: int  #: cost-only evaluations
     group_norms: Dict[str, float] = field(default_factory=dict)  #: ||G|| per constraint group
     group_penalties: Dict[str, float] = field(default_factory=dict)  #: penalty reached per group
+    #: largest violation of the returned plan, in the constraints' own units (metres of
+    #: penetration for the obstacle helpers, input units for rate limits, units of h otherwise)
+    max_violation: float = 0.0
+    #: per constraint group: largest violation, in the same units
+    group_violations: Dict[str, float] = field(default_factory=dict)
+    #: True when every group is within its tolerance (always True when exit_status is Converged)
+    constraints_met: bool = False
 
     @property
     def u0(self) -> np.ndarray:
@@ -284,10 +296,10 @@ class Solver:
                          C.pointer(q0) if q0 is not None else None,
                          z.ctypes.data_as(dp), y.ctypes.data_as(dp), C.byref(info))
         if rc != 0:
-            raise SolverError(f"solve rejected the request (code {rc}, status "
-                              f"{STATUS_NAMES.get(info.status, info.status)})")
+            raise SolverError(self._rejection(rc, info, pa))
         norms = self._group_array(self._ptr, 3)
         pens = self._group_array(self._ptr, 4)
+        viols = self._group_array(self._ptr, 5)
         res = SolverResult(
             exit_status=STATUS_NAMES.get(info.status, str(info.status)),
             num_outer_iterations=info.num_outer_iterations,
@@ -300,9 +312,46 @@ class Solver:
             num_gradient_evaluations=info.num_gradient_evaluations,
             num_cost_evaluations=info.num_cost_evaluations,
             group_norms={g: norms[i] for i, g in enumerate(self.groups)},
-            group_penalties={g: pens[i] for i, g in enumerate(self.groups)})
+            group_penalties={g: pens[i] for i, g in enumerate(self.groups)},
+            max_violation=info.max_violation,
+            group_violations={g: viols[i] for i, g in enumerate(self.groups)},
+            constraints_met=bool(info.constraints_met))
         res._nu = self.nu
         return res
+
+    def parameter_name(self, index: int) -> str:
+        """How messages name entry ``index`` of p: ``"x0[3]"``, ``"circles slot 2 (r)"``."""
+        off = 0
+        for b in self.manifest["parameters"]:
+            if off <= index < off + b["size"]:
+                i = index - off
+                if "fields" in b:
+                    return f"{b['name']} slot {i // b['item']} ({b['fields'][i % b['item']]})"
+                return f"{b['name']}[{i}]"
+            off += b["size"]
+        return f"parameter[{index}]"
+
+    def _parameter_range(self, index: int) -> tuple:
+        off = 0
+        for b in self.manifest["parameters"]:
+            if off <= index < off + b["size"]:
+                if "lower" in b:
+                    return b["lower"][index - off], b["upper"][index - off]
+                break
+            off += b["size"]
+        return -math.inf, math.inf
+
+    def _rejection(self, rc: int, info: "_Info", p: np.ndarray) -> str:
+        """A plain message for a request the C solve refused."""
+        i = info.error_index
+        if rc == ERR_PARAMETER_RANGE and 0 <= i < self.np:
+            lo, up = self._parameter_range(i)
+            return (f"parameter {self.parameter_name(i)} (entry {i} of p) is {p[i]!r}, outside "
+                    f"its block's range [{lo}, {up}]; nothing was solved")
+        if rc == ERR_NOT_FINITE and 0 <= i < self.np:
+            return f"parameter {self.parameter_name(i)} (entry {i} of p) is {p[i]!r}; nothing was solved"
+        return (f"solve rejected the request (code {rc}, status "
+                f"{STATUS_NAMES.get(info.status, info.status)})")
 
     # ------------------------------------------------------------ evaluate
     def evaluate(self, p: Sequence[float], z: Sequence[float]) -> tuple:

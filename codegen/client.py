@@ -139,22 +139,35 @@ class UdpClient(_Named):
         return self.header(T_SOLVE, flags, request_id) + body + struct.pack(f"<{len(vals)}d", *vals)
 
     @staticmethod
-    def decode_reply(r: bytes) -> SolverResult:
-        """A solve-reply datagram as a SolverResult (raises ServerError for an error reply)."""
+    def decode_reply(r: bytes, groups: Optional[Sequence[str]] = None) -> SolverResult:
+        """A solve-reply datagram as a SolverResult (raises ServerError for an error reply).
+
+        ``groups``: the constraint groups' names (the manifest's "groups"), for
+        ``group_violations``; without them the groups are named by index.
+        """
         UdpClient._check_error(r)
         if r[5] != T_SOLVE_REPLY or len(r) < 88:
             raise CodegenError(f"unexpected reply type 0x{r[5]:02x} ({len(r)} bytes)")
         status, outer, inner, nz, ny, nu = struct.unpack_from("<6I", r, 16)
         fpr, dy, f2, cost, penalty, ms = struct.unpack_from("<6d", r, 40)
-        if len(r) != 88 + 8 * (nz + ny):
-            raise CodegenError(f"reply of {len(r)} bytes, expected {88 + 8 * (nz + ny)}")
+        t = 88 + 8 * (nz + ny)
+        if len(r) < t + 16:
+            raise CodegenError(f"reply of {len(r)} bytes, expected at least {t + 16}")
+        ng, flags = struct.unpack_from("<II", r, t)
+        (max_violation,) = struct.unpack_from("<d", r, t + 8)
+        if len(r) != t + 16 + 8 * ng:
+            raise CodegenError(f"reply of {len(r)} bytes, expected {t + 16 + 8 * ng}")
         z = np.array(struct.unpack_from(f"<{nz}d", r, 88))
         y = list(struct.unpack_from(f"<{ny}d", r, 88 + 8 * nz))
+        gv = struct.unpack_from(f"<{ng}d", r, t + 16)
+        names = list(groups) if groups is not None and len(groups) == ng else [str(i) for i in range(ng)]
         res = SolverResult(exit_status=STATUS_NAMES.get(status, str(status)), num_outer_iterations=outer,
                            num_inner_iterations=inner, last_problem_norm_fpr=fpr, delta_y_norm_over_c=dy,
                            f2_norm=f2, solve_time_ms=ms, penalty=penalty, solution=z,
                            lagrange_multipliers=y, cost=cost, psi=math.nan,
-                           num_gradient_evaluations=-1, num_cost_evaluations=-1)
+                           num_gradient_evaluations=-1, num_cost_evaluations=-1,
+                           max_violation=max_violation, group_violations=dict(zip(names, gv)),
+                           constraints_met=bool(flags & 1))
         res._nu = nu
         return res
 
@@ -165,7 +178,8 @@ class UdpClient(_Named):
         pv = self._params(p, blocks)
         rid = next(self._ids) & 0xFFFFFFFF
         msg = self.encode_solve(pv, initial_guess, initial_lagrange_multipliers, initial_penalty, rid)
-        return self.decode_reply(self._exchange(msg, rid))
+        man = getattr(self, "manifest", None)
+        return self.decode_reply(self._exchange(msg, rid), groups=man.get("groups") if man else None)
 
 
 class TcpClient(_Named):
@@ -223,4 +237,6 @@ class TcpClient(_Named):
                             solve_time_ms=d["solve_time_ms"], penalty=d["penalty"],
                             solution=np.array(d["solution"]), lagrange_multipliers=d["lagrange_multipliers"],
                             cost=d["cost"], psi=math.nan, num_gradient_evaluations=-1,
-                            num_cost_evaluations=-1)
+                            num_cost_evaluations=-1, max_violation=d.get("max_violation", math.nan),
+                            group_violations=dict(d.get("group_violations", {})),
+                            constraints_met=bool(d.get("constraints_met", False)))

@@ -31,7 +31,7 @@ ROOT = Path(__file__).resolve().parent.parent
 TEMPLATES = ROOT / "templates"
 RUNTIME = ROOT / "runtime_c"
 #: runtime files the solver library needs
-CORE_RUNTIME = ["panoc.c", "mpc_status.c"]
+CORE_RUNTIME = ["panoc.c", "mpc_sets.c", "mpc_status.c"]
 #: runtime files the server needs on top
 SERVER_RUNTIME = ["json.c", "mpc_protocol.c", "mpc_server.c", "mpc_server_cli.c"]
 
@@ -96,6 +96,23 @@ def workspace_doubles(nz: int, nh: int, memory: int) -> int:
     return 11 * nz + 2 * memory * nz + 2 * memory + 7 * nh
 
 
+def rate_chain_scratch(n: int) -> int:
+    """The same formula as the runtime's mpc_rate_chain_scratch()."""
+    return 2 * (2 * n + 4) * 4 + 3 * n if n > 0 else 0
+
+
+def parameter_names(fp: FinalProblem) -> List[str]:
+    """Per entry of p, how messages name it: "x0[3]", "circles slot 2 (r)"."""
+    names: List[str] = []
+    for b in fp.blocks:
+        for i in range(b.size):
+            if b.kind in ("circles", "segments") and b.fields:
+                names.append(f"{b.name} slot {i // b.item} ({b.fields[i % b.item]})")
+            else:
+                names.append(f"{b.name}[{i}]")
+    return names
+
+
 class Log:
     """Prints what the build does and how long each step took."""
 
@@ -124,6 +141,11 @@ def _manifest(fp: FinalProblem, s, work_doubles: int, extra: Dict) -> Dict:
         if hasattr(b, "safety"):
             d["safety"] = b.safety
             d["shape"] = getattr(b, "shape", "rectangle")
+        if b.lower is not None:
+            d["lower"] = b.lower
+            d["upper"] = b.upper
+        if b.fields:
+            d["fields"] = b.fields
         blocks.append(d)
     return {
         "name": fp.name,
@@ -139,6 +161,8 @@ def _manifest(fp: FinalProblem, s, work_doubles: int, extra: Dict) -> Dict:
         "constraints_per_stage": [{k: v for k, v in c.items() if not k.startswith("_")}
                                   for c in fp.constraint_layout],
         "u_min": fp.lower, "u_max": fp.upper,
+        "rate_chains": [{"input": i, "max_rate": r, "group": fp.group_names[g]}
+                        for i, (r, g) in sorted(fp.rate_chains.items())],
         "initial_guess": fp.initial_guess,
         "settings": s.as_dict(),
         "workspace_doubles": work_doubles,
@@ -186,7 +210,8 @@ def generate(problem: Union[Problem, FinalProblem], out_dir: Union[str, Path] = 
             raise BuildError(f"kernel {f.name()} needs {f.sz_arg()} argument pointers; the glue has 8")
     csets = [{"index": j, "offset": c["offset"], "count": c["count"], "eq": c["kind"] == "eq",
               "label": c["label"], "bbox": c.get("bbox_offset", -1), "pos": c.get("position", [0, 0]),
-              "base": c.get("base_offset", -1)} for j, c in enumerate(fp.constraint_layout)]
+              "base": c.get("base_offset", -1), "measure": bool(c.get("measure")),
+              "group": fp.group_names.index(c["group"])} for j, c in enumerate(fp.constraint_layout)]
     log.step("CasADi code generation (per-stage kernels)", t)
 
     t = time.perf_counter()
@@ -216,6 +241,11 @@ def generate(problem: Union[Problem, FinalProblem], out_dir: Union[str, Path] = 
         instances=[[c_float(v) for v in p] for p in instances],
         runtime_sources=[f"runtime/{n}" for n in CORE_RUNTIME],
         server_sources=server_sources,
+        rate_chains=[{"input": i, "rate": c_float(r), "group": g} for i, (r, g) in sorted(fp.rate_chains.items())],
+        chain_scratch=rate_chain_scratch(fp.N) if fp.rate_chains else 0,
+        has_p_bounds=fp.has_p_bounds,
+        p_lower=[c_float(v) for v in fp.p_lower] or ["0"], p_upper=[c_float(v) for v in fp.p_upper] or ["0"],
+        param_names=parameter_names(fp),
     )
     env = _env()
     outputs = {"solver.h.j2": f"{fp.name}_solver.h", "solver.c.j2": f"{fp.name}_solver.c",

@@ -54,6 +54,9 @@ class ParameterBlock:
     default: Optional[List[float]] = None  #: values used when a named solve omits the block
     pad: Optional[List[float]] = None  #: per-item filler for unused obstacle slots
     item: int = 1  #: numbers per item (3 for circles, 4 for segments)
+    lower: Optional[List[float]] = None  #: per entry: smallest accepted value (None: any finite)
+    upper: Optional[List[float]] = None  #: per entry: largest accepted value (None: any finite)
+    fields: Optional[List[str]] = None  #: names of an item's numbers, for messages ("cx", "cy", "r")
 
 
 class Params:
@@ -94,6 +97,11 @@ class ConstraintSet:
     label: str  #: where it came from, for messages
     bbox: Optional[ca.SX] = None  #: derived (xmin, xmax, ymin, ymax): outside it every entry is inactive
     position: Optional[Tuple[int, int]] = None  #: state indices the bounding box refers to (of x_{k+1})
+    #: stage -> violation in the constraint's own units (positive exactly where h > 0), e.g. metres of
+    #: penetration for an obstacle; None: h itself is in the constraint's units
+    measure: Optional[ExprFn] = None
+    #: rate limits: (input indices, max rates); these sets may be handled exactly by projection
+    rates: Optional[Tuple[List[int], List[float]]] = None
 
 
 class Problem:
@@ -139,13 +147,46 @@ class Problem:
         self._final = None
 
     # ----------------------------------------------------------------- parameters
-    def parameter(self, name: str, size: int, default: Optional[Sequence[Number]] = None) -> ca.SX:
+    def parameter(self, name: str, size: int, default: Optional[Sequence[Number]] = None,
+                  bounds: Optional[Tuple[Union[Number, Sequence[Number]], Union[Number, Sequence[Number]]]] = None
+                  ) -> ca.SX:
         """Add a named parameter block of ``size`` numbers; returns its symbols.
 
         ``default`` (optional) is used by the named solve helpers when the
-        caller leaves the block out.
+        caller leaves the block out. ``bounds=(lower, upper)`` (numbers, or
+        ``size`` numbers each) is the range every solve checks: a value outside
+        it is refused before solving, naming the block and the entry.
         """
-        return self._add_block(name, size, "plain", default=default).symbol
+        blk = self._add_block(name, size, "plain", default=default)
+        if bounds is not None:
+            self._set_bounds(blk, bounds)
+        return blk.symbol
+
+    def _set_bounds(self, blk: ParameterBlock, bounds) -> None:
+        what = f"parameter {blk.name!r}: bounds"
+        if not isinstance(bounds, (tuple, list)) or len(bounds) != 2:
+            raise ProblemError(f"{what}: expected (lower, upper), got {bounds!r}")
+        out = []
+        for side, b in zip(("lower", "upper"), bounds):
+            vals = list(b) if isinstance(b, (list, tuple)) else [b] * blk.size
+            if len(vals) != blk.size:
+                raise ProblemError(f"{what}: {side} has {len(vals)} numbers, expected {blk.size}")
+            for v in vals:
+                if not isinstance(v, (int, float)) or isinstance(v, bool) or math.isnan(v):
+                    raise ProblemError(f"{what}: {side} must hold numbers, got {v!r}")
+            out.append([float(v) for v in vals])
+        lo, up = out
+        for i, (a, b) in enumerate(zip(lo, up)):
+            if a > b:
+                raise ProblemError(f"{what}: entry {i} has lower {a} > upper {b}")
+        for vals, kind in ((blk.default, "default"), (blk.pad, "unused-slot filler")):
+            if vals is None:
+                continue
+            full = vals if kind == "default" else vals * (blk.size // max(blk.item, 1))
+            for i, v in enumerate(full):
+                if not (lo[i] <= v <= up[i]):
+                    raise ProblemError(f"{what}: the {kind} {v} of entry {i} is outside [{lo[i]}, {up[i]}]")
+        blk.lower, blk.upper = lo, up
 
     def weight(self, name: str, default: Sequence[Number]) -> ca.SX:
         """A weight that is a runtime parameter with a default (tuning without rebuilding)."""
@@ -263,7 +304,8 @@ class Problem:
                 ent += [du - r, -du - r]
             return ca.vertcat(*ent)
 
-        self._constraints.append(ConstraintSet(group, "ineq", build, "rate_limit"))
+        self._constraints.append(ConstraintSet(group, "ineq", build, "rate_limit",
+                                               rates=(inputs, [float(r) for r in rates])))
         self._rate_used = True
         self._final = None
 
@@ -278,15 +320,20 @@ class Problem:
         self._final = None
 
     def circles(self, n: int, name: str = "circles", position: Tuple[int, int] = (0, 1),
-                group: str = "obstacles") -> ca.SX:
+                group: str = "obstacles", limit: Number = 1e4) -> ca.SX:
         """n circular obstacles (cx, cy, r) as a parameter block, r including the safety distance.
 
-        Adds ``[r^2 - (px - cx)^2 - (py - cy)^2]+`` at the position of x_{k+1}.
-        Unused slot: r = 0 anywhere.
+        Adds ``[r^2 - (px - cx)^2 - (py - cy)^2]+`` at the position of x_{k+1}; its
+        violation is measured as penetration depth ``r - distance`` in metres.
+        Unused slot: r = 0 anywhere. Every solve refuses a centre coordinate
+        outside [-limit, limit] or a radius outside [0, limit] (metres).
         """
         self._check_count("circles", n)
         self._check_position("circles", position)
+        limit = self._check_limit("circles", limit)
         blk = self._add_block(name, 3 * n, "circles", pad=[0.0, 0.0, 0.0], item=3)
+        blk.fields = ["cx", "cy", "r"]
+        self._set_bounds(blk, ([-limit, -limit, 0.0] * n, [limit] * (3 * n)))
         if n == 0:
             return blk.symbol
         sym = blk.symbol
@@ -300,13 +347,17 @@ class Problem:
                 px, py = s.x_next[ix], s.x_next[iy]
                 return r * r - (px - cx) ** 2 - (py - cy) ** 2
 
+            def depth(s: Stage, cx=cx, cy=cy, r=r) -> ca.SX:
+                px, py = s.x_next[ix], s.x_next[iy]
+                return r - ca.sqrt((px - cx) ** 2 + (py - cy) ** 2)
+
             self._constraints.append(ConstraintSet(group, "ineq", build, f"circles({name})[{c}]",
-                                                   bbox=bbox, position=(ix, iy)))
+                                                   bbox=bbox, position=(ix, iy), measure=depth))
         return blk.symbol
 
     def segments(self, n: int, safety: Number, name: str = "segments",
                  position: Tuple[int, int] = (0, 1), group: str = "obstacles",
-                 shape: str = "rectangle") -> ca.SX:
+                 shape: str = "rectangle", limit: Number = 1e4) -> ca.SX:
         """n wall-like segments (x1, y1, x2, y2) as a parameter block, grown by ``safety``.
 
         ``shape="rectangle"`` (the paper's): the entry is the product of four
@@ -320,17 +371,22 @@ class Problem:
         ``[d^2 - dist^2]+^2`` has a Lipschitz gradient everywhere. A
         zero-length segment gives a disc of radius d.
 
-        Unused slot: far away.
+        Violation is measured as the depth inside the grown shape, in metres.
+        Unused slot: far away. Every solve refuses a coordinate outside
+        [-limit, limit] (metres).
         """
         self._check_count("segments", n)
         self._check_position("segments", position)
+        limit = self._check_limit("segments", limit)
         if not isinstance(safety, (int, float)) or not math.isfinite(safety) or safety < 0:
             raise ProblemError(f"segments: safety must be a finite distance >= 0, got {safety!r}")
         if shape not in ("rectangle", "capsule"):
             raise ProblemError(f"segments: shape must be 'rectangle' or 'capsule', got {shape!r}")
         if shape == "capsule":
-            return self._capsules(n, float(safety), name, position, group)
+            return self._capsules(n, float(safety), name, position, group, limit)
         blk = self._add_block(name, 4 * n, "segments", pad=[1000.0, 1000.0, 1000.001, 1000.0], item=4)
+        blk.fields = ["x1", "y1", "x2", "y2"]
+        self._set_bounds(blk, ([-limit] * (4 * n), [limit] * (4 * n)))
         blk.safety = float(safety)  # type: ignore[attr-defined]
         if n == 0:
             return blk.symbol
@@ -364,12 +420,21 @@ class Problem:
                 b = -ty * (px - mx) + tx * (py - my)
                 return pos(half - a) * pos(half + a) * pos(d - b) * pos(d + b)
 
+            def depth(s: Stage, tx=tx, ty=ty, mx=mx, my=my, half=half) -> ca.SX:
+                px, py = s.x_next[ix], s.x_next[iy]
+                a = tx * (px - mx) + ty * (py - my)
+                b = -ty * (px - mx) + tx * (py - my)
+                return ca.fmin(ca.fmin(half - a, half + a), ca.fmin(d - b, d + b))
+
             self._constraints.append(ConstraintSet(group, "ineq", build, f"segments({name})[{j}]",
-                                                   bbox=bbox, position=(ix, iy)))
+                                                   bbox=bbox, position=(ix, iy), measure=depth))
         return blk.symbol
 
-    def _capsules(self, n: int, d: float, name: str, position: Tuple[int, int], group: str) -> ca.SX:
+    def _capsules(self, n: int, d: float, name: str, position: Tuple[int, int], group: str,
+                  limit: float) -> ca.SX:
         blk = self._add_block(name, 4 * n, "segments", pad=[1000.0, 1000.0, 1000.001, 1000.0], item=4)
+        blk.fields = ["x1", "y1", "x2", "y2"]
+        self._set_bounds(blk, ([-limit] * (4 * n), [limit] * (4 * n)))
         blk.safety = d  # type: ignore[attr-defined]
         blk.shape = "capsule"  # type: ignore[attr-defined]
         if n == 0:
@@ -391,16 +456,23 @@ class Problem:
             bbox = self.derived(f"{name}_{j}_bbox", ca.vertcat(ca.fmin(x1, x2) - m, ca.fmax(x1, x2) + m,
                                                               ca.fmin(y1, y2) - m, ca.fmax(y1, y2) + m))
 
-            def build(s: Stage, x1=x1, y1=y1, x2=x2, y2=y2, inv=invs[j]) -> ca.SX:
+            def offset(s: Stage, x1=x1, y1=y1, x2=x2, y2=y2, inv=invs[j]) -> Tuple[ca.SX, ca.SX]:
                 px, py = s.x_next[ix], s.x_next[iy]
                 dx, dy = x2 - x1, y2 - y1
                 t = ((px - x1) * dx + (py - y1) * dy) * inv
                 t = pos(t) - pos(t - 1.0)  # clamp to [0, 1] without branches
-                ex, ey = px - (x1 + t * dx), py - (y1 + t * dy)
+                return px - (x1 + t * dx), py - (y1 + t * dy)
+
+            def build(s: Stage, offset=offset) -> ca.SX:
+                ex, ey = offset(s)
                 return d * d - ex * ex - ey * ey
 
+            def depth(s: Stage, offset=offset) -> ca.SX:
+                ex, ey = offset(s)
+                return d - ca.sqrt(ex * ex + ey * ey)
+
             self._constraints.append(ConstraintSet(group, "ineq", build, f"segments({name}, capsule)[{j}]",
-                                                   bbox=bbox, position=(ix, iy)))
+                                                   bbox=bbox, position=(ix, iy), measure=depth))
         return blk.symbol
 
     def fallback_input(self, fn: Callable[[ca.SX, Params], ca.SX]) -> None:
@@ -424,6 +496,12 @@ class Problem:
     def _check_count(self, what: str, n: int) -> None:
         if not isinstance(n, int) or isinstance(n, bool) or n < 0:
             raise ProblemError(f"{what}: the count must be an integer >= 0, got {n!r}")
+
+    def _check_limit(self, what: str, limit: Number) -> float:
+        if not isinstance(limit, (int, float)) or isinstance(limit, bool) or not math.isfinite(limit) \
+                or limit <= 0:
+            raise ProblemError(f"{what}: limit must be a finite distance > 0, got {limit!r}")
+        return float(limit)
 
     def _check_position(self, what: str, position: Tuple[int, int]) -> None:
         if len(position) != 2 or any(not isinstance(i, int) or not (0 <= i < self.nx) for i in position):
@@ -641,10 +719,24 @@ class FinalProblem:
         else:
             self.fallback = ca.DM(self.initial_guess)
 
-        # constraints
+        # constraints; rate limits handled exactly (projected) leave h and become chains of z
         hs, kinds, groups, self.constraint_layout = [], [], [], []
         self.group_names: List[str] = []
+        #: per input: (max rate, group index) of the exact rate-limit chains
+        self.rate_chains: Dict[int, Tuple[float, int]] = {}
+        projected = self.settings.rate_limits == "projected"
         for cs in P._constraints:
+            if cs.rates is not None and projected:
+                if cs.group not in self.group_names:
+                    self.group_names.append(cs.group)
+                gi = self.group_names.index(cs.group)
+                for i, r in zip(*cs.rates):
+                    old = self.rate_chains.get(i)
+                    if old is not None and old[1] != gi:
+                        raise ProblemError(f"rate_limit: input {i} is rate-limited in two groups "
+                                           f"({self.group_names[old[1]]!r} and {cs.group!r})")
+                    self.rate_chains[i] = (min(r, old[0]) if old else r, gi)
+                continue
             try:
                 e = cs.build(stage)
             except ProblemError:
@@ -659,6 +751,15 @@ class FinalProblem:
                                            "offset": len(kinds), "count": int(e.shape[0])})
             hs.append(e)
             self.constraint_layout[-1]["_expr"] = e
+            if cs.measure is not None:
+                try:
+                    m = _as_column(cs.measure(stage), f"{cs.label} (violation measure)", int(e.shape[0]))
+                except ProblemError:
+                    raise
+                except Exception as ex:
+                    raise ProblemError(f"{cs.label}: evaluating its violation measure failed: {ex}") from ex
+                self.constraint_layout[-1]["_measure"] = m
+                self.constraint_layout[-1]["measure"] = True
             if cs.bbox is not None:
                 self.constraint_layout[-1]["bbox_offset"] = self._derived_offset(cs.bbox)
                 self.constraint_layout[-1]["position"] = list(cs.position)
@@ -680,6 +781,19 @@ class FinalProblem:
         self.group_stage = groups
         if not self.group_names:
             self.group_names = ["none"]
+        for gname in self.group_names:
+            if not isinstance(gname, str) or not _NAME_RE.match(gname):
+                raise ProblemError(f"constraint group {gname!r}: expected a lower-case C identifier such as 'obstacles'")
+        if len(self.group_names) > 16:
+            raise ProblemError(f"constraint groups: at most 16, got {len(self.group_names)}: "
+                               f"{', '.join(self.group_names)}")
+        # the range every solve checks, per entry of p (infinite: any finite value)
+        self.p_lower: List[float] = []
+        self.p_upper: List[float] = []
+        for b in self.blocks:
+            self.p_lower += b.lower if b.lower is not None else [-math.inf] * b.size
+            self.p_upper += b.upper if b.upper is not None else [math.inf] * b.size
+        self.has_p_bounds = any(math.isfinite(v) for v in self.p_lower + self.p_upper)
         gg = self.settings.guard_group
         self.guard_group_index = self.group_names.index(gg) if gg in self.group_names else -1
         if self.settings.safety_guard and self.guard_group_index < 0:
@@ -697,6 +811,8 @@ class FinalProblem:
         if self.uprev_offset < 0:
             uses = [what for what, e in (("stage_cost", self.l), ("constraints", self.h))
                     if e.numel() and ca.depends_on(e, up_)]
+            if self.rate_chains:
+                uses.append("rate_limit")
             if uses:
                 raise ProblemError(f"previous_input: {' and '.join(uses)} use u_prev, so u_(-1) is needed; "
                                    f"bind a parameter block of size {P.nu} with previous_input(name)")
@@ -779,13 +895,16 @@ class FinalProblem:
             e = ca.dot(mu, c["_expr"])
             if "bbox_offset" in c:
                 F[f"cset{j}_val"] = ca.Function(f"{n}_cset{j}_val", [x, u, up_, xn_s, p, d], [c["_expr"]], o)
+            if "_measure" in c:
+                F[f"cset{j}_viol"] = ca.Function(f"{n}_cset{j}_viol", [x, u, up_, xn_s, p, d], [c["_measure"]], o)
             F[f"cset{j}_adj"] = ca.Function(
                 f"{n}_cset{j}_adj", [x, u, up_, xn_s, p, d, mu],
                 [ca.gradient(e, x), ca.gradient(e, u), ca.gradient(e, up_), ca.gradient(e, xn_s)], o)
         return F
 
     def horizon_functions(self) -> Dict[str, ca.Function]:
-        """Whole-horizon CasADi functions of (z, p): cost J, constraint vector h and G.
+        """Whole-horizon CasADi functions of (z, p): cost J, constraint vector h and G, the exact
+        rate chains as inequalities ("rate") and the violation measures ("measure").
 
         For oracles (IPOPT) and for building the same problem in other tools.
         """
@@ -796,20 +915,36 @@ class FinalProblem:
         xk = p[self.x0_offset:self.x0_offset + self.nx]
         uprev = p[self.uprev_offset:self.uprev_offset + self.nu] if self.uprev_offset >= 0 else ca.SX.zeros(self.nu)
         J = 0
-        hs = []
+        hs, ms = [], []
         for k in range(self.N):
             uk = z[k * self.nu:(k + 1) * self.nu]
             xn, lk, hb, _ = F["stage_val"](xk, uk, uprev, p, d)
             J = J + lk
             for j, c in enumerate(self.constraint_layout):
                 if "bbox_offset" in c:
-                    hs.append(F[f"cset{j}_val"](xk, uk, uprev, xn, p, d))
+                    hj = F[f"cset{j}_val"](xk, uk, uprev, xn, p, d)
                 else:
-                    hs.append(hb[c["base_offset"]:c["base_offset"] + c["count"]])
+                    hj = hb[c["base_offset"]:c["base_offset"] + c["count"]]
+                hs.append(hj)
+                ms.append(F[f"cset{j}_viol"](xk, uk, uprev, xn, p, d) if f"cset{j}_viol" in F else hj)
             xk, uprev = xn, uk
         J = J + F["term_val"](xk, p, d)
         h = ca.vertcat(*hs) if self.nh else ca.SX(0, 1)
         eq = self.is_eq_stage * self.N
         G = ca.vertcat(*[h[i] if eq[i] else pos(h[i]) for i in range(self.nh)]) if self.nh else ca.SX(0, 1)
+        # the exact rate chains as inequalities du - r <= 0, -du - r <= 0 (for hard-constraint oracles)
+        rate = []
+        for i, (r, _) in sorted(self.rate_chains.items()):
+            prev = uprev[i]
+            for k in range(self.N):
+                du = z[k * self.nu + i] - prev
+                rate += [du - r, -du - r]
+                prev = z[k * self.nu + i]
+        hr = ca.vertcat(*rate) if rate else ca.SX(0, 1)
+        m = ca.vertcat(*ms) if self.nh else ca.SX(0, 1)
         return {"J": ca.Function("J", [z, p], [J]), "h": ca.Function("h", [z, p], [h]),
-                "G": ca.Function("G", [z, p], [G]), "is_eq": eq}
+                "G": ca.Function("G", [z, p], [G]), "is_eq": eq,
+                "rate": ca.Function("rate", [z, p], [hr]),
+                # per entry of h, the violation measure in the constraint's own units (positive exactly
+                # where h > 0): the constraints as an oracle states them, measure <= 0
+                "measure": ca.Function("measure", [z, p], [m])}

@@ -19,33 +19,47 @@ class SolverSettings:
     Every field can be passed to :meth:`codegen.Problem.settings`.
     """
 
-    #: Inner stop: ||z - Pi(z - gamma grad psi)|| (gamma-scaled, as OpEn) below this.
-    tolerance: float = 1e-4
-    #: Outer stop: Euclidean norm of G below this.
+    #: Inner stop: the fixed-point residual below this; see stop_on.
+    tolerance: float = 1e-3
+    #: "relative_residual": ||R|| / max(1, |psi|), with ||R|| = ||z - Pi(z - gamma grad psi)|| / gamma
+    #: the fixed-point residual (a projected gradient, whatever the step size), relative to the
+    #: cost's scale; "residual": ||R||; "scaled_residual": gamma ||R|| (as OpEn and the paper: a small
+    #: step size gamma, as on stiff or unstable dynamics, makes it pass early).
+    stop_on: str = "relative_residual"
+    #: Outer stop: every constraint group's largest violation below this, in the constraint's
+    #: own units (metres of penetration for the obstacle helpers, input units for rate limits,
+    #: the units of h for user constraints).
     constraint_tolerance: float = 1e-3
     #: Penalty q of the first outer iteration (psi = J + q ||G||^2).
     initial_penalty: float = 1e3
-    #: q <- penalty_factor * q between outer iterations.
+    #: q <- penalty_factor * q between outer iterations, for the groups still violated.
     penalty_factor: float = 4.0
-    #: Keep q when ||G|| fell below this fraction of its previous value (0: always grow).
-    sufficient_decrease: float = 0.0
-    #: Outer (penalty) iterations at most.
-    max_outer_iterations: int = 4
+    #: A violated group keeps its q when its violation fell below this fraction of the previous
+    #: outer iteration's (the multipliers are doing the work); 0: always grow.
+    sufficient_decrease: float = 0.25
+    #: Outer iterations at most; the time budget bounds them too.
+    max_outer_iterations: int = 30
+    #: "violated": only the violated groups' penalties grow; "all": every group's penalty grows
+    #: while any group is violated (one schedule, as the paper).
+    penalty_update: str = "violated"
+    #: Rate limits: "projected" (exactly: z is projected onto the box-and-rate-limited chain of
+    #: each input) or "penalty" (penalised entries [du - r]+, as the paper).
+    rate_limits: str = "penalty"
     #: PANOC iterations per outer iteration at most.
     max_inner_iterations: int = 500
     #: L-BFGS memory (pairs); the workspace is sized for it.
     lbfgs_memory: int = 10
     #: Wall-time budget of one solve in milliseconds (0: none).
     time_budget_ms: float = 40.0
-    #: Outer method: "penalty" (quadratic penalty) or "alm" (augmented Lagrangian shifts).
-    outer_method: str = "penalty"
+    #: Outer method: "alm" (augmented Lagrangian shifts) or "penalty" (quadratic penalty, as the paper).
+    outer_method: str = "alm"
     #: Safety guard: when a solve did not converge and the plan violates the guarded
     #: constraint group by more than guard_tolerance, return the least violating of the
     #: plan, the previous plan shifted and the fallback input, and say so in the status.
     safety_guard: bool = False
-    #: Largest entry of the guarded group's G tolerated before the guard looks for a safer
-    #: plan, in the units of G (for a circle r^2 - d^2: 1e-2 m^2 is about 7 mm at r = 0.7 m).
-    guard_tolerance: float = 1e-2
+    #: Largest violation of the guarded group tolerated before the guard looks for a safer
+    #: plan, in the constraints' own units (metres of penetration for the obstacle helpers).
+    guard_tolerance: float = 5e-3
     #: The constraint group the guard checks.
     guard_group: str = "obstacles"
 
@@ -79,6 +93,15 @@ class SolverSettings:
         if not isinstance(self.guard_tolerance, (int, float)) or not (self.guard_tolerance >= 0) \
                 or not math.isfinite(self.guard_tolerance):
             raise ProblemError(f"settings.guard_tolerance: expected a finite number >= 0, got {self.guard_tolerance!r}")
+        if self.stop_on not in ("relative_residual", "residual", "scaled_residual"):
+            raise ProblemError(f"settings.stop_on: expected 'relative_residual', 'residual' or "
+                               f"'scaled_residual', got {self.stop_on!r}")
+        if self.penalty_update not in ("violated", "all"):
+            raise ProblemError(
+                f"settings.penalty_update: expected 'violated' or 'all', got {self.penalty_update!r}")
+        if self.rate_limits not in ("projected", "penalty"):
+            raise ProblemError(
+                f"settings.rate_limits: expected 'projected' or 'penalty', got {self.rate_limits!r}")
         if self.outer_method not in ("penalty", "alm"):
             raise ProblemError(
                 f"settings.outer_method: expected 'penalty' or 'alm', got {self.outer_method!r}")

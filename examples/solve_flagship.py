@@ -31,7 +31,7 @@ def main() -> int:
     ]
     print(f"solver {solver.name}: nz={solver.nz} np={solver.np} constraints={solver.nh}, "
           f"memory {solver.memory_bytes} bytes")
-    print(f"{'instance':<36s} {'status':<24s} {'outer':>5s} {'inner':>5s} {'||G||':>9s} "
+    print(f"{'instance':<36s} {'status':<24s} {'met':>5s} {'max viol.':>9s} {'outer':>5s} {'inner':>5s} "
           f"{'cost':>10s} {'ms':>7s}  u0")
     times = []
     for label, obs in cases:
@@ -42,10 +42,15 @@ def main() -> int:
         r2 = solver.solve(p)
         times += [r.solve_time_ms, r2.solve_time_ms]
         u0 = ", ".join(f"{v:.4f}" for v in r.u0)
-        print(f"{label:<36s} {r.exit_status:<24s} {r.num_outer_iterations:>5d} "
-              f"{r.num_inner_iterations:>5d} {r.f2_norm:>9.2e} {r.cost:>10.3f} {r.solve_time_ms:>7.3f}  ({u0})")
+        print(f"{label:<36s} {r.exit_status:<24s} {'yes' if r.constraints_met else 'NO':>5s} "
+              f"{r.max_violation:>9.2e} {r.num_outer_iterations:>5d} "
+              f"{r.num_inner_iterations:>5d} {r.cost:>10.3f} {r.solve_time_ms:>7.3f}  ({u0})")
     print(f"solve time over {len(times)} solves (cold and warm): median {statistics.median(times):.3f} ms, "
           f"max {max(times):.3f} ms")
+    print("Converged means the plan is stationary and meets every constraint (max viol.: the largest "
+          "violation, in metres for obstacles and radians for rate limits, within 1e-3); any other status "
+          "says what happened, 'met' says whether the plan meets its constraints anyway, and Guard* "
+          "statuses mean the safety guard returned a safer plan (README, Statuses).")
     return 0
 
 

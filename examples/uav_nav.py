@@ -10,9 +10,10 @@ circles (5 x (cx, cy, r), r including the safety distance), segments
 """
 from __future__ import annotations
 
-from typing import Any, Dict, List, Optional
+from typing import Any, Dict, List, Optional, Sequence
 
 import casadi as ca
+import numpy as np
 
 import codegen
 
@@ -47,21 +48,45 @@ def dynamics(x: ca.SX, u: ca.SX, p: Any) -> ca.SX:
     )
 
 
+#: the two formulations: the toolchain's defaults (constraints met to 1 mm / 1 mrad) and the paper's
+FORMULATIONS: Dict[str, Dict[str, Any]] = {
+    "default": dict(outer_method="alm", rate_limits="projected", penalty_update="violated", stop_on="scaled_residual",
+                    max_outer_iterations=30, sufficient_decrease=0.25, safety_guard=True,
+                    guard_tolerance=5e-3),
+    "paper": dict(outer_method="penalty", rate_limits="penalty", penalty_update="all", stop_on="scaled_residual",
+                  max_outer_iterations=4, sufficient_decrease=0.0, safety_guard=False,
+                  guard_tolerance=5e-3),
+}
+
+
 def make_problem(name: str = "uav_nav", n_circles: int = 5, n_segments: int = 10,
                  tuning: Optional[Dict[str, Any]] = None, tunable: bool = False,
-                 segment_shape: str = "rectangle", outer_method: str = "penalty",
-                 safety_guard: bool = False) -> codegen.Problem:
+                 segment_shape: str = "rectangle", outer_method: Optional[str] = None,
+                 safety_guard: Optional[bool] = None, formulation: str = "default") -> codegen.Problem:
     """The flagship problem; ``n_circles = n_segments = 0`` gives the tracking-only NMPC.
 
+    ``formulation``: "default" (augmented Lagrangian, rate limits exact by projection, the
+    safety guard on, at most 30 outer iterations within the time budget: the constraints are
+    met to 1 mm and 1 mrad) or "paper" (the paper's quadratic penalty, q = 1e3 x 4^i for four
+    outer iterations, rate limits penalised, no guard).
     ``segment_shape``: "rectangle" (the paper's product of four line terms) or
     "capsule" (points within d_s of the segment). ``outer_method``: "penalty"
-    (the paper's) or "alm" (augmented Lagrangian shifts). ``safety_guard``: check
-    unconverged plans against the obstacles and fall back (previous plan shifted,
-    else braking).
+    or "alm" (augmented Lagrangian shifts), overriding the formulation's. ``safety_guard``:
+    check plans that miss their constraints against the obstacles and fall back (previous
+    plan shifted, else braking), overriding the formulation's.
     ``tuning``: weights {"Qx": [...], "Qu": [...], "Qdu": [...]} replacing the
     paper's; ``tunable``: the weights become runtime parameter blocks (with
     these values as defaults) appended after the paper's 77 numbers.
     """
+    if formulation not in FORMULATIONS:
+        raise codegen.ProblemError(f"formulation: expected one of {', '.join(FORMULATIONS)}, got {formulation!r}")
+    form = dict(FORMULATIONS[formulation])
+    if outer_method is not None:
+        form["outer_method"] = outer_method
+    if safety_guard is not None:
+        form["safety_guard"] = bool(safety_guard)
+    if n_circles + n_segments == 0:
+        form["safety_guard"] = False  # nothing to guard: the tracking-only NMPC
     w = {k: list(v) for k, v in WEIGHTS.items()}
     for k, v in (tuning or {}).items():
         if k not in w:
@@ -103,10 +128,8 @@ def make_problem(name: str = "uav_nav", n_circles: int = 5, n_segments: int = 10
         return ca.vertcat(G, 0.5 * x[4], -0.5 * x[3])
 
     prob.fallback_input(braking)
-    prob.settings(initial_penalty=1e3, penalty_factor=4.0, max_outer_iterations=4,
-                  tolerance=1e-4, constraint_tolerance=1e-3, lbfgs_memory=10,
-                  max_inner_iterations=500, time_budget_ms=40.0, outer_method=outer_method,
-                  safety_guard=safety_guard)
+    prob.settings(initial_penalty=1e3, penalty_factor=4.0, tolerance=1e-4, constraint_tolerance=1e-3,
+                  lbfgs_memory=10, max_inner_iterations=500, time_budget_ms=40.0, **form)
     return prob
 
 
@@ -141,3 +164,58 @@ def instances() -> List[List[float]]:
         parameter([1.0, 0.5, 1.0, 1.0, 0.0, 0.0, 0.0, 0.05], goal,
                   circles=[[2.2, 0.4, 0.7], [2.5, -0.8, 0.6]], segments=[[3.0, -3.0, 3.0, -0.6], [3.0, 0.6, 3.0, 3.0]]),
     ]
+
+
+def rollout(p: Sequence[float], z: Sequence[float]) -> np.ndarray:
+    """States x_1 .. x_N (N x 8) of inputs z from p's x0, by numpy (forward Euler, as the model)."""
+    p = np.asarray(p, float)
+    z = np.asarray(z, float).reshape(-1, 3)
+    x = p[0:8].copy()
+    out = []
+    for u in z:
+        vx, vy, vz, phi, th = x[3], x[4], x[5], x[6], x[7]
+        T = u[0]
+        dx = np.array([vx, vy, vz,
+                       np.cos(phi) * np.sin(th) * T - AX * vx,
+                       -np.sin(phi) * T - AY * vy,
+                       np.cos(phi) * np.cos(th) * T - G - AZ * vz,
+                       (K_PHI * u[1] - phi) / TAU_PHI,
+                       (K_THETA * u[2] - th) / TAU_THETA])
+        x = x + 0.05 * dx
+        out.append(x)
+    return np.array(out)
+
+
+def violations(p: Sequence[float], z: Sequence[float], n_circles: int = 5, n_segments: int = 10) -> Dict[str, float]:
+    """The plan's constraint violations computed from the inputs alone, outside the solver (numpy).
+
+    Returns {"obstacles": metres (largest penetration into a circle's radius or a segment's
+    grown rectangle), "rate": radians (largest |du| beyond the rate limit), "box": input units}.
+    """
+    p = np.asarray(p, float)
+    zz = np.asarray(z, float).reshape(-1, 3)
+    xs = rollout(p, z)
+    pos = xs[:, :2]
+    obst = 0.0
+    c0 = 22
+    for c in p[c0:c0 + 3 * n_circles].reshape(-1, 3):
+        if c[2] <= 0:
+            continue
+        d = np.hypot(pos[:, 0] - c[0], pos[:, 1] - c[1])
+        obst = max(obst, float(np.max(c[2] - d)))
+    s0 = c0 + 3 * n_circles
+    for sg in p[s0:s0 + 4 * n_segments].reshape(-1, 4):
+        a1, a2 = sg[:2], sg[2:]
+        L = float(np.hypot(*(a2 - a1)))
+        t = (a2 - a1) / L if L > 1e-9 else np.array([1.0, 0.0])
+        n = np.array([-t[1], t[0]])
+        m = 0.5 * (a1 + a2)
+        a = (pos - m) @ t
+        b = (pos - m) @ n
+        depth = np.minimum(np.minimum(L / 2 + SAFETY - a, L / 2 + SAFETY + a), np.minimum(SAFETY - b, SAFETY + b))
+        obst = max(obst, float(np.max(depth)))
+    uprev = p[19:22]
+    du = np.diff(np.vstack([uprev, zz]), axis=0)[:, 1:]
+    rate = float(np.max(np.abs(du) - RATE))
+    box = float(np.max(np.maximum(zz - np.array(U_MAX), np.array(U_MIN) - zz)))
+    return {"obstacles": max(obst, 0.0), "rate": max(rate, 0.0), "box": max(box, 0.0)}

@@ -671,6 +671,13 @@ void mpcj_w_number(mpcj_writer *w, double x)
     w_put(w, buf, (size_t)n);
 }
 
+void mpcj_w_bool(mpcj_writer *w, int b)
+{
+    w_item(w);
+    if (b) w_put(w, "true", 4);
+    else w_put(w, "false", 5);
+}
+
 void mpcj_w_int(mpcj_writer *w, long x)
 {
     char buf[32];

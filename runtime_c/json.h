@@ -115,6 +115,8 @@ void mpcj_w_string(mpcj_writer *w, const char *s);
 void mpcj_w_number(mpcj_writer *w, double x);
 /* An integer. */
 void mpcj_w_int(mpcj_writer *w, long x);
+/* Write true or false. */
+void mpcj_w_bool(mpcj_writer *w, int b);
 /* An array of n numbers. */
 void mpcj_w_number_array(mpcj_writer *w, const double *x, size_t n);
 /* Returns 0 when the output is complete and valid, else the error flags. */

@@ -102,6 +102,12 @@ int mpc_proto_solve(mpc_proto_work *w)
     rc = v->solve(v->solver, w->p, w->req.has_z0 ? w->z0 : NULL,
                   w->req.has_y0 ? w->y0 : NULL, w->req.has_q0 ? &w->req.q0 : NULL,
                   w->z, w->y, info);
+    if (rc == MPC_ERR_PARAMETER_RANGE && info->error_index >= 0 && info->error_index < v->np)
+        return set_error(w, MPC_CODE_PARAMETER_RANGE,
+                         "parameter[%d] (%s) = %.6g is outside the range its block declares",
+                         info->error_index,
+                         v->parameter_name ? v->parameter_name(info->error_index) : "?",
+                         w->p[info->error_index]);
     if (rc != MPC_OK)
         return set_error(w, MPC_CODE_SOLVE_FAILED, "problem solution failed: %s (error %d)",
                          mpc_error_message((mpc_error)rc), rc);
@@ -119,6 +125,14 @@ int mpc_proto_solve(mpc_proto_work *w)
     else if (!isfinite(info->cost)) field = "cost";
     else if (!isfinite(info->penalty)) field = "penalty";
     else if (!isfinite(info->solve_time_ms)) field = "solve_time_ms";
+    else if (!isfinite(info->max_violation)) field = "max_violation";
+    else if (v->ngroups > MPC_UDP_MAX_GROUPS || (v->ngroups > 0 && !v->group_violations))
+        field = "group_violations";
+    else {
+        int g;
+        for (g = 0; g < v->ngroups; ++g)
+            if (!isfinite(v->group_violations[g])) field = "group_violations";
+    }
     if (field)
         return set_error(w, MPC_CODE_SOLVE_FAILED,
                          "problem solution failed: non-finite %s (status %s)", field,
@@ -133,8 +147,13 @@ int mpc_proto_solve(mpc_proto_work *w)
 
 size_t mpc_json_reply_capacity(const mpc_solver_view *view)
 {
-    /* 26 bytes per number covers "%.17g" (at most 24 characters) and a comma. */
-    return 1024 + 6 * MPC_MESSAGE_MAX + 26 * (dim(view->nz) + dim(view->ny));
+    /* 26 bytes per number covers "%.17g" (at most 24 characters) and a comma;
+       a group adds its quoted name, a colon and a number. */
+    size_t groups = 0;
+    int g;
+    for (g = 0; g < view->ngroups && view->group_names; ++g)
+        groups += 2 * strlen(view->group_names[g]) + 32;
+    return 1024 + 6 * MPC_MESSAGE_MAX + 26 * (dim(view->nz) + dim(view->ny)) + groups;
 }
 
 /* Request fields of Run, in the order checks are reported. */
@@ -417,6 +436,20 @@ size_t mpc_json_write_solution(const mpc_proto_work *w, char *out, size_t cap)
     mpcj_w_number_array(&jw, w->y, dim(w->view->ny));
     mpcj_w_key(&jw, "cost");
     mpcj_w_number(&jw, in->cost);
+    mpcj_w_key(&jw, "max_violation");
+    mpcj_w_number(&jw, in->max_violation);
+    mpcj_w_key(&jw, "group_violations");
+    mpcj_w_begin_object(&jw);
+    {
+        int g;
+        for (g = 0; g < w->view->ngroups; ++g) {
+            mpcj_w_key(&jw, w->view->group_names[g]);
+            mpcj_w_number(&jw, w->view->group_violations[g]);
+        }
+    }
+    mpcj_w_end_object(&jw);
+    mpcj_w_key(&jw, "constraints_met");
+    mpcj_w_bool(&jw, in->constraints_met);
     mpcj_w_end_object(&jw);
     return mpcj_w_finish(&jw) ? 0 : jw.len;
 }
@@ -521,7 +554,8 @@ static int magic_ok(const unsigned char *b, size_t len)
 
 size_t mpc_udp_reply_capacity(const mpc_solver_view *view)
 {
-    size_t a = MPC_UDP_REPLY_FIXED + 8 * (dim(view->nz) + dim(view->ny));
+    size_t a = MPC_UDP_REPLY_FIXED + MPC_UDP_TRAILER_FIXED +
+               8 * (dim(view->nz) + dim(view->ny) + dim(view->ngroups));
     size_t b = MPC_UDP_ERROR_FIXED + MPC_MESSAGE_MAX;
     size_t c = MPC_UDP_PONG_FIXED + MPC_UDP_NAME_MAX;
     size_t m = a > b ? a : b;
@@ -597,12 +631,14 @@ size_t mpc_udp_encode_pong(unsigned char *out, size_t cap, uint32_t id,
 
 size_t mpc_udp_encode_solve_reply(unsigned char *out, size_t cap, uint32_t id,
                                   const mpc_info *info, const double *z, uint32_t nz,
-                                  const double *y, uint32_t ny, uint32_t nu)
+                                  const double *y, uint32_t ny, uint32_t nu,
+                                  const double *gv, uint32_t ngroups)
 {
-    uint64_t need = MPC_UDP_REPLY_FIXED + 8 * ((uint64_t)nz + ny);
+    uint64_t need = MPC_UDP_REPLY_FIXED + MPC_UDP_TRAILER_FIXED + 8 * ((uint64_t)nz + ny + ngroups);
     unsigned char *b;
     uint32_t i;
-    if (need > cap || need > MPC_UDP_MAX_DATAGRAM || (nz && !z) || (ny && !y))
+    if (need > cap || need > MPC_UDP_MAX_DATAGRAM || (nz && !z) || (ny && !y) || (ngroups && !gv) ||
+        ngroups > MPC_UDP_MAX_GROUPS)
         return 0;
     put_header(out, MPC_UDP_SOLVE_REPLY, 0, id);
     put_u32(out + 16, (uint32_t)info->status);
@@ -620,6 +656,12 @@ size_t mpc_udp_encode_solve_reply(unsigned char *out, size_t cap, uint32_t id,
     b = out + MPC_UDP_REPLY_FIXED;
     for (i = 0; i < nz; i++, b += 8) put_f64(b, z[i]);
     for (i = 0; i < ny; i++, b += 8) put_f64(b, y[i]);
+    /* the violation trailer */
+    put_u32(b, ngroups);
+    put_u32(b + 4, info->constraints_met ? 1u : 0u);
+    put_f64(b + 8, info->max_violation);
+    b += MPC_UDP_TRAILER_FIXED;
+    for (i = 0; i < ngroups; i++, b += 8) put_f64(b, gv[i]);
     return (size_t)need;
 }
 
@@ -785,8 +827,19 @@ int mpc_udp_decode_solve_reply(const unsigned char *buf, size_t len, mpc_udp_sol
     r->nz = get_u32(buf + 28);
     r->ny = get_u32(buf + 32);
     r->nu = get_u32(buf + 36);
-    if ((uint64_t)len != MPC_UDP_REPLY_FIXED + 8 * ((uint64_t)r->nz + r->ny))
-        return -1;
+    {
+        uint64_t t = MPC_UDP_REPLY_FIXED + 8 * ((uint64_t)r->nz + r->ny);
+        if ((uint64_t)len < t + MPC_UDP_TRAILER_FIXED)
+            return -1;
+        r->ngroups = get_u32(buf + t);
+        r->constraints_met = get_u32(buf + t + 4);
+        r->max_violation = get_f64(buf + t + 8);
+        if (r->ngroups > MPC_UDP_MAX_GROUPS || r->constraints_met > 1 ||
+            (uint64_t)len != t + MPC_UDP_TRAILER_FIXED + 8 * (uint64_t)r->ngroups)
+            return -1;
+        for (i = 0; i < r->ngroups; i++)
+            r->group_violations[i] = get_f64(buf + t + MPC_UDP_TRAILER_FIXED + 8 * i);
+    }
     r->last_problem_norm_fpr = get_f64(buf + 40);
     r->delta_y_norm_over_c = get_f64(buf + 48);
     r->f2_norm = get_f64(buf + 56);
@@ -843,7 +896,8 @@ size_t mpc_udp_handle(mpc_proto_work *w, const unsigned char *in, size_t len,
             n = mpc_udp_encode_pong(out, cap, w->req.id, v);
         } else if (mpc_proto_solve(w) == 0) {
             n = mpc_udp_encode_solve_reply(out, cap, w->req.id, &w->info, w->z, (uint32_t)dim(v->nz),
-                                           w->y, (uint32_t)dim(v->ny), (uint32_t)dim(v->nu));
+                                           w->y, (uint32_t)dim(v->ny), (uint32_t)dim(v->nu),
+                                           v->group_violations, (uint32_t)dim(v->ngroups));
             if (n == 0)
                 set_error(w, MPC_CODE_SOLVE_FAILED, "solution too large for one datagram");
         }

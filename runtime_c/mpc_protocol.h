@@ -31,6 +31,7 @@ extern "C" {
 #define MPC_CODE_NOT_FINITE 1800          /* UDP: a NaN or Inf in the request */
 #define MPC_CODE_SOLVE_FAILED 2000        /* the solver failed or gave non-finite output (OpEn's code) */
 #define MPC_CODE_PARAMETERS 3003          /* parameter length != np (OpEn's code) */
+#define MPC_CODE_PARAMETER_RANGE 3004     /* a parameter outside the range its block declares */
 
 /* Longest error message, in bytes (without terminator). */
 #define MPC_MESSAGE_MAX 200
@@ -44,6 +45,8 @@ extern "C" {
 #define MPC_UDP_HEADER_SIZE 16            /* bytes of the common header */
 #define MPC_UDP_SOLVE_FIXED 40            /* bytes of a solve request before its arrays */
 #define MPC_UDP_REPLY_FIXED 88            /* bytes of a solve reply before its arrays */
+#define MPC_UDP_TRAILER_FIXED 16          /* bytes of the violation trailer before its array */
+#define MPC_UDP_MAX_GROUPS 16             /* constraint groups a reply carries at most */
 #define MPC_UDP_ERROR_FIXED 24            /* bytes of an error reply before its text */
 #define MPC_UDP_PONG_FIXED 36             /* bytes of a pong before the solver name */
 #define MPC_UDP_NAME_MAX 64               /* longest solver name carried by a pong */
@@ -180,6 +183,10 @@ typedef struct {
     double cost;                    /* J(z) */
     double penalty;                 /* penalty parameter reached */
     double solve_time_ms;           /* solve wall time, ms */
+    uint32_t ngroups;               /* constraint groups carried */
+    uint32_t constraints_met;       /* 1: every group within its tolerance */
+    double max_violation;           /* largest violation, constraints' own units */
+    double group_violations[MPC_UDP_MAX_GROUPS]; /* per group, in the manifest's order */
 } mpc_udp_solve_reply;
 
 /* A decoded pong. */
@@ -209,7 +216,8 @@ size_t mpc_udp_encode_pong(unsigned char *out, size_t cap, uint32_t id,
                            const mpc_solver_view *view);
 size_t mpc_udp_encode_solve_reply(unsigned char *out, size_t cap, uint32_t id,
                                   const mpc_info *info, const double *z, uint32_t nz,
-                                  const double *y, uint32_t ny, uint32_t nu);
+                                  const double *y, uint32_t ny, uint32_t nu,
+                                  const double *group_violations, uint32_t ngroups);
 size_t mpc_udp_encode_error(unsigned char *out, size_t cap, uint32_t id,
                             int code, const char *message);
 

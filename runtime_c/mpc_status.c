@@ -21,6 +21,8 @@ const char *mpc_status_name(mpc_status status)
         return "GuardPreviousPlan";
     case MPC_GUARD_FALLBACK:
         return "GuardFallback";
+    case MPC_NOT_CONVERGED_INFEASIBLE:
+        return "NotConvergedInfeasible";
     }
     return "UnknownStatus";
 }
@@ -41,6 +43,8 @@ const char *mpc_error_message(mpc_error err)
         return "an input holds NaN or Inf";
     case MPC_ERR_SETTINGS:
         return "a setting is out of its valid range";
+    case MPC_ERR_PARAMETER_RANGE:
+        return "a parameter is outside the range its block declares";
     }
     return "unknown error code";
 }

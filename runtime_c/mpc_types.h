@@ -16,18 +16,20 @@ typedef enum {
     MPC_ERR_WORKSPACE = -2,      /* the workspace is too small or not initialised */
     MPC_ERR_DIMENSION = -3,      /* a length does not match the solver's dimension */
     MPC_ERR_NOT_FINITE = -4,     /* an input holds NaN or Inf */
-    MPC_ERR_SETTINGS = -5        /* a setting is out of its valid range */
+    MPC_ERR_SETTINGS = -5,       /* a setting is out of its valid range */
+    MPC_ERR_PARAMETER_RANGE = -6 /* a parameter is outside the range its block declares */
 } mpc_error;
 
 /* How a solve ended (reported in mpc_info.status). */
 typedef enum {
-    MPC_CONVERGED = 0,               /* fpr below tolerance and ||G|| below constraint tolerance */
+    MPC_CONVERGED = 0,               /* fpr below tolerance and every constraint group met */
     MPC_NOT_CONVERGED_ITERATIONS = 1,/* inner or outer iteration limit reached */
     MPC_NOT_CONVERGED_OUT_OF_TIME = 2,/* time budget used up; best iterate returned */
     MPC_NOT_FINITE_INPUT = 3,        /* parameter or initial guess held NaN/Inf; nothing solved */
     MPC_NOT_FINITE_COMPUTATION = 4,  /* cost or gradient not finite even at the safe step */
     MPC_GUARD_PREVIOUS_PLAN = 5,     /* safety guard: solve unsafe, previous plan shifted returned */
-    MPC_GUARD_FALLBACK = 6           /* safety guard: no safe plan, the fallback input returned */
+    MPC_GUARD_FALLBACK = 6,          /* safety guard: no safe plan, the fallback input returned */
+    MPC_NOT_CONVERGED_INFEASIBLE = 7 /* stationary, but a constraint cannot be met from this start */
 } mpc_status;
 
 /* Statistics of one solve; field names follow OpEn's so its users feel at home. */
@@ -44,6 +46,9 @@ typedef struct {
     double solve_time_ms;           /* wall time of the solve, monotonic clock */
     int num_gradient_evaluations;   /* cost+gradient evaluations */
     int num_cost_evaluations;       /* cost-only evaluations */
+    double max_violation;           /* largest constraint violation, in the constraints' own units */
+    int constraints_met;            /* 1: every group within its tolerance at the solution */
+    int error_index;                /* on MPC_ERR_NOT_FINITE / _PARAMETER_RANGE: the offending index of p (-1: none) */
 } mpc_info;
 
 /* Short names of mpc_status, as they appear on the wire ("Converged", ...). */
@@ -72,6 +77,10 @@ typedef struct {
                  const double *y0, const double *q0,
                  double *z_out, double *y_out, mpc_info *info);
     double *time_budget_ms; /* the solver's time budget setting (NULL: not adjustable) */
+    int ngroups;                     /* constraint groups */
+    const char *const *group_names;  /* their names (ngroups) */
+    const double *group_violations;  /* after a solve: each group's largest violation, own units */
+    const char *(*parameter_name)(int index); /* how messages name entry index of p (may be NULL) */
 } mpc_solver_view;
 
 #ifdef __cplusplus

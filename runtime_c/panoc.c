@@ -88,6 +88,7 @@ typedef struct {
     int n_grad;               /* cost+gradient evaluations */
     int n_cost;               /* cost-only evaluations */
     double deadline;          /* absolute deadline in ms (<= 0: none) */
+    int scaled;               /* 1: the stop tests gamma ||R||; 0: ||R|| */
 } panoc_state;
 
 static double dot(const double *a, const double *b, int n)
@@ -128,6 +129,16 @@ static double fb_step(const panoc_state *st, const double *z, const double *g,
     const double *lo = st->prob->lower, *up = st->prob->upper;
     double n2 = 0.0;
     int i;
+    if (st->prob->project) {
+        for (i = 0; i < st->nz; ++i) zbar[i] = z[i] - st->gamma * g[i];
+        st->prob->project(st->prob->ctx, zbar);
+        for (i = 0; i < st->nz; ++i) {
+            double e = z[i] - zbar[i];
+            if (fpr) fpr[i] = e;
+            n2 += e * e;
+        }
+        return sqrt(n2);
+    }
     for (i = 0; i < st->nz; ++i) {
         double v = z[i] - st->gamma * g[i];
         if (v < lo[i]) v = lo[i];
@@ -260,6 +271,19 @@ static void keep_best(panoc_state *st)
     }
 }
 
+/* The residual the inner stop tests (see mpc_settings.scaled_residual). */
+static double inner_residual(const panoc_state *st)
+{
+    switch (st->scaled) {
+    case 1: return st->nfpr;                 /* gamma ||R|| */
+    case 2: {                                /* ||R|| / max(1, |psi|) */
+        double a = fabs(st->psi);
+        return st->nfpr / st->gamma / (a > 1.0 ? a : 1.0);
+    }
+    default: return st->nfpr / st->gamma;    /* ||R|| */
+    }
+}
+
 /*
  * One PANOC solve of min psi(z) over the box, from st->z (already in the
  * box). On return st->best holds the best forward-backward step (finite),
@@ -321,7 +345,7 @@ static mpc_status panoc_inner(panoc_state *st, double tol, int max_iter, double 
 
         /* psi(zbar): needed for the quadratic upper bound and for the answer */
         finite_bar = eval_value(st, st->zbar, &psi_bar, &st->cost_bar, st->hbar);
-        if (st->nfpr < tol && finite_bar) {
+        if (inner_residual(st) < tol && finite_bar) {
             st->best_nfpr = INFINITY; /* the converged point is the answer */
             keep_best(st);
             return MPC_CONVERGED;
@@ -372,14 +396,24 @@ static mpc_status panoc_inner(panoc_state *st, double tol, int max_iter, double 
                     continue;
                 }
                 /* zbar+ = Pi(z+ - gamma grad+), FBE(z+) */
-                for (i = 0; i < n; ++i) {
-                    double v = st->zt[i] - st->gamma * st->gradt[i], e;
-                    if (v < st->prob->lower[i]) v = st->prob->lower[i];
-                    if (v > st->prob->upper[i]) v = st->prob->upper[i];
-                    st->zbart[i] = v;
-                    e = st->zt[i] - v;
-                    nt2 += e * e;
-                    dg += st->gradt[i] * e;
+                if (st->prob->project) {
+                    for (i = 0; i < n; ++i) st->zbart[i] = st->zt[i] - st->gamma * st->gradt[i];
+                    st->prob->project(st->prob->ctx, st->zbart);
+                    for (i = 0; i < n; ++i) {
+                        double e = st->zt[i] - st->zbart[i];
+                        nt2 += e * e;
+                        dg += st->gradt[i] * e;
+                    }
+                } else {
+                    for (i = 0; i < n; ++i) {
+                        double v = st->zt[i] - st->gamma * st->gradt[i], e;
+                        if (v < st->prob->lower[i]) v = st->prob->lower[i];
+                        if (v > st->prob->upper[i]) v = st->prob->upper[i];
+                        st->zbart[i] = v;
+                        e = st->zt[i] - v;
+                        nt2 += e * e;
+                        dg += st->gradt[i] * e;
+                    }
                 }
                 fbet = psit - dg + nt2 / (2.0 * st->gamma);
                 if (fbet <= rhs) {
@@ -436,25 +470,47 @@ static double g_norm(const mpc_problem *p, const double *h, double *group_norms)
 
 #define MPC_MAX_GROUPS 16
 
+/* Largest violation per group at z (own units from the oracle, else max G_i). */
+static int group_violation(const mpc_problem *p, const double *z, const double *h, double *viol)
+{
+    int i, g;
+    if (p->violation) {
+        if (p->violation(p->ctx, z, viol) != MPC_EVAL_OK) return 0;
+        for (g = 0; g < p->ngroups; ++g)
+            if (!(viol[g] >= 0.0)) return 0; /* NaN is a failed evaluation, never "met" */
+        return 1;
+    }
+    for (g = 0; g < p->ngroups; ++g) viol[g] = 0.0;
+    for (i = 0; i < p->nh; ++i) {
+        double v = p->is_eq[i] ? fabs(h[i]) : h[i];
+        if (v != v) return 0;
+        if (v > viol[p->group[i]]) viol[p->group[i]] = v;
+    }
+    return 1;
+}
+
 int mpc_solve(const mpc_problem *prob, const mpc_settings *set,
               double *z, double *y, const double *q0,
               double *work, long work_len, mpc_info *info, double *group_norms,
-              double *group_penalties)
+              double *group_penalties, double *group_violations)
 {
     panoc_state st;
     double t0 = mpc_now_ms();
-    double q[MPC_MAX_GROUPS], gn[MPC_MAX_GROUPS], gprev = INFINITY, q_init;
+    double q[MPC_MAX_GROUPS], gn[MPC_MAX_GROUPS], q_init;
+    double viol[MPC_MAX_GROUPS], viol_prev[MPC_MAX_GROUPS], tol[MPC_MAX_GROUPS];
     double *w, *s, *ynew, *base = work, L_carry = 0.0;
     double q_used[MPC_MAX_GROUPS];
-    int nz, nh, mem, outer, i, g, total_inner = 0;
+    int has_entries[MPC_MAX_GROUPS];
+    int nz, nh, mem, outer, i, g, total_inner = 0, viol_ok = 0;
     mpc_status status = MPC_NOT_CONVERGED_ITERATIONS;
 
     if (!prob || !set || !z || !work || !info) return MPC_ERR_NULL_ARGUMENT;
     memset(info, 0, sizeof(*info));
+    info->error_index = -1;
     nz = prob->nz;
     nh = prob->nh;
     mem = set->lbfgs_memory;
-    if (nz <= 0 || nh < 0 || mem < 1 || prob->ngroups > MPC_MAX_GROUPS ||
+    if (nz <= 0 || nh < 0 || mem < 1 || prob->ngroups > MPC_MAX_GROUPS || prob->ngroups < 0 ||
         (nh > 0 && prob->ngroups < 1))
         return MPC_ERR_SETTINGS;
     if (work_len < mpc_workspace_doubles(nz, nh, mem)) return MPC_ERR_WORKSPACE;
@@ -499,20 +555,27 @@ int mpc_solve(const mpc_problem *prob, const mpc_settings *set,
     st.s = s;
     st.n_grad = st.n_cost = 0;
     st.deadline = set->time_budget_ms > 0.0 ? t0 + set->time_budget_ms : 0.0;
+    st.scaled = set->scaled_residual;
     st.cost_best = NAN;
 
-    /* project the initial guess onto the box */
+    /* project the initial guess onto Z */
     for (i = 0; i < nz; ++i) {
         double v = z[i];
         if (v < prob->lower[i]) v = prob->lower[i];
         if (v > prob->upper[i]) v = prob->upper[i];
         st.z[i] = v;
     }
-    for (g = 0; g < MPC_MAX_GROUPS; ++g)
+    if (prob->project) prob->project(prob->ctx, st.z);
+    for (g = 0; g < MPC_MAX_GROUPS; ++g) {
         q[g] = q_init * ((set->group_penalty_scale && g < prob->ngroups) ? set->group_penalty_scale[g] : 1.0);
+        tol[g] = (set->group_tolerance && g < prob->ngroups) ? set->group_tolerance[g] : set->constraint_tolerance;
+        viol[g] = viol_prev[g] = gn[g] = q_used[g] = 0.0;
+        has_entries[g] = 0;
+    }
+    for (i = 0; i < nh; ++i) has_entries[prob->group[i]] = 1;
 
     for (outer = 1; outer <= set->max_outer_iterations; ++outer) {
-        int iters = 0, all_ok = 1;
+        int iters = 0, met = 1;
         mpc_status inner;
         double gnorm, dy2 = 0.0, qmax = 0.0;
         /* w_i = q_group(i); s_i = y_i / (2 w_i) with multipliers, else 0 */
@@ -524,6 +587,7 @@ int mpc_solve(const mpc_problem *prob, const mpc_settings *set,
         total_inner += iters;
         memcpy(st.z, st.best, sizeof(double) * (size_t)nz); /* warm start of the next one */
         gnorm = g_norm(prob, st.hbest, gn);
+        viol_ok = group_violation(prob, st.best, st.hbest, viol);
         for (g = 0; g < prob->ngroups; ++g) {
             q_used[g] = q[g];
             if (q[g] > qmax) qmax = q[g];
@@ -545,33 +609,47 @@ int mpc_solve(const mpc_problem *prob, const mpc_settings *set,
             memcpy(y, ynew, sizeof(double) * (size_t)nh);
             info->delta_y_norm_over_c = sqrt(dy2) / (2.0 * qmax);
         }
+        if (!viol_ok && inner != MPC_NOT_FINITE_COMPUTATION) inner = MPC_NOT_FINITE_COMPUTATION;
         if (inner == MPC_NOT_FINITE_COMPUTATION || inner == MPC_NOT_CONVERGED_OUT_OF_TIME) {
             status = inner;
             break;
         }
-        if (set->group_tolerance) {
-            for (g = 0; g < prob->ngroups; ++g)
-                if (gn[g] > set->group_tolerance[g]) all_ok = 0;
-        }
-        if (gnorm <= set->constraint_tolerance && all_ok) {
+        /* the groups the penalties can act on decide the loop */
+        for (g = 0; g < prob->ngroups; ++g)
+            if (has_entries[g] && viol[g] > tol[g]) met = 0;
+        if (met) {
             if (inner == MPC_CONVERGED) {
                 status = MPC_CONVERGED;
                 break;
             }
             status = inner;
+            if (outer == set->max_outer_iterations) break;
             continue; /* feasible but not stationary: go on at the same penalty */
         }
         status = MPC_NOT_CONVERGED_ITERATIONS;
-        if (outer == set->max_outer_iterations) break;
-        if (set->sufficient_decrease > 0.0 && gnorm <= set->sufficient_decrease * gprev) {
-            gprev = gnorm;
-            continue;
+        if (outer > 1 && inner == MPC_CONVERGED) {
+            /* a violation that did not move at all while its penalty grew depends on
+               nothing the solver can change (a state fixed by x_0): locally infeasible */
+            int stuck = 1;
+            for (g = 0; g < prob->ngroups; ++g)
+                if (has_entries[g] && viol[g] > tol[g] &&
+                    fabs(viol[g] - viol_prev[g]) > 1e-9 * (viol[g] + tol[g]))
+                    stuck = 0;
+            if (stuck) {
+                status = MPC_NOT_CONVERGED_INFEASIBLE;
+                break;
+            }
         }
-        gprev = gnorm;
+        if (outer == set->max_outer_iterations) break;
         for (g = 0; g < prob->ngroups; ++g) {
-            double tol_g = set->group_tolerance ? set->group_tolerance[g] : -1.0;
             double fac = set->group_factor ? set->group_factor[g] : set->penalty_factor;
-            if (gn[g] > tol_g) q[g] *= fac;
+            int violated = viol[g] > tol[g];
+            /* a group whose violation fell enough keeps its penalty (the multipliers do the work) */
+            int decreased = set->sufficient_decrease > 0.0 && outer > 1 &&
+                            viol[g] <= set->sufficient_decrease * viol_prev[g];
+            /* one schedule for all (the paper's), unless per-group tolerances are given */
+            if (((set->grow_all_groups && !set->group_tolerance) || violated) && !decreased) q[g] *= fac;
+            viol_prev[g] = viol[g];
         }
         /*
          * The next inner problem starts from this one's Lipschitz estimate
@@ -590,10 +668,18 @@ int mpc_solve(const mpc_problem *prob, const mpc_settings *set,
         for (i = 0; i < nz; ++i) z[i] = st.z[i];
         status = MPC_NOT_FINITE_COMPUTATION;
     }
+    info->max_violation = 0.0;
+    info->constraints_met = viol_ok;
     for (g = 0; g < prob->ngroups; ++g) {
         if (group_norms) group_norms[g] = gn[g];
         if (group_penalties) group_penalties[g] = q_used[g];
+        if (group_violations) group_violations[g] = viol_ok ? viol[g] : HUGE_VAL;
+        if (viol[g] > info->max_violation) info->max_violation = viol[g];
+        if (!(viol[g] <= tol[g])) info->constraints_met = 0;
     }
+    if (!viol_ok) info->max_violation = HUGE_VAL;
+    /* Converged means the constraints are met, always */
+    if (status == MPC_CONVERGED && !info->constraints_met) status = MPC_NOT_CONVERGED_INFEASIBLE;
     info->status = status;
     info->num_inner_iterations = total_inner;
     info->num_gradient_evaluations = st.n_grad;

@@ -46,15 +46,28 @@ typedef struct {
      */
     int (*value_grad)(void *ctx, const double *z, const double *w, const double *s,
                       double *cost, double *pen, double *h, double *grad);
+    /*
+     * Euclidean projection onto the feasible set Z of z, in place (NULL:
+     * Z is the box lower/upper). Must be exact: PANOC relies on it.
+     */
+    void (*project)(void *ctx, double *z);
+    /*
+     * The largest violation per group at z, in the constraints' own units
+     * (metres of penetration for obstacles, input units for rate limits,
+     * the units of h for user constraints; 0 where met), ngroups values.
+     * NULL: max_i G_i per group. Returns MPC_EVAL_OK or MPC_EVAL_FAILED.
+     */
+    int (*violation)(void *ctx, const double *z, double *group_violation);
 } mpc_problem;
 
 /* Settings of one solve; defaults come from the generated header. */
 typedef struct {
-    double tolerance;              /* inner stop: ||z - Pi(z - gamma grad)|| below this */
-    double constraint_tolerance;   /* outer stop: ||G|| below this */
+    double tolerance;              /* inner stop: ||R|| = ||z - Pi(z - gamma grad)|| / gamma below this
+                                      (gamma ||R|| with scaled_residual) */
+    double constraint_tolerance;   /* outer stop: every group's largest violation (own units) below this */
     double initial_penalty;        /* q of the first outer iteration */
     double penalty_factor;         /* q <- factor * q between outer iterations (> 1) */
-    double sufficient_decrease;    /* keep q when ||G|| fell below this fraction of its last value (0: always grow) */
+    double sufficient_decrease;    /* keep a group's q when its violation fell below this fraction of the last (0: always grow) */
     int max_outer_iterations;      /* outer (penalty) iterations at most */
     int max_inner_iterations;      /* PANOC iterations per outer iteration at most */
     int lbfgs_memory;              /* L-BFGS pairs kept (workspace sized for the generated value) */
@@ -62,25 +75,34 @@ typedef struct {
     int use_multipliers;           /* 1: augmented Lagrangian shifts s = y/(2q); 0: pure penalty */
     const double *group_penalty_scale;   /* per group: initial penalty multiplier (NULL: all 1) */
     const double *group_factor;    /* per group: update factor (NULL: penalty_factor for all) */
-    const double *group_tolerance; /* per group: ||G_group|| tolerance (NULL: no per-group test) */
+    const double *group_tolerance; /* per group: violation tolerance in its units (NULL: constraint_tolerance) */
+    int scaled_residual;           /* what the inner stop tests: 1 gamma ||R|| (as OpEn and the paper);
+                                      0 ||R||, the fixed-point residual itself (gradient units, whatever
+                                      gamma); 2 ||R|| / max(1, |psi|) (relative to the cost's scale) */
+    int grow_all_groups;           /* 1: every q grows while any group is violated (one schedule, as the
+                                      paper; ignored when group_tolerance is given); 0: only the violated
+                                      groups' q grow */
 } mpc_settings;
 
 /* Doubles of workspace a problem with nz variables, nh entries, memory m needs. */
 long mpc_workspace_doubles(int nz, int nh, int lbfgs_memory);
 
 /*
- * Solve. z: in, the initial guess (projected onto the box first); out, the
+ * Solve. z: in, the initial guess (projected onto Z first); out, the
  * solution, always finite when the return value is MPC_OK. y: multipliers
  * (nh, may be NULL; used and updated when use_multipliers is 1). q0: initial
  * penalty, overriding the setting when not NULL. group_norms: out, ||G|| per
  * group (ngroups, may be NULL). group_penalties: out, the penalty q each group
- * reached (ngroups, may be NULL). work: mpc_workspace_doubles(...) doubles.
- * Returns an mpc_error; the way the solve ended is info->status.
+ * reached (ngroups, may be NULL). group_violations: out, each group's largest
+ * violation in its own units (ngroups, may be NULL). work:
+ * mpc_workspace_doubles(...) doubles. Returns an mpc_error; the way the
+ * solve ended is info->status, and info->constraints_met says whether
+ * every group is within its tolerance.
  */
 int mpc_solve(const mpc_problem *prob, const mpc_settings *settings,
               double *z, double *y, const double *q0,
               double *work, long work_len, mpc_info *info, double *group_norms,
-              double *group_penalties);
+              double *group_penalties, double *group_violations);
 
 /* Monotonic clock in milliseconds (for budgets and statistics). */
 double mpc_now_ms(void);

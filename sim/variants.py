@@ -5,14 +5,15 @@ own folder (``generated/<name>``):
 
 | key       | folder            | options                                              |
 |-----------|-------------------|------------------------------------------------------|
-| paper     | uav_nav           | the paper's formulation (77 parameters)              |
-| tune      | uav_nav_tune      | ``tunable=True``: weights qx, qu, qdu as parameters  |
-| capsule   | uav_nav_capsule   | ``segment_shape="capsule"``                          |
-| alm       | uav_nav_alm       | ``outer_method="alm"``                               |
-| guard     | uav_nav_guard     | ``safety_guard=True``                                |
+| default   | uav_nav           | the toolchain's default formulation (77 parameters)  |
+| paper     | uav_nav_paper     | the paper's formulation (77 parameters)              |
+| tune      | uav_nav_tune      | paper, ``tunable=True``: weights qx, qu, qdu as parameters |
+| capsule   | uav_nav_capsule   | paper, ``segment_shape="capsule"``                   |
+| alm       | uav_nav_alm       | paper, ``outer_method="alm"``                        |
+| guard     | uav_nav_guard     | paper, ``safety_guard=True``                         |
 
 A folder is (re)built only when its manifest is missing or stale: it does not match the variant
-(parameter count, weight defaults, segment shape, outer method, guard; see `manifest_matches`), or
+(parameter count, weight defaults, segment shape, settings; see `manifest_matches`), or
 it was built from other sources than the current code generator, runtime, templates and example
 (`source_fingerprint`, kept in the folder's ``sim_build.json``; a folder without it is stale when
 a source file is newer than its library). So every variant of a study comes from the same code.
@@ -29,11 +30,12 @@ from .solvers import DEFAULT_GENERATED, REPO_ROOT, SolverUnavailable, _codegen, 
 TUNING_FILE = REPO_ROOT / "examples" / "uav_nav.tuning.toml"
 
 VARIANTS: dict[str, dict[str, Any]] = {
-    "paper": {"name": "uav_nav"},
-    "tune": {"name": "uav_nav_tune", "tunable": True},
-    "capsule": {"name": "uav_nav_capsule", "segment_shape": "capsule"},
-    "alm": {"name": "uav_nav_alm", "outer_method": "alm"},
-    "guard": {"name": "uav_nav_guard", "safety_guard": True},
+    "default": {"name": "uav_nav"},
+    "paper": {"name": "uav_nav_paper", "formulation": "paper"},
+    "tune": {"name": "uav_nav_tune", "tunable": True, "formulation": "paper"},
+    "capsule": {"name": "uav_nav_capsule", "segment_shape": "capsule", "formulation": "paper"},
+    "alm": {"name": "uav_nav_alm", "outer_method": "alm", "formulation": "paper"},
+    "guard": {"name": "uav_nav_guard", "safety_guard": True, "formulation": "paper"},
 }
 
 
@@ -97,12 +99,12 @@ def _expected(opts: dict[str, Any]) -> dict[str, Any]:
     weights = {k: list(v) for k, v in ex.WEIGHTS.items()}
     weights.update(opts.get("tuning") or {})
     tunable = bool(opts.get("tunable"))
+    make = {k: v for k, v in opts.items() if k != "name"}
     return {
         "np": 77 + (14 if tunable else 0),
         "weights": ({"qx": weights["Qx"], "qu": weights["Qu"], "qdu": weights["Qdu"]} if tunable else {}),
         "shape": opts.get("segment_shape", "rectangle"),
-        "outer_method": opts.get("outer_method", "penalty"),
-        "safety_guard": bool(opts.get("safety_guard", False)),
+        "settings": ex.make_problem(name=opts["name"], **make).settings_obj.as_dict(),
     }
 
 
@@ -114,9 +116,7 @@ def manifest_matches(manifest: dict[str, Any], opts: dict[str, Any]) -> bool:
     seg = blocks.get("segments", {})
     settings = manifest.get("settings", {})
     return (manifest.get("np") == exp["np"] and weights == exp["weights"]
-            and seg.get("shape", "rectangle") == exp["shape"]
-            and settings.get("outer_method", "penalty") == exp["outer_method"]
-            and bool(settings.get("safety_guard", False)) == exp["safety_guard"])
+            and seg.get("shape", "rectangle") == exp["shape"] and settings == exp["settings"])
 
 
 def ensure_variant(key: str, generated_dir: str | Path | None = None,

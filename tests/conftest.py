@@ -126,8 +126,28 @@ def flagship_final(uav):
 
 @pytest.fixture
 def flagship(flagship_folder) -> codegen.Solver:
-    """A freshly loaded flagship solver (own memory and settings)."""
+    """A freshly loaded flagship solver (own memory and settings), default formulation."""
     return codegen.load(flagship_folder)
+
+
+@pytest.fixture(scope="session")
+def flagship_paper_folder(tmp_path_factory, uav) -> Path:
+    """The flagship in the paper's formulation (quadratic penalty, q = 1e3 x 4^i, four outer
+    iterations, rate limits penalised), generated and compiled once."""
+    out = tmp_path_factory.mktemp("flagship_paper")
+    return codegen.build(uav.make_problem(formulation="paper"), out_dir=out, instances=uav.instances())
+
+
+@pytest.fixture(scope="session")
+def flagship_paper_final(uav):
+    """The paper formulation's FinalProblem."""
+    return uav.make_problem(formulation="paper").finalize()
+
+
+@pytest.fixture
+def flagship_paper(flagship_paper_folder) -> codegen.Solver:
+    """A freshly loaded flagship solver in the paper's formulation."""
+    return codegen.load(flagship_paper_folder)
 
 
 @pytest.fixture(scope="session")

@@ -2,6 +2,7 @@
 schedules, capsule walls, the augmented Lagrangian, the safety guard, stall detection and escape,
 and the study runner. Solvers are built into a temporary folder (never into generated/)."""
 import json
+import math
 import subprocess
 import sys
 import types
@@ -123,8 +124,9 @@ def test_tunable_layout_and_default_weights_equal_fixed_build(gen):
     w = {b["name"]: b["default"] for b in man_t["parameters"] if b.get("kind") == "weight"}
     assert man_t["np"] == 91 and w["qx"] == [2.0, 2.0, 40.0, 5.0, 5.0, 5.0, 8.0, 8.0] and w["qdu"] == [10.0, 20.0, 20.0]
     for sc in ("cylinder", "two_walls"):
-        a = _run(gen, RunSpec("paper", "paper", sc, keep=True))["result"]
-        b = _run(gen, RunSpec("tune", "tune", sc, keep=True))["result"]
+        # no time budget: a solve cut short by a loaded machine would make the two runs differ
+        a = _run(gen, RunSpec("paper", "paper", sc, keep=True, settings={"time_budget_ms": 0.0}))["result"]
+        b = _run(gen, RunSpec("tune", "tune", sc, keep=True, settings={"time_budget_ms": 0.0}))["result"]
         assert a.summary["reached"] and b.summary["reached"]
         assert max_path_deviation(a, b) < 1e-6, sc
 
@@ -167,9 +169,13 @@ def test_group_schedule_changes_the_group_penalties(gen):
     b = grouped.solve(p)
     assert set(a.group_norms) == set(b.group_norms) == {"obstacles", "rate"}
     assert a.num_outer_iterations >= 2 and b.num_outer_iterations >= 2
-    # one schedule: q = 1e3 x 4^k; per group: the obstacles' q = 1e3 x 8^k (the largest group penalty)
+    # one schedule: q = 1e3 x 4^k; per group: the obstacles' q = 1e3 x 8^j and the rate limits'
+    # 1e3 x 2^i, each raised only in the outer iterations where its group was still violated
     assert a.penalty == pytest.approx(1e3 * 4.0 ** (a.num_outer_iterations - 1))
-    assert b.penalty == pytest.approx(1e3 * 8.0 ** (b.num_outer_iterations - 1))
+    for g, fac in (("obstacles", 8.0), ("rate", 2.0)):
+        k = math.log(b.group_penalties[g] / 1e3, fac)
+        assert abs(k - round(k)) < 1e-9 and 0 <= round(k) <= b.num_outer_iterations - 1, (g, b.group_penalties)
+    assert b.group_penalties["obstacles"] > 1e3  # the first penalty was not enough for the cylinder
     total = np.sqrt(sum(v * v for v in b.group_norms.values()))
     assert total == pytest.approx(b.f2_norm, rel=1e-9, abs=1e-12)
     if b.exit_status == "Converged":

@@ -18,16 +18,29 @@ RESULT_FIELDS = {"solution": np.ndarray, "cost": float, "exit_status": str, "num
                  "penalty": float, "solve_time_ms": float}
 
 
-def test_parameter_layout_matches_problem_md(flagship):
-    m = flagship.manifest
+def test_parameter_layout_matches_problem_md(flagship, flagship_paper):
+    # the paper's formulation: 19 entries per stage (5 circles, 10 segments, 4 rate terms)
+    m = flagship_paper.manifest
     assert m["np"] == 77 and m["nz"] == 120 and m["nh"] == 760 and m["nh_stage"] == 19
-    assert [(b["name"], b["offset"], b["size"]) for b in m["parameters"]] == LAYOUT
-    blocks = {b["name"]: b for b in m["parameters"]}
-    assert blocks["circles"]["count"] == 5 and blocks["circles"]["item"] == 3
-    assert blocks["segments"]["count"] == 10 and blocks["segments"]["item"] == 4
-    assert blocks["segments"]["safety"] == 0.4
-    assert m["u_min"] == [5.0, -0.2, -0.2] and m["u_max"] == [13.5, 0.2, 0.2]
-    assert m["N"] == 40 and m["Ts"] == 0.05 and m["nx"] == 8 and m["nu"] == 3
+    assert m["rate_chains"] == []
+    # the default: the rate limits are exact (projected chains), so h holds the 15 obstacles
+    d = flagship.manifest
+    assert d["np"] == 77 and d["nz"] == 120 and d["nh"] == 600 and d["nh_stage"] == 15
+    assert d["rate_chains"] == [{"input": 1, "max_rate": 0.08, "group": "rate"},
+                                {"input": 2, "max_rate": 0.08, "group": "rate"}]
+    assert d["groups"] == ["obstacles", "rate"] == m["groups"]
+    for mm in (m, d):
+        assert [(b["name"], b["offset"], b["size"]) for b in mm["parameters"]] == LAYOUT
+        blocks = {b["name"]: b for b in mm["parameters"]}
+        assert blocks["circles"]["count"] == 5 and blocks["circles"]["item"] == 3
+        assert blocks["segments"]["count"] == 10 and blocks["segments"]["item"] == 4
+        assert blocks["segments"]["safety"] == 0.4
+        # the ranges every solve checks: |coordinate| <= 1e4 m, 0 <= r <= 1e4 m
+        assert blocks["circles"]["lower"] == [-1e4, -1e4, 0.0] * 5
+        assert blocks["circles"]["upper"] == [1e4] * 15
+        assert blocks["segments"]["lower"] == [-1e4] * 40 and blocks["segments"]["upper"] == [1e4] * 40
+        assert mm["u_min"] == [5.0, -0.2, -0.2] and mm["u_max"] == [13.5, 0.2, 0.2]
+        assert mm["N"] == 40 and mm["Ts"] == 0.05 and mm["nx"] == 8 and mm["nu"] == 3
     # the C header says the same
     h = (flagship.folder / "uav_nav_solver.h").read_text()
     for name, off, size in LAYOUT:
@@ -35,7 +48,9 @@ def test_parameter_layout_matches_problem_md(flagship):
         assert f"UAV_NAV_P_{name.upper()}_SIZE {size}\n" in h
 
 
-def test_result_fields(flagship, uav):
+def test_result_fields(flagship_paper, uav):
+    """The paper's formulation: psi = J + q ||G||^2 at the schedule's penalties."""
+    flagship = flagship_paper
     p = uav.instances()[1]
     r = flagship.solve(p)
     for name, typ in RESULT_FIELDS.items():
@@ -59,6 +74,23 @@ def test_result_fields(flagship, uav):
     assert np.all(r.solution >= lo) and np.all(r.solution <= up)
     assert set(r.group_norms) == {"obstacles", "rate"}
     assert math.hypot(*r.group_norms.values()) == pytest.approx(r.f2_norm, rel=1e-9, abs=1e-15)
+
+
+@pytest.mark.parametrize("which", ["flagship", "flagship_paper"])
+def test_violations_reported_in_metres_and_radians(which, request, uav):
+    """max_violation and group_violations are those numpy computes from the returned inputs."""
+    solver = request.getfixturevalue(which)
+    for p in uav.instances():
+        solver.reset()
+        r = solver.solve(p)
+        v = uav.violations(p, r.solution)
+        assert r.group_violations["obstacles"] == pytest.approx(v["obstacles"], abs=1e-9)
+        assert r.group_violations["rate"] == pytest.approx(v["rate"], abs=1e-9)
+        assert r.max_violation == pytest.approx(max(v["obstacles"], v["rate"]), abs=1e-9)
+        assert r.constraints_met == (max(v["obstacles"], v["rate"]) <= 1e-3)
+        assert v["box"] == 0.0
+        if r.exit_status == "Converged":
+            assert r.constraints_met
 
 
 def test_named_solve_equals_positional(flagship, uav):

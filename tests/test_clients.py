@@ -48,7 +48,8 @@ PROTOCOL_MD = ROOT / "docs" / "PROTOCOL.md"
 OUT_OF_TIME = "NotConvergedOutOfTime"
 ATTEMPTS = 3  # repeats of a sequence that ran out of time (only with a time budget)
 STATUS = {0: "Converged", 1: "NotConvergedIterations", 2: "NotConvergedOutOfTime", 3: "NotFiniteInput",
-          4: "NotConvergedNotFiniteComputation"}
+          4: "NotConvergedNotFiniteComputation", 5: "GuardPreviousPlan", 6: "GuardFallback",
+          7: "NotConvergedInfeasible"}
 
 
 # ---------------------------------------------------------------- the server
@@ -207,8 +208,35 @@ def test_python_clients_error_codes_keep_warm_start(server, reference, cases):
                 out.append(client.solve(c["p2"]))  # rejected requests changed nothing
                 return out
             _same_sequence(sequence, lambda: _ref_sequence(reference, [(c["p"], c["z0"]), (c["p2"], None)]))
-        assert udp.ping() == {"name": "uav_nav", "np": 77, "nz": 120, "ny": 0, "nu": 3}
+        assert udp.ping() == {"name": "uav_nav", "np": 77, "nz": 120, "ny": 600, "nu": 3}
         assert tcp.ping(5) == 5
+
+
+def test_violation_fields_and_range_errors_over_both_protocols(server, reference, cases, uav):
+    """max_violation, group_violations and constraints_met arrive over UDP and TCP as in process;
+    a parameter outside its block's range is refused with error 3004 naming the slot, and the
+    next solve is unaffected."""
+    man = json.loads((Path(reference.folder) / "manifest.json").read_text())
+    bad = list(uav.parameter([0.0] * 8, [6.0, 0, 1, 0, 0, 0, 0, 0], circles=[[1.5, 0.0, 1e200]]))
+    with UdpClient(HOST, server.udp, timeout=5.0, manifest=man) as udp:
+        tcp = TcpClient(HOST, server.tcp, timeout=10.0, manifest=man)
+        for client in (udp, tcp):
+            for c in cases[:3]:
+                reference.reset()
+                want = reference.solve(c["p"], initial_guess=c["z0"])
+                got = client.solve(c["p"], initial_guess=c["z0"])
+                assert got.solution.tobytes() == want.solution.tobytes()
+                assert got.max_violation == want.max_violation
+                assert got.group_violations == want.group_violations
+                assert got.constraints_met == want.constraints_met
+            with pytest.raises(ServerError) as e:
+                client.solve(bad)
+            assert e.value.code == 3004
+            assert "parameter[24] (circles slot 0 (r))" in e.value.message and "1e+200" in e.value.message
+            reference.reset()
+            c = cases[0]
+            assert client.solve(c["p"], initial_guess=c["z0"]).solution.tobytes() == \
+                reference.solve(c["p"], initial_guess=c["z0"]).solution.tobytes()
 
 
 # ---------------------------------------------------------------- C client
@@ -257,7 +285,7 @@ def test_c_example_same_bits_as_in_process(server, reference, cases, c_example):
             r = subprocess.run([str(c_example), "-p", str(server.udp), "-t", "5000", "-g", "-z", "-n", "2"],
                                input=_values(c["p"], c["z0"]), capture_output=True, text=True, timeout=30)
             assert r.returncode == 0, r.stdout + r.stderr
-            assert r.stdout.splitlines()[0] == "pong uav_nav np 77 nz 120 ny 0 nu 3"
+            assert r.stdout.splitlines()[0] == "pong uav_nav np 77 nz 120 ny 600 nu 3"
             res = _parse_example(r.stdout)
             for x in res:
                 assert x.pop("u0") == x["solution"][:3]  # u_0 first
@@ -335,6 +363,7 @@ static int vectors(void) {
     CHECK(res.last_problem_norm_fpr == 1e-6 && res.delta_y_norm_over_c == 0 && res.f2_norm == 0 &&
           res.cost == 6.25 && res.penalty == 100 && res.solve_time_ms == 0.25);
     CHECK(z[0] == 1.0 && z[1] == -2.0 && z[2] == 0.5 && z[3] == -1.0 && y[0] == 0.5);
+    CHECK(res.ngroups == 1 && res.constraints_met == 1 && res.max_violation == 0.0 && res.group_violations[0] == 0.0);
     mpcc_result_init(&res, z, 3, y, 1);
     CHECK(mpcc_decode_solve_reply(v_solve_reply, sizeof v_solve_reply, &res, &err) == MPCC_E_BUFFER);
     mpcc_result_init(&res, z, 4, y, 1);
@@ -350,7 +379,7 @@ static int vectors(void) {
     return fails ? 1 : 0;
 }
 
-static double vals[1024], sol[1024];
+static double vals[1024], sol[1024], mult[1024];
 static char work[200000];
 
 /* probe tcp PORT NP [values...]: TCP ping, then solve with the first NP values as the parameter and
@@ -369,7 +398,7 @@ static int tcp(int argc, char **argv) {
     req.parameter = vals; req.np = np;
     if ((uint32_t)n > np) { req.initial_guess = vals + np; req.nz0 = (uint32_t)n - np; }
     for (k = 0; k < 2; ++k) {
-        mpcc_result_init(&res, sol, 1024, NULL, 0);
+        mpcc_result_init(&res, sol, 1024, mult, 1024);
         rc = mpcc_tcp_solve("127.0.0.1", port, 10000, &req, &res, &err, work, sizeof work);
         if (rc == MPCC_E_SERVER) { printf("error %%u: %%s\n", (unsigned)err.code, err.message); return 3; }
         if (rc != MPCC_OK) { printf("failed %%s\n", mpcc_strerror(rc)); return 1; }
@@ -491,14 +520,16 @@ def test_go_command_same_bits_as_in_process(server, reference, cases, go_cmd):
                 assert r.returncode == 0, r.stdout + r.stderr
                 lines = [json.loads(x) for x in r.stdout.splitlines()]
                 if proto == "-udp":
-                    assert lines[0] == {"name": "uav_nav", "np": 77, "nz": 120, "ny": 0, "nu": 3}
+                    assert lines[0] == {"name": "uav_nav", "np": 77, "nz": 120, "ny": 600, "nu": 3}
                     assert all(x["nu"] == 3 for x in lines[1:])
                 else:
                     assert lines[0] == {"Pong": 1}
                 for x in lines[1:]:
                     assert STATUS[x.pop("status")] == x["exit_status"]
                     x.pop("solve_time_ms"), x.pop("nu", None)
-                    assert x.pop("lagrange_multipliers") == []
+                    # the default (augmented Lagrangian) hands back its multipliers, which start
+                    # from 0 on every solve: not part of the in-process comparison
+                    assert len(x.pop("lagrange_multipliers")) == 600
                 return lines[1:]
             _same_sequence(client, lambda: [reference.solve(c["p"], initial_guess=c["z0"],
                                                             initial_penalty=req.get("initial_penalty")),

@@ -1,6 +1,7 @@
 """Solver-side features beyond the paper's formulation: runtime weights,
 per-group penalty schedules, the capsule wall shape, the augmented
-Lagrangian outer loop, the safety guard, parameter-only quantities."""
+Lagrangian outer loop, the safety guard, parameter-only quantities. Each is
+built on the paper's formulation and compared with it."""
 from __future__ import annotations
 
 import numpy as np
@@ -17,7 +18,8 @@ GOAL = [6.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0]
 @pytest.fixture(scope="module")
 def variants(tmp_path_factory, uav):
     out = tmp_path_factory.mktemp("variants")
-    mk = uav.make_problem
+    def mk(**kw):
+        return uav.make_problem(formulation="paper", **kw)
     return {
         "tune": codegen.build(mk(name="uav_tune", tunable=True), out),
         "capsule": codegen.build(mk(name="uav_capsule", segment_shape="capsule"), out),
@@ -26,7 +28,8 @@ def variants(tmp_path_factory, uav):
     }
 
 
-def test_paper_layout_kept_and_tunable_layout_extends_it(flagship, variants):
+def test_paper_layout_kept_and_tunable_layout_extends_it(flagship_paper, variants):
+    flagship = flagship_paper
     assert flagship.np == 77
     t = codegen.load(variants["tune"])
     blocks = {b["name"]: b for b in t.manifest["parameters"]}
@@ -35,7 +38,8 @@ def test_paper_layout_kept_and_tunable_layout_extends_it(flagship, variants):
     assert blocks["qx"]["kind"] == "weight" and blocks["qx"]["default"] == [2.0, 2.0, 40.0, 5.0, 5.0, 5.0, 8.0, 8.0]
 
 
-def test_runtime_weights_equal_the_built_ones_and_change_the_answer(flagship, variants, uav):
+def test_runtime_weights_equal_the_built_ones_and_change_the_answer(flagship_paper, variants, uav):
+    flagship = flagship_paper
     t = codegen.load(variants["tune"])
     for p in uav.instances()[:3]:
         flagship.reset()
@@ -46,7 +50,8 @@ def test_runtime_weights_equal_the_built_ones_and_change_the_answer(flagship, va
     # a weight changed at run time equals a rebuild with that weight
     w = {k: list(v) for k, v in uav.WEIGHTS.items()}
     w["Qx"][1] = 20.0
-    rebuilt = codegen.load(codegen.build(uav.make_problem(name="uav_w", tuning=w), variants["tune"].parent))
+    rebuilt = codegen.load(codegen.build(uav.make_problem(name="uav_w", tuning=w, formulation="paper"),
+                                         variants["tune"].parent))
     p = uav.instances()[1]
     r3 = rebuilt.solve(p)
     r4 = t.solve(t.parameter_vector(**{b["name"]: p[b["offset"]:b["offset"] + b["size"]]
@@ -74,7 +79,8 @@ def test_tuning_file_rebuilds_with_its_weights(tmp_path, uav):
     assert not (tmp_path / "g2").exists()
 
 
-def test_group_schedules_raise_only_the_failing_group(flagship, uav):
+def test_group_schedules_raise_only_the_failing_group(flagship_paper, uav):
+    flagship = flagship_paper
     p = uav.parameter([0.0, 0.0, 1.0, 1.0, 0.0, 0.0, 0.0, 0.0], GOAL, circles=[[1.6, 0.05, 0.7]])
     flagship.set_settings(time_budget_ms=0)
     base = flagship.solve(p, initial_guess=[9.81, 0, 0] * 40)
@@ -117,10 +123,10 @@ def rect_entry(px, py, seg, d):
 
 
 @pytest.mark.parametrize("shape", ["rectangle", "capsule"])
-def test_wall_shapes_match_their_formulas(shape, variants, flagship, uav):
+def test_wall_shapes_match_their_formulas(shape, variants, flagship_paper, uav):
     """h of the first segment slot at x_1 equals the shape's formula, slanted,
     vertical and zero-length segments included."""
-    s = flagship if shape == "rectangle" else codegen.load(variants["capsule"])
+    s = flagship_paper if shape == "rectangle" else codegen.load(variants["capsule"])
     rng = np.random.default_rng(3)
     segs = [[1.0, -1.0, 1.0, 1.0], [0.2, 0.3, 1.4, -0.5], [0.5, 0.5, 0.5, 0.5], [-0.3, 0.2, 0.9, 0.2]]
     nhs = s.manifest["nh_stage"]
@@ -148,7 +154,8 @@ def test_capsule_solves_flagship_instances(variants):
         assert r.f2_norm < 2e-2, r
 
 
-def test_alm_reaches_lower_infeasibility_than_the_penalty(flagship, variants):
+def test_alm_reaches_lower_infeasibility_than_the_penalty(flagship_paper, variants):
+    flagship = flagship_paper
     alm = codegen.load(variants["alm"])
     flagship.set_settings(time_budget_ms=0)
     alm.set_settings(time_budget_ms=0)
@@ -176,8 +183,13 @@ def test_guard_falls_back_only_when_unconverged_and_unsafe(variants, uav):
     plain.set_settings(max_outer_iterations=1, max_inner_iterations=2)
     worst = lambda z: g.evaluate(p, z)[2].reshape(40, 19)[:, :15].max()  # noqa: E731
     assert worst(r.solution) < worst(plain.solve(p).solution)
+    # braking rolled out: u_k = (g, vy_k / 2, -vx_k / 2) at the state the braking itself leads to,
+    # clipped to the box (numpy rollout of the returned inputs)
     u = r.solution.reshape(40, 3)
-    assert np.all(u == u[0]) and u[0, 2] == -0.2  # braking: pitch back against vx, clipped to the box
+    xs = np.vstack([np.array(p[:8]), uav.rollout(p, r.solution)[:-1]])
+    want = np.clip(np.c_[np.full(40, 9.81), 0.5 * xs[:, 4], -0.5 * xs[:, 3]], uav.U_MIN, uav.U_MAX)
+    np.testing.assert_allclose(u, want, atol=1e-12)
+    assert u[0, 2] == -0.2 and u[-1, 2] > -0.2  # pitched back fully at first, less as the UAV slows
     # the previous plan, shifted, is used when it is safe
     safe = uav.parameter([0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0], GOAL)
     g.set_settings(max_outer_iterations=4, max_inner_iterations=500, time_budget_ms=0)

@@ -61,8 +61,8 @@ def model(uav) -> LinearModel:
     return linear_model(uav)
 
 
-def dsl_problem(m: LinearModel, **settings) -> codegen.Problem:
-    prob = codegen.Problem("lin_uav", nx=NX, nu=NU, horizon=N, ts=TS)
+def dsl_problem(m: LinearModel, name: str = "lin_uav", **settings) -> codegen.Problem:
+    prob = codegen.Problem(name, nx=NX, nu=NU, horizon=N, ts=TS)
     for name, size in (("x0", 8), ("xref", 8), ("uref", 3), ("uprev", 3)):
         prob.parameter(name, size)
     prob.initial_state("x0")
@@ -86,12 +86,20 @@ def dsl_problem(m: LinearModel, **settings) -> codegen.Problem:
 #: tight settings: augmented Lagrangian (a pure penalty needs q ~ 1e9 here), no time budget
 TIGHT = dict(outer_method="alm", tolerance=1e-8, constraint_tolerance=1e-8, initial_penalty=1e3,
              penalty_factor=4.0, sufficient_decrease=0.25, max_outer_iterations=30, max_inner_iterations=5000,
-             time_budget_ms=0.0)
+             time_budget_ms=0.0, stop_on="scaled_residual", rate_limits="penalty")
 
 
 @pytest.fixture(scope="module")
 def lin_solver(model, tmp_path_factory) -> codegen.Solver:
     return codegen.load(codegen.build(dsl_problem(model, **TIGHT), out_dir=tmp_path_factory.mktemp("lin_uav")))
+
+
+@pytest.fixture(scope="module")
+def lin_solver_projected(model, tmp_path_factory) -> codegen.Solver:
+    """The same QP with the rate limits exact: z projected onto each input's box-and-rate chain."""
+    tight = dict(TIGHT, rate_limits="projected")
+    return codegen.load(codegen.build(dsl_problem(model, name="lin_uav_proj", **tight),
+                                      out_dir=tmp_path_factory.mktemp("lin_uav_proj")))
 
 
 @dataclass
@@ -198,8 +206,11 @@ def test_active_constraints_in_the_oracle(qp_solutions):
 
 
 @pytest.mark.parametrize("name", list(CASES))
-def test_matches_clarabel(lin_solver, qp_solutions, name):
+@pytest.mark.parametrize("rates", ["penalised", "projected"])
+def test_matches_clarabel(lin_solver, lin_solver_projected, qp_solutions, name, rates):
     qs = qp_solutions[name]
+    if rates == "projected":
+        lin_solver = lin_solver_projected
     lin_solver.reset()  # no multipliers carried over from another instance
     r = lin_solver.solve(_p(CASES[name]), initial_guess=np.tile(U_HOVER, N))
     zerr = np.linalg.norm(r.solution - qs.z) / np.linalg.norm(qs.z)
@@ -209,10 +220,15 @@ def test_matches_clarabel(lin_solver, qp_solutions, name):
           f"min rate slack {qs.rate_slack.min():.1e}")
     assert r.exit_status == "Converged"
     assert zerr <= REL and cerr <= REL
-    assert r.f2_norm <= 1e-8
+    # the constraint tolerance bounds the largest violation (here in input units: radians)
+    assert r.max_violation <= 1e-8 and r.constraints_met and r.f2_norm <= 1e-7
     # the multipliers of the rate limits agree with the QP's active set
-    if qs.rate_slack.min() < 1e-8:
+    if qs.rate_slack.min() < 1e-8 and rates == "penalised":
         assert max(r.lagrange_multipliers) > 0.0
+    if rates == "projected":
+        # exact: no rate entry in h, and the chain is met to rounding
+        du = np.diff(np.r_[_p(CASES[name])[19:22].reshape(1, 3), r.solution.reshape(N, 3)], axis=0)[:, 1:]
+        assert np.abs(du).max() <= RATE + 1e-12 and r.group_violations["rate"] <= 1e-12
 
 
 def test_pure_penalty_does_not_diverge_at_huge_penalties(model, tmp_path):

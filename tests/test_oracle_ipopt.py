@@ -1,6 +1,6 @@
-"""IPOPT oracle on flagship instances with obstacles in the way.
+"""IPOPT oracle on flagship instances with obstacles in the way, the paper's formulation.
 
-Our solver runs with the paper's settings, no time budget and the inner
+Our solver runs with the paper's formulation and settings, no time budget and the inner
 tolerance tightened from 1e-4 to 1e-5. (The paper's 1e-4 is on the
 gamma-scaled residual ||z - T(z)||, as OpEn's; at q = 6.4e4 gamma is about
 1e-6, so 1e-4 ends inner problems early. The closed loop and the OpEn
@@ -36,9 +36,9 @@ IDS = [f"{kind}{i}" for kind, i, _ in INSTANCES]
 
 
 @pytest.fixture(scope="module")
-def ipopt_psi(flagship_final):
+def ipopt_psi(flagship_paper_final):
     """psi(z, p, q) as a CasADi function and an IPOPT solver over the box."""
-    fp = flagship_final
+    fp = flagship_paper_final
     H = fp.horizon_functions()
     z = ca.SX.sym("z", fp.nz)
     p = ca.SX.sym("p", fp.np)
@@ -60,7 +60,8 @@ _basins = []
 
 
 @pytest.mark.parametrize("kind,idx,p", INSTANCES, ids=IDS)
-def test_psi_within_one_percent_of_ipopt(flagship, ipopt_psi, kind, idx, p):
+def test_psi_within_one_percent_of_ipopt(flagship_paper, ipopt_psi, kind, idx, p):
+    flagship = flagship_paper
     f_psi, solver, lbx, ubx, cold = ipopt_psi
     flagship.set_settings(time_budget_ms=0, tolerance=INNER_TOLERANCE)
     r = flagship.solve(p, initial_guess=cold)

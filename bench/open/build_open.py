@@ -57,7 +57,7 @@ def make_open_problem(tuning=None):
     import opengen as og
     import uav_nav
 
-    fp = uav_nav.make_problem(tuning=tuning).finalize()
+    fp = uav_nav.make_problem(tuning=tuning, formulation="paper").finalize()
     H = fp.horizon_functions()
     nz = H["J"].size1_in(0)
     npar = H["J"].size1_in(1)

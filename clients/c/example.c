@@ -21,7 +21,8 @@
 
 static double values[MAX_VALUES];
 static double solution[MAX_VALUES];
-static uint8_t buffer[MPCC_UDP_BUFFER_BYTES(MAX_VALUES, MAX_VALUES, 0)];
+static double multipliers[MAX_VALUES];
+static uint8_t buffer[MPCC_UDP_BUFFER_BYTES(MAX_VALUES, MAX_VALUES, MAX_VALUES)];
 
 static int read_values(FILE *in, double *out, size_t cap, size_t *count) {
     char tok[64];
@@ -52,10 +53,11 @@ static int read_values(FILE *in, double *out, size_t cap, size_t *count) {
 
 static void print_result(const mpcc_result *r, int all) {
     uint32_t i;
-    printf("status %u %s outer %u inner %u fpr %.17g f2_norm %.17g cost %.17g penalty %.17g solve_time_ms %.17g\n",
+    printf("status %u %s outer %u inner %u fpr %.17g f2_norm %.17g cost %.17g penalty %.17g solve_time_ms %.17g"
+           " constraints_met %d max_violation %.17g\n",
            (unsigned)r->status, mpcc_status_name(r->status), (unsigned)r->num_outer_iterations,
            (unsigned)r->num_inner_iterations, r->last_problem_norm_fpr, r->f2_norm, r->cost, r->penalty,
-           r->solve_time_ms);
+           r->solve_time_ms, r->constraints_met, r->max_violation);
     printf("u0");
     for (i = 0; i < r->nu; ++i) printf(" %.17g", r->solution[i]);
     printf("\n");
@@ -121,7 +123,7 @@ int main(int argc, char **argv) {
     }
     printf("pong %s np %u nz %u ny %u nu %u\n", pong.name, (unsigned)pong.np, (unsigned)pong.nz,
            (unsigned)pong.ny, (unsigned)pong.nu);
-    if (pong.nz > MAX_VALUES || pong.ny > 0 || (with_guess && count < pong.nz)) {
+    if (pong.nz > MAX_VALUES || pong.ny > MAX_VALUES || (with_guess && count < pong.nz)) {
         fprintf(stderr, "unsupported dimensions or too few values for an initial guess\n");
         mpcc_udp_close(&c);
         return 2;
@@ -135,7 +137,7 @@ int main(int argc, char **argv) {
         req.nz0 = pong.nz;
     }
     for (i = 0; i < solves; ++i) {
-        mpcc_result_init(&res, solution, MAX_VALUES, NULL, 0);
+        mpcc_result_init(&res, solution, MAX_VALUES, multipliers, MAX_VALUES);
         rc = mpcc_udp_solve(&c, &req, &res, &err, buffer, sizeof buffer);
         if (rc == MPCC_E_SERVER) {
             printf("error %u: %s\n", (unsigned)err.code, err.message);

@@ -64,6 +64,8 @@ extern "C" {
 #define MPCC_HEADER_BYTES 16u        /* common header */
 #define MPCC_SOLVE_FIXED 40u         /* solve request before its arrays */
 #define MPCC_REPLY_FIXED 88u         /* solve reply before its arrays */
+#define MPCC_TRAILER_FIXED 16u       /* violation trailer before its array */
+#define MPCC_MAX_GROUPS 16u          /* constraint groups a reply carries at most */
 #define MPCC_PONG_FIXED 36u          /* pong before the solver name */
 #define MPCC_ERROR_FIXED 24u         /* error reply before its message */
 #define MPCC_NAME_MAX 64u            /* longest solver name in a pong */
@@ -88,10 +90,11 @@ extern "C" {
 #define MPCC_CODE_NOT_FINITE 1800u
 #define MPCC_CODE_SOLVE_FAILED 2000u
 #define MPCC_CODE_PARAMETERS 3003u
+#define MPCC_CODE_PARAMETER_RANGE 3004u
 
 /* Sizes of datagrams, and of a buffer that holds any of them for one solver. */
 #define MPCC_SOLVE_REQUEST_BYTES(np, nz0, ny0) (MPCC_SOLVE_FIXED + 8u * ((np) + (nz0) + (ny0)))
-#define MPCC_SOLVE_REPLY_BYTES(nz, ny) (MPCC_REPLY_FIXED + 8u * ((nz) + (ny)))
+#define MPCC_SOLVE_REPLY_BYTES(nz, ny) (MPCC_REPLY_FIXED + MPCC_TRAILER_FIXED + 8u * ((nz) + (ny) + MPCC_MAX_GROUPS))
 #define MPCC_MAX2_(a, b) ((a) > (b) ? (a) : (b))
 #define MPCC_UDP_BUFFER_BYTES(np, nz, ny)                                      \
     MPCC_MAX2_(MPCC_MAX2_(MPCC_SOLVE_REQUEST_BYTES(np, nz, ny),                \
@@ -136,6 +139,10 @@ typedef struct {
     double cost;
     double penalty;
     double solve_time_ms;
+    uint32_t ngroups;                   /* constraint groups carried */
+    int constraints_met;                /* 1: every group within its tolerance */
+    double max_violation;               /* largest violation, constraints' own units */
+    double group_violations[MPCC_MAX_GROUPS]; /* per group, the manifest's order */
     double *solution;                   /* caller array: nz values are written */
     size_t solution_cap;
     double *multipliers;                /* caller array (may be NULL when ny = 0) */
@@ -305,9 +312,20 @@ MPCC_API int mpcc_decode_solve_reply(const uint8_t *b, size_t len, mpcc_result *
     res->cost = mpcc_get_f64(b + 64);
     res->penalty = mpcc_get_f64(b + 72);
     res->solve_time_ms = mpcc_get_f64(b + 80);
-    if (res->nz > MPCC_MAX_DATAGRAM / 8u || res->ny > MPCC_MAX_DATAGRAM / 8u ||
-        len != MPCC_REPLY_FIXED + 8u * ((size_t)res->nz + res->ny) || res->nu > res->nz)
+    if (res->nz > MPCC_MAX_DATAGRAM / 8u || res->ny > MPCC_MAX_DATAGRAM / 8u || res->nu > res->nz ||
+        len < MPCC_REPLY_FIXED + MPCC_TRAILER_FIXED + 8u * ((size_t)res->nz + res->ny))
         return MPCC_E_PROTOCOL;
+    {
+        const uint8_t *t = b + MPCC_REPLY_FIXED + 8u * ((size_t)res->nz + res->ny);
+        uint32_t flags = mpcc_get_u32(t + 4);
+        res->ngroups = mpcc_get_u32(t);
+        res->max_violation = mpcc_get_f64(t + 8);
+        if (res->ngroups > MPCC_MAX_GROUPS || flags > 1u ||
+            len != MPCC_REPLY_FIXED + MPCC_TRAILER_FIXED + 8u * ((size_t)res->nz + res->ny + res->ngroups))
+            return MPCC_E_PROTOCOL;
+        res->constraints_met = (int)flags;
+        for (i = 0; i < res->ngroups; ++i) res->group_violations[i] = mpcc_get_f64(t + MPCC_TRAILER_FIXED + 8u * i);
+    }
     if (res->nz > res->solution_cap || (res->nz > 0 && res->solution == NULL) ||
         res->ny > res->multipliers_cap || (res->ny > 0 && res->multipliers == NULL))
         return MPCC_E_BUFFER;
@@ -343,6 +361,9 @@ MPCC_API const char *mpcc_status_name(uint32_t status) {
     case 2: return "NotConvergedOutOfTime";
     case 3: return "NotFiniteInput";
     case 4: return "NotConvergedNotFiniteComputation";
+    case 5: return "GuardPreviousPlan";
+    case 6: return "GuardFallback";
+    case 7: return "NotConvergedInfeasible";
     default: return "Unknown";
     }
 }

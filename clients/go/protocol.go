@@ -26,6 +26,10 @@ const (
 	HeaderBytes     = 16
 	SolveFixedBytes = 40
 	ReplyFixedBytes = 88
+	// TrailerFixedBytes is the violation trailer's size before its array.
+	TrailerFixedBytes = 16
+	// MaxGroups bounds the constraint groups a reply carries.
+	MaxGroups       = 16
 	PongFixedBytes  = 36
 	ErrorFixedBytes = 24
 	NameMax         = 64
@@ -59,7 +63,8 @@ var Magic = [4]byte{'M', 'P', 'C', '1'}
 
 // StatusNames maps the numeric exit status of a UDP reply to its JSON name.
 var StatusNames = []string{"Converged", "NotConvergedIterations", "NotConvergedOutOfTime",
-	"NotFiniteInput", "NotConvergedNotFiniteComputation"}
+	"NotFiniteInput", "NotConvergedNotFiniteComputation", "GuardPreviousPlan", "GuardFallback",
+	"NotConvergedInfeasible"}
 
 // StatusName is the name of a numeric exit status ("Unknown(N)" when not defined).
 func StatusName(s uint32) string {
@@ -121,6 +126,12 @@ type Result struct {
 	Solution            []float64 `json:"solution"`
 	LagrangeMultipliers []float64 `json:"lagrange_multipliers"`
 	Cost                float64   `json:"cost"`
+	// MaxViolation is the largest constraint violation, in the constraints' own units.
+	MaxViolation float64 `json:"max_violation"`
+	// GroupViolations holds each group's largest violation (TCP: by name; UDP: by index, "0", "1", ...).
+	GroupViolations map[string]float64 `json:"group_violations"`
+	// ConstraintsMet is true when every group is within its tolerance.
+	ConstraintsMet bool `json:"constraints_met"`
 	// Status is the numeric exit status (section 1).
 	Status uint32 `json:"status"`
 	// Nu is the number of inputs per stage (UDP replies only; 0 from TCP).
@@ -274,8 +285,19 @@ func DecodeSolveReply(b []byte) (*Result, error) {
 		SolveTimeMs:        f(80),
 	}
 	nz, ny := uint64(le.Uint32(b[28:])), uint64(le.Uint32(b[32:]))
-	if uint64(len(b)) != ReplyFixedBytes+8*(nz+ny) {
+	t := ReplyFixedBytes + 8*(nz+ny)
+	if uint64(len(b)) < t+TrailerFixedBytes {
 		return nil, malformed("solve reply of %d bytes for nz %d, ny %d", len(b), nz, ny)
+	}
+	ng, flags := uint64(le.Uint32(b[t:])), le.Uint32(b[t+4:])
+	if ng > MaxGroups || flags > 1 || uint64(len(b)) != t+TrailerFixedBytes+8*ng {
+		return nil, malformed("solve reply of %d bytes for nz %d, ny %d, %d groups", len(b), nz, ny, ng)
+	}
+	r.MaxViolation = f(int(t) + 8)
+	r.ConstraintsMet = flags == 1
+	r.GroupViolations = make(map[string]float64, ng)
+	for i := uint64(0); i < ng; i++ {
+		r.GroupViolations[fmt.Sprint(i)] = f(int(t + TrailerFixedBytes + 8*i))
 	}
 	if uint64(r.Nu) > nz {
 		return nil, malformed("nu %d > nz %d", r.Nu, nz)

@@ -11,6 +11,14 @@ static double clamp(double x)
     return x < -10.0 ? -10.0 : (x > 10.0 ? 10.0 : x);
 }
 
+static const char *const fake_group_names[1] = {"box"};
+
+static const char *fake_parameter_name(int i)
+{
+    static const char *const names[FAKE_NP] = {"a[0]", "a[1]", "a[2]"};
+    return (i >= 0 && i < FAKE_NP) ? names[i] : "";
+}
+
 void fake_solver_init(fake_solver *s, mpc_solver_view *view)
 {
     memset(s, 0, sizeof *s);
@@ -22,6 +30,10 @@ void fake_solver_init(fake_solver *s, mpc_solver_view *view)
     view->nu = FAKE_NU;
     view->solver = s;
     view->solve = fake_solver_solve;
+    view->ngroups = 1;
+    view->group_names = fake_group_names;
+    view->group_violations = s->violation;
+    view->parameter_name = fake_parameter_name;
 }
 
 int fake_solver_solve(void *solver, const double *p, const double *z0, const double *y0,
@@ -38,6 +50,10 @@ int fake_solver_solve(void *solver, const double *p, const double *z0, const dou
             return MPC_ERR_NOT_FINITE;
     if (p[0] == 999.0)
         return MPC_ERR_SETTINGS;
+    if (p[2] == 555.0) { /* a parameter outside its declared range */
+        info->error_index = 2;
+        return MPC_ERR_PARAMETER_RANGE;
+    }
     start = z0 ? z0 : s->last;
     z[0] = clamp(p[0]);
     z[1] = clamp(p[1]);
@@ -58,6 +74,11 @@ int fake_solver_solve(void *solver, const double *p, const double *z0, const dou
     info->psi = cost;
     info->penalty = q0 ? *q0 : 10.0;
     info->solve_time_ms = 0.25;
+    s->violation[0] = 0.0;
+    for (i = 0; i < 3; i++)
+        if (fabs(p[i]) - 10.0 > s->violation[0]) s->violation[0] = fabs(p[i]) - 10.0;
+    info->max_violation = s->violation[0];
+    info->constraints_met = s->violation[0] <= 1e-3;
     y_out[0] = y0 ? y0[0] + 1.0 : 0.5;
     memcpy(z_out, z, sizeof z);
     if (p[0] != 777.0) {

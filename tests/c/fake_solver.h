@@ -25,6 +25,7 @@
 typedef struct {
     double last[FAKE_NZ];  /* previous solution (the warm start) */
     long solves;           /* successful solves so far */
+    double violation[1];   /* group "box": how far p0 .. p2 lie outside [-10, 10] */
 } fake_solver;
 
 /* Reset s and fill view so that it serves s. */

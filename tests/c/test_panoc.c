@@ -178,6 +178,7 @@ static mpc_problem make_problem(ctx_t *c, double lo, double up)
 {
     mpc_problem p;
     int i;
+    memset(&p, 0, sizeof p);
     for (i = 0; i < NZ_MAX; ++i) {
         LO[i] = lo;
         UP[i] = up;
@@ -249,7 +250,7 @@ static void test_rosenbrock_box(void)
     c.nz = 2;
     p = make_problem(&c, -2.0, 2.0);
     UP[0] = 0.5;
-    rc = mpc_solve(&p, &s, z, NULL, NULL, work, wlen(&p, &s), &info, NULL, NULL);
+    rc = mpc_solve(&p, &s, z, NULL, NULL, work, wlen(&p, &s), &info, NULL, NULL, NULL);
     CHECK(rc == MPC_OK, "rc = %d", rc);
     CHECK(info.status == MPC_CONVERGED, "status %s", mpc_status_name(info.status));
     CHECK(fabs(z[0] - 0.5) < 1e-8 && fabs(z[1] - 0.25) < 1e-7, "z = (%.12g, %.12g)", z[0], z[1]);
@@ -261,7 +262,7 @@ static void test_rosenbrock_box(void)
     z[0] = -1.2;
     z[1] = 1.0;
     UP[0] = 2.0;
-    rc = mpc_solve(&p, &s, z, NULL, NULL, work, wlen(&p, &s), &info, NULL, NULL);
+    rc = mpc_solve(&p, &s, z, NULL, NULL, work, wlen(&p, &s), &info, NULL, NULL, NULL);
     CHECK(rc == MPC_OK && info.status == MPC_CONVERGED, "rc %d status %d", rc, info.status);
     CHECK(fabs(z[0] - 1.0) < 1e-6 && fabs(z[1] - 1.0) < 1e-6, "z = (%.12g, %.12g)", z[0], z[1]);
     end();
@@ -296,7 +297,7 @@ static void test_penalty_closed_form(void)
     begin("penalty_closed_form");
     setup_halfplane(&c);
     p = make_problem(&c, -10.0, 10.0);
-    rc = mpc_solve(&p, &s, z, NULL, NULL, work, wlen(&p, &s), &info, gn, NULL);
+    rc = mpc_solve(&p, &s, z, NULL, NULL, work, wlen(&p, &s), &info, gn, NULL, NULL);
     CHECK(rc == MPC_OK, "rc = %d", rc);
     CHECK(info.status == MPC_CONVERGED, "status %s", mpc_status_name(info.status));
     q = info.penalty;
@@ -317,7 +318,7 @@ static void test_penalty_closed_form(void)
     {
         double q0 = 250.0;
         z[0] = z[1] = 0.0;
-        rc = mpc_solve(&p, &s, z, NULL, &q0, work, wlen(&p, &s), &info, NULL, NULL);
+        rc = mpc_solve(&p, &s, z, NULL, &q0, work, wlen(&p, &s), &info, NULL, NULL, NULL);
         CHECK(rc == MPC_OK && info.status == MPC_CONVERGED, "rc %d status %d", rc, info.status);
         CHECK(fabs(info.penalty - 2500.0) < 1e-9, "penalty %g, expected 250 -> 2500", info.penalty);
         q = info.penalty;
@@ -330,7 +331,7 @@ static void test_penalty_closed_form(void)
         IS_EQ[0] = 1;
         c.b[0] = 4.0; /* x + y = 4: the unconstrained minimum (2, 1) is on the feasible side */
         z[0] = z[1] = 0.0;
-        rc = mpc_solve(&p, &s, z, NULL, NULL, work, wlen(&p, &s), &info, NULL, NULL);
+        rc = mpc_solve(&p, &s, z, NULL, NULL, work, wlen(&p, &s), &info, NULL, NULL, NULL);
         CHECK(rc == MPC_OK && info.status == MPC_CONVERGED, "rc %d status %d", rc, info.status);
         q = info.penalty;
         t = -1.0 / (1.0 + 2.0 * q); /* t = x + y - 4 = (3 - 4) / (1 + 2q) */
@@ -361,7 +362,7 @@ static void test_multipliers(void)
     s.initial_penalty = 10.0;
     s.penalty_factor = 2.0;
     s.max_outer_iterations = 40;
-    rc = mpc_solve(&p, &s, z, y, NULL, work, wlen(&p, &s), &info, NULL, NULL);
+    rc = mpc_solve(&p, &s, z, y, NULL, work, wlen(&p, &s), &info, NULL, NULL, NULL);
     CHECK(rc == MPC_OK, "rc = %d", rc);
     CHECK(info.status == MPC_CONVERGED, "status %s", mpc_status_name(info.status));
     CHECK(fabs(z[0] - 1.5) < 1e-8 && fabs(z[1] - 0.5) < 1e-8, "z = (%.12g, %.12g)", z[0], z[1]);
@@ -390,7 +391,7 @@ static void test_nan_trial(void)
     p = make_problem(&c, -3.0, 3.0);
     z[0] = 0.0;
     z[1] = 0.0;
-    rc = mpc_solve(&p, &s, z, NULL, NULL, work, wlen(&p, &s), &info, NULL, NULL);
+    rc = mpc_solve(&p, &s, z, NULL, NULL, work, wlen(&p, &s), &info, NULL, NULL, NULL);
     CHECK(rc == MPC_OK, "rosenbrock: rc = %d", rc);
     CHECK(c.nan_evals > 0, "rosenbrock: the test never reached the NaN region");
     CHECK(info.status == MPC_CONVERGED, "rosenbrock: status %s (NaN evaluations %d)",
@@ -408,7 +409,7 @@ static void test_nan_trial(void)
     c.c[0] = 2.5;
     p = make_problem(&c, -10.0, 10.0);
     z[0] = -5.0;
-    rc = mpc_solve(&p, &s, z, NULL, NULL, work, wlen(&p, &s), &info, NULL, NULL);
+    rc = mpc_solve(&p, &s, z, NULL, NULL, work, wlen(&p, &s), &info, NULL, NULL, NULL);
     CHECK(rc == MPC_OK, "huber: rc = %d", rc);
     CHECK(c.nan_evals > 0, "huber: the test never reached the NaN region");
     CHECK(info.status != MPC_NOT_FINITE_COMPUTATION, "huber: status %s after %d NaN evaluations",
@@ -432,19 +433,19 @@ static void test_nan_input(void)
     begin("nan_input");
     setup_halfplane(&c);
     p = make_problem(&c, -10.0, 10.0);
-    rc = mpc_solve(&p, &s, z, NULL, NULL, work, wlen(&p, &s), &info, NULL, NULL);
+    rc = mpc_solve(&p, &s, z, NULL, NULL, work, wlen(&p, &s), &info, NULL, NULL, NULL);
     CHECK(rc == MPC_ERR_NOT_FINITE, "NaN guess: rc = %d", rc);
     CHECK(info.status == MPC_NOT_FINITE_INPUT, "NaN guess: status %d", info.status);
     CHECK(c.evals == 0, "NaN guess: %d evaluations", c.evals);
     z[0] = INFINITY;
-    rc = mpc_solve(&p, &s, z, NULL, NULL, work, wlen(&p, &s), &info, NULL, NULL);
+    rc = mpc_solve(&p, &s, z, NULL, NULL, work, wlen(&p, &s), &info, NULL, NULL, NULL);
     CHECK(rc == MPC_ERR_NOT_FINITE && info.status == MPC_NOT_FINITE_INPUT, "Inf guess: rc %d", rc);
     z[0] = 0.0;
     s.use_multipliers = 1;
-    rc = mpc_solve(&p, &s, z, y, NULL, work, wlen(&p, &s), &info, NULL, NULL);
+    rc = mpc_solve(&p, &s, z, y, NULL, work, wlen(&p, &s), &info, NULL, NULL, NULL);
     CHECK(rc == MPC_ERR_NOT_FINITE && info.status == MPC_NOT_FINITE_INPUT, "Inf multiplier: rc %d", rc);
     s.use_multipliers = 0;
-    rc = mpc_solve(&p, &s, z, NULL, &q0, work, wlen(&p, &s), &info, NULL, NULL);
+    rc = mpc_solve(&p, &s, z, NULL, &q0, work, wlen(&p, &s), &info, NULL, NULL, NULL);
     CHECK(rc == MPC_ERR_NOT_FINITE && info.status == MPC_NOT_FINITE_INPUT, "NaN q0: rc %d", rc);
     CHECK(c.evals == 0, "%d evaluations on rejected input", c.evals);
     end();
@@ -465,21 +466,21 @@ static void test_workspace(void)
     p = make_problem(&c, -10.0, 10.0);
     need = mpc_workspace_doubles(2, 1, MEM);
     CHECK(need == 11 * 2 + 2 * MEM * 2 + 2 * MEM + 7 * 1, "workspace formula gives %ld", need);
-    rc = mpc_solve(&p, &s, z, NULL, NULL, work, need - 1, &info, NULL, NULL);
+    rc = mpc_solve(&p, &s, z, NULL, NULL, work, need - 1, &info, NULL, NULL, NULL);
     CHECK(rc == MPC_ERR_WORKSPACE, "short workspace: rc = %d", rc);
     CHECK(c.evals == 0, "short workspace: %d evaluations", c.evals);
-    rc = mpc_solve(&p, &s, z, NULL, NULL, work, need, &info, NULL, NULL);
+    rc = mpc_solve(&p, &s, z, NULL, NULL, work, need, &info, NULL, NULL, NULL);
     CHECK(rc == MPC_OK, "exact workspace: rc = %d", rc);
-    rc = mpc_solve(&p, &s, z, NULL, NULL, NULL, need, &info, NULL, NULL);
+    rc = mpc_solve(&p, &s, z, NULL, NULL, NULL, need, &info, NULL, NULL, NULL);
     CHECK(rc == MPC_ERR_NULL_ARGUMENT, "NULL workspace: rc = %d", rc);
-    rc = mpc_solve(&p, &s, z, NULL, NULL, work, need, NULL, NULL, NULL);
+    rc = mpc_solve(&p, &s, z, NULL, NULL, work, need, NULL, NULL, NULL, NULL);
     CHECK(rc == MPC_ERR_NULL_ARGUMENT, "NULL info: rc = %d", rc);
     s.penalty_factor = 0.5;
-    rc = mpc_solve(&p, &s, z, NULL, NULL, work, need, &info, NULL, NULL);
+    rc = mpc_solve(&p, &s, z, NULL, NULL, work, need, &info, NULL, NULL, NULL);
     CHECK(rc == MPC_ERR_SETTINGS, "penalty_factor 0.5: rc = %d", rc);
     s = default_settings();
     s.tolerance = 0.0;
-    rc = mpc_solve(&p, &s, z, NULL, NULL, work, need, &info, NULL, NULL);
+    rc = mpc_solve(&p, &s, z, NULL, NULL, work, need, &info, NULL, NULL, NULL);
     CHECK(rc == MPC_ERR_SETTINGS, "tolerance 0: rc = %d", rc);
     end();
 }
@@ -500,7 +501,7 @@ static void test_time_budget(void)
     p = make_problem(&c, -2.0, 2.0);
     s.tolerance = 1e-14;
     s.time_budget_ms = 1e-6;
-    rc = mpc_solve(&p, &s, z, NULL, NULL, work, wlen(&p, &s), &info, NULL, NULL);
+    rc = mpc_solve(&p, &s, z, NULL, NULL, work, wlen(&p, &s), &info, NULL, NULL, NULL);
     CHECK(rc == MPC_OK, "rc = %d", rc);
     CHECK(info.status == MPC_NOT_CONVERGED_OUT_OF_TIME, "status %s", mpc_status_name(info.status));
     CHECK(finite_vec(z, 2), "non-finite solution (%g, %g)", z[0], z[1]);
@@ -512,7 +513,7 @@ static void test_time_budget(void)
     setup_halfplane(&c);
     p = make_problem(&c, -10.0, 10.0);
     z[0] = z[1] = 0.0;
-    rc = mpc_solve(&p, &s, z, NULL, NULL, work, wlen(&p, &s), &info, NULL, NULL);
+    rc = mpc_solve(&p, &s, z, NULL, NULL, work, wlen(&p, &s), &info, NULL, NULL, NULL);
     CHECK(rc == MPC_OK && info.status == MPC_NOT_CONVERGED_OUT_OF_TIME, "penalty: rc %d status %s",
           rc, mpc_status_name(info.status));
     CHECK(finite_vec(z, 2) && isfinite(info.f2_norm), "penalty: non-finite result");
@@ -562,22 +563,27 @@ static void test_group_settings(void)
     GROUP[1] = 1;
     s.initial_penalty = 1.0;
 
-    /* one schedule for both: equal penalties, 1 -> 10 -> ... -> 1e4 (sqrt(2)/(1 + q) <= 1e-3) */
-    rc = mpc_solve(&p, &s, z, NULL, NULL, work, wlen(&p, &s), &info, gn, NULL);
+    /* one schedule for both: equal penalties, 1 -> 10 -> ... -> 1e3 (largest violation
+       1/(1 + q) <= 1e-3 in each group) */
+    s.grow_all_groups = 1;
+    rc = mpc_solve(&p, &s, z, NULL, NULL, work, wlen(&p, &s), &info, gn, NULL, NULL);
     CHECK(rc == MPC_OK && info.status == MPC_CONVERGED, "shared: rc %d status %s", rc,
           mpc_status_name(info.status));
-    CHECK(fabs(implied_penalty(z[0]) / 1e4 - 1.0) < 1e-4 && fabs(implied_penalty(z[1]) / 1e4 - 1.0) < 1e-4,
-          "shared: implied penalties %.9g %.9g, expected 1e4 both", implied_penalty(z[0]),
+    CHECK(fabs(implied_penalty(z[0]) / 1e3 - 1.0) < 1e-4 && fabs(implied_penalty(z[1]) / 1e3 - 1.0) < 1e-4,
+          "shared: implied penalties %.9g %.9g, expected 1e3 both", implied_penalty(z[0]),
           implied_penalty(z[1]));
-    CHECK(fabs(info.penalty - 1e4) < 1e-6, "shared: reported penalty %g", info.penalty);
+    CHECK(fabs(info.penalty - 1e3) < 1e-6, "shared: reported penalty %g", info.penalty);
+    CHECK(info.constraints_met == 1 && fabs(info.max_violation - 1.0 / 1001.0) < 1e-9,
+          "shared: constraints_met %d, max violation %.12g", info.constraints_met, info.max_violation);
 
     /* per-group tolerances: group 1 stops growing at q = 10 (violation 1/11 <= 0.1) */
+    s.grow_all_groups = 0;
     s.constraint_tolerance = 1.0; /* the global test does not decide */
     s.group_tolerance = tol;
     s.group_factor = factor;
     s.group_penalty_scale = scale;
     z[0] = z[1] = 0.0;
-    rc = mpc_solve(&p, &s, z, NULL, NULL, work, wlen(&p, &s), &info, gn, NULL);
+    rc = mpc_solve(&p, &s, z, NULL, NULL, work, wlen(&p, &s), &info, gn, NULL, NULL);
     CHECK(rc == MPC_OK && info.status == MPC_CONVERGED, "tolerance: rc %d status %s", rc,
           mpc_status_name(info.status));
     CHECK(fabs(implied_penalty(z[0]) - 1000.0) < 1e-4, "tolerance: group 0 penalty %.9g, expected 1000",
@@ -594,7 +600,7 @@ static void test_group_settings(void)
     factor[1] = 2.0;
     s.max_outer_iterations = 20;
     z[0] = z[1] = 0.0;
-    rc = mpc_solve(&p, &s, z, NULL, NULL, work, wlen(&p, &s), &info, gn, NULL);
+    rc = mpc_solve(&p, &s, z, NULL, NULL, work, wlen(&p, &s), &info, gn, NULL, NULL);
     CHECK(rc == MPC_OK && info.status == MPC_CONVERGED, "factor: rc %d status %s", rc,
           mpc_status_name(info.status));
     /* group 0: 1, 10, 100 (1/101 <= 1e-2); group 1: 1, 2, 4, ..., 128 (1/129 <= 1e-2) */
@@ -604,13 +610,14 @@ static void test_group_settings(void)
           implied_penalty(z[1]));
     CHECK(info.num_outer_iterations == 8, "factor: %d outer iterations, expected 8", info.num_outer_iterations);
 
-    /* per-group initial scale: group 1 starts 100 times higher */
+    /* per-group initial scale: group 1 starts 100 times higher (one schedule for both) */
+    s.grow_all_groups = 1;
     s.group_factor = NULL;
     s.group_tolerance = NULL;
     s.constraint_tolerance = 1e-3;
     scale[1] = 100.0;
     z[0] = z[1] = 0.0;
-    rc = mpc_solve(&p, &s, z, NULL, NULL, work, wlen(&p, &s), &info, gn, NULL);
+    rc = mpc_solve(&p, &s, z, NULL, NULL, work, wlen(&p, &s), &info, gn, NULL, NULL);
     CHECK(rc == MPC_OK && info.status == MPC_CONVERGED, "scale: rc %d status %s", rc,
           mpc_status_name(info.status));
     /* outer 1: (1, 100), 2: (10, 1000), 3: (100, 1e4), 4: (1000, 1e5): ||G|| <= 1e-3 */
@@ -618,6 +625,15 @@ static void test_group_settings(void)
           implied_penalty(z[0]));
     CHECK(fabs(implied_penalty(z[1]) / 1e5 - 1.0) < 1e-4, "scale: group 1 penalty %.9g, expected 1e5",
           implied_penalty(z[1]));
+
+    /* only the violated groups grow: group 1 keeps 1000 once it is met */
+    s.grow_all_groups = 0;
+    z[0] = z[1] = 0.0;
+    rc = mpc_solve(&p, &s, z, NULL, NULL, work, wlen(&p, &s), &info, gn, NULL, NULL);
+    CHECK(rc == MPC_OK && info.status == MPC_CONVERGED, "violated: rc %d status %s", rc,
+          mpc_status_name(info.status));
+    CHECK(fabs(implied_penalty(z[0]) / 1000.0 - 1.0) < 1e-4 && fabs(implied_penalty(z[1]) / 1000.0 - 1.0) < 1e-4,
+          "violated: penalties %.9g %.9g, expected 1000 both", implied_penalty(z[0]), implied_penalty(z[1]));
     end();
 }
 
@@ -634,11 +650,11 @@ static void test_warm_start(void)
     setup_halfplane(&c);
     p = make_problem(&c, -10.0, 10.0);
     s.initial_penalty = 1000.0;
-    rc = mpc_solve(&p, &s, z, NULL, NULL, work, wlen(&p, &s), &info, NULL, NULL);
+    rc = mpc_solve(&p, &s, z, NULL, NULL, work, wlen(&p, &s), &info, NULL, NULL, NULL);
     CHECK(rc == MPC_OK && info.status == MPC_CONVERGED, "cold: rc %d", rc);
     z1[0] = z[0];
     z1[1] = z[1];
-    rc = mpc_solve(&p, &s, z, NULL, NULL, work, wlen(&p, &s), &info, NULL, NULL);
+    rc = mpc_solve(&p, &s, z, NULL, NULL, work, wlen(&p, &s), &info, NULL, NULL, NULL);
     CHECK(rc == MPC_OK && info.status == MPC_CONVERGED, "warm: rc %d", rc);
     CHECK(info.num_inner_iterations <= 2, "warm: %d inner iterations from the solution",
           info.num_inner_iterations);
@@ -647,9 +663,9 @@ static void test_warm_start(void)
     /* the same cold solve twice: the same bits (the workspace holds no state) */
     {
         double za[2] = {0.0, 0.0}, zb[2] = {0.0, 0.0};
-        mpc_solve(&p, &s, za, NULL, NULL, work, wlen(&p, &s), &info, NULL, NULL);
+        mpc_solve(&p, &s, za, NULL, NULL, work, wlen(&p, &s), &info, NULL, NULL, NULL);
         for (rc = 0; rc < WORK_LEN; ++rc) work[rc] = 12345.0; /* garbage in the workspace */
-        mpc_solve(&p, &s, zb, NULL, NULL, work, wlen(&p, &s), &info, NULL, NULL);
+        mpc_solve(&p, &s, zb, NULL, NULL, work, wlen(&p, &s), &info, NULL, NULL, NULL);
         CHECK(memcmp(za, zb, sizeof za) == 0, "repeat: (%.17g, %.17g) vs (%.17g, %.17g)", za[0], za[1],
               zb[0], zb[1]);
     }

@@ -208,6 +208,8 @@ static void test_vectors_decode(void)
     CHECK(r.header.id == 7 && r.status == MPC_CONVERGED && r.num_outer_iterations == 1 &&
               r.num_inner_iterations == 3 && r.nz == 4 && r.ny == 1 && r.nu == 2, "reply ints");
     CHECK(z[0] == 1.0 && z[1] == -2.0 && z[2] == 0.5 && z[3] == -1.0, "reply solution");
+    CHECK(r.ngroups == 1 && r.constraints_met == 1 && r.max_violation == 0.0 && r.group_violations[0] == 0.0,
+          "reply trailer: %u groups, met %u", r.ngroups, r.constraints_met);
     CHECK(y[0] == 0.5 && r.cost == 6.25 && r.penalty == 100.0 && r.solve_time_ms == 0.25 &&
               r.last_problem_norm_fpr == 1e-6, "reply doubles");
     CHECK(mpc_udp_decode_error(v[5].bytes, v[5].len, &e) == 0, "error decodes");
@@ -387,7 +389,8 @@ static void test_json_requests(void)
                 "{\"exit_status\":\"Converged\",\"num_outer_iterations\":1,"
                 "\"num_inner_iterations\":2,\"last_problem_norm_fpr\":9.9999999999999995e-07,"
                 "\"delta_y_norm_over_c\":0,\"f2_norm\":0,\"solve_time_ms\":0.25,\"penalty\":10,"
-                "\"solution\":[1,2,3,3],\"lagrange_multipliers\":[0.5],\"cost\":23}");
+                "\"solution\":[1,2,3,3],\"lagrange_multipliers\":[0.5],\"cost\":23,"
+                "\"max_violation\":0,\"group_violations\":{\"box\":0},\"constraints_met\":true}");
     json_expect(&f, "{\"Run\": {\"parameter\": [1, 200, 3], \"initial_guess\": [1, 2, 3, 3],"
                     " \"initial_lagrange_multipliers\": [2], \"initial_penalty\": 50}}",
                 0, "\"exit_status\":\"NotConvergedIterations\"");
@@ -430,7 +433,10 @@ static void test_json_requests(void)
     /* a rejected request does not touch the warm start: the last good solution was [1,2,3,3] */
     json_expect(&f, "{\"Run\": {\"parameter\": [5, 5], \"initial_guess\": [9, 9, 9, 9]}}", 3003,
                 "wrong number of parameters");
-    json_expect(&f, "{\"Run\": {\"parameter\": [1, 2, 3]}}", 0, "\"cost\":0}");
+    json_expect(&f, "{\"Run\": {\"parameter\": [1, 2, 3]}}", 0, "\"cost\":0,");
+    /* a parameter outside its block's range: error 3004 naming the entry, nothing solved */
+    json_expect(&f, "{\"Run\": {\"parameter\": [1, 2, 555]}}", 3004,
+                "parameter[2] (a[2]) = 555 is outside the range its block declares");
     /* long multi-byte names are cut on a character boundary: the reply stays valid UTF-8 */
     {
         int d;
