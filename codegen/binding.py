@@ -74,10 +74,12 @@ class SolverResult:
 
     @property
     def u0(self) -> np.ndarray:
-        """The first input, the one to apply."""
+        """The first input, the one to apply (raises SolverError when nu is not known)."""
+        if self._nu is None:
+            raise SolverError("u0 needs the number of inputs per stage: give the client manifest=... or nu=...")
         return self.solution[: self._nu]
 
-    _nu: int = 0
+    _nu: Optional[int] = None
 
     @property
     def converged(self) -> bool:

@@ -172,10 +172,12 @@ class TcpClient(_Named):
     """Client of the OpEn-compatible JSON protocol over TCP (one request per connection)."""
 
     def __init__(self, host: str = "127.0.0.1", port: int = 8333, timeout: float = 5.0,
-                 manifest: Union[None, str, Path, Dict[str, Any]] = None):
+                 manifest: Union[None, str, Path, Dict[str, Any]] = None, nu: Optional[int] = None):
+        """``nu`` (inputs per stage, for ``result.u0``) defaults to the manifest's; JSON replies do not carry it."""
         self.addr = (host, port)
         self.timeout = timeout
         self._load_manifest(manifest)
+        self.nu = int(nu) if nu is not None else (int(self.manifest["nu"]) if self.manifest else None)
 
     def request(self, obj: Any) -> Any:
         """Send one JSON request, return the parsed reply (None when the server sent nothing)."""
@@ -216,11 +218,13 @@ class TcpClient(_Named):
         d = self.request({"Run": run})
         if isinstance(d, dict) and d.get("type") == "Error":
             raise ServerError(int(d["code"]), str(d["message"]))
-        return SolverResult(exit_status=d["exit_status"], num_outer_iterations=d["num_outer_iterations"],
-                            num_inner_iterations=d["num_inner_iterations"],
-                            last_problem_norm_fpr=d["last_problem_norm_fpr"],
-                            delta_y_norm_over_c=d["delta_y_norm_over_c"], f2_norm=d["f2_norm"],
-                            solve_time_ms=d["solve_time_ms"], penalty=d["penalty"],
-                            solution=np.array(d["solution"]), lagrange_multipliers=d["lagrange_multipliers"],
-                            cost=d["cost"], psi=math.nan, num_gradient_evaluations=-1,
-                            num_cost_evaluations=-1)
+        res = SolverResult(exit_status=d["exit_status"], num_outer_iterations=d["num_outer_iterations"],
+                           num_inner_iterations=d["num_inner_iterations"],
+                           last_problem_norm_fpr=d["last_problem_norm_fpr"],
+                           delta_y_norm_over_c=d["delta_y_norm_over_c"], f2_norm=d["f2_norm"],
+                           solve_time_ms=d["solve_time_ms"], penalty=d["penalty"],
+                           solution=np.array(d["solution"]), lagrange_multipliers=d["lagrange_multipliers"],
+                           cost=d["cost"], psi=math.nan, num_gradient_evaluations=-1,
+                           num_cost_evaluations=-1)
+        res._nu = self.nu
+        return res

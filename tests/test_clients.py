@@ -211,6 +211,26 @@ def test_python_clients_error_codes_keep_warm_start(server, reference, cases):
         assert tcp.ping(5) == 5
 
 
+def test_python_clients_u0(server, reference, cases, flagship_folder):
+    """result.u0 is the first nu solution values over both protocols, as in process."""
+    c = cases[2]
+    want = reference.solve(c["p"], initial_guess=c["z0"]).u0
+    assert want.shape == (3,)
+    manifest = flagship_folder / "manifest.json"
+    with UdpClient(HOST, server.udp, timeout=5.0) as udp:
+        clients = [udp, TcpClient(HOST, server.tcp, timeout=10.0, manifest=manifest),
+                   TcpClient(HOST, server.tcp, timeout=10.0, nu=3)]
+        for client in clients:
+            for attempt in range(ATTEMPTS):
+                r = client.solve(c["p"], initial_guess=c["z0"])
+                if r.exit_status != OUT_OF_TIME:
+                    break
+            assert r.u0.tobytes() == want.tobytes() == r.solution[:3].tobytes(), type(client).__name__
+    bare = TcpClient(HOST, server.tcp, timeout=10.0).solve(c["p"], initial_guess=c["z0"])
+    with pytest.raises(codegen.SolverError, match="u0 needs the number of inputs per stage"):
+        bare.u0
+
+
 # ---------------------------------------------------------------- C client
 
 def _cc():
