@@ -1,6 +1,6 @@
 """The flagship: reactive UAV navigation NMPC (Lindqvist et al., IEEE TCST 2021).
 
-Every number as stated in shared/PROBLEM.md. Build with
+Every number as stated in docs/FLAGSHIP.md. Build with
 
     python -m codegen build examples/uav_nav.py
 
@@ -115,7 +115,7 @@ problem = make_problem()
 
 def parameter(x0, xref=None, uprev=None, circles=(), segments=(), n_circles: int = 5,
               n_segments: int = 10) -> List[float]:
-    """A flagship parameter vector, obstacle slots padded as PROBLEM.md says."""
+    """A flagship parameter vector, obstacle slots padded as docs/FLAGSHIP.md says."""
     xref = list(xref) if xref is not None else [0.0] * 8
     uprev = list(uprev) if uprev is not None else [G, 0.0, 0.0]
     p = list(map(float, x0)) + list(map(float, xref)) + [G, 0.0, 0.0] + list(map(float, uprev))

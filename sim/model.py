@@ -1,4 +1,4 @@
-"""UAV plant of the flagship problem (see PROBLEM.md), integrated with RK4 substeps.
+"""UAV plant of the flagship problem (docs/FLAGSHIP.md), integrated with RK4 substeps.
 
 State x = (px, py, pz, vx, vy, vz, phi, theta), input u = (T, phi_ref, theta_ref)::
 
@@ -30,7 +30,7 @@ U_HOVER = np.array([G, 0.0, 0.0])
 
 @dataclass(frozen=True)
 class ModelParams:
-    """Coefficients of the UAV model; the defaults are the nominal values of PROBLEM.md."""
+    """Coefficients of the UAV model; the defaults are the nominal values of docs/FLAGSHIP.md."""
 
     g: float = G
     Ax: float = 0.1

@@ -9,7 +9,7 @@ import pytest
 
 import codegen
 
-#: PROBLEM.md's parameter layout: (name, offset, size)
+#: the parameter layout of docs/FLAGSHIP.md: (name, offset, size)
 LAYOUT = [("x0", 0, 8), ("xref", 8, 8), ("uref", 16, 3), ("uprev", 19, 3),
           ("circles", 22, 15), ("segments", 37, 40)]
 

@@ -2,7 +2,7 @@
 
 The flagship's dynamics are linearised at hover (x = (0, 0, 1, 0, ...),
 u = (9.81, 0, 0)) and discretised by forward Euler (Ts = 0.05): x+ = A x +
-B u + c. With PROBLEM.md's quadratic cost, the input box and the rate limits
+B u + c. With docs/FLAGSHIP.md's quadratic cost, the input box and the rate limits
 |du| <= 0.08 on phi_ref and theta_ref, and no obstacles, single shooting
 gives a strictly convex QP in z, built here with numpy and solved by
 Clarabel to 1e-12. The same problem is built with the DSL (discrete
