@@ -27,9 +27,13 @@ from . import __version__
 from .errors import BuildError, ProblemError
 from .problem import FinalProblem, Problem
 
-ROOT = Path(__file__).resolve().parent.parent
-TEMPLATES = ROOT / "templates"
-RUNTIME = ROOT / "runtime_c"
+PACKAGE = Path(__file__).resolve().parent
+ROOT = PACKAGE.parent
+# an installed wheel carries the templates and the C runtime inside the package (codegen/templates,
+# codegen/runtime_c); a checkout has them at the top of the repository
+_DATA = PACKAGE if (PACKAGE / "templates").is_dir() else ROOT
+TEMPLATES = _DATA / "templates"
+RUNTIME = _DATA / "runtime_c"
 #: runtime files the solver library needs
 CORE_RUNTIME = ["panoc.c", "mpc_status.c"]
 #: runtime files the server needs on top
@@ -83,8 +87,8 @@ def source_fingerprint() -> str:
     """
     import hashlib
     h = hashlib.sha256()
-    files = sorted(list((ROOT / "codegen").glob("*.py")) + list(TEMPLATES.glob("*.j2")) +
-                   list(RUNTIME.glob("*.[ch]")))
+    # by folder, then by name: the same order (and digest) in a checkout and in an installed wheel
+    files = (sorted(PACKAGE.glob("*.py")) + sorted(TEMPLATES.glob("*.j2")) + sorted(RUNTIME.glob("*.[ch]")))
     for f in files:
         h.update(f.name.encode())
         h.update(f.read_bytes())

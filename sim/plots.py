@@ -5,7 +5,11 @@ import csv
 from pathlib import Path
 from typing import Sequence
 
-import matplotlib
+try:
+    import matplotlib
+except ImportError as exc:  # an installed wheel without its [sim] extra
+    raise ImportError("the simulator's figures need matplotlib: pip install 'mpc-codegen[sim]' "
+                      "(or pip install matplotlib)") from exc
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402

@@ -8,10 +8,10 @@ from typing import Any, Sequence
 from .loop import CONTROLLERS, RunConfig, RunResult, run_scenario
 from .plots import figures, plot_inputs, write_csv
 from .scene import load_scenario
-from .solvers import REPO_ROOT
+from .solvers import DATA_ROOT
 
 PAPER_SCENARIOS = ("cylinder", "two_walls", "opening")
-SCENARIO_DIR = REPO_ROOT / "scenarios"
+SCENARIO_DIR = DATA_ROOT / "scenarios"
 
 
 def _fmt(v: Any, digits: int = 2) -> str:

@@ -19,8 +19,12 @@ from types import ModuleType
 from typing import Any
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
-DEFAULT_GENERATED = REPO_ROOT / "generated"
-EXAMPLE = REPO_ROOT / "examples" / "uav_nav.py"
+# an installed wheel carries the scenarios and the example inside the package (sim/scenarios,
+# sim/examples) and builds into ./generated; a checkout uses the repository's folders
+INSTALLED = (Path(__file__).resolve().parent / "scenarios").is_dir()
+DATA_ROOT = Path(__file__).resolve().parent if INSTALLED else REPO_ROOT
+DEFAULT_GENERATED = Path("generated") if INSTALLED else REPO_ROOT / "generated"
+EXAMPLE = DATA_ROOT / "examples" / "uav_nav.py"
 
 SOLVERS = {
     "nav": ("uav_nav", 5, 10),

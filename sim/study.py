@@ -19,9 +19,9 @@ import numpy as np
 from .controllers import NmpcController
 from .loop import RunConfig, RunResult, run_scenario
 from .scene import load_scenario
-from .solvers import REPO_ROOT
+from .solvers import DATA_ROOT
 
-SCENARIO_DIR = REPO_ROOT / "scenarios"
+SCENARIO_DIR = DATA_ROOT / "scenarios"
 
 
 @dataclass

@@ -24,9 +24,9 @@ import json
 from pathlib import Path
 from typing import Any
 
-from .solvers import DEFAULT_GENERATED, REPO_ROOT, SolverUnavailable, _codegen, _example
+from .solvers import DATA_ROOT, DEFAULT_GENERATED, INSTALLED, REPO_ROOT, SolverUnavailable, _codegen, _example
 
-TUNING_FILE = REPO_ROOT / "examples" / "uav_nav.tuning.toml"
+TUNING_FILE = DATA_ROOT / "examples" / "uav_nav.tuning.toml"
 
 VARIANTS: dict[str, dict[str, Any]] = {
     "paper": {"name": "uav_nav"},
@@ -38,6 +38,9 @@ VARIANTS: dict[str, dict[str, Any]] = {
 
 
 SOURCE_GLOBS = ("codegen/*.py", "templates/*", "runtime_c/*.c", "runtime_c/*.h", "examples/uav_nav.py")
+if INSTALLED:  # the same files where an installed wheel keeps them
+    SOURCE_GLOBS = ("codegen/*.py", "codegen/templates/*", "codegen/runtime_c/*.c", "codegen/runtime_c/*.h",
+                    "sim/examples/uav_nav.py")
 FINGERPRINT_FILE = "sim_build.json"
 
 
