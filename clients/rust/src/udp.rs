@@ -1,0 +1,127 @@
+//! The UDP binary protocol (docs/PROTOCOL.md section 3): one datagram per request and per reply.
+
+use crate::error::{Error, Result};
+use crate::manifest::{Manifest, Values};
+use crate::protocol::{self, Pong, Request, SolveResult};
+use std::io::ErrorKind;
+use std::net::{SocketAddr, ToSocketAddrs, UdpSocket};
+use std::time::{Duration, Instant};
+
+/// A client of a solver server's UDP port.
+///
+/// Every request carries a fresh request id; replies with another id (late answers to requests
+/// that timed out) are dropped. A request without a matching reply within `timeout` fails with
+/// `Error::Timeout`; it is not resent (a solve changes the server's warm start).
+#[derive(Debug)]
+pub struct UdpClient {
+    socket: UdpSocket,
+    server: SocketAddr,
+    timeout: Duration,
+    next_id: u32,
+    manifest: Option<Manifest>,
+}
+
+fn is_timeout(e: &std::io::Error) -> bool {
+    matches!(e.kind(), ErrorKind::WouldBlock | ErrorKind::TimedOut)
+}
+
+impl UdpClient {
+    /// A client of the server at `addr` (for example `"127.0.0.1:8334"`), waiting `timeout` per reply.
+    pub fn connect<A: ToSocketAddrs>(addr: A, timeout: Duration) -> Result<UdpClient> {
+        if timeout.is_zero() {
+            return Err(Error::Input("the timeout must be longer than 0".into()));
+        }
+        let server = addr
+            .to_socket_addrs()?
+            .next()
+            .ok_or_else(|| Error::Input("the address resolves to nothing".into()))?;
+        let local: SocketAddr = if server.is_ipv4() { "0.0.0.0:0".parse().unwrap() } else { "[::]:0".parse().unwrap() };
+        let socket = UdpSocket::bind(local)?;
+        socket.connect(server)?;
+        Ok(UdpClient { socket, server, timeout, next_id: 1, manifest: None })
+    }
+
+    /// The same client with a solver's manifest: named parameters, group names.
+    pub fn with_manifest(mut self, manifest: Manifest) -> UdpClient {
+        self.manifest = Some(manifest);
+        self
+    }
+
+    /// The server's address.
+    pub fn server(&self) -> SocketAddr {
+        self.server
+    }
+
+    /// The reply timeout.
+    pub fn timeout(&self) -> Duration {
+        self.timeout
+    }
+
+    /// Change the reply timeout (longer than 0).
+    pub fn set_timeout(&mut self, timeout: Duration) -> Result<()> {
+        if timeout.is_zero() {
+            return Err(Error::Input("the timeout must be longer than 0".into()));
+        }
+        self.timeout = timeout;
+        Ok(())
+    }
+
+    fn fresh_id(&mut self) -> u32 {
+        let id = self.next_id;
+        self.next_id = self.next_id.wrapping_add(1).max(1);
+        id
+    }
+
+    /// Send one datagram and wait for the reply with the same request id.
+    fn exchange(&mut self, msg: &[u8], id: u32) -> Result<Vec<u8>> {
+        self.socket.send(msg)?;
+        let deadline = Instant::now() + self.timeout;
+        let mut buf = vec![0u8; 65536];
+        loop {
+            let left = deadline.saturating_duration_since(Instant::now());
+            if left.is_zero() {
+                return Err(Error::Timeout(self.timeout));
+            }
+            self.socket.set_read_timeout(Some(left))?;
+            let n = match self.socket.recv(&mut buf) {
+                Ok(n) => n,
+                Err(e) if is_timeout(&e) => return Err(Error::Timeout(self.timeout)),
+                Err(e) if e.kind() == ErrorKind::Interrupted => continue,
+                Err(e) => return Err(Error::Io(e)),
+            };
+            match protocol::reply_request_id(&buf[..n]) {
+                Ok(rid) if rid == id => return Ok(buf[..n].to_vec()),
+                _ => continue, // a late reply to an earlier request, or not ours
+            }
+        }
+    }
+
+    /// Ping: the solver's dimensions and name.
+    pub fn ping(&mut self) -> Result<Pong> {
+        let id = self.fresh_id();
+        let r = self.exchange(&protocol::encode_ping(id), id)?;
+        protocol::decode_pong(&r)
+    }
+
+    /// Solve; without an initial guess the server warm-starts from its previous solution.
+    pub fn solve(&mut self, req: &Request) -> Result<SolveResult> {
+        let id = self.fresh_id();
+        let msg = protocol::encode_solve(id, req)?;
+        let r = self.exchange(&msg, id)?;
+        protocol::decode_solve_reply(&r, self.manifest.as_ref().map(|m| m.groups.as_slice()))
+    }
+
+    /// Solve with p packed from named blocks by the manifest (warm start).
+    pub fn solve_named(&mut self, blocks: &[(&str, Values)]) -> Result<SolveResult> {
+        let p = self.parameter_vector(blocks)?;
+        self.solve(&Request::new(p))
+    }
+
+    /// p from named blocks by the manifest.
+    pub fn parameter_vector(&self, blocks: &[(&str, Values)]) -> Result<Vec<f64>> {
+        match &self.manifest {
+            Some(m) => m.parameter_vector(blocks),
+            None => Err(Error::Input("named parameters need the solver's manifest (with_manifest)".into())),
+        }
+    }
+}
