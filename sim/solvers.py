@@ -115,5 +115,11 @@ def connect_solver(kind: str, url: str, generated_dir: str | Path | None = None)
     _codegen()
     from codegen.client import TcpClient, UdpClient  # noqa: PLC0415
 
-    cls = UdpClient if scheme == "udp" else TcpClient
-    return cls(host, int(port), manifest=manifest)
+    if scheme == "tcp":
+        return TcpClient(host, int(port), manifest=manifest)
+    client = UdpClient(host, int(port), manifest=manifest)
+    served = client.ping()["name"]  # UDP names the solver: a server of another solver is refused here
+    if served != manifest["name"]:
+        client.close()
+        raise SolverUnavailable(f"the server at {url} serves {served!r}; this controller needs {manifest['name']!r}")
+    return client

@@ -57,15 +57,20 @@ def _run(args, cwd, timeout=600, env=None):
     return r
 
 
-@pytest.fixture(scope="module")
-def wheel(tmp_path_factory) -> Path:
-    src = tmp_path_factory.mktemp("wheel_src")
+def copy_sources(dst: Path) -> Path:
+    """The distribution's sources copied to dst (a build there leaves the checkout untouched)."""
     for name in SOURCES:
         s = ROOT / name
         if s.is_dir():
-            shutil.copytree(s, src / name, ignore=shutil.ignore_patterns("__pycache__", "*.pyc"))
+            shutil.copytree(s, dst / name, ignore=shutil.ignore_patterns("__pycache__", "*.pyc"))
         else:
-            shutil.copy2(s, src / name)
+            shutil.copy2(s, dst / name)
+    return dst
+
+
+@pytest.fixture(scope="module")
+def wheel(tmp_path_factory) -> Path:
+    src = copy_sources(tmp_path_factory.mktemp("wheel_src"))
     dist = tmp_path_factory.mktemp("dist")
     r = _run([sys.executable, "-m", "pip", "wheel", "-q", "--no-deps", "--no-build-isolation", "-w", dist, src],
              cwd=src, timeout=300, env=dict(os.environ))
