@@ -171,10 +171,13 @@ def _plot_distance(results: Sequence[Any], labels: Sequence[str], path: Path, ti
     fig, ax = plt.subplots(figsize=(7, 3))
     for res, lab in zip(results, labels):
         ax.plot(res.column("t"), res.column("dist_goal"), label=lab)
-    for e in events:
+    seen: set[str] = set()
+    for e in events:  # event lines are named in the legend (text beside them would overlap)
         if e["kind"] in ("stall", "escape_end"):
-            ax.axvline(e["t"], ls="--", color="tab:red" if e["kind"] == "stall" else "tab:green", lw=0.8)
-            ax.annotate(e["kind"].replace("_", " "), (e["t"], 0.95), xycoords=("data", "axes fraction"), fontsize=7)
+            label = {"stall": "stall", "escape_end": "escape ends"}[e["kind"]]
+            ax.axvline(e["t"], ls="--", color="tab:red" if e["kind"] == "stall" else "tab:green", lw=0.8,
+                       label=None if label in seen else label)
+            seen.add(label)
     ax.set_xlabel("t [s]")
     ax.set_ylabel("distance to goal [m]")
     ax.set_title(title, fontsize=9)

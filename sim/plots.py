@@ -66,6 +66,8 @@ def finish_path_axes(ax: plt.Axes, sc, results: Sequence[RunResult], title: str,
     ax.plot(*sc.start[:2], "ko", ms=6, label="start")
     ax.plot(*sc.goal[:2], "k*", ms=12, label="goal")
     ax.set_aspect("equal")
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
     allp = np.vstack([r.path[:, :2] for r in results] + [sc.start[None, :2], sc.goal[None, :2]])
     lo, hi = allp.min(0) - 1.0, allp.max(0) + 1.0
     ax.set_xlim(lo[0], hi[0])
@@ -92,34 +94,44 @@ def plot_paths(results: Sequence[RunResult], path: str | Path, title: str | None
         ax.add_patch(Circle(tuple(res.path[-1, :2]), UAV_RADIUS, fill=False, color=line.get_color(), lw=0.8))
     finish_path_axes(ax, sc, results, title or f"{sc.name}: path (dashed: safety margin {SAFETY_DISTANCE} m)",
                      y_span=2.0, fontsize=8)
-    ax.set_xlabel("x [m]")
-    ax.set_ylabel("y [m]")
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
     return Path(path)
 
 
+def log_floor(values: Sequence[np.ndarray]) -> float:
+    """Where zeros are drawn on a log axis: a decade below the smallest positive value (1e-12 without one)."""
+    pos = np.concatenate([np.asarray(v, float)[np.asarray(v, float) > 0] for v in values] + [np.empty(0)])
+    return float(10.0 ** (np.floor(np.log10(pos.min())) - 1)) if pos.size else 1e-12
+
+
 def _time_plot(results: Sequence[RunResult], column: str, ylabel: str, path: str | Path, title: str,
                log: bool = False, lines: Sequence[tuple[float, str]] = ()) -> Path:
+    """One curve per run over time; reference lines and (on a log axis) the zero floor in the legend."""
     fig, ax = plt.subplots(figsize=(7, 3.2))
+    floor = log_floor([res.column(column) for res in results]) if log else 0.0
+    zeros = False
     for res in results:
         t = res.column("t")
         y = res.column(column)
-        if log:
-            y = np.where(y > 0, y, np.nan)
+        if log:  # a zero cannot be drawn on a log axis: shown at the floor, marked as such
+            zeros = zeros or bool(np.any(y == 0))
+            y = np.where(y == 0, floor, y)
         ax.plot(t, y, lw=1.2, label=res.summary["controller"])
-    for value, label in lines:
-        ax.axhline(value, ls="--", color="k", lw=0.8)
-        ax.annotate(label, (0.01, value), xycoords=("axes fraction", "data"), fontsize=7, va="bottom")
+    styles = ("--", "-.", ":")
+    for k, (value, label) in enumerate(lines):
+        ax.axhline(value, ls=styles[k % len(styles)], color="k", lw=0.8, label=label)
+    if zeros:
+        ax.axhline(floor, ls=":", color="0.5", lw=0.8, label=f"0 (drawn at the floor {floor:.0e})")
     if log:
         ax.set_yscale("log")
     ax.set_xlabel("t [s]")
     ax.set_ylabel(ylabel)
     ax.set_title(title)
     ax.grid(alpha=0.3)
-    if len(results) > 1:
-        ax.legend(fontsize=8)
+    if len(results) > 1 or lines or zeros:
+        ax.legend(fontsize=8, loc="best")
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
@@ -138,7 +150,7 @@ def plot_inputs(result: RunResult, path: str | Path) -> Path:
         ax.plot(t, result.column(state), label=state)
         ax.axhline(U_MIN[i], ls="--", color="k", lw=0.6)
         ax.axhline(U_MAX[i], ls="--", color="k", lw=0.6)
-        ax.set_ylabel("[rad]")
+        ax.set_ylabel(f"{state} [rad]")
         ax.legend(fontsize=8, loc="upper right")
     axs[0].legend(fontsize=8, loc="upper right")
     axs[2].set_xlabel("t [s]")
@@ -166,12 +178,14 @@ def figures(results: Sequence[RunResult], out: Path, prefix: str = "") -> dict[s
         "path": plot_paths(results, out / f"{prefix}path.png"),
         "clearance": _time_plot(results, "clearance", "clearance [m]", out / f"{prefix}clearance.png",
                                 f"{name}: distance from the UAV centre to the nearest obstacle",
-                                lines=[(SAFETY_DISTANCE, "safety distance"), (UAV_RADIUS, "UAV radius")]),
+                                lines=[(SAFETY_DISTANCE, f"safety distance {SAFETY_DISTANCE} m"),
+                                       (UAV_RADIUS, f"UAV radius {UAV_RADIUS} m")]),
         "solver_time": _time_plot(results, "solve_time_ms", "solve time [ms]", out / f"{prefix}solver_time.png",
-                                  f"{name}: solver time", lines=[(TIME_BOUND_MS, "time bound")]),
-        "fpr": _time_plot(results, "fpr", "||FPR||", out / f"{prefix}fpr.png",
-                          f"{name}: fixed-point residual of the last inner problem", log=True),
-        "infeasibility": _time_plot(results, "f2_norm", "||G||", out / f"{prefix}infeasibility.png",
+                                  f"{name}: solver time", lines=[(TIME_BOUND_MS, f"time bound {TIME_BOUND_MS:g} ms")]),
+        "fpr": _time_plot(results, "fpr", "FPR ||z - T(z)|| [input units]", out / f"{prefix}fpr.png",
+                          f"{name}: fixed-point residual of the last inner problem", log=True,
+                          lines=[(1e-4, "tolerance 1e-4")]),
+        "infeasibility": _time_plot(results, "f2_norm", "||G|| [m², m⁴, rad]", out / f"{prefix}infeasibility.png",
                                     f"{name}: constraint violation ||G||", log=True,
-                                    lines=[(1e-3, "tolerance")]),
+                                    lines=[(1e-3, "tolerance 1e-3")]),
     }
