@@ -42,15 +42,21 @@ pub enum ExitStatus {
     NotFiniteInput,
     /// 4: cost or gradient not finite even at the safe step.
     NotConvergedNotFiniteComputation,
+    /// 5: safety guard: the plan violated the guarded constraints; the previous plan, shifted, is returned.
+    GuardPreviousPlan,
+    /// 6: safety guard: neither plan passed; the fallback input is returned on every stage.
+    GuardFallback,
 }
 
 impl ExitStatus {
-    const ALL: [ExitStatus; 5] = [
+    const ALL: [ExitStatus; 7] = [
         ExitStatus::Converged,
         ExitStatus::NotConvergedIterations,
         ExitStatus::NotConvergedOutOfTime,
         ExitStatus::NotFiniteInput,
         ExitStatus::NotConvergedNotFiniteComputation,
+        ExitStatus::GuardPreviousPlan,
+        ExitStatus::GuardFallback,
     ];
 
     /// The status of a UDP reply's number, if known.
@@ -76,6 +82,8 @@ impl ExitStatus {
             ExitStatus::NotConvergedOutOfTime => "NotConvergedOutOfTime",
             ExitStatus::NotFiniteInput => "NotFiniteInput",
             ExitStatus::NotConvergedNotFiniteComputation => "NotConvergedNotFiniteComputation",
+            ExitStatus::GuardPreviousPlan => "GuardPreviousPlan",
+            ExitStatus::GuardFallback => "GuardFallback",
         }
     }
 }

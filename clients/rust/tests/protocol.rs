@@ -187,11 +187,13 @@ fn error_codes_round_trip() {
     }
     assert_eq!(ErrorCode::from_u32(4242), ErrorCode::Other(4242));
     assert_eq!(ErrorCode::from_u32(1600), ErrorCode::InitialGuessDimensions);
-    for s in 0..5 {
+    for s in 0..7 {
         let st = ExitStatus::from_code(s).unwrap();
         assert_eq!((st.code(), ExitStatus::from_name(st.name())), (s, Some(st)));
     }
-    assert_eq!(ExitStatus::from_code(5), None);
+    assert_eq!(ExitStatus::from_code(6), Some(ExitStatus::GuardFallback)); // the safety guard's statuses
+    assert_eq!(ExitStatus::from_code(7), None);
+    assert_eq!(ExitStatus::from_name("Done"), None);
 }
 
 /// A fake UDP server: answers the document's requests with the document's replies (request id
