@@ -19,8 +19,12 @@ from types import ModuleType
 from typing import Any
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
-DEFAULT_GENERATED = REPO_ROOT / "generated"
-EXAMPLE = REPO_ROOT / "examples" / "uav_nav.py"
+# an installed wheel carries the scenarios and the example inside the package (sim/scenarios,
+# sim/examples) and builds into ./generated; a checkout uses the repository's folders
+INSTALLED = (Path(__file__).resolve().parent / "scenarios").is_dir()
+DATA_ROOT = Path(__file__).resolve().parent if INSTALLED else REPO_ROOT
+DEFAULT_GENERATED = Path("generated") if INSTALLED else REPO_ROOT / "generated"
+EXAMPLE = DATA_ROOT / "examples" / "uav_nav.py"
 
 SOLVERS = {
     "nav": ("uav_nav", 5, 10),
@@ -111,5 +115,11 @@ def connect_solver(kind: str, url: str, generated_dir: str | Path | None = None)
     _codegen()
     from codegen.client import TcpClient, UdpClient  # noqa: PLC0415
 
-    cls = UdpClient if scheme == "udp" else TcpClient
-    return cls(host, int(port), manifest=manifest)
+    if scheme == "tcp":
+        return TcpClient(host, int(port), manifest=manifest)
+    client = UdpClient(host, int(port), manifest=manifest)
+    served = client.ping()["name"]  # UDP names the solver: a server of another solver is refused here
+    if served != manifest["name"]:
+        client.close()
+        raise SolverUnavailable(f"the server at {url} serves {served!r}; this controller needs {manifest['name']!r}")
+    return client
