@@ -20,6 +20,8 @@ pub enum ErrorCode {
     SolverFailed,
     /// 3003: the parameter length is not np.
     ParameterCount,
+    /// 3004: a parameter lies outside the range its block declares (the message names the slot).
+    ParameterRange,
     /// A code this client does not know (a newer server).
     Other(u32),
 }
@@ -35,6 +37,7 @@ impl ErrorCode {
             1800 => ErrorCode::NonFiniteValue,
             2000 => ErrorCode::SolverFailed,
             3003 => ErrorCode::ParameterCount,
+            3004 => ErrorCode::ParameterRange,
             other => ErrorCode::Other(other),
         }
     }
@@ -49,6 +52,7 @@ impl ErrorCode {
             ErrorCode::NonFiniteValue => 1800,
             ErrorCode::SolverFailed => 2000,
             ErrorCode::ParameterCount => 3003,
+            ErrorCode::ParameterRange => 3004,
             ErrorCode::Other(c) => c,
         }
     }

@@ -32,7 +32,7 @@ pub const TRAILER_CONSTRAINTS_MET: u32 = 0x1;
 /// How a solve ended (`exit_status` in JSON, the numeric `status` of a UDP reply).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub enum ExitStatus {
-    /// 0: fixed-point residual and ||G|| below their tolerances.
+    /// 0: stationary, and every constraint group within its tolerance.
     Converged,
     /// 1: inner or outer iteration limit reached.
     NotConvergedIterations,
@@ -44,12 +44,14 @@ pub enum ExitStatus {
     NotConvergedNotFiniteComputation,
     /// 5: safety guard: the plan violated the guarded constraints; the previous plan, shifted, is returned.
     GuardPreviousPlan,
-    /// 6: safety guard: neither plan passed; the fallback input is returned on every stage.
+    /// 6: safety guard: the fallback plan (braking) violates the guarded constraints least and is returned.
     GuardFallback,
+    /// 7: stationary, but a constraint cannot be met from this start.
+    NotConvergedInfeasible,
 }
 
 impl ExitStatus {
-    const ALL: [ExitStatus; 7] = [
+    const ALL: [ExitStatus; 8] = [
         ExitStatus::Converged,
         ExitStatus::NotConvergedIterations,
         ExitStatus::NotConvergedOutOfTime,
@@ -57,6 +59,7 @@ impl ExitStatus {
         ExitStatus::NotConvergedNotFiniteComputation,
         ExitStatus::GuardPreviousPlan,
         ExitStatus::GuardFallback,
+        ExitStatus::NotConvergedInfeasible,
     ];
 
     /// The status of a UDP reply's number, if known.
@@ -84,6 +87,7 @@ impl ExitStatus {
             ExitStatus::NotConvergedNotFiniteComputation => "NotConvergedNotFiniteComputation",
             ExitStatus::GuardPreviousPlan => "GuardPreviousPlan",
             ExitStatus::GuardFallback => "GuardFallback",
+            ExitStatus::NotConvergedInfeasible => "NotConvergedInfeasible",
         }
     }
 }

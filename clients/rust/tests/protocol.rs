@@ -65,7 +65,15 @@ fn decoders_read_the_documents_replies() {
     assert_eq!(r.solution, vec![1.0, -2.0, 0.5, -1.0]);
     assert_eq!(r.u0(), Some(&[1.0, -2.0][..]));
     assert_eq!(r.lagrange_multipliers, vec![0.5]);
-    assert_eq!((r.max_violation, r.group_violations.clone(), r.constraints_met), (None, None, None));
+    // the document's reply carries the violation trailer: one group, met, no violation
+    assert_eq!(
+        (r.max_violation, r.group_violations.clone(), r.constraints_met),
+        (Some(0.0), Some(vec![("0".to_string(), 0.0)]), Some(true))
+    );
+    // a reply without the trailer (ending after the multipliers) still decodes, without the fields
+    let bare = &v["solve-reply"][..v["solve-reply"].len() - 24];
+    let r = decode_solve_reply(bare, None).unwrap();
+    assert_eq!((r.max_violation, r.group_violations, r.constraints_met), (None, None, None));
     match decode_solve_reply(&v["error-reply"], None) {
         Err(Error::Server { code, message }) => {
             assert_eq!(code, ErrorCode::ParameterCount);
@@ -123,7 +131,8 @@ fn with_trailer(reply: &[u8], flags: u32, groups: &[f64]) -> Vec<u8> {
 #[test]
 fn solve_reply_trailer_is_decoded_when_present() {
     let v = vectors();
-    let reply = &v["solve-reply"];
+    let full = &v["solve-reply"];
+    let reply = &full[..full.len() - 24]; // the reply up to its multipliers
     let b = with_trailer(reply, 0, &[0.5, 0.25]);
     assert_eq!(b.len(), 104 + 8 * (4 + 1 + 2));
     let names = vec!["obstacles".to_string(), "rate".to_string()];
@@ -182,17 +191,18 @@ fn json_requests_and_replies() {
 
 #[test]
 fn error_codes_round_trip() {
-    for c in [1000, 1001, 1600, 1700, 1800, 2000, 3003, 4242] {
+    for c in [1000, 1001, 1600, 1700, 1800, 2000, 3003, 3004, 4242] {
         assert_eq!(ErrorCode::from_u32(c).code(), c);
     }
     assert_eq!(ErrorCode::from_u32(4242), ErrorCode::Other(4242));
     assert_eq!(ErrorCode::from_u32(1600), ErrorCode::InitialGuessDimensions);
-    for s in 0..7 {
+    for s in 0..8 {
         let st = ExitStatus::from_code(s).unwrap();
         assert_eq!((st.code(), ExitStatus::from_name(st.name())), (s, Some(st)));
     }
     assert_eq!(ExitStatus::from_code(6), Some(ExitStatus::GuardFallback)); // the safety guard's statuses
-    assert_eq!(ExitStatus::from_code(7), None);
+    assert_eq!(ExitStatus::from_code(7), Some(ExitStatus::NotConvergedInfeasible));
+    assert_eq!(ExitStatus::from_code(8), None);
     assert_eq!(ExitStatus::from_name("Done"), None);
 }
 
