@@ -77,7 +77,8 @@ def _results(lines: List[Dict]) -> List[Dict]:
         assert x.pop("u0") == x["solution"][:3]
         assert x.pop("nu") == 3
         x.pop("solve_time_ms")
-        assert x.pop("lagrange_multipliers") == []
+        # the default (augmented Lagrangian) hands back its multipliers: not compared
+        assert len(x.pop("lagrange_multipliers")) == 600
     return lines
 
 
@@ -95,7 +96,7 @@ def test_rust_command_same_bits_as_in_process(server, reference, cases, rust_cmd
                 assert r.returncode == 0, r.stdout + r.stderr
                 lines = [json.loads(x) for x in r.stdout.splitlines()]
                 if proto == "--udp":
-                    assert lines[0] == {"name": "uav_nav", "np": 77, "nz": 120, "ny": 0, "nu": 3}
+                    assert lines[0] == {"name": "uav_nav", "np": 77, "nz": 120, "ny": 600, "nu": 3}
                 else:
                     assert lines[0] == {"Pong": 1}
                 return _results(lines[1:])

@@ -341,7 +341,7 @@ def check_cargo(cmd: Command, ctx: Context) -> str:
     r = _run(shlex.quote(cargo) + text[len("cargo"):], cwd=ROOT / "clients" / "rust", env=env, shell=True, timeout=900)
     _ok(r, cmd.text)
     lines = [json.loads(x) for x in r.stdout.splitlines()]
-    assert lines[0] == {"name": "uav_nav", "np": 77, "nz": 120, "ny": 0, "nu": 3}, lines[0]
+    assert lines[0] == {"name": "uav_nav", "np": 77, "nz": 120, "ny": 600, "nu": 3}, lines[0]
     assert len(lines[1]["solution"]) == 120 and len(lines[1]["u0"]) == 3
     return "run"
 
