@@ -56,6 +56,30 @@ def _parser() -> argparse.ArgumentParser:
                     help="TOML of default weights (default: examples/uav_nav.tuning.toml)")
     sw.add_argument("--out", type=Path, default=Path("generated/report/sweep"))
     sw.add_argument("--generated", type=Path, default=None)
+    tu = sub.add_parser("tune", help="search weights and solver settings (Optuna), trials on Dask")
+    tu.add_argument("scenarios", nargs="*", metavar="SCENARIO",
+                    help="scenario files or names of the battery (default: cylinder two_walls opening)")
+    tu.add_argument("--trials", type=int, default=30, help="trials to run (more on a resumed study)")
+    tu.add_argument("--out", type=Path, default=Path("generated/tune"), help="study folder (study.db, report)")
+    tu.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                    help="an existing Dask scheduler, e.g. tcp://10.0.0.5:8786 (default: a local cluster)")
+    tu.add_argument("--workers", type=int, default=None, help="worker processes of the local cluster (default: 2)")
+    tu.add_argument("--space", type=Path, default=None, help="SPACE.toml overriding the search ranges")
+    tu.add_argument("--with-settings", action="store_true",
+                    help="also search the run-time solver settings and the groups' penalty scales")
+    tu.add_argument("--holdout", nargs="+", default=[], metavar="SCENARIO",
+                    help="scenarios the search does not see, flown with the best and the default values")
+    tu.add_argument("--perception", choices=PERCEPTIONS + ("both",), default="ideal")
+    tu.add_argument("--escape", action="store_true", help="stall detection and escape supervisor on")
+    tu.add_argument("--min-clearance", type=float, default=None,
+                    help="clearance a feasible trial keeps [m] (default: the safety distance less 2 cm)")
+    tu.add_argument("--max-time", type=float, default=None, help="override the scenarios' max_time_s")
+    tu.add_argument("--seed", type=int, default=0, help="seed of the search and of the runs' noise")
+    tu.add_argument("--timeout-s", type=float, default=None, help="start no trial after this many seconds")
+    tu.add_argument("--tuning", type=Path, default=None,
+                    help="TOML of default weights of the tunable build (default: examples/uav_nav.tuning.toml)")
+    tu.add_argument("--no-report", action="store_true", help="write the tables and best.toml only")
+    tu.add_argument("--generated", type=Path, default=None)
     be = sub.add_parser("beyond", help="the study of the features beyond the paper (report.md per item)")
     be.add_argument("--out", type=Path, default=Path("generated/report/beyond"))
     be.add_argument("--perception", choices=PERCEPTIONS, default="ideal")
@@ -97,6 +121,15 @@ def main(argv: Sequence[str] | None = None) -> int:
             print(sweep_table(rows, [a.key for a in axes]))
             print(f"results: {Path(args.out) / 'sweep.json'}, {Path(args.out) / 'sweep.md'}")
             return 0
+        if args.command == "tune":
+            from .tune import DEFAULT_MIN_CLEARANCE, TuneError, main_tune
+            if args.min_clearance is None:
+                args.min_clearance = DEFAULT_MIN_CLEARANCE
+            try:
+                return main_tune(args)
+            except TuneError as exc:
+                print(f"error: {exc}", file=sys.stderr)
+                return 2
         if args.command == "beyond":
             from .beyond import run_beyond
             items = [int(x) for x in args.items.split(",") if x.strip()]
