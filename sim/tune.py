@@ -749,7 +749,8 @@ def run_study(cfg: TuneConfig, enqueue: Sequence[dict[str, float]] = ()) -> Stud
             _print(stream, f"trial {t.number} was interrupted: queued again")
         for values in enqueue:
             study.enqueue_trial(dict(values), user_attrs={"role": "enqueued"})
-        done_before = sum(t.state.is_finished() for t in study.trials)
+        complete_before = sum(t.state.name == "COMPLETE" for t in study.trials)
+        failed_before = sum(t.state.name == "FAIL" for t in study.trials)
 
         client, cluster = _open_client(cfg)
         workers_seen: set[str] = set()
@@ -761,7 +762,8 @@ def run_study(cfg: TuneConfig, enqueue: Sequence[dict[str, float]] = ()) -> Stud
             deadline = None if cfg.timeout_s is None else t_loop + cfg.timeout_s
             best = best_feasible(study.trials)
             where = cfg.scheduler or f"a local cluster of {_slots(client)} worker processes"
-            _print(stream, f"study {out / 'study.db'}: {done_before} trials finished before; "
+            _print(stream, f"study {out / 'study.db'}: {complete_before} trials complete before "
+                           f"({failed_before} failed); "
                            f"{cfg.trials} more on {where}; {len(space.dims)} dimensions, "
                            f"{len(battery.scenarios) * len(battery.perceptions)} runs per trial")
             while True:

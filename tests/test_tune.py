@@ -1,0 +1,287 @@
+"""python -m sim tune: the search space read from the tunable build, the objective's handling of a
+collision, and studies on a real Dask cluster (a scheduler and two workers started here as separate
+processes on loopback): trials on both workers, the study process killed and resumed without
+repeating a finished trial, a worker killed mid-trial. The solver is built into a temporary folder
+(never into generated/); every process started here is stopped here, each wait is bounded."""
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+import tomllib
+from pathlib import Path
+
+import pytest
+
+from sim.solvers import solvers_available
+
+ROOT = Path(__file__).resolve().parent.parent
+BATTERY = ["cylinder", "two_walls"]
+DEFAULT_QX = [2.0, 2.0, 40.0, 5.0, 5.0, 5.0, 8.0, 8.0]
+
+pytestmark = pytest.mark.skipif(not solvers_available(), reason="codegen or examples/uav_nav.py not available")
+optuna = pytest.importorskip("optuna")
+distributed = pytest.importorskip("distributed")
+
+
+@pytest.fixture(scope="module")
+def gen(tmp_path_factory):
+    from sim.variants import ensure_variant
+    d = tmp_path_factory.mktemp("generated_tune")
+    return d, ensure_variant("tune", d)
+
+
+@pytest.fixture(scope="module")
+def desc(gen):
+    from sim.tune import SolverDescription
+    return SolverDescription.from_folder(gen[1])
+
+
+def _env():
+    env = dict(os.environ)
+    env["PYTHONPATH"] = str(ROOT) + os.pathsep + env.get("PYTHONPATH", "")
+    return env
+
+
+def _stop(proc, timeout=10.0):
+    if proc.poll() is None:
+        proc.terminate()
+        try:
+            proc.wait(timeout)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(timeout)
+
+
+def _start_worker(sched_file, name, log):
+    return subprocess.Popen([sys.executable, "-m", "distributed.cli.dask_worker", "--scheduler-file", str(sched_file),
+                             "--nthreads", "1", "--no-nanny", "--no-dashboard", "--host", "127.0.0.1",
+                             "--name", name], cwd=ROOT, env=_env(), stdout=log, stderr=subprocess.STDOUT)
+
+
+def _wait_workers(client, n, timeout=60.0):
+    t0 = time.monotonic()
+    while len(client.scheduler_info(n_workers=-1)["workers"]) < n:
+        assert time.monotonic() - t0 < timeout, f"fewer than {n} Dask workers after {timeout} s"
+        time.sleep(0.2)
+    return client.scheduler_info(n_workers=-1)["workers"]
+
+
+@pytest.fixture(scope="module")
+def cluster(tmp_path_factory):
+    """A Dask scheduler and two workers, each its own process, on 127.0.0.1."""
+    from distributed import Client
+    d = tmp_path_factory.mktemp("dask")
+    sched_file = d / "scheduler.json"
+    log = open(d / "dask.log", "w")
+    procs = [subprocess.Popen([sys.executable, "-m", "distributed.cli.dask_scheduler", "--host", "127.0.0.1",
+                               "--port", "0", "--no-dashboard", "--scheduler-file", str(sched_file)],
+                              cwd=ROOT, env=_env(), stdout=log, stderr=subprocess.STDOUT)]
+    try:
+        t0 = time.monotonic()
+        while not sched_file.exists():
+            assert procs[0].poll() is None and time.monotonic() - t0 < 30, (d / "dask.log").read_text()
+            time.sleep(0.1)
+        address = json.loads(sched_file.read_text())["address"]
+        assert address.startswith("tcp://127.0.0.1:"), address
+        procs += [_start_worker(sched_file, f"w{i}", log) for i in (1, 2)]
+        client = Client(address, timeout="20s")
+        _wait_workers(client, 2)
+        yield {"address": address, "file": sched_file, "client": client, "log": log, "dir": d}
+        client.close()
+    finally:
+        for p in reversed(procs):
+            _stop(p)
+        log.close()
+
+
+def _tune(out, gen, *extra, trials=4):
+    return [sys.executable, "-m", "sim", "tune", *BATTERY, "--trials", str(trials), "--out", str(out),
+            "--generated", str(gen[0]), *extra]
+
+
+def _study(out):
+    return optuna.load_study(study_name="tune", storage=f"sqlite:///{Path(out) / 'study.db'}")
+
+
+def _complete(out):
+    try:
+        return [t for t in _study(out).trials if t.state.name == "COMPLETE"]
+    except Exception:  # noqa: BLE001 - the database is being created
+        return []
+
+
+def _wait_for(pred, timeout, what):
+    t0 = time.monotonic()
+    while not pred():
+        assert time.monotonic() - t0 < timeout, f"timed out after {timeout} s waiting for {what}"
+        time.sleep(0.02)
+
+
+# ---------------------------------------------------------------------------------- the space
+def test_space_comes_from_the_build(desc, tmp_path):
+    from codegen.binding import RUNTIME_SETTINGS
+
+    from sim.tune import TuneError, default_space, load_space, make_setup
+    dims = {d.name: d for d in default_space(desc)}
+    assert desc.weights["qx"] == DEFAULT_QX and len(dims) == 8 + 3 + 3
+    assert dims["qx.2"].low == pytest.approx(4.0) and dims["qx.2"].high == pytest.approx(400.0) and dims["qx.2"].log
+    full = {d.name: d for d in default_space(desc, with_settings=True)}
+    settings = {n[len("setting."):] for n in full if n.startswith("setting.")}
+    assert settings and settings <= set(RUNTIME_SETTINGS) and "time_budget_ms" not in settings
+    assert {f"group.penalty_scale.{g}" for g in desc.groups} <= set(full)
+    if "penalty_factor" in settings:            # clipped to what the settings validation accepts
+        assert 1.0 < full["setting.penalty_factor"].low < desc.settings["penalty_factor"]
+    space_file = tmp_path / "space.toml"
+    space_file.write_text('[weights]\nqdu = false\n"qx.2" = [10, 100]\n"qu.0" = 7.5\n'
+                          '[settings]\ninitial_penalty = {low = 100, high = 5000, log = false}\n')
+    sp = load_space(desc, space_file)
+    names = {d.name: d for d in sp.dims}
+    assert not any(n.startswith("qdu") for n in names) and sp.fixed == {"qu.0": 7.5}
+    assert (names["qx.2"].low, names["qx.2"].high) == (10.0, 100.0)
+    assert not names["setting.initial_penalty"].log
+    setup = make_setup({**sp.fixed, "qx.2": 55.0, "setting.initial_penalty": 300.0, "group.penalty_scale.rate": 2.0},
+                       desc)
+    assert setup.weights["qx"][2] == 55.0 and setup.weights["qu"][0] == 7.5 and setup.weights["qdu"] == [10.0, 20.0, 20.0]
+    assert setup.settings == {"initial_penalty": 300.0}
+    assert setup.groups["penalty_scale"]["rate"] == 2.0 and setup.groups["penalty_scale"]["obstacles"] == 1.0
+    for text, msg in [('[weights]\nqz = [1, 2]\n', "unknown name 'qz"), ('[weights]\n"qx.8" = [1, 2]\n', "out of range"),
+                      ('[weights]\nqx = [5, 1]\n', "low < high"), ('[weights]\nqx = [0, 1]\n', "low > 0"),
+                      ('[knobs]\nx = 1\n', "unknown table"), ('[settings]\nlbfgs_mem = [1, 2]\n', "unknown run-time"),
+                      ('[settings]\npenalty_factor = [0.5, 8]\n', "invalid setting values"),
+                      ('[groups]\n"penalty_scale.walls" = [1, 2]\n', "unknown constraint group"),
+                      ('[weights]\nqx = "big"\n', "expected [low, high]"), ("[weights\n", "not valid TOML")]:
+        space_file.write_text(text)
+        with pytest.raises(TuneError, match=msg.replace("[", r"\[")):
+            load_space(desc, space_file)
+
+
+def test_bad_options_are_named(gen, tmp_path):
+    r = subprocess.run(_tune(tmp_path / "a", gen, "--holdout", "cylinder"), cwd=ROOT, capture_output=True,
+                       text=True, timeout=120)
+    assert r.returncode == 2 and "also in the battery" in r.stderr, r.stderr
+    r = subprocess.run(_tune(tmp_path / "b", gen, trials=-1), cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2 and "--trials" in r.stderr, r.stderr
+    r = subprocess.run(_tune(tmp_path / "c", gen) + ["nowhere.json"], cwd=ROOT, capture_output=True, text=True,
+                       timeout=120)
+    assert r.returncode == 2 and "nowhere" in r.stderr, r.stderr
+    assert not (tmp_path / "a" / "study.db").exists() and not (tmp_path / "c" / "study.db").exists()
+
+
+# ------------------------------------------------------------------------ the collision objective
+def test_a_colliding_trial_is_infeasible_even_when_faster(gen, desc, tmp_path):
+    """Large position weights cut the corner between the two walls: faster, and into a wall."""
+    from sim.tune import Battery, TuneConfig, fly_trial, make_setup, read_battery, run_study, score
+    battery = read_battery(["two_walls"])
+    assert isinstance(battery, Battery)
+    collide = {"qx.0": 200.0, "qx.1": 200.0}
+    runs_d = fly_trial(make_setup({}, desc), battery, str(gen[1]))["runs"]
+    runs_c = fly_trial(make_setup(collide, desc), battery, str(gen[1]))["runs"]
+    sd, sc = score(runs_d), score(runs_c)
+    assert runs_c[0]["collision"] and runs_c[0]["min_clearance_m"] < 0.3 and not runs_d[0]["collision"]
+    assert runs_c[0]["reached"] and sc.objective < sd.objective - 2.0, (sc.objective, sd.objective)
+    assert sd.feasible and sd.constraints == (0.0, 0.0, 0.0)
+    assert not sc.feasible and sc.collisions == 1 and sc.constraints[0] == 1.0 and sc.constraints[1] > 0.05
+    # in a study (embedded local cluster, one worker): the faster colliding trial is never the best
+    space = tmp_path / "space.toml"
+    space.write_text('[weights]\n"qx.0" = [0.2, 400]\n"qx.1" = [0.2, 400]\n')
+    out = tmp_path / "study"
+    res = run_study(TuneConfig(scenarios=["two_walls"], out=out, trials=2, workers=1, space=space,
+                               generated_dir=gen[0], report=False), enqueue=[collide])
+    assert res.complete == 2 and res.finished == 2
+    assert res.best["number"] == 0 and res.best["role"] == "default"
+    trials = {t.number: t for t in _study(out).trials}
+    assert trials[1].params["qx.0"] == 200.0 and trials[1].value < trials[0].value
+    assert trials[1].constraints["collisions"] == 1.0 and not trials[1].user_attrs["feasible"]
+    best = tomllib.loads((out / "best.toml").read_text())
+    assert best["Qx"] == DEFAULT_QX
+    rows = (out / "trials.csv").read_text().splitlines()
+    assert len(rows) == 3 and rows[2].split(",")[3] == "False"
+
+
+# ------------------------------------------------------------------------- on a Dask cluster
+def test_study_runs_on_both_workers_and_resumes_after_a_kill(cluster, gen, tmp_path):
+    out = tmp_path / "study"
+    proc = subprocess.Popen(_tune(out, gen, "--scheduler", cluster["address"], "--no-report", trials=40),
+                            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        _wait_for(lambda: len(_complete(out)) >= 4 or proc.poll() is not None, 120, "4 complete trials")
+        assert proc.poll() is None, "the study finished before it could be killed"
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(10)
+    finally:
+        _stop(proc)
+    before = _study(out).trials
+    done = {t.number: (t.params, t.value, t.datetime_complete) for t in before if t.state.name == "COMPLETE"}
+    running = [t.number for t in before if t.state.name == "RUNNING"]
+    assert len(done) >= 4 and done[0][0]["qx.0"] == 2.0           # trial 0: the defaults
+    workers = {t.user_attrs["worker"] for t in before if t.state.name == "COMPLETE"}
+    assert workers == set(cluster["client"].scheduler_info(n_workers=-1)["workers"]), workers
+    r = subprocess.run(_tune(out, gen, "--scheduler", cluster["address"], trials=3), cwd=ROOT,
+                       capture_output=True, text=True, timeout=180)
+    assert r.returncode == 0, r.stdout + r.stderr
+    after = _study(out).trials
+    for n, (params, value, when) in done.items():                   # finished trials untouched
+        t = after[n]
+        assert t.state.name == "COMPLETE" and t.params == params and t.value == value and t.datetime_complete == when
+    new = [t for t in after[len(before):]]
+    assert len(new) == 3 and all(t.state.name == "COMPLETE" for t in new), [t.state.name for t in new]
+    finished_params = [json.dumps(p, sort_keys=True) for p, _, _ in done.values()]
+    assert not any(json.dumps(t.params, sort_keys=True) in finished_params for t in new)   # none repeated
+    for n in running:                                               # interrupted: failed, queued again
+        assert after[n].state.name == "FAIL" and "interrupted" in after[n].user_attrs["error"]
+    retried = [t for t in new if "retry_of" in t.user_attrs]
+    assert {t.user_attrs["retry_of"] for t in retried} == set(running[:3])
+    assert f"{len(done)} trials complete before ({len(running)} failed)" in r.stdout
+    assert "ETA" in r.stdout and "best" in r.stdout
+    lines = (out / "trials.csv").read_text().splitlines()
+    assert len(lines) == len(after) + 1 and "worker" in lines[0] and "duration_s" in lines[0]
+    if (out / "best.toml").exists():                                # rebuild format of the tuning file
+        from sim.solvers import _example
+        best = tomllib.loads((out / "best.toml").read_text())
+        assert len(best["Qx"]) == 8 and len(best["Qu"]) == 3 and len(best["Qdu"]) == 3
+        _example().make_problem(tuning=best)
+    report = (out / "report.md").read_text()
+    assert (out / "history.png").stat().st_size > 1000 and (out / "pareto.png").stat().st_size > 1000
+    assert "## Best trial against the defaults" in report or "No feasible trial" in report
+
+
+def test_a_worker_killed_mid_trial_costs_that_trial_only(cluster, gen, tmp_path):
+    client = cluster["client"]
+    log = cluster["log"]
+    victim = _start_worker(cluster["file"], "victim", log)
+    try:
+        infos = _wait_workers(client, 3)
+        vaddr = next(a for a, w in infos.items() if w.get("name") == "victim")
+        out = tmp_path / "study"
+        proc = subprocess.Popen(_tune(out, gen, "--scheduler", cluster["address"], "--no-report", trials=10),
+                                cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        try:
+            keys: list[str] = []
+
+            def victim_busy():
+                keys[:] = [str(k) for k in client.processing(workers=[vaddr]).get(vaddr, ())
+                           if str(k).startswith("tune-trial-")]
+                return bool(keys) or proc.poll() is not None
+            _wait_for(victim_busy, 120, "a trial on the victim worker")
+            assert keys, "the study ended before a trial ran on the victim worker"
+            victim.send_signal(signal.SIGKILL)
+            victim.wait(10)
+            killed = int(keys[0].split("-")[2])
+            stdout, _ = proc.communicate(timeout=180)
+        finally:
+            _stop(proc)
+        assert proc.returncode == 0, stdout
+        trials = _study(out).trials
+        assert len(trials) == 10 and all(t.state.is_finished() for t in trials)
+        t = trials[killed]
+        # the trial that was on the victim ran again on another worker (or is marked failed)
+        assert t.state.name == "FAIL" or t.user_attrs["worker"] != vaddr, (t.state, t.user_attrs.get("worker"))
+        others = [x for x in trials if x.number != killed]
+        assert all(x.state.name == "COMPLETE" for x in others), [x.state.name for x in others]
+        assert "10 trials run" in stdout
+    finally:
+        _stop(victim)
