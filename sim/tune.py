@@ -760,7 +760,8 @@ def run_study(cfg: TuneConfig, enqueue: Sequence[dict[str, float]] = ()) -> Stud
             started = finished = 0
             t_loop = time.perf_counter()
             deadline = None if cfg.timeout_s is None else t_loop + cfg.timeout_s
-            best = best_feasible(study.trials)
+            bt0 = best_feasible(study.trials)
+            best = None if bt0 is None else (bt0.value, bt0.number)
             where = cfg.scheduler or f"a local cluster of {_slots(client)} worker processes"
             _print(stream, f"study {out / 'study.db'}: {complete_before} trials complete before "
                            f"({failed_before} failed); "
@@ -768,7 +769,8 @@ def run_study(cfg: TuneConfig, enqueue: Sequence[dict[str, float]] = ()) -> Stud
                            f"{len(battery.scenarios) * len(battery.perceptions)} runs per trial")
             while True:
                 timed_out = deadline is not None and time.perf_counter() >= deadline
-                while started < cfg.trials and not timed_out and len(pending) < _slots(client):
+                # one trial more than the cluster's threads: a worker never waits for this process
+                while started < cfg.trials and not timed_out and len(pending) < _slots(client) + 1:
                     trial = study.ask(dists)
                     values = {**space.fixed, **trial.params}
                     setup = make_setup(values, desc)
@@ -779,8 +781,11 @@ def run_study(cfg: TuneConfig, enqueue: Sequence[dict[str, float]] = ()) -> Stud
                     started += 1
                 if not pending:
                     break
-                res = wait(list(pending), timeout=1.0, return_when="FIRST_COMPLETED")
-                for fut in res.done:
+                try:
+                    done_now = wait(list(pending), timeout=1.0, return_when="FIRST_COMPLETED").done
+                except TimeoutError:      # none finished within the second: look at the slots again
+                    done_now = set()
+                for fut in done_now:
                     trial = pending.pop(fut)
                     try:
                         item = fut.result()
@@ -804,9 +809,8 @@ def run_study(cfg: TuneConfig, enqueue: Sequence[dict[str, float]] = ()) -> Stud
                     study.tell(trial, sc.objective)
                     workers_seen.add(item["worker"])
                     finished += 1
-                    ft = study.trials[trial.number]
-                    if sc.feasible and (best is None or (ft.value, ft.number) < (best.value, best.number)):
-                        best = ft
+                    if sc.feasible and (best is None or (sc.objective, trial.number) < best):
+                        best = (sc.objective, trial.number)
                     el = time.perf_counter() - t_loop
                     remaining = cfg.trials - finished
                     eta = el / finished * remaining
@@ -814,7 +818,7 @@ def run_study(cfg: TuneConfig, enqueue: Sequence[dict[str, float]] = ()) -> Stud
                                if sc.feasible else
                                f"infeasible ({sc.collisions} collisions, clearance {sc.min_clearance_m:.3f} m, "
                                f"{sc.missed} goals missed)")
-                    best_txt = f"{best.value:.2f} s (#{best.number})" if best is not None else "none feasible"
+                    best_txt = f"{best[0]:.2f} s (#{best[1]})" if best is not None else "none feasible"
                     _print(stream, f"[{finished}/{cfg.trials}] trial {trial.number} on {item['worker']} "
                                    f"{item['duration_s']:.1f} s: {verdict} | best {best_txt} | "
                                    f"ETA {_fmt_eta(eta)}")

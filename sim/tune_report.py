@@ -52,7 +52,7 @@ def importances(study: Any) -> dict[str, float] | None:
     try:
         ev = optuna.importance.PedAnovaImportanceEvaluator()
         return dict(optuna.importance.get_param_importances(study, evaluator=ev))
-    except (ValueError, RuntimeError, ZeroDivisionError):
+    except Exception:  # noqa: BLE001 - too few or too uniform trials: the report goes on without them
         return None
 
 
@@ -237,7 +237,9 @@ def write_report(out: Path, client: Any, study: Any, rows: Sequence[dict[str, An
                   "| trial | mean time to goal [s] | minimum clearance [m] |", "|---|---|---|"]
         lines += [f"| {r['number']} | {_f(r['value'])} | {_f(r['min_clearance_m'], 3)} |" for r in front]
         lines += [""]
-    if imp:
+    if not imp:
+        lines += ["Parameter importances: not computed (too few complete trials).", ""]
+    else:
         lines += ["## Parameter importances (PED-ANOVA)", "", "| parameter | importance |", "|---|---|"]
         lines += [f"| {k} | {v:.3f} |" for k, v in sorted(imp.items(), key=lambda kv: -kv[1])[:15]]
         lines += [""]
