@@ -285,3 +285,28 @@ def test_a_worker_killed_mid_trial_costs_that_trial_only(cluster, gen, tmp_path)
         assert "10 trials run" in stdout
     finally:
         _stop(victim)
+
+
+def test_timeout_stops_starting_trials(cluster, gen, tmp_path):
+    out = tmp_path / "study"
+    t0 = time.monotonic()
+    r = subprocess.run(_tune(out, gen, "--scheduler", cluster["address"], "--no-report", "--timeout-s", "3",
+                             trials=1000), cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stdout + r.stderr
+    n = len(_study(out).trials)
+    assert 1 <= n < 1000 and "--timeout-s 3 reached" in r.stdout, r.stdout
+    assert all(t.state.is_finished() for t in _study(out).trials)
+    assert time.monotonic() - t0 < 90
+
+
+def test_one_tune_process_per_study_folder(gen, tmp_path):
+    from sim.tune import TuneConfig, TuneError, _Lock, run_study
+    out = tmp_path / "study"
+    out.mkdir()
+    lock = _Lock(out)
+    try:
+        with pytest.raises(TuneError, match="in use by another tune process"):
+            run_study(TuneConfig(scenarios=["cylinder"], out=out, trials=1, workers=1, generated_dir=gen[0]))
+    finally:
+        lock.release()
+    assert not (out / "study.db").exists()
