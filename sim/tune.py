@@ -93,7 +93,8 @@ class SolverDescription:
     settings: dict[str, float]
     integer_settings: tuple[str, ...]
     groups: list[str]
-    fingerprint: str | None = None
+    #: `sim.variants.source_fingerprint` of the sources the build came from
+    sources: str | None = None
 
     @classmethod
     def from_folder(cls, folder: str | Path) -> "SolverDescription":
@@ -119,7 +120,13 @@ class SolverDescription:
             if isinstance(v, int):
                 ints.append(k)
         return cls(folder=str(folder), weights=weights, settings=settings, integer_settings=tuple(ints),
-                   groups=list(solver.groups), fingerprint=man.get("source_fingerprint"))
+                   groups=list(solver.groups), sources=_variant_sources())
+
+
+def _variant_sources() -> str:
+    from .variants import source_fingerprint
+
+    return source_fingerprint()
 
 
 def _settings_valid(name: str, value: float, desc: SolverDescription) -> bool:
@@ -421,21 +428,32 @@ def _file_lock(path: Path) -> Iterator[None]:
             fcntl.flock(fh, fcntl.LOCK_UN)
 
 
-def _solver_folder(folder: str, fingerprint: str | None, tuning: dict[str, list[float]] | None) -> str:
-    """The tunable build on this machine: `folder` when it holds the driver's build, else built here."""
-    mpath = Path(folder) / "manifest.json"
+def _solver_folder(folder: str, sources: str | None, tuning: dict[str, list[float]] | None) -> str:
+    """The tunable build on the machine of this worker.
+
+    `sources` is the tune process's `sim.variants.source_fingerprint` (generator, runtime,
+    templates, example): a worker whose clone differs raises, so one study never mixes solvers.
+    `folder` is used when it holds a build of these sources; otherwise (another machine) the
+    worker builds the variant into its own clone's generated/ (once, under a file lock)."""
+    from .solvers import DEFAULT_GENERATED
+    from .variants import FINGERPRINT_FILE, ensure_variant, source_fingerprint
+
+    mine = source_fingerprint()
+    if sources is not None and mine != sources:
+        raise RuntimeError(f"worker {_worker_id()}: its generator, runtime, templates or example differ from "
+                           f"the tune process's (source fingerprint {mine[:12]} against {sources[:12]}); "
+                           "bring its clone of the repository to the same commit")
     try:
-        if mpath.exists() and json.loads(mpath.read_text()).get("source_fingerprint") == fingerprint:
+        side = json.loads((Path(folder) / FINGERPRINT_FILE).read_text())
+        if side.get("sources") == mine and (Path(folder) / "manifest.json").exists():
             return folder
     except (OSError, ValueError):
         pass
-    from .variants import ensure_variant
-
-    with _file_lock(Path(folder).parent / ".tune_build.lock"):
-        return str(ensure_variant("tune", Path(folder).parent, tuning))
+    with _file_lock(DEFAULT_GENERATED / ".tune_build.lock"):
+        return str(ensure_variant("tune", DEFAULT_GENERATED, tuning))
 
 
-def fly_trial(setup: Setup, battery: Battery, folder: str, fingerprint: str | None = None,
+def fly_trial(setup: Setup, battery: Battery, folder: str, sources: str | None = None,
               tuning: dict[str, list[float]] | None = None, keep_paths: bool = False) -> dict[str, Any]:
     """Fly every scenario of the battery with every perception (the Dask task of one trial).
 
@@ -447,7 +465,7 @@ def fly_trial(setup: Setup, battery: Battery, folder: str, fingerprint: str | No
     from .supervisor import EscapeSupervisor
 
     t0 = time.perf_counter()
-    folder = _solver_folder(folder, fingerprint, tuning)
+    folder = _solver_folder(folder, sources, tuning)
     runs = []
     for data in battery.scenarios:
         sc = scenario_from_dict(data)
@@ -668,7 +686,7 @@ def pareto_front(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
 def _study_meta(space: Space, battery: Battery, cfg: TuneConfig) -> dict[str, Any]:
     return {"space": space.describe(), "scenarios": battery.names, "perceptions": list(battery.perceptions),
             "escape": battery.escape, "seed_runs": battery.seed, "max_time_s": battery.max_time_s,
-            "min_clearance": cfg.min_clearance}
+            "min_clearance": cfg.min_clearance, "sources": _variant_sources()}
 
 
 def _space_diff(was: list[dict[str, Any]], now: list[dict[str, Any]]) -> str:
@@ -740,6 +758,9 @@ def run_study(cfg: TuneConfig, enqueue: Sequence[dict[str, float]] = ()) -> Stud
                     diff = _space_diff(was, now) if k == "space" else f"{was!r}, now {now!r}"
                     raise TuneError(f"{out}: the study there was run with another {k.replace('_', ' ')} "
                                     f"({diff}); resume with the same options or choose a new --out")
+            if old.get("sources") not in (None, meta["sources"]):
+                _print(stream, "note: the generator, runtime, templates or example changed since the study began; "
+                               "earlier trials flew the solver of the older sources")
         # trials left running by a killed run: marked failed and queued again with the same values
         for t in study.get_trials(deepcopy=False, states=(optuna.trial.TrialState.RUNNING,)):
             storage.set_trial_user_attr(t._trial_id, "error", "interrupted (the tune process ended)")
@@ -763,6 +784,8 @@ def run_study(cfg: TuneConfig, enqueue: Sequence[dict[str, float]] = ()) -> Stud
             bt0 = best_feasible(study.trials)
             best = None if bt0 is None else (bt0.value, bt0.number)
             where = cfg.scheduler or f"a local cluster of {_slots(client)} worker processes"
+            if cfg.scheduler and not client.nthreads():
+                _print(stream, f"the cluster at {cfg.scheduler} has no workers yet: trials wait for one")
             _print(stream, f"study {out / 'study.db'}: {complete_before} trials complete before "
                            f"({failed_before} failed); "
                            f"{cfg.trials} more on {where}; {len(space.dims)} dimensions, "
@@ -774,7 +797,7 @@ def run_study(cfg: TuneConfig, enqueue: Sequence[dict[str, float]] = ()) -> Stud
                     trial = study.ask(dists)
                     values = {**space.fixed, **trial.params}
                     setup = make_setup(values, desc)
-                    fut = client.submit(fly_trial, setup, battery, str(folder), desc.fingerprint, tuning,
+                    fut = client.submit(fly_trial, setup, battery, str(folder), desc.sources, tuning,
                                         key=f"tune-trial-{trial.number}-{os.getpid()}-{time.time_ns()}",
                                         pure=False, retries=1)
                     pending[fut] = trial
@@ -840,7 +863,7 @@ def run_study(cfg: TuneConfig, enqueue: Sequence[dict[str, float]] = ()) -> Stud
                 from .tune_report import write_report
 
                 files["report"] = write_report(out, client, study, rows, space, desc, battery, holdout, best_row,
-                                               default_row, folder=str(folder), fingerprint=desc.fingerprint,
+                                               default_row, folder=str(folder), sources=desc.sources,
                                                tuning=tuning, min_clearance=cfg.min_clearance,
                                                workers=sorted(workers_seen))
         finally:
@@ -934,7 +957,11 @@ def main_tune(args: Any) -> int:
                      escape=args.escape, min_clearance=args.min_clearance, max_time_s=args.max_time,
                      tuning=args.tuning, generated_dir=args.generated, report=not args.no_report,
                      progress=sys.stdout)
-    res = run_study(cfg)
+    try:
+        res = run_study(cfg)
+    except KeyboardInterrupt:
+        print(f"interrupted: the study in {cfg.out} resumes with the same command", file=sys.stderr)
+        return 130
     print(f"{res.finished} trials run in {res.elapsed_s:.1f} s ({res.complete} complete, {res.failed} failed "
           f"in the study) on {len(res.workers)} workers")
     if res.default is not None and res.default.get("value") is not None:

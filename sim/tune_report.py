@@ -169,7 +169,7 @@ def _side_by_side(runs: dict[str, list[dict[str, Any]]]) -> str:
 
 def write_report(out: Path, client: Any, study: Any, rows: Sequence[dict[str, Any]], space: Space,
                  desc: SolverDescription, battery: Battery, holdout: Battery, best: dict[str, Any] | None,
-                 default: dict[str, Any] | None, folder: str, fingerprint: str | None,
+                 default: dict[str, Any] | None, folder: str, sources: str | None,
                  tuning: dict[str, list[float]] | None, min_clearance: float,
                  workers: Sequence[str]) -> Path:
     """Fly the best and the default values again (paths kept, battery and held-out scenarios, as
@@ -195,7 +195,7 @@ def write_report(out: Path, client: Any, study: Any, rows: Sequence[dict[str, An
     if best is not None:
         setups = {"defaults": make_setup({**space.fixed, **space.defaults()}, desc),
                   "best": make_setup({**space.fixed, **best["params"]}, desc)}
-        futs = {(part, label): client.submit(fly_trial, setup, bat, folder, fingerprint, tuning, True, pure=False)
+        futs = {(part, label): client.submit(fly_trial, setup, bat, folder, sources, tuning, True, pure=False)
                 for part, bat in (("battery", battery), ("holdout", holdout)) if bat.scenarios
                 for label, setup in setups.items()}
         for (part, label), fut in futs.items():

@@ -310,3 +310,10 @@ def test_one_tune_process_per_study_folder(gen, tmp_path):
     finally:
         lock.release()
     assert not (out / "study.db").exists()
+
+
+def test_a_worker_with_other_sources_refuses_the_trial(gen, desc):
+    from sim.tune import _solver_folder
+    assert _solver_folder(str(gen[1]), desc.sources, None) == str(gen[1])
+    with pytest.raises(RuntimeError, match="differ from the tune process"):
+        _solver_folder(str(gen[1]), "0" * 64, None)
