@@ -73,6 +73,8 @@ def _parser() -> argparse.ArgumentParser:
     tu.add_argument("--escape", action="store_true", help="stall detection and escape supervisor on")
     tu.add_argument("--min-clearance", type=float, default=None,
                     help="clearance a feasible trial keeps [m] (default: the safety distance less 2 cm)")
+    tu.add_argument("--max-violation", type=float, default=None,
+                    help="largest per-group ||G|| a feasible trial's solver may report (default: 0.05)")
     tu.add_argument("--max-time", type=float, default=None, help="override the scenarios' max_time_s")
     tu.add_argument("--seed", type=int, default=0, help="seed of the search and of the runs' noise")
     tu.add_argument("--timeout-s", type=float, default=None, help="start no trial after this many seconds")
@@ -123,8 +125,11 @@ def main(argv: Sequence[str] | None = None) -> int:
             return 0
         if args.command == "tune":
             from .tune import DEFAULT_MIN_CLEARANCE, TuneError, main_tune
+            from .tune import DEFAULT_MAX_VIOLATION
             if args.min_clearance is None:
                 args.min_clearance = DEFAULT_MIN_CLEARANCE
+            if args.max_violation is None:
+                args.max_violation = DEFAULT_MAX_VIOLATION
             try:
                 return main_tune(args)
             except TuneError as exc:

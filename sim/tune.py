@@ -2,6 +2,7 @@
 
     python -m sim tune SCENARIO.json ... --trials N --out DIR [--scheduler ADDRESS] [--workers K]
         [--space SPACE.toml] [--with-settings] [--holdout SCENARIO.json ...] [--seed S] [--timeout-s T]
+        [--perception ideal|lidar|both] [--escape] [--min-clearance M] [--max-violation V]
 
 The search space is read at run time from the tunable build (``sim.variants`` "tune"): every entry
 of every weight block of its manifest (log-uniform from a tenth to ten times the default) and, with
@@ -10,8 +11,8 @@ clipped to what ``codegen.settings.SolverSettings`` validates) and the initial p
 constraint group. ``SPACE.toml`` overrides ranges, pins entries or adds settings (`load_space`).
 
 One trial flies every scenario of the battery (with each perception asked for) with one set of
-values and is scored by `score`: a collision, a clearance below the required minimum or a missed
-goal makes the trial infeasible (Optuna's constraint, never averaged into the objective); among
+values and is scored by `score`: a collision, a clearance below the required minimum, a missed
+goal or a constraint group violated beyond the allowed ||G|| makes the trial infeasible (Optuna's constraint, never averaged into the objective); among
 feasible trials the objective is the mean time to goal. Trials are Dask tasks (`fly_trial`): on an
 embedded ``LocalCluster`` of K worker processes, or on the cluster at ``--scheduler``. The study
 lives in ``DIR/study.db`` (SQLite, written by this process only), so a killed run resumes and
@@ -47,7 +48,11 @@ EXCLUDED_SETTINGS = ("time_budget_ms",)
 #: flight between the 20 Hz prediction points
 DEFAULT_MIN_CLEARANCE = round(SAFETY_DISTANCE - 0.02, 6)
 #: Optuna constraints of a trial (feasible when all are <= 0), in the order of `Score.constraints`
-CONSTRAINT_NAMES = ("collisions", "clearance_shortfall_m", "missed_goals")
+CONSTRAINT_NAMES = ("collisions", "clearance_shortfall_m", "missed_goals", "violation_excess")
+#: default largest per-group ||G|| a feasible trial's solver may report at any step (units of G);
+#: the defaults stay below 0.022 on the shipped scenarios, a trial that relaxes a constraint
+#: group (a tiny penalty scale) goes far above
+DEFAULT_MAX_VIOLATION = 0.05
 DEFAULT_SCENARIOS = ("cylinder", "two_walls", "opening")
 STUDY_NAME = "tune"
 
@@ -493,27 +498,32 @@ class Score:
     """The score of one trial.
 
     objective: mean time to goal over the runs [s] (a missed goal counts as the run's time limit);
-    constraints: (collisions, clearance shortfall [m], missed goals), all <= 0 when feasible.
+    constraints: (collisions, clearance shortfall [m], missed goals, excess of the largest per-group
+    ||G|| the solver reported over the allowed violation), all <= 0 when feasible.
     """
 
     objective: float
     feasible: bool
-    constraints: tuple[float, float, float]
+    constraints: tuple[float, float, float, float]
     min_clearance_m: float
+    max_violation: float
     solve_time_mean_ms: float
     solve_time_max_ms: float
     collisions: int
     missed: int
     times: dict[str, float | None]
+    time_bound_fraction: float = 0.0
 
 
-def score(runs: Sequence[dict[str, Any]], min_clearance: float = DEFAULT_MIN_CLEARANCE) -> Score:
-    """Score the runs of one trial: infeasible on any collision, clearance below `min_clearance`
-    or missed goal; objective the mean time to goal."""
+def score(runs: Sequence[dict[str, Any]], min_clearance: float = DEFAULT_MIN_CLEARANCE,
+          max_violation: float = DEFAULT_MAX_VIOLATION) -> Score:
+    """Score the runs of one trial: infeasible on any collision, clearance below `min_clearance`,
+    missed goal, or a per-group constraint violation (the run summaries' ``max_g_<group>``) above
+    `max_violation`; objective the mean time to goal."""
     if not runs:
         raise ValueError("score: a trial needs at least one run")
     times: dict[str, float | None] = {}
-    tt, clear, means, maxes = [], [], [], []
+    tt, clear, means, maxes, viol, bound = [], [], [], [], [0.0], [0.0]
     collisions = missed = 0
     for r in runs:
         key = r["scenario"] + ("" if r.get("perception", "ideal") == "ideal" else f"/{r['perception']}")
@@ -530,13 +540,17 @@ def score(runs: Sequence[dict[str, Any]], min_clearance: float = DEFAULT_MIN_CLE
             means.append(float(r["solve_time_mean_ms"]))
         if r.get("solve_time_max_ms") is not None:
             maxes.append(float(r["solve_time_max_ms"]))
+        viol += [float(v) for k, v in r.items() if k.startswith("max_g_") and v is not None]
+        bound.append(float(r.get("time_bound_fraction") or 0.0))
     cmin = min(clear)
     shortfall = max(0.0, min_clearance - cmin)
-    cons = (float(collisions), shortfall, float(missed))
+    vmax = max(viol)
+    cons = (float(collisions), shortfall, float(missed), max(0.0, vmax - max_violation))
     return Score(objective=float(np.mean(tt)), feasible=all(c <= 0 for c in cons), constraints=cons,
                  min_clearance_m=cmin, solve_time_mean_ms=float(np.mean(means)) if means else float("nan"),
                  solve_time_max_ms=float(np.max(maxes)) if maxes else float("nan"),
-                 collisions=collisions, missed=missed, times=times)
+                 collisions=collisions, missed=missed, times=times, max_violation=vmax,
+                 time_bound_fraction=max(bound))
 
 
 # ------------------------------------------------------------------------------------ the study
@@ -557,6 +571,7 @@ class TuneConfig:
     perceptions: Sequence[str] = ("ideal",)
     escape: bool = False
     min_clearance: float = DEFAULT_MIN_CLEARANCE
+    max_violation: float = DEFAULT_MAX_VIOLATION
     max_time_s: float | None = None
     tuning: str | Path | None = None
     generated_dir: str | Path | None = None
@@ -575,6 +590,8 @@ class TuneConfig:
             raise TuneError("scenarios: the battery needs at least one scenario")
         if not math.isfinite(self.min_clearance):
             raise TuneError(f"--min-clearance: expected a finite distance in m, got {self.min_clearance}")
+        if not (math.isfinite(self.max_violation) and self.max_violation >= 0):
+            raise TuneError(f"--max-violation: expected a finite number >= 0, got {self.max_violation}")
         from .loop import PERCEPTIONS
 
         for p in self.perceptions:
@@ -661,6 +678,7 @@ def _trial_row(t: Any) -> dict[str, Any]:
             "feasible": a.get("feasible"), "min_clearance_m": a.get("min_clearance_m"),
             "solve_time_mean_ms": a.get("solve_time_mean_ms"), "solve_time_max_ms": a.get("solve_time_max_ms"),
             "collisions": a.get("collisions"), "missed": a.get("missed"), "times": a.get("times", {}),
+            "max_violation": a.get("max_violation"), "time_bound_fraction": a.get("time_bound_fraction"),
             "worker": a.get("worker"), "duration_s": a.get("duration_s"), "role": a.get("role", "search"),
             "error": a.get("error")}
 
@@ -686,7 +704,7 @@ def pareto_front(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
 def _study_meta(space: Space, battery: Battery, cfg: TuneConfig) -> dict[str, Any]:
     return {"space": space.describe(), "scenarios": battery.names, "perceptions": list(battery.perceptions),
             "escape": battery.escape, "seed_runs": battery.seed, "max_time_s": battery.max_time_s,
-            "min_clearance": cfg.min_clearance, "sources": _variant_sources()}
+            "min_clearance": cfg.min_clearance, "max_violation": cfg.max_violation, "sources": _variant_sources()}
 
 
 def _space_diff(was: list[dict[str, Any]], now: list[dict[str, Any]]) -> str:
@@ -752,7 +770,8 @@ def run_study(cfg: TuneConfig, enqueue: Sequence[dict[str, float]] = ()) -> Stud
             old = study.user_attrs.get("meta")
             if old is None:
                 raise TuneError(f"{out / 'study.db'}: holds a study that was not written by this command")
-            for k in ("space", "scenarios", "perceptions", "escape", "seed_runs", "max_time_s", "min_clearance"):
+            for k in ("space", "scenarios", "perceptions", "escape", "seed_runs", "max_time_s", "min_clearance",
+                      "max_violation"):
                 was, now = json.loads(json.dumps(old.get(k))), json.loads(json.dumps(meta[k]))
                 if was != now:
                     diff = _space_diff(was, now) if k == "space" else f"{was!r}, now {now!r}"
@@ -818,12 +837,13 @@ def run_study(cfg: TuneConfig, enqueue: Sequence[dict[str, float]] = ()) -> Stud
                         finished += 1
                         _print(stream, f"trial {trial.number} failed: {type(exc).__name__}: {exc}")
                         continue
-                    sc = score(item["runs"], cfg.min_clearance)
+                    sc = score(item["runs"], cfg.min_clearance, cfg.max_violation)
                     for k, v in (("feasible", sc.feasible), ("constraints", list(sc.constraints)),
                                  ("min_clearance_m", sc.min_clearance_m),
                                  ("solve_time_mean_ms", sc.solve_time_mean_ms),
                                  ("solve_time_max_ms", sc.solve_time_max_ms), ("collisions", sc.collisions),
-                                 ("missed", sc.missed), ("times", sc.times), ("worker", item["worker"]),
+                                 ("missed", sc.missed), ("times", sc.times), ("max_violation", sc.max_violation),
+                                 ("time_bound_fraction", sc.time_bound_fraction), ("worker", item["worker"]),
                                  ("host", item["host"]), ("pid", item["pid"]),
                                  ("duration_s", round(item["duration_s"], 3))):
                         trial.set_user_attr(k, v)
@@ -840,7 +860,7 @@ def run_study(cfg: TuneConfig, enqueue: Sequence[dict[str, float]] = ()) -> Stud
                     verdict = (f"mean time to goal {sc.objective:.2f} s, clearance {sc.min_clearance_m:.3f} m"
                                if sc.feasible else
                                f"infeasible ({sc.collisions} collisions, clearance {sc.min_clearance_m:.3f} m, "
-                               f"{sc.missed} goals missed)")
+                               f"{sc.missed} goals missed, violation {sc.max_violation:.3g})")
                     best_txt = f"{best[0]:.2f} s (#{best[1]})" if best is not None else "none feasible"
                     _print(stream, f"[{finished}/{cfg.trials}] trial {trial.number} on {item['worker']} "
                                    f"{item['duration_s']:.1f} s: {verdict} | best {best_txt} | "
@@ -865,6 +885,7 @@ def run_study(cfg: TuneConfig, enqueue: Sequence[dict[str, float]] = ()) -> Stud
                 files["report"] = write_report(out, client, study, rows, space, desc, battery, holdout, best_row,
                                                default_row, folder=str(folder), sources=desc.sources,
                                                tuning=tuning, min_clearance=cfg.min_clearance,
+                                               max_violation=cfg.max_violation,
                                                workers=sorted(workers_seen))
         finally:
             client.close()
@@ -885,12 +906,14 @@ def write_tables(out: Path, rows: Sequence[dict[str, Any]], space: Space, desc: 
     pnames = [d.name for d in space.dims]
     tnames = sorted({k for r in rows for k in (r.get("times") or {})})
     head = (["number", "state", "role", "feasible", "mean_time_to_goal_s", "min_clearance_m",
-             "solve_time_mean_ms", "solve_time_max_ms", "collisions", "missed_goals", "worker", "duration_s"]
+             "solve_time_mean_ms", "solve_time_max_ms", "collisions", "missed_goals", "max_violation",
+             "time_bound_fraction", "worker", "duration_s"]
             + [f"time_to_goal_s:{n}" for n in tnames] + pnames + ["error"])
 
     def line(r: dict[str, Any]) -> list[Any]:
         return ([r["number"], r["state"], r["role"], r["feasible"], r["value"], r["min_clearance_m"],
-                 r["solve_time_mean_ms"], r["solve_time_max_ms"], r["collisions"], r["missed"], r["worker"],
+                 r["solve_time_mean_ms"], r["solve_time_max_ms"], r["collisions"], r["missed"],
+                 r.get("max_violation"), r.get("time_bound_fraction"), r["worker"],
                  r["duration_s"]] + [(r.get("times") or {}).get(n) for n in tnames]
                 + [r["params"].get(p) for p in pnames] + [r.get("error") or ""])
 
@@ -954,7 +977,8 @@ def main_tune(args: Any) -> int:
                      scheduler=args.scheduler, workers=args.workers, space=args.space,
                      with_settings=args.with_settings, seed=args.seed, timeout_s=args.timeout_s,
                      holdout=args.holdout or [], perceptions=split_perceptions(args.perception),
-                     escape=args.escape, min_clearance=args.min_clearance, max_time_s=args.max_time,
+                     escape=args.escape, min_clearance=args.min_clearance,
+                     max_violation=args.max_violation, max_time_s=args.max_time,
                      tuning=args.tuning, generated_dir=args.generated, report=not args.no_report,
                      progress=sys.stdout)
     try:

@@ -171,7 +171,7 @@ def write_report(out: Path, client: Any, study: Any, rows: Sequence[dict[str, An
                  desc: SolverDescription, battery: Battery, holdout: Battery, best: dict[str, Any] | None,
                  default: dict[str, Any] | None, folder: str, sources: str | None,
                  tuning: dict[str, list[float]] | None, min_clearance: float,
-                 workers: Sequence[str]) -> Path:
+                 workers: Sequence[str], max_violation: float = float("inf")) -> Path:
     """Fly the best and the default values again (paths kept, battery and held-out scenarios, as
     Dask tasks), draw the figures and write report.md; returns its path."""
     out = Path(out)
@@ -187,8 +187,9 @@ def write_report(out: Path, client: Any, study: Any, rows: Sequence[dict[str, An
              f"{'; escape supervisor on' if battery.escape else ''}. "
              f"{len(rows)} trials in the study ({len(done)} complete, {len(feas)} feasible, "
              f"{sum(r['state'] == 'FAIL' for r in rows)} failed); {len(space.dims)} searched dimensions. "
-             f"A trial is feasible when no run collides, every run reaches the goal and the minimum "
-             f"clearance is at least {min_clearance:.2f} m; the objective is the mean time to goal.", ""]
+             f"A trial is feasible when no run collides, every run reaches the goal, the minimum "
+             f"clearance is at least {min_clearance:.2f} m and no constraint group's ||G|| exceeds "
+             f"{max_violation:g} at any step; the objective is the mean time to goal.", ""]
     if workers:
         lines += [f"Workers of this run: {', '.join(workers)}.", ""]
     flown: dict[str, dict[str, list[dict[str, Any]]]] = {}
@@ -208,14 +209,18 @@ def write_report(out: Path, client: Any, study: Any, rows: Sequence[dict[str, An
                   f"| minimum clearance [m] | {_f(d['min_clearance_m'], 3)} | {_f(b['min_clearance_m'], 3)} |",
                   f"| feasible | {_f(d['feasible'])} | {_f(b['feasible'])} |",
                   f"| mean solve time [ms] | {_f(d['solve_time_mean_ms'])} | {_f(b['solve_time_mean_ms'])} |",
-                  f"| max solve time [ms] | {_f(d['solve_time_max_ms'])} | {_f(b['solve_time_max_ms'])} |", ""]
+                  f"| max solve time [ms] | {_f(d['solve_time_max_ms'])} | {_f(b['solve_time_max_ms'])} |",
+                  f"| largest per-group violation ||G|| | {_f(d.get('max_violation'), 4)} | "
+                  f"{_f(b.get('max_violation'), 4)} |",
+                  f"| steps at the time bound (worst run) | {_f(d.get('time_bound_fraction'), 3)} | "
+                  f"{_f(b.get('time_bound_fraction'), 3)} |", ""]
     elif best is None:
         lines += ["No feasible trial: no best values, no best.toml.", ""]
     if "battery" in flown:
         lines += ["### Battery, flown again with both", "", _side_by_side(flown["battery"]), ""]
         figs["paths"] = plot_paths(battery, flown["battery"], out / "paths.png", "Best trial against the defaults")
     if "holdout" in flown:
-        hs = {k: score(v, min_clearance) for k, v in flown["holdout"].items()}
+        hs = {k: score(v, min_clearance, max_violation) for k, v in flown["holdout"].items()}
         lines += ["## Held-out scenarios (not seen by the search)", "", _side_by_side(flown["holdout"]), "",
                   f"Held out, mean time to goal: defaults {hs['defaults'].objective:.2f} s "
                   f"({'feasible' if hs['defaults'].feasible else 'infeasible'}), best {hs['best'].objective:.2f} s "

@@ -183,7 +183,7 @@ def test_a_colliding_trial_is_infeasible_even_when_faster(gen, desc, tmp_path):
     sd, sc = score(runs_d), score(runs_c)
     assert runs_c[0]["collision"] and runs_c[0]["min_clearance_m"] < 0.3 and not runs_d[0]["collision"]
     assert runs_c[0]["reached"] and sc.objective < sd.objective - 2.0, (sc.objective, sd.objective)
-    assert sd.feasible and sd.constraints == (0.0, 0.0, 0.0)
+    assert sd.feasible and sd.constraints == (0.0, 0.0, 0.0, 0.0) and 0 < sd.max_violation < 0.05
     assert not sc.feasible and sc.collisions == 1 and sc.constraints[0] == 1.0 and sc.constraints[1] > 0.05
     # in a study (embedded local cluster, one worker): the faster colliding trial is never the best
     space = tmp_path / "space.toml"
@@ -317,3 +317,15 @@ def test_a_worker_with_other_sources_refuses_the_trial(gen, desc):
     assert _solver_folder(str(gen[1]), desc.sources, None) == str(gen[1])
     with pytest.raises(RuntimeError, match="differ from the tune process"):
         _solver_folder(str(gen[1]), "0" * 64, None)
+
+
+def test_a_relaxed_constraint_group_is_infeasible(gen, desc):
+    """A tiny penalty scale on the rate limits lets the solver violate them: rejected."""
+    from sim.tune import fly_trial, make_setup, read_battery, score
+    battery = read_battery(["cylinder"])
+    relaxed = fly_trial(make_setup({"group.penalty_scale.rate": 0.01}, desc), battery, str(gen[1]), desc.sources)
+    r = relaxed["runs"][0]
+    assert r["reached"] and not r["collision"] and r["max_g_rate"] > 0.08
+    s = score(relaxed["runs"])
+    assert not s.feasible and s.constraints[:3] == (0.0, 0.0, 0.0) and s.constraints[3] > 0.03
+    assert score(relaxed["runs"], max_violation=1.0).feasible
