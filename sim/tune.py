@@ -349,9 +349,10 @@ class Setup:
 def make_setup(values: dict[str, float], desc: SolverDescription) -> Setup:
     """Full weight blocks (defaults where not given), settings and group schedules of a trial.
 
-    Group schedules are passed only when a group value is set; then every group gets a factor
-    and a tolerance (the trial's penalty_factor and constraint_tolerance unless set per group),
-    since per-group schedules replace the global ones in the solver."""
+    Group schedules are passed only when a group value differs from its default (so the default
+    trial is the build's own schedule); then every group gets a penalty scale, a factor and a
+    tolerance (1, the trial's penalty_factor and constraint_tolerance unless set per group), since
+    per-group schedules replace the global ones in the solver."""
     weights = copy.deepcopy(desc.weights)
     settings: dict[str, float] = {}
     group_vals: dict[str, dict[str, float]] = {}
@@ -360,7 +361,8 @@ def make_setup(values: dict[str, float], desc: SolverDescription) -> Setup:
         if parts[0] == "setting":
             settings[parts[1]] = int(v) if parts[1] in desc.integer_settings else float(v)
         elif parts[0] == "group":
-            group_vals.setdefault(parts[1], {})[parts[2]] = float(v)
+            if float(v) != _dim_default(name, desc)[0]:
+                group_vals.setdefault(parts[1], {})[parts[2]] = float(v)
         else:
             weights[parts[0]][int(parts[1])] = float(v)
     groups = None

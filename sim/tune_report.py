@@ -154,6 +154,22 @@ def _f(v: Any, d: int = 2) -> str:
     return str(v)
 
 
+def verdict(sc: Any, min_clearance: float, max_violation: float) -> str:
+    """"feasible", or "infeasible: " and what made it so."""
+    if sc.feasible:
+        return "feasible"
+    why = []
+    if sc.collisions:
+        why.append(f"{sc.collisions} collisions")
+    if sc.constraints[1] > 0:
+        why.append(f"clearance {sc.min_clearance_m:.4f} m < {min_clearance:g} m")
+    if sc.missed:
+        why.append(f"{sc.missed} goals missed")
+    if len(sc.constraints) > 3 and sc.constraints[3] > 0:
+        why.append(f"violation {sc.max_violation:.3g} > {max_violation:g}")
+    return "infeasible: " + ", ".join(why)
+
+
 def _side_by_side(runs: dict[str, list[dict[str, Any]]]) -> str:
     head = ("| scenario | perception | defaults: time to goal [s] | best: time to goal [s] | "
             "defaults: min clearance [m] | best: min clearance [m] | defaults: collision | best: collision | "
@@ -223,8 +239,9 @@ def write_report(out: Path, client: Any, study: Any, rows: Sequence[dict[str, An
         hs = {k: score(v, min_clearance, max_violation) for k, v in flown["holdout"].items()}
         lines += ["## Held-out scenarios (not seen by the search)", "", _side_by_side(flown["holdout"]), "",
                   f"Held out, mean time to goal: defaults {hs['defaults'].objective:.2f} s "
-                  f"({'feasible' if hs['defaults'].feasible else 'infeasible'}), best {hs['best'].objective:.2f} s "
-                  f"({'feasible' if hs['best'].feasible else 'infeasible'}).", ""]
+                  f"({verdict(hs['defaults'], min_clearance, max_violation)}), best {hs['best'].objective:.2f} s "
+                  f"({verdict(hs['best'], min_clearance, max_violation)}); largest per-group violation "
+                  f"||G||: defaults {hs['defaults'].max_violation:.4f}, best {hs['best'].max_violation:.4f}.", ""]
         figs["holdout_paths"] = plot_paths(holdout, flown["holdout"], out / "holdout_paths.png",
                                            "Held-out scenarios: best trial against the defaults")
     if best is not None:

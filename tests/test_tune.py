@@ -148,6 +148,10 @@ def test_space_comes_from_the_build(desc, tmp_path):
     assert setup.weights["qx"][2] == 55.0 and setup.weights["qu"][0] == 7.5 and setup.weights["qdu"] == [10.0, 20.0, 20.0]
     assert setup.settings == {"initial_penalty": 300.0}
     assert setup.groups["penalty_scale"]["rate"] == 2.0 and setup.groups["penalty_scale"]["obstacles"] == 1.0
+    assert setup.groups["factor"]["rate"] == desc.settings["penalty_factor"]
+    # the default trial is the build's own schedule: no per-group schedules switched on
+    plain = make_setup(load_space(desc, None, with_settings=True).defaults(), desc)
+    assert plain.groups is None and plain.weights == desc.weights
     for text, msg in [('[weights]\nqz = [1, 2]\n', "unknown name 'qz"), ('[weights]\n"qx.8" = [1, 2]\n', "out of range"),
                       ('[weights]\nqx = [5, 1]\n', "low < high"), ('[weights]\nqx = [0, 1]\n', "low > 0"),
                       ('[knobs]\nx = 1\n', "unknown table"), ('[settings]\nlbfgs_mem = [1, 2]\n', "unknown run-time"),
