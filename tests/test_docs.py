@@ -55,7 +55,8 @@ NOT_RUN = {
     "cargo build --release -p ...": "bench/open/README.md describes what bench/open/build_open.py runs (make bench-open)",
 }
 #: placeholder words and what they become
-PLACEHOLDERS = {"N": "1", "S": "1.0", "M": "0.0", "R": "0.0"}
+PLACEHOLDERS = {"N": "1", "S": "1.0", "M": "0.0", "R": "0.0", "SCENARIO": "cylinder", "K": "2", "V": "0.05",
+                "T": "60", "ADDRESS": "tcp://127.0.0.1:8786", "SEED": "1"}
 
 
 @dataclass
@@ -277,6 +278,11 @@ def check_python(cmd: Command, ctx: Context) -> str:
                 cwd = d
             else:
                 cwd = ROOT
+            if "--tuning" in v:
+                # a tuning file the docs name under generated/ (a study's best.toml): one of that format
+                i = v.index("--tuning") + 1
+                if v[i].startswith("generated/") and not (ROOT / v[i]).exists():
+                    v = v[:i] + [str(ROOT / "examples" / "uav_nav.tuning.toml")] + v[i + 1:]
             r = _run([sys.executable, *v[1:], "--out", d / "generated"], cwd=cwd, env=_python_env())
             _ok(r, " ".join(v))
             assert "codegen: wrote" in r.stdout, r.stdout
