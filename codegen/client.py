@@ -8,14 +8,24 @@
 Both return :class:`codegen.SolverResult` with OpEn's field names; server
 errors raise :class:`ServerError` with the server's code and message;
 timeouts raise :class:`ServerTimeout`.
+
+Against a server started with ``--key FILE``, give both clients the same
+32-byte secret: ``UdpClient(..., key=secret)``, ``TcpClient(..., key=secret)``.
+Every request then carries a counter and an HMAC-SHA256 tag, and every reply
+is checked against the key before it is believed (docs/PROTOCOL.md, section 5).
 """
 from __future__ import annotations
 
+import hashlib
+import hmac
 import itertools
 import json
 import math
+import re
 import socket
 import struct
+import threading
+import time
 from pathlib import Path
 from typing import Any, Dict, Optional, Sequence, Union
 
@@ -28,6 +38,12 @@ MAGIC = b"MPC1"
 VERSION = 1
 T_SOLVE, T_PING, T_SOLVE_REPLY, T_PONG, T_ERROR = 0x01, 0x02, 0x81, 0x82, 0x8F
 F_GUESS, F_MULT, F_PENALTY = 0x1, 0x2, 0x4
+AUTH_BYTE = 12          #: header byte that is 1 when an authentication trailer follows
+TRAILER = 40            #: u64 counter + 32-byte HMAC-SHA256 tag
+KEY_SIZE = 32           #: bytes of a key
+CODE_STALE = 1002       #: the request waited longer than its bound and was not solved
+CODE_AUTH = 1003        #: missing, wrong or replayed authentication
+_REPLY_TAG = re.compile(rb',"counter":([0-9]+),"tag":"([0-9a-f]{64})"}$')
 
 
 class ServerError(CodegenError):
@@ -41,6 +57,86 @@ class ServerError(CodegenError):
 
 class ServerTimeout(CodegenError):
     """No reply within the timeout."""
+
+
+class AuthenticationError(CodegenError):
+    """A reply that should carry a valid tag did not."""
+
+
+def read_key_file(path: Union[str, Path]) -> bytes:
+    """The 32-byte key held as 64 hex digits in ``path`` (the server's ``--key`` file)."""
+    text = Path(path).read_text().strip()
+    if len(text) != 2 * KEY_SIZE or any(c not in "0123456789abcdefABCDEF" for c in text):
+        raise CodegenError(f"key file {path}: expected 64 hex digits (a 32-byte key), "
+                           f"found {len(text)} characters")
+    return bytes.fromhex(text)
+
+
+def _check_key(key: Any) -> Optional[bytes]:
+    if key is None:
+        return None
+    if not isinstance(key, (bytes, bytearray, memoryview)):
+        raise CodegenError(f"key must be {KEY_SIZE} bytes (use read_key_file for a key file), "
+                           f"got {type(key).__name__}")
+    key = bytes(key)
+    if len(key) != KEY_SIZE:
+        raise CodegenError(f"key must be {KEY_SIZE} bytes, got {len(key)}")
+    return key
+
+
+class _Counter:
+    """Request counters: microseconds of the wall clock, strictly increasing, so a restarted
+    client continues above the counters it used before."""
+
+    def __init__(self) -> None:
+        self._last = 0
+        self._lock = threading.Lock()
+
+    def next(self) -> int:
+        with self._lock:
+            self._last = max(self._last + 1, time.time_ns() // 1000)
+            return self._last
+
+
+def udp_sign(key: bytes, datagram: bytes, counter: int) -> bytes:
+    """``datagram`` with its authentication trailer (header byte 12 set, counter, tag)."""
+    msg = datagram[:AUTH_BYTE] + b"\x01" + datagram[AUTH_BYTE + 1:] + struct.pack("<Q", counter)
+    return msg + hmac.new(key, msg, hashlib.sha256).digest()
+
+
+def udp_verify(key: bytes, datagram: bytes) -> Optional[tuple]:
+    """(counter, datagram without its trailer, byte 12 cleared) if the tag is right, else None."""
+    if len(datagram) < 16 + TRAILER or datagram[AUTH_BYTE] != 1:
+        return None
+    body, tag = datagram[:-32], datagram[-32:]
+    if not hmac.compare_digest(hmac.new(key, body, hashlib.sha256).digest(), tag):
+        return None
+    counter = struct.unpack_from("<Q", body, len(body) - 8)[0]
+    plain = body[:-8]
+    return counter, plain[:AUTH_BYTE] + b"\x00" + plain[AUTH_BYTE + 1:]
+
+
+def json_sign(key: bytes, obj: Any, counter: int) -> bytes:
+    """The JSON request ``obj`` with ``"counter"`` and ``"tag"`` (tag over the document with
+    the tag's 64 digits as zeros)."""
+    text = json.dumps(obj, separators=(",", ":")).encode()
+    if not text.endswith(b"}"):
+        raise CodegenError("only a JSON object can carry a tag")
+    head = text[:-1] + b',"counter":%d,"tag":"' % counter
+    doc = head + b"0" * 64 + b'"}'
+    tag = hmac.new(key, doc, hashlib.sha256).hexdigest().encode()
+    return head + tag + b'"}'
+
+
+def json_verify(key: bytes, raw: bytes) -> Optional[int]:
+    """The counter of a JSON reply whose tag is right, else None."""
+    m = _REPLY_TAG.search(raw)
+    if not m:
+        return None
+    doc = raw[:m.start(2)] + b"0" * 64 + raw[m.end(2):]
+    if not hmac.compare_digest(hmac.new(key, doc, hashlib.sha256).hexdigest().encode(), m.group(2)):
+        return None
+    return int(m.group(1))
 
 
 class _Named:
@@ -74,11 +170,28 @@ class UdpClient(_Named):
     """Client of the compact binary UDP protocol (one datagram per request and reply)."""
 
     def __init__(self, host: str = "127.0.0.1", port: int = 8334, timeout: float = 1.0,
-                 manifest: Union[None, str, Path, Dict[str, Any]] = None, retries: int = 0):
+                 manifest: Union[None, str, Path, Dict[str, Any]] = None, retries: int = 0,
+                 key: Optional[bytes] = None, max_age_ms: int = 0,
+                 source: Optional[str] = None):
+        """Client of the server at host:port.
+
+        key: the server's 32-byte secret (requests signed, replies verified). max_age_ms: the
+        longest a request may wait in the server before its solve (0: the server's bound).
+        source: local address to send from (e.g. another loopback address).
+        """
+        if not isinstance(max_age_ms, int) or isinstance(max_age_ms, bool) or \
+                not 0 <= max_age_ms <= 0xFFFFFFFF:
+            raise CodegenError(f"max_age_ms must be an integer from 0 to 2^32-1, got {max_age_ms!r}")
         self.addr = (host, port)
         self.timeout = timeout
         self.retries = retries
-        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.key = _check_key(key)
+        self.max_age_ms = max_age_ms
+        self._counter = _Counter()
+        self.sock = socket.socket(socket.AF_INET6 if ":" in host else socket.AF_INET,
+                                  socket.SOCK_DGRAM)
+        if source is not None:
+            self.sock.bind((source, 0))
         self.sock.settimeout(timeout)
         self._ids = itertools.count(1)
         self._load_manifest(manifest)
@@ -100,12 +213,28 @@ class UdpClient(_Named):
 
     def _exchange(self, msg: bytes, rid: int) -> bytes:
         for attempt in range(self.retries + 1):
-            self.sock.sendto(msg, self.addr)
+            counter = 0
+            out = msg
+            if self.key is not None:
+                counter = self._counter.next()
+                out = udp_sign(self.key, msg, counter)
+            self.sock.sendto(out, self.addr)
             try:
                 while True:
                     r = self.sock.recv(65536)
-                    if len(r) >= 16 and r[:4] == MAGIC and struct.unpack_from("<I", r, 8)[0] in (rid, 0):
+                    if not (len(r) >= 16 and r[:4] == MAGIC and struct.unpack_from("<I", r, 8)[0] in (rid, 0)):
+                        continue
+                    if self.key is None:
                         return r
+                    v = udp_verify(self.key, r)
+                    if v is not None and v[0] == counter:
+                        return v[1]
+                    if v is None and r[5] == T_ERROR and len(r) >= 24 and \
+                            struct.unpack_from("<I", r, 16)[0] == CODE_AUTH:
+                        n = struct.unpack_from("<H", r, 20)[0]
+                        raise ServerError(CODE_AUTH, r[24:24 + n].decode("utf-8", "replace") +
+                                          " (unauthenticated reply)")
+                    # anything else without a valid tag is not from the server: ignore it
             except socket.timeout:
                 continue
         raise ServerTimeout(f"no UDP reply from {self.addr[0]}:{self.addr[1]} within {self.timeout} s")
@@ -125,15 +254,17 @@ class UdpClient(_Named):
         return {"name": r[36:36 + nlen].decode(), "np": np_, "nz": nz, "ny": ny, "nu": nu}
 
     def encode_solve(self, p: Sequence[float], initial_guess=None, initial_lagrange_multipliers=None,
-                     initial_penalty: Optional[float] = None, request_id: int = 1) -> bytes:
-        """The solve-request datagram (for tests and other tools)."""
+                     initial_penalty: Optional[float] = None, request_id: int = 1,
+                     max_age_ms: Optional[int] = None) -> bytes:
+        """The solve-request datagram without its authentication trailer (for tests and tools)."""
         p = list(map(float, p))
         z0 = [] if initial_guess is None else list(map(float, initial_guess))
         y0 = [] if initial_lagrange_multipliers is None else list(map(float, initial_lagrange_multipliers))
         flags = (F_GUESS if initial_guess is not None else 0) | \
                 (F_MULT if initial_lagrange_multipliers is not None else 0) | \
                 (F_PENALTY if initial_penalty is not None else 0)
-        body = struct.pack("<IIIId", len(p), len(z0), len(y0), 0,
+        age = self.max_age_ms if max_age_ms is None else max_age_ms
+        body = struct.pack("<IIIId", len(p), len(z0), len(y0), age,
                            float(initial_penalty) if initial_penalty is not None else 0.0)
         vals = p + z0 + y0
         return self.header(T_SOLVE, flags, request_id) + body + struct.pack(f"<{len(vals)}d", *vals)
@@ -172,16 +303,36 @@ class TcpClient(_Named):
     """Client of the OpEn-compatible JSON protocol over TCP (one request per connection)."""
 
     def __init__(self, host: str = "127.0.0.1", port: int = 8333, timeout: float = 5.0,
-                 manifest: Union[None, str, Path, Dict[str, Any]] = None):
+                 manifest: Union[None, str, Path, Dict[str, Any]] = None,
+                 key: Optional[bytes] = None, source: Optional[str] = None):
+        """Client of the server at host:port.
+
+        key: the server's 32-byte secret (requests signed, replies verified). source: local
+        address to connect from.
+        """
         self.addr = (host, port)
         self.timeout = timeout
+        self.key = _check_key(key)
+        self.source = source
+        self._counter = _Counter()
         self._load_manifest(manifest)
 
     def request(self, obj: Any) -> Any:
-        """Send one JSON request, return the parsed reply (None when the server sent nothing)."""
-        data = json.dumps(obj).encode() if not isinstance(obj, (bytes, bytearray)) else bytes(obj)
+        """Send one JSON request, return the parsed reply (None when the server sent nothing).
+
+        With a key, ``obj`` is signed and the reply must carry a valid tag for this request
+        (raises :class:`AuthenticationError` otherwise); raw bytes are sent as they are."""
+        counter = 0
+        if isinstance(obj, (bytes, bytearray)):
+            data = bytes(obj)
+        elif self.key is not None:
+            counter = self._counter.next()
+            data = json_sign(self.key, obj, counter)
+        else:
+            data = json.dumps(obj).encode()
         try:
-            with socket.create_connection(self.addr, timeout=self.timeout) as s:
+            src = (self.source, 0) if self.source is not None else None
+            with socket.create_connection(self.addr, timeout=self.timeout, source_address=src) as s:
                 s.sendall(data)
                 s.shutdown(socket.SHUT_WR)
                 chunks = []
@@ -193,7 +344,19 @@ class TcpClient(_Named):
         except socket.timeout:
             raise ServerTimeout(f"no TCP reply from {self.addr[0]}:{self.addr[1]} within {self.timeout} s") from None
         raw = b"".join(chunks)
-        return json.loads(raw) if raw else None
+        if not raw:
+            return None
+        d = json.loads(raw)
+        if self.key is not None and counter:
+            got = json_verify(self.key, raw)
+            if got is None or got != counter:
+                if isinstance(d, dict) and d.get("type") == "Error" and d.get("code") == CODE_AUTH:
+                    raise ServerError(CODE_AUTH, str(d.get("message")) + " (unauthenticated reply)")
+                raise AuthenticationError("TCP reply without a valid tag for this request: "
+                                          + raw[:200].decode("utf-8", "replace"))
+            d.pop("counter", None)
+            d.pop("tag", None)
+        return d
 
     def ping(self, n: int = 1) -> int:
         """Ping; returns the echoed number."""

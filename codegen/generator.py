@@ -33,7 +33,7 @@ RUNTIME = ROOT / "runtime_c"
 #: runtime files the solver library needs
 CORE_RUNTIME = ["panoc.c", "mpc_status.c"]
 #: runtime files the server needs on top
-SERVER_RUNTIME = ["json.c", "mpc_protocol.c", "mpc_server.c", "mpc_server_cli.c"]
+SERVER_RUNTIME = ["json.c", "mpc_protocol.c", "mpc_auth.c", "mpc_server.c", "mpc_server_cli.c"]
 
 
 def c_float(v: float) -> str:

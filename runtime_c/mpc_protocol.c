@@ -78,6 +78,20 @@ static int set_error(mpc_proto_work *w, int code, const char *fmt, ...)
     return -1;
 }
 
+int mpc_proto_fail(mpc_proto_work *w, int code, const char *fmt, ...)
+{
+    va_list ap;
+    size_t n;
+    w->err.code = code;
+    va_start(ap, fmt);
+    vsnprintf(w->err.message, sizeof w->err.message, fmt, ap);
+    va_end(ap);
+    n = strlen(w->err.message);
+    w->err.message[utf8_clip(w->err.message, n)] = '\0';
+    w->req.kind = MPC_REQ_NONE;
+    return -1;
+}
+
 static int all_finite(const double *x, size_t n, size_t *bad)
 {
     size_t i;
@@ -99,6 +113,8 @@ int mpc_proto_solve(mpc_proto_work *w)
     const char *field = NULL;
 
     memset(info, 0, sizeof *info);
+    if (w->before_solve && w->before_solve(w) != 0)
+        return -1;
     rc = v->solve(v->solver, w->p, w->req.has_z0 ? w->z0 : NULL,
                   w->req.has_y0 ? w->y0 : NULL, w->req.has_q0 ? &w->req.q0 : NULL,
                   w->z, w->y, info);
@@ -126,6 +142,8 @@ int mpc_proto_solve(mpc_proto_work *w)
     if (info->num_outer_iterations < 0 || info->num_inner_iterations < 0)
         return set_error(w, MPC_CODE_SOLVE_FAILED,
                          "problem solution failed: negative iteration count");
+    if (w->after_solve)
+        w->after_solve(w);
     return 0;
 }
 
@@ -314,11 +332,43 @@ static int parse_run(mpc_proto_work *w, mpcj_parser *p)
     return 0;
 }
 
+/* One of the top-level fields "counter" (integer 1 .. 2^53) and "tag" (64 hex digits). */
+static int parse_auth_field(mpc_proto_work *w, mpcj_parser *p, const char *text, int *seen_counter,
+                            int *seen_tag)
+{
+    int is_tag = key_is(p, "tag");
+    mpcj_event ev;
+    if (is_tag ? *seen_tag : *seen_counter)
+        return set_error(w, MPC_CODE_INVALID_REQUEST, "invalid request: duplicate field '%s'",
+                         is_tag ? "tag" : "counter");
+    ev = mpcj_next(p);
+    if (ev == MPCJ_ERROR)
+        return syntax_error(w, p, NULL, 0);
+    if (!is_tag) {
+        if (ev != MPCJ_NUMBER || !(p->number >= 1.0 && p->number <= 9007199254740992.0) ||
+            p->number != floor(p->number))
+            return set_error(w, MPC_CODE_INVALID_REQUEST,
+                             "invalid request: counter must be an integer from 1 to 2^53");
+        w->req.counter = (uint64_t)p->number;
+        *seen_counter = 1;
+        return 0;
+    }
+    /* The token is the quoted string: 64 hex digits need no escapes, so they are the raw bytes. */
+    if (ev != MPCJ_STRING || p->pos - p->token_pos != MPC_JSON_TAG_DIGITS + 2 ||
+        strspn(text + p->token_pos + 1, "0123456789abcdef") < MPC_JSON_TAG_DIGITS)
+        return set_error(w, MPC_CODE_INVALID_REQUEST,
+                         "invalid request: tag must be a string of 64 lowercase hex digits");
+    w->req.tag_pos = p->token_pos + 1;
+    *seen_tag = 1;
+    return 0;
+}
+
 int mpc_json_parse_request(mpc_proto_work *w, const char *text, size_t len)
 {
     mpcj_parser p;
     mpcj_event ev;
     mpc_request_kind kind;
+    int seen_counter = 0, seen_tag = 0;
 
     memset(&w->req, 0, sizeof w->req);
     memset(&w->err, 0, sizeof w->err);
@@ -330,35 +380,48 @@ int mpc_json_parse_request(mpc_proto_work *w, const char *text, size_t len)
         return set_error(w, MPC_CODE_INVALID_REQUEST,
                          "invalid request: expected an object: {\"Run\": {...}}, {\"Ping\": n} "
                          "or {\"Kill\": n}");
-    ev = mpcj_next(&p);
-    if (ev == MPCJ_ERROR)
-        return syntax_error(w, &p, NULL, 0);
-    if (ev != MPCJ_KEY)
+    kind = MPC_REQ_NONE;
+    for (;;) {
+        ev = mpcj_next(&p);
+        if (ev == MPCJ_ERROR)
+            return syntax_error(w, &p, NULL, 0);
+        if (ev == MPCJ_END_OBJECT)
+            break;
+        /* ev is MPCJ_KEY here: the tokenizer allows nothing else in an object. */
+        if (key_is(&p, "counter") || key_is(&p, "tag")) {
+            if (parse_auth_field(w, &p, text, &seen_counter, &seen_tag))
+                return -1;
+            continue;
+        }
+        if (kind != MPC_REQ_NONE)
+            return set_error(w, MPC_CODE_INVALID_REQUEST,
+                             "invalid request: expected exactly one of Run, Ping or Kill");
+        if (key_is(&p, "Run")) {
+            kind = MPC_REQ_RUN;
+            if (parse_run(w, &p))
+                return -1;
+        } else if (key_is(&p, "Ping") || key_is(&p, "Kill")) {
+            kind = key_is(&p, "Ping") ? MPC_REQ_PING : MPC_REQ_KILL;
+            if (read_i32(w, &p, kind == MPC_REQ_PING ? "Ping" : "Kill"))
+                return -1;
+        } else {
+            char name[40];
+            key_copy(&p, name, sizeof name);
+            return set_error(w, MPC_CODE_INVALID_REQUEST,
+                             "invalid request: unknown variant '%s', expected Run, Ping or Kill",
+                             name);
+        }
+    }
+    if (kind == MPC_REQ_NONE)
         return set_error(w, MPC_CODE_INVALID_REQUEST,
                          "invalid request: empty object, expected Run, Ping or Kill");
-    if (key_is(&p, "Run")) {
-        kind = MPC_REQ_RUN;
-        if (parse_run(w, &p))
-            return -1;
-    } else if (key_is(&p, "Ping") || key_is(&p, "Kill")) {
-        kind = key_is(&p, "Ping") ? MPC_REQ_PING : MPC_REQ_KILL;
-        if (read_i32(w, &p, kind == MPC_REQ_PING ? "Ping" : "Kill"))
-            return -1;
-    } else {
-        char name[40];
-        key_copy(&p, name, sizeof name);
+    if (seen_counter != seen_tag)
         return set_error(w, MPC_CODE_INVALID_REQUEST,
-                         "invalid request: unknown variant '%s', expected Run, Ping or Kill", name);
-    }
-    ev = mpcj_next(&p);
-    if (ev == MPCJ_ERROR)
-        return syntax_error(w, &p, NULL, 0);
-    if (ev != MPCJ_END_OBJECT)
-        return set_error(w, MPC_CODE_INVALID_REQUEST,
-                         "invalid request: expected exactly one of Run, Ping or Kill");
+                         "invalid request: \"counter\" and \"tag\" go together");
     ev = mpcj_next(&p);
     if (ev != MPCJ_END)
         return syntax_error(w, &p, NULL, 0);
+    w->req.has_tag = seen_tag;
     w->req.kind = kind;
     return 0;
 }
@@ -660,7 +723,7 @@ int mpc_udp_decode_request(mpc_proto_work *w, const unsigned char *buf, size_t l
     const mpc_solver_view *v = w->view;
     uint8_t version, type;
     uint16_t flags;
-    uint32_t np, nz0, ny0, reserved;
+    uint32_t np, nz0, ny0, reserved; /* reserved: bytes 28-31, max_age_ms */
     uint64_t expect;
     double q0;
 
@@ -715,8 +778,6 @@ int mpc_udp_decode_request(mpc_proto_work *w, const unsigned char *buf, size_t l
     ny0 = get_u32(buf + 24);
     reserved = get_u32(buf + 28);
     q0 = get_f64(buf + 32);
-    if (reserved != 0)
-        return set_error(w, MPC_CODE_INVALID_REQUEST, "solve bytes 28-31 must be zero");
     expect = MPC_UDP_SOLVE_FIXED + 8 * ((uint64_t)np + nz0 + ny0);
     if (expect != len)
         return set_error(w, MPC_CODE_INVALID_REQUEST,
@@ -761,6 +822,7 @@ int mpc_udp_decode_request(mpc_proto_work *w, const unsigned char *buf, size_t l
     w->req.has_y0 = (flags & MPC_UDP_FLAG_MULTIPLIERS) != 0 && ny0 > 0;
     w->req.has_q0 = (flags & MPC_UDP_FLAG_INITIAL_PENALTY) != 0;
     w->req.q0 = q0;
+    w->req.max_age_ms = reserved;
     w->req.kind = MPC_REQ_RUN;
     return 0;
 }

@@ -26,6 +26,8 @@ extern "C" {
 /* ------------------------------------------------------------ error codes */
 #define MPC_CODE_INVALID_REQUEST 1000     /* malformed request (OpEn's code) */
 #define MPC_CODE_UNSUPPORTED_VERSION 1001 /* UDP: protocol version not spoken here */
+#define MPC_CODE_STALE 1002               /* the request waited longer than its bound; not solved */
+#define MPC_CODE_AUTH 1003                /* missing, wrong or replayed authentication; not served */
 #define MPC_CODE_INITIAL_GUESS 1600       /* initial guess length != nz (OpEn's code) */
 #define MPC_CODE_MULTIPLIERS 1700         /* multipliers length != ny (OpEn's code) */
 #define MPC_CODE_NOT_FINITE 1800          /* UDP: a NaN or Inf in the request */
@@ -62,6 +64,12 @@ extern "C" {
 #define MPC_UDP_FLAG_INITIAL_PENALTY 0x0004 /* the initial_penalty field is used */
 #define MPC_UDP_FLAGS_KNOWN 0x0007          /* all defined flag bits */
 
+/* Header byte 12: 1 when the datagram ends with an authentication trailer. */
+#define MPC_UDP_AUTH_BYTE 12
+#define MPC_UDP_TRAILER_SIZE 40             /* u64 counter + 32-byte HMAC-SHA256 tag */
+/* JSON request tags: "tag" holds 64 hex digits. */
+#define MPC_JSON_TAG_DIGITS 64
+
 /* ------------------------------------------------------------ requests */
 
 /* Kind of a decoded request. */
@@ -81,6 +89,10 @@ typedef struct {
     int has_y0;             /* 1 if multipliers were given */
     int has_q0;             /* 1 if an initial penalty was given */
     double q0;              /* initial penalty, when has_q0 */
+    uint32_t max_age_ms;    /* UDP: the request's own queueing bound in ms (0: the server's) */
+    int has_tag;            /* JSON: 1 if "counter" and "tag" were given */
+    uint64_t counter;       /* JSON: the request's counter, when has_tag */
+    size_t tag_pos;         /* JSON: byte offset of the tag's 64 hex digits, when has_tag */
 } mpc_request;
 
 /* An error to report to the client. */
@@ -91,7 +103,7 @@ typedef struct {
 } mpc_proto_error;
 
 /* Work memory for decoding, solving and encoding one request at a time. */
-typedef struct {
+typedef struct mpc_proto_work_ {
     const mpc_solver_view *view;  /* the solver served */
     double *p;                    /* parameter staging (np) */
     double *z0;                   /* initial guess staging (nz) */
@@ -101,7 +113,16 @@ typedef struct {
     mpc_request req;              /* the last decoded request */
     mpc_proto_error err;          /* the last error */
     mpc_info info;                /* statistics of the last solve */
-    char strbuf[64];              /* JSON key scratch */
+    char strbuf[80];              /* JSON key and tag scratch */
+    /*
+     * Optional hooks around every solve (NULL: none), for the server's
+     * queueing bound and per-client warm starts. before_solve may change
+     * w->req (the initial guess) and returns 0 to solve, or -1 with w->err
+     * set to refuse; after_solve sees the finished solve (w->z, w->info).
+     */
+    int (*before_solve)(struct mpc_proto_work_ *w);
+    void (*after_solve)(struct mpc_proto_work_ *w);
+    void *hook_ctx;               /* for the hooks */
 } mpc_proto_work;
 
 /* Doubles of memory mpc_proto_work_init() needs for this view. */
@@ -137,6 +158,13 @@ size_t mpc_json_reply_capacity(const mpc_solver_view *view);
  * w->err set (1000, 1600, 1700 or 3003).
  */
 int mpc_json_parse_request(mpc_proto_work *w, const char *text, size_t len);
+
+/* Set w->err (code and a printf-style message, clipped to MPC_MESSAGE_MAX); returns -1. */
+int mpc_proto_fail(mpc_proto_work *w, int code, const char *fmt, ...)
+#if defined(__GNUC__)
+    __attribute__((format(printf, 3, 4)))
+#endif
+    ;
 
 /* Write {"type":"Error","code":C,"message":"..."}; returns bytes, 0 if cap too small. */
 size_t mpc_json_write_error(char *out, size_t cap, int code, const char *message);

@@ -6,7 +6,10 @@
 #define _POSIX_C_SOURCE 200809L
 #include "mpc_server.h"
 
+#include "mpc_auth.h"
+
 #include <arpa/inet.h>
+#include <limits.h>
 #include <errno.h>
 #include <fcntl.h>
 #include <netdb.h>
@@ -31,12 +34,57 @@ enum {
 #define POLL_SLICE_MS 100
 /* Reads per connection per round, so one fast client cannot starve UDP. */
 #define READS_PER_ROUND 16
+/* Connections accepted per round (each may shed an older one). */
+#define ACCEPTS_PER_ROUND 32
+/* Room the reply buffers keep for an authentication trailer or tag. */
+#define AUTH_ROOM 128
+
+/* Client id bytes: protocol, family, port (2), address (16). */
+enum { ID_UDP = 1, ID_TCP = 2, ID_SIZE = 20 };
 
 static long long now_ms(void)
 {
     struct timespec ts;
     clock_gettime(CLOCK_MONOTONIC, &ts);
     return (long long)ts.tv_sec * 1000 + ts.tv_nsec / 1000000;
+}
+
+/* Monotonic time in ms with sub-millisecond resolution. */
+static double now_ms_f(void)
+{
+    struct timespec ts;
+    clock_gettime(CLOCK_MONOTONIC, &ts);
+    return (double)ts.tv_sec * 1000.0 + (double)ts.tv_nsec / 1e6;
+}
+
+/* Wall-clock time in ms (the clock of the kernel's receive timestamps). */
+static double real_ms_f(void)
+{
+    struct timespec ts;
+    clock_gettime(CLOCK_REALTIME, &ts);
+    return (double)ts.tv_sec * 1000.0 + (double)ts.tv_nsec / 1e6;
+}
+
+/* Fill id (ID_SIZE bytes) from a socket address; port 0 for TCP clients. */
+static void make_id(unsigned char *id, int proto, const struct sockaddr_storage *ss)
+{
+    memset(id, 0, ID_SIZE);
+    id[0] = (unsigned char)proto;
+    if (ss->ss_family == AF_INET) {
+        struct sockaddr_in a;
+        memcpy(&a, ss, sizeof a);
+        id[1] = 4;
+        if (proto == ID_UDP)
+            memcpy(id + 2, &a.sin_port, 2);
+        memcpy(id + 4, &a.sin_addr, 4);
+    } else if (ss->ss_family == AF_INET6) {
+        struct sockaddr_in6 a6;
+        memcpy(&a6, ss, sizeof a6);
+        id[1] = 6;
+        if (proto == ID_UDP)
+            memcpy(id + 2, &a6.sin6_port, 2);
+        memcpy(id + 4, &a6.sin6_addr, 16);
+    }
 }
 
 void mpc_server_default_options(mpc_server_options *o)
@@ -46,10 +94,16 @@ void mpc_server_default_options(mpc_server_options *o)
     o->tcp_port = MPC_SERVER_DEFAULT_TCP_PORT;
     o->udp_port = MPC_SERVER_DEFAULT_UDP_PORT;
     o->read_timeout_ms = MPC_SERVER_DEFAULT_READ_TIMEOUT_MS;
-    o->allow_kill = 1;
+    o->allow_kill = 0;
     o->max_request_bytes = MPC_SERVER_DEFAULT_MAX_REQUEST;
     o->max_connections = MPC_SERVER_DEFAULT_MAX_CONNECTIONS;
     o->quiet = 0;
+    o->max_queue_ms = MPC_SERVER_DEFAULT_MAX_QUEUE_MS;
+    o->max_per_address = MPC_SERVER_DEFAULT_MAX_PER_ADDRESS;
+    o->max_clients = MPC_SERVER_DEFAULT_MAX_CLIENTS;
+    o->memory_budget = MPC_SERVER_DEFAULT_MEMORY_BUDGET;
+    o->key = NULL;
+    o->insecure = 0;
     o->stop_flag = NULL;
     o->stop_requested = NULL;
     o->stop_ctx = NULL;
@@ -93,6 +147,18 @@ static void sock_name(int fd, char *buf, size_t cap)
     snprintf(buf, cap, "?");
 }
 
+/* 1 if the numeric address is a loopback address (127.0.0.0/8 or ::1). */
+static int is_loopback(const char *addr)
+{
+    unsigned char a[16];
+    static const unsigned char v6_loop[16] = {0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 1};
+    if (inet_pton(AF_INET, addr, a) == 1)
+        return a[0] == 127;
+    if (inet_pton(AF_INET6, addr, a) == 1)
+        return memcmp(a, v6_loop, 16) == 0;
+    return 0;
+}
+
 /* Create, configure and bind one socket; returns the fd or -1 (message printed). */
 static int open_socket(const char *addr, int port, int socktype)
 {
@@ -130,6 +196,12 @@ static int open_socket(const char *addr, int port, int socktype)
         int rcv = 4 * 1024 * 1024, snd = 1024 * 1024;
         (void)setsockopt(fd, SOL_SOCKET, SO_RCVBUF, &rcv, sizeof rcv);
         (void)setsockopt(fd, SOL_SOCKET, SO_SNDBUF, &snd, sizeof snd);
+#if defined(SO_TIMESTAMPNS)
+        /* Kernel receive times: how long a datagram waited before it is solved. */
+        (void)setsockopt(fd, SOL_SOCKET, SO_TIMESTAMPNS, &one, sizeof one);
+#elif defined(SO_TIMESTAMP)
+        (void)setsockopt(fd, SOL_SOCKET, SO_TIMESTAMP, &one, sizeof one);
+#endif
     }
     if (bind(fd, res->ai_addr, res->ai_addrlen) != 0) {
         fprintf(stderr, "mpc_server: cannot bind %s %s:%d: %s\n", what, addr, port,
@@ -147,9 +219,43 @@ static int open_socket(const char *addr, int port, int socktype)
     return fd;
 }
 
+/* a * b + c, or SIZE_MAX on overflow */
+static size_t mul_add(size_t a, size_t b, size_t c)
+{
+    if (b != 0 && a > (SIZE_MAX - c) / b)
+        return SIZE_MAX;
+    return a * b + c;
+}
+
+size_t mpc_server_memory_needed(const mpc_solver_view *view, const mpc_server_options *opt)
+{
+    size_t per_conn, total, nz;
+    if (!view || !opt || opt->max_connections < 0 || opt->max_clients < 0 || view->nz < 0)
+        return 0;
+    nz = (size_t)view->nz;
+    per_conn = mul_add(1, opt->max_request_bytes, mpc_json_reply_capacity(view) + AUTH_ROOM);
+    if (per_conn == SIZE_MAX)
+        return 0;
+    total = mul_add((size_t)opt->max_connections, per_conn + sizeof(mpc_server_conn), 0);
+    if (total == SIZE_MAX)
+        return 0;
+    total = mul_add((size_t)opt->max_clients, nz * sizeof(double) + sizeof(mpc_server_client),
+                    total);
+    if (total == SIZE_MAX)
+        return 0;
+    total = mul_add(mpc_proto_work_doubles(view), sizeof(double), total);
+    if (total == SIZE_MAX)
+        return 0;
+    total = mul_add((size_t)opt->max_connections + 2, sizeof(struct pollfd) + sizeof(int), total);
+    if (total == SIZE_MAX)
+        return 0;
+    total = mul_add(1, 65536 + mpc_udp_reply_capacity(view) + AUTH_ROOM, total);
+    return total == SIZE_MAX ? 0 : total;
+}
+
 int mpc_server_open(mpc_server *s, const mpc_solver_view *view, const mpc_server_options *opt)
 {
-    size_t nd, i;
+    size_t nd, i, need;
     int rc;
     char name[80];
 
@@ -161,13 +267,38 @@ int mpc_server_open(mpc_server *s, const mpc_solver_view *view, const mpc_server
     if (!view || !opt)
         return MPC_ERR_NULL_ARGUMENT;
     s->opt = *opt;
+    s->opt.key = NULL;
     s->view = view;
     if (!opt->bind_address || opt->tcp_port < 0 || opt->tcp_port > 65535 || opt->udp_port < 0 ||
         opt->udp_port > 65535 || (opt->tcp_port == 0 && opt->udp_port == 0) ||
         opt->read_timeout_ms <= 0 || opt->max_request_bytes < 16 || opt->max_connections < 1 ||
-        opt->max_connections > 1024) {
+        opt->max_connections > 1024 || opt->max_queue_ms < 0 || opt->max_per_address < 1 ||
+        opt->max_clients < 1 || opt->max_clients > 65536) {
         fprintf(stderr, "mpc_server: invalid options (ports 0-65535, not both 0; timeout > 0; "
-                        "max_request_bytes >= 16; max_connections 1-1024)\n");
+                        "max_request_bytes >= 16; max_connections 1-1024; max_queue_ms >= 0; "
+                        "max_per_address >= 1; max_clients 1-65536)\n");
+        return MPC_ERR_SETTINGS;
+    }
+    if (!opt->key && !opt->insecure && !is_loopback(opt->bind_address)) {
+        fprintf(stderr, "mpc_server: refusing to serve on %s without a key: anyone who can reach "
+                        "it could steer the solver (give a key, or accept this explicitly with "
+                        "insecure / --insecure)\n", opt->bind_address);
+        return MPC_ERR_SETTINGS;
+    }
+    if (opt->key) {
+        memcpy(s->key, opt->key, sizeof s->key);
+        s->have_key = 1;
+    }
+    need = mpc_server_memory_needed(view, opt);
+    if (need == 0 || need > opt->memory_budget) {
+        fprintf(stderr, "mpc_server: the buffers need %lu bytes (%d connections of %lu request "
+                        "bytes and %lu reply bytes, %d clients), more than the memory budget of "
+                        "%lu bytes: lower max_connections or max_request_bytes, or raise the "
+                        "budget\n",
+                (unsigned long)(need ? need : SIZE_MAX), opt->max_connections,
+                (unsigned long)opt->max_request_bytes,
+                (unsigned long)mpc_json_reply_capacity(view), opt->max_clients,
+                (unsigned long)opt->memory_budget);
         return MPC_ERR_SETTINGS;
     }
     nd = mpc_proto_work_doubles(view);
@@ -188,24 +319,30 @@ int mpc_server_open(mpc_server *s, const mpc_solver_view *view, const mpc_server
     s->poll_slot = (int *)calloc((size_t)opt->max_connections + 2, sizeof(int));
     s->udp_in = (unsigned char *)malloc(65536);
     s->udp_out_cap = mpc_udp_reply_capacity(view);
-    s->udp_out = (unsigned char *)malloc(s->udp_out_cap);
-    if (!s->conns || !s->pollfds || !s->poll_slot || !s->udp_in || !s->udp_out) {
+    s->udp_out = (unsigned char *)malloc(s->udp_out_cap + AUTH_ROOM);
+    s->clients = (mpc_server_client *)calloc((size_t)opt->max_clients, sizeof *s->clients);
+    s->client_z = (double *)calloc((size_t)opt->max_clients * (size_t)view->nz, sizeof(double));
+    if (!s->conns || !s->pollfds || !s->poll_slot || !s->udp_in || !s->udp_out || !s->clients ||
+        !s->client_z) {
         fprintf(stderr, "mpc_server: out of memory\n");
         mpc_server_close(s);
         return MPC_ERR_WORKSPACE;
     }
+    for (i = 0; i < (size_t)opt->max_clients; i++)
+        s->clients[i].z = s->client_z + i * (size_t)view->nz;
     for (i = 0; i < (size_t)opt->max_connections; i++)
         s->conns[i].fd = -1;
     for (i = 0; i < (size_t)opt->max_connections; i++) {
         s->conns[i].in = (char *)malloc(opt->max_request_bytes);
-        s->conns[i].out = (char *)malloc(s->reply_cap);
+        s->conns[i].out = (char *)malloc(s->reply_cap + AUTH_ROOM);
         if (!s->conns[i].in || !s->conns[i].out) {
             fprintf(stderr, "mpc_server: out of memory\n");
             mpc_server_close(s);
             return MPC_ERR_WORKSPACE;
         }
     }
-    if (opt->udp_port > 0 && s->udp_out_cap > MPC_UDP_MAX_DATAGRAM) {
+    if (opt->udp_port > 0 &&
+        s->udp_out_cap + (s->have_key ? MPC_UDP_TRAILER_SIZE : 0) > MPC_UDP_MAX_DATAGRAM) {
         fprintf(stderr, "mpc_server: a solution of %d values does not fit one datagram\n",
                 view->nz + view->ny);
         mpc_server_close(s);
@@ -262,10 +399,116 @@ void mpc_server_close(mpc_server *s)
     free(s->udp_in);
     free(s->udp_out);
     free(s->work_mem);
+    free(s->clients);
+    free(s->client_z);
     memset(s, 0, sizeof *s);
     s->tcp_fd = -1;
     s->udp_fd = -1;
 }
+
+/* ------------------------------------------------------------ clients */
+
+/* The table entry of id, or NULL; create: take a free or the least recently used slot. */
+static mpc_server_client *client_get(mpc_server *s, const unsigned char *id, int create)
+{
+    int i, victim = 0;
+    mpc_server_client *c;
+    for (i = 0; i < s->opt.max_clients; i++) {
+        c = &s->clients[i];
+        if (c->used && memcmp(c->id, id, ID_SIZE) == 0) {
+            c->last_use = ++s->client_clock;
+            return c;
+        }
+    }
+    if (!create)
+        return NULL;
+    for (i = 0; i < s->opt.max_clients; i++) {
+        c = &s->clients[i];
+        if (!c->used) {
+            victim = i;
+            break;
+        }
+        if (c->last_use < s->clients[victim].last_use)
+            victim = i;
+    }
+    c = &s->clients[victim];
+    if (c->used && c->has_counter && c->counter > s->counter_floor)
+        s->counter_floor = c->counter; /* an evicted client's old datagrams stay replays */
+    memcpy(c->id, id, ID_SIZE);
+    c->used = 1;
+    c->serial = ++s->client_serials;
+    c->last_use = ++s->client_clock;
+    c->has_counter = 0;
+    c->counter = 0;
+    c->has_z = 0;
+    return c;
+}
+
+/* Hook before every solve: the queueing bound, then the client's own warm start. */
+static int before_solve(mpc_proto_work *w)
+{
+    mpc_server *s = (mpc_server *)w->hook_ctx;
+    const mpc_solver_view *v = s->view;
+    double age = now_ms_f() - s->cur_arrival_ms;
+    int bound = s->opt.max_queue_ms;
+    mpc_server_client *c;
+    if (w->req.max_age_ms > 0 && (bound == 0 || w->req.max_age_ms < (uint32_t)bound))
+        bound = (int)w->req.max_age_ms;
+    if (bound > 0 && age > (double)bound) {
+        s->stale++;
+        return mpc_proto_fail(w, MPC_CODE_STALE,
+                              "stale request: waited %.1f ms before its solve, longer than its "
+                              "bound of %d ms; not solved", age, bound);
+    }
+    c = s->cur ? s->cur : client_get(s, s->cur_id, 1);
+    s->cur = c;
+    /* The solver's own warm start (and the guard's previous plan) belong to the client that
+     * solved last: anyone else starts from its own solution, or from a reset solver. */
+    if (!c->has_z || c->serial != s->last_solved) {
+        if (v->reset)
+            v->reset(v->solver);
+        s->last_solved = 0;
+    }
+    if (!w->req.has_z0 && c->has_z) {
+        memcpy(w->z0, c->z, sizeof(double) * (size_t)v->nz);
+        w->req.has_z0 = 1;
+    }
+    return 0;
+}
+
+/* Hook after every successful solve: remember the client's solution. */
+static void after_solve(mpc_proto_work *w)
+{
+    mpc_server *s = (mpc_server *)w->hook_ctx;
+    if (!s->cur)
+        return;
+    memcpy(s->cur->z, w->z, sizeof(double) * (size_t)s->view->nz);
+    s->cur->has_z = 1;
+    s->last_solved = s->cur->serial;
+}
+
+/* Start handling a request of client id that arrived at arrival_ms (monotonic). */
+static void begin_request(mpc_server *s, const unsigned char *id, double arrival_ms,
+                          mpc_server_client *known)
+{
+    memcpy(s->cur_id, id, ID_SIZE);
+    s->cur = known;
+    s->cur_arrival_ms = arrival_ms;
+    s->work.before_solve = before_solve;
+    s->work.after_solve = after_solve;
+    s->work.hook_ctx = s;
+}
+
+/* Is counter new for this client (and above the evicted clients' floor)? */
+static int counter_fresh(const mpc_server *s, const mpc_server_client *c,
+                         unsigned long long counter)
+{
+    if (c && c->has_counter)
+        return counter > c->counter;
+    return counter > s->counter_floor;
+}
+
+/* ------------------------------------------------------------ TCP */
 
 static void conn_close(mpc_server_conn *c)
 {
@@ -299,18 +542,118 @@ static void conn_error(mpc_server *s, mpc_server_conn *c, const char *message, l
     conn_reply(s, c, n, 0, now);
 }
 
+/* HMAC of a JSON document whose 64 tag digits at tag_pos count as '0'. */
+static void json_tag(const mpc_server *s, const char *text, size_t len, size_t tag_pos,
+                     unsigned char tag[MPC_AUTH_TAG_SIZE])
+{
+    static const char zeros[MPC_JSON_TAG_DIGITS + 1] =
+        "0000000000000000000000000000000000000000000000000000000000000000";
+    mpc_hmac_ctx h;
+    mpc_hmac_init(&h, s->key, sizeof s->key);
+    mpc_hmac_update(&h, text, tag_pos);
+    mpc_hmac_update(&h, zeros, MPC_JSON_TAG_DIGITS);
+    mpc_hmac_update(&h, text + tag_pos + MPC_JSON_TAG_DIGITS, len - tag_pos - MPC_JSON_TAG_DIGITS);
+    mpc_hmac_final(&h, tag);
+}
+
+/*
+ * Check a TCP request's counter and tag. Returns 0 (authenticated, or no
+ * key and no tag), or -1 with an error reply of n bytes in c->out.
+ */
+static int conn_auth(mpc_server *s, mpc_server_conn *c, const unsigned char *id, size_t *n,
+                     int *authed, unsigned long long *counter)
+{
+    mpc_proto_work *w = &s->work;
+    const char *why = NULL;
+    unsigned char tag[MPC_AUTH_TAG_SIZE], got[MPC_AUTH_TAG_SIZE];
+    mpc_server_client *cl;
+    *authed = 0;
+    if (mpc_json_parse_request(w, c->in, c->in_len) != 0) {
+        if (!s->have_key)
+            return 0; /* the handler reports the same error */
+        why = "authentication required: a malformed request cannot carry a valid tag";
+    } else if (!s->have_key) {
+        if (!w->req.has_tag)
+            return 0;
+        why = "authentication: this server has no key; send requests without counter and tag";
+    } else if (!w->req.has_tag) {
+        why = "authentication required: this server has a key; add \"counter\" and \"tag\"";
+    } else {
+        json_tag(s, c->in, c->in_len, w->req.tag_pos, tag);
+        (void)mpc_auth_from_hex(c->in + w->req.tag_pos, got, sizeof got);
+        if (!mpc_auth_equal(tag, got, sizeof tag)) {
+            why = "authentication failed: wrong tag";
+        } else {
+            cl = client_get(s, id, 0);
+            if (!counter_fresh(s, cl, w->req.counter)) {
+                why = "authentication failed: replayed counter (use a counter above the last one)";
+            } else {
+                cl = cl ? cl : client_get(s, id, 1);
+                cl->has_counter = 1;
+                cl->counter = w->req.counter;
+                s->cur = cl;
+                *counter = w->req.counter;
+                *authed = 1;
+                return 0;
+            }
+        }
+    }
+    s->auth_failures++;
+    *n = mpc_json_write_error(c->out, s->reply_cap, MPC_CODE_AUTH, why);
+    return -1;
+}
+
+/* Add ,"counter":N,"tag":"..." to the JSON reply of n bytes in out (room: AUTH_ROOM). */
+static size_t json_sign_reply(const mpc_server *s, char *out, size_t n, unsigned long long counter)
+{
+    unsigned char tag[MPC_AUTH_TAG_SIZE];
+    int k;
+    size_t pos;
+    if (n < 2 || out[n - 1] != '}')
+        return n;
+    k = snprintf(out + n - 1, AUTH_ROOM, ",\"counter\":%llu,\"tag\":\"", counter);
+    if (k <= 0 || k + MPC_JSON_TAG_DIGITS + 3 > AUTH_ROOM)
+        return n;
+    pos = n - 1 + (size_t)k;
+    memset(out + pos, '0', MPC_JSON_TAG_DIGITS);
+    out[pos + MPC_JSON_TAG_DIGITS] = '"';
+    out[pos + MPC_JSON_TAG_DIGITS + 1] = '}';
+    n = pos + MPC_JSON_TAG_DIGITS + 2;
+    json_tag(s, out, n, pos, tag);
+    mpc_auth_to_hex(tag, sizeof tag, out + pos);
+    return n;
+}
+
 /* The request is complete: handle it. */
 static void conn_request(mpc_server *s, mpc_server_conn *c, long long now)
 {
     size_t n = 0;
-    mpc_action a = mpc_json_handle(&s->work, c->in, c->in_len, s->opt.allow_kill, c->out,
-                                   s->reply_cap, &n);
+    unsigned char id[ID_SIZE];
+    int authed = 0;
+    unsigned long long counter = 0;
+    mpc_action a;
+    memset(id, 0, sizeof id);
+    id[0] = ID_TCP;
+    id[1] = c->addr[0];
+    memcpy(id + 4, c->addr + 1, 16);
+    s->cur = NULL;
+    if (conn_auth(s, c, id, &n, &authed, &counter) != 0) {
+        conn_reply(s, c, n, 1, now);
+        conn_write(s, c, now);
+        return;
+    }
+    begin_request(s, id, (double)s->round_ms, s->cur);
+    a = mpc_json_handle(&s->work, c->in, c->in_len, s->opt.allow_kill, c->out, s->reply_cap, &n);
+    s->work.before_solve = NULL;
+    s->work.after_solve = NULL;
     if (a == MPC_ACTION_KILL) {
         s->killed = 1;
         s->requests++;
         conn_close(c);
         return;
     }
+    if (authed)
+        n = json_sign_reply(s, c->out, n, counter);
     conn_reply(s, c, n, 1, now);
     conn_write(s, c, now); /* usually completes at once: no extra poll round */
 }
@@ -388,43 +731,223 @@ static void conn_drain(mpc_server_conn *c)
     }
 }
 
+/* ------------------------------------------------------------ UDP */
+
+static uint64_t get_u64(const unsigned char *b)
+{
+    uint64_t v = 0;
+    int i;
+    for (i = 7; i >= 0; i--)
+        v = (v << 8) | b[i];
+    return v;
+}
+
+static void put_u64(unsigned char *b, uint64_t v)
+{
+    int i;
+    for (i = 0; i < 8; i++)
+        b[i] = (unsigned char)(v >> (8 * i));
+}
+
+/* HMAC over buf[0..n) into buf[n..n+32). */
+static void udp_tag(const mpc_server *s, const unsigned char *buf, size_t n, unsigned char *tag)
+{
+    mpc_hmac_sha256(s->key, sizeof s->key, buf, n, tag);
+}
+
+/*
+ * Refuse an unauthenticated datagram: an error reply, sent only when it is
+ * not longer than the datagram (no amplification), else nothing.
+ */
+static void udp_refuse(mpc_server *s, const unsigned char *in, size_t len, const char *why,
+                       const struct sockaddr_storage *from, socklen_t fl)
+{
+    uint32_t id = len >= 12 ? (uint32_t)in[8] | (uint32_t)in[9] << 8 | (uint32_t)in[10] << 16 |
+                                  (uint32_t)in[11] << 24 : 0;
+    size_t n;
+    s->auth_failures++;
+    if (MPC_UDP_ERROR_FIXED + strlen(why) > len)
+        return;
+    n = mpc_udp_encode_error(s->udp_out, s->udp_out_cap, id, MPC_CODE_AUTH, why);
+    if (n > 0 && n <= len)
+        (void)sendto(s->udp_fd, s->udp_out, n, 0, (const struct sockaddr *)from, fl);
+}
+
+/* Monotonic arrival time of a datagram from its kernel timestamp (if any). */
+static double udp_arrival(struct msghdr *mh, double mono_now, double real_now)
+{
+    struct cmsghdr *cm;
+    for (cm = CMSG_FIRSTHDR(mh); cm; cm = CMSG_NXTHDR(mh, cm)) {
+        double t = -1.0;
+#if defined(SO_TIMESTAMPNS) && defined(SCM_TIMESTAMPNS)
+        if (cm->cmsg_level == SOL_SOCKET && cm->cmsg_type == SCM_TIMESTAMPNS) {
+            struct timespec ts;
+            memcpy(&ts, CMSG_DATA(cm), sizeof ts);
+            t = (double)ts.tv_sec * 1000.0 + (double)ts.tv_nsec / 1e6;
+        }
+#elif defined(SO_TIMESTAMP) && defined(SCM_TIMESTAMP)
+        if (cm->cmsg_level == SOL_SOCKET && cm->cmsg_type == SCM_TIMESTAMP) {
+            struct timeval tv;
+            memcpy(&tv, CMSG_DATA(cm), sizeof tv);
+            t = (double)tv.tv_sec * 1000.0 + (double)tv.tv_usec / 1e3;
+        }
+#endif
+        if (t > 0.0) {
+            double waited = real_now - t;
+            if (waited < 0.0)
+                waited = 0.0; /* the wall clock stepped back */
+            return mono_now - waited;
+        }
+    }
+    return mono_now;
+}
+
 static void serve_udp(mpc_server *s)
 {
     int k;
     for (k = 0; k < MPC_SERVER_UDP_BURST; k++) {
         struct sockaddr_storage from;
-        socklen_t fl = sizeof from;
-        size_t n;
-        ssize_t r = recvfrom(s->udp_fd, s->udp_in, 65536, 0, (struct sockaddr *)&from, &fl);
+        struct iovec iov;
+        struct msghdr mh;
+        union {
+            struct cmsghdr align;
+            unsigned char buf[256];
+        } control;
+        unsigned char id[ID_SIZE];
+        size_t n, len;
+        ssize_t r;
+        int authed = 0;
+        unsigned long long counter = 0;
+        mpc_server_client *cl = NULL;
+        socklen_t fl;
+
+        memset(&mh, 0, sizeof mh);
+        iov.iov_base = s->udp_in;
+        iov.iov_len = 65536;
+        mh.msg_name = &from;
+        mh.msg_namelen = sizeof from;
+        mh.msg_iov = &iov;
+        mh.msg_iovlen = 1;
+        mh.msg_control = control.buf;
+        mh.msg_controllen = sizeof control.buf;
+        r = recvmsg(s->udp_fd, &mh, 0);
         if (r < 0) {
             if (errno != EAGAIN && errno != EWOULDBLOCK && errno != EINTR && !s->opt.quiet)
                 fprintf(stderr, "mpc_server: udp receive: %s\n", strerror(errno));
             return;
         }
-        n = mpc_udp_handle(&s->work, s->udp_in, (size_t)r, s->udp_out, s->udp_out_cap);
+        fl = mh.msg_namelen;
+        len = (size_t)r;
+        make_id(id, ID_UDP, &from);
+        if (len > MPC_UDP_AUTH_BYTE && s->udp_in[MPC_UDP_AUTH_BYTE] == 1 && len >= 4 &&
+            memcmp(s->udp_in, "MPC1", 4) == 0) {
+            unsigned char tag[MPC_AUTH_TAG_SIZE];
+            if (!s->have_key) {
+                udp_refuse(s, s->udp_in, len, "server has no key", &from, fl);
+                continue;
+            }
+            if (len < MPC_UDP_HEADER_SIZE + MPC_UDP_TRAILER_SIZE) {
+                udp_refuse(s, s->udp_in, len, "short trailer", &from, fl);
+                continue;
+            }
+            udp_tag(s, s->udp_in, len - MPC_AUTH_TAG_SIZE, tag);
+            if (!mpc_auth_equal(tag, s->udp_in + len - MPC_AUTH_TAG_SIZE, sizeof tag)) {
+                udp_refuse(s, s->udp_in, len, "wrong tag", &from, fl);
+                continue;
+            }
+            counter = get_u64(s->udp_in + len - MPC_UDP_TRAILER_SIZE);
+            cl = client_get(s, id, 0);
+            if (!counter_fresh(s, cl, counter)) {
+                udp_refuse(s, s->udp_in, len, "replayed counter", &from, fl);
+                continue;
+            }
+            cl = cl ? cl : client_get(s, id, 1);
+            cl->has_counter = 1;
+            cl->counter = counter;
+            s->udp_in[MPC_UDP_AUTH_BYTE] = 0;
+            len -= MPC_UDP_TRAILER_SIZE;
+            authed = 1;
+        } else if (s->have_key) {
+            udp_refuse(s, s->udp_in, len, "tag required", &from, fl);
+            continue;
+        }
+        begin_request(s, id, udp_arrival(&mh, now_ms_f(), real_ms_f()), cl);
+        n = mpc_udp_handle(&s->work, s->udp_in, len, s->udp_out, s->udp_out_cap);
+        s->work.before_solve = NULL;
+        s->work.after_solve = NULL;
         s->requests++;
+        if (n > 0 && authed) {
+            s->udp_out[MPC_UDP_AUTH_BYTE] = 1;
+            put_u64(s->udp_out + n, counter);
+            udp_tag(s, s->udp_out, n + 8, s->udp_out + n + 8);
+            n += MPC_UDP_TRAILER_SIZE;
+        }
         if (n > 0)
             (void)sendto(s->udp_fd, s->udp_out, n, 0, (struct sockaddr *)&from, fl);
     }
 }
 
-static mpc_server_conn *free_slot(mpc_server *s)
+/* ------------------------------------------------------------ accept */
+
+/* Shed connection c to make room (it gets no reply: it is too slow or one too many). */
+static void conn_shed(mpc_server *s, mpc_server_conn *c)
 {
+    s->shed++;
+    conn_close(c);
+}
+
+/* The oldest connection still reading, among those from addr (NULL: any). */
+static mpc_server_conn *oldest_reading(mpc_server *s, const unsigned char *addr)
+{
+    mpc_server_conn *best = NULL;
     int i;
+    for (i = 0; i < s->opt.max_connections; i++) {
+        mpc_server_conn *c = &s->conns[i];
+        if (c->fd < 0 || c->state != CONN_READ)
+            continue;
+        if (addr && memcmp(c->addr, addr, sizeof c->addr) != 0)
+            continue;
+        if (!best || c->accepted < best->accepted)
+            best = c;
+    }
+    return best;
+}
+
+/* A slot for a new connection from addr: free, or made by shedding. NULL: none. */
+static mpc_server_conn *make_room(mpc_server *s, const unsigned char *addr)
+{
+    int i, same = 0;
+    mpc_server_conn *c;
+    for (i = 0; i < s->opt.max_connections; i++)
+        if (s->conns[i].fd >= 0 && memcmp(s->conns[i].addr, addr, sizeof s->conns[i].addr) == 0)
+            same++;
+    if (same >= s->opt.max_per_address) {
+        c = oldest_reading(s, addr);
+        if (!c)
+            return NULL;
+        conn_shed(s, c);
+        return c;
+    }
     for (i = 0; i < s->opt.max_connections; i++)
         if (s->conns[i].fd < 0)
             return &s->conns[i];
-    return NULL;
+    c = oldest_reading(s, NULL);
+    if (!c)
+        return NULL;
+    conn_shed(s, c);
+    return c;
 }
 
 static void serve_accept(mpc_server *s, long long now)
 {
-    for (;;) {
-        mpc_server_conn *c = free_slot(s);
-        int fd;
-        if (!c)
-            return;
-        fd = accept(s->tcp_fd, NULL, NULL);
+    int k;
+    for (k = 0; k < ACCEPTS_PER_ROUND; k++) {
+        mpc_server_conn *c;
+        struct sockaddr_storage ss;
+        socklen_t sl = sizeof ss;
+        unsigned char addr[17];
+        unsigned char id[ID_SIZE];
+        int fd = accept(s->tcp_fd, (struct sockaddr *)&ss, &sl);
         if (fd < 0) {
             if (errno == EMFILE || errno == ENFILE || errno == ENOBUFS || errno == ENOMEM) {
                 /* Out of descriptors: leave the backlog alone for a while instead of spinning. */
@@ -442,6 +965,14 @@ static void serve_accept(mpc_server *s, long long now)
             close(fd);
             continue;
         }
+        make_id(id, ID_TCP, &ss);
+        addr[0] = id[1];
+        memcpy(addr + 1, id + 4, 16);
+        c = make_room(s, addr);
+        if (!c) {
+            close(fd); /* every slot is busy sending a reply */
+            continue;
+        }
         c->fd = fd;
         c->state = CONN_READ;
         c->in_len = 0;
@@ -449,6 +980,12 @@ static void serve_accept(mpc_server *s, long long now)
         c->out_sent = 0;
         c->close_after = 0;
         c->deadline_ms = now + s->opt.read_timeout_ms;
+        c->accepted = ++s->accepts;
+        memcpy(c->addr, addr, sizeof c->addr);
+        /* A client that sent its request with the connect is served at once. */
+        conn_read(s, c, now);
+        if (s->killed)
+            return;
     }
 }
 
@@ -473,7 +1010,7 @@ int mpc_server_run(mpc_server *s)
     while (!should_stop(s)) {
         int nfds = 0, timeout = POLL_SLICE_MS, rc, tcp_idx = -1, udp_idx = -1;
         long long now = now_ms();
-        if (s->tcp_fd >= 0 && now >= s->accept_resume_ms && free_slot(s)) {
+        if (s->tcp_fd >= 0 && now >= s->accept_resume_ms) {
             pf[nfds].fd = s->tcp_fd;
             pf[nfds].events = POLLIN;
             pf[nfds].revents = 0;
@@ -508,6 +1045,7 @@ int mpc_server_run(mpc_server *s)
             return MPC_ERR_WORKSPACE;
         }
         now = now_ms();
+        s->round_ms = now;
         /* UDP first: a datagram never waits behind a slow TCP client. */
         if (udp_idx >= 0 && (pf[udp_idx].revents & (POLLIN | POLLERR)))
             serve_udp(s);
@@ -528,7 +1066,7 @@ int mpc_server_run(mpc_server *s)
             if (s->killed)
                 break;
         }
-        if (tcp_idx >= 0 && (pf[tcp_idx].revents & POLLIN))
+        if (!s->killed && tcp_idx >= 0 && (pf[tcp_idx].revents & POLLIN))
             serve_accept(s, now);
         /* Deadlines. */
         now = now_ms();
@@ -549,7 +1087,9 @@ int mpc_server_run(mpc_server *s)
         }
     }
     if (!s->opt.quiet) {
-        printf("stopped after %lu requests%s\n", s->requests, s->killed ? " (Kill request)" : "");
+        printf("stopped after %lu requests%s (%lu stale, %lu refused by authentication, %lu "
+               "connections shed)\n", s->requests, s->killed ? " (Kill request)" : "", s->stale,
+               s->auth_failures, s->shed);
         fflush(stdout);
     }
     return MPC_OK;

@@ -26,6 +26,10 @@ extern "C" {
 #define MPC_SERVER_DEFAULT_MAX_REQUEST (1024 * 1024)/* bytes of one TCP request */
 #define MPC_SERVER_DEFAULT_MAX_CONNECTIONS 16       /* TCP connections served at once */
 #define MPC_SERVER_UDP_BURST 64                     /* datagrams handled per poll() round */
+#define MPC_SERVER_DEFAULT_MAX_QUEUE_MS 50          /* a request older than this is not solved */
+#define MPC_SERVER_DEFAULT_MAX_PER_ADDRESS 8        /* TCP connections per source address */
+#define MPC_SERVER_DEFAULT_MAX_CLIENTS 64           /* clients remembered (warm start, counter) */
+#define MPC_SERVER_DEFAULT_MEMORY_BUDGET (64UL * 1024 * 1024) /* bytes of all request buffers */
 
 /* Server settings; mpc_server_default_options() fills the defaults. */
 typedef struct {
@@ -33,10 +37,16 @@ typedef struct {
     int tcp_port;               /* TCP port, 0 disables TCP */
     int udp_port;               /* UDP port, 0 disables UDP */
     int read_timeout_ms;        /* a TCP request (and its reply) must complete within this */
-    int allow_kill;             /* 1: {"Kill": n} stops the server; 0: it is refused */
+    int allow_kill;             /* 1: {"Kill": n} stops the server; 0 (default): it is refused */
     size_t max_request_bytes;   /* largest TCP request accepted */
     int max_connections;        /* TCP connections served at once (more wait in the backlog) */
     int quiet;                  /* 1: print nothing but the "listening" lines and errors */
+    int max_queue_ms;           /* requests that waited longer get error 1002, unsolved (0: no bound) */
+    int max_per_address;        /* TCP connections per source address (the oldest is shed) */
+    int max_clients;            /* size of the client table (warm starts, counters), LRU */
+    size_t memory_budget;       /* bytes all buffers may take together, checked at open */
+    const unsigned char *key;   /* 32-byte authentication key (NULL: none), copied at open */
+    int insecure;               /* 1: allow a non-loopback bind address without a key */
     /* Stop when *stop_flag becomes nonzero (may be NULL); set it from a signal handler. */
     const volatile sig_atomic_t *stop_flag;
     /* Stop when stop_requested(stop_ctx) returns nonzero (may be NULL); checked every round. */
@@ -55,7 +65,21 @@ typedef struct {
     size_t out_sent;            /* reply bytes sent */
     long long deadline_ms;      /* monotonic time when the slot is given up */
     int close_after;            /* 1: close once the reply is sent (client already half-closed) */
+    unsigned long accepted;     /* accept sequence number (the oldest reading one is shed) */
+    unsigned char addr[17];     /* source address: family byte, then 16 address bytes */
 } mpc_server_conn;
+
+/* A client remembered by the server: its warm start and its last counter. */
+typedef struct {
+    unsigned char id[20];       /* protocol, family, port (UDP; 0 for TCP), 16 address bytes */
+    int used;                   /* 1 when the slot holds a client */
+    unsigned long serial;       /* unique per client ever seen (0: none) */
+    unsigned long last_use;     /* LRU clock */
+    int has_counter;            /* 1 once an authenticated request was accepted */
+    unsigned long long counter; /* its counter */
+    int has_z;                  /* 1 once a solve for this client finished */
+    double *z;                  /* its last solution (nz) */
+} mpc_server_client;
 
 /* A server; fields are internal, use the functions below. */
 typedef struct {
@@ -77,13 +101,37 @@ typedef struct {
     long long accept_resume_ms; /* accept() paused until then after running out of fds */
     int killed;                 /* 1 once a Kill request was accepted */
     unsigned long requests;     /* requests answered (both protocols) */
+    mpc_server_client *clients; /* max_clients entries */
+    double *client_z;           /* their solutions, nz each */
+    unsigned long client_clock; /* LRU clock */
+    unsigned long client_serials; /* serials handed out */
+    unsigned long last_solved;  /* serial of the client whose solve the solver holds (0: none) */
+    unsigned long long counter_floor; /* largest counter of an evicted client */
+    mpc_server_client *cur;     /* client of the request being handled (NULL: not yet known) */
+    unsigned char cur_id[20];   /* its id */
+    double cur_arrival_ms;      /* monotonic arrival time of the request being handled */
+    const char *cur_proto;      /* "udp" or "tcp" */
+    int have_key;               /* 1 with a key */
+    unsigned char key[32];      /* the key */
+    long long round_ms;         /* monotonic time the current poll round began */
+    unsigned long stale;        /* requests refused as stale */
+    unsigned long auth_failures;/* requests refused for authentication */
+    unsigned long shed;         /* TCP connections shed */
+    unsigned long accepts;      /* connections accepted */
 } mpc_server;
+
+/*
+ * Bytes of memory a server with these options would allocate for this
+ * view (buffers, client table), or 0 if that overflows.
+ */
+size_t mpc_server_memory_needed(const mpc_solver_view *view, const mpc_server_options *opt);
 
 /* Fill o with the defaults above. */
 void mpc_server_default_options(mpc_server_options *o);
 
 /*
- * Allocate buffers, create, bind and listen on the sockets, and print
+ * Check the options (the memory budget, a key for a non-loopback address),
+ * allocate buffers, create, bind and listen on the sockets, and print
  * "listening tcp ADDR:PORT" / "listening udp ADDR:PORT" on stdout (flushed).
  * Returns MPC_OK, or a negative mpc_error with a message on stderr; on
  * failure everything opened so far is closed again.

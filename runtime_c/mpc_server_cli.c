@@ -17,27 +17,42 @@
 #include <stdlib.h>
 #include <string.h>
 
+#include "mpc_auth.h"
 #include "mpc_server.h"
 
 static void usage(FILE *f, const char *prog)
 {
     fprintf(f,
-            "usage: %s [--bind ADDR] [--tcp PORT] [--udp PORT] [--read-timeout-ms MS]\n"
-            "          [--max-request-bytes N] [--max-connections N] [--time-budget-ms MS]\n"
-            "          [--no-kill] [--quiet] [--help]\n"
+            "usage: %s [--bind ADDR] [--tcp PORT] [--udp PORT] [--key FILE] [--insecure]\n"
+            "          [--read-timeout-ms MS] [--max-request-bytes N] [--max-connections N]\n"
+            "          [--max-per-address N] [--max-queue-ms MS] [--max-clients N]\n"
+            "          [--memory-budget-bytes N] [--time-budget-ms MS] [--allow-kill]\n"
+            "          [--quiet] [--help]\n"
             "  --bind ADDR             numeric address to listen on (default %s)\n"
             "  --tcp PORT              TCP JSON port, 0 disables (default %d)\n"
             "  --udp PORT              UDP binary port, 0 disables (default %d)\n"
-            "  --read-timeout-ms MS    a TCP request must arrive within MS ms (default %d)\n"
+            "  --key FILE              authenticate every request and reply with the 32-byte key\n"
+            "                          in FILE (64 hex digits)\n"
+            "  --insecure              allow a non-loopback --bind without --key\n"
+            "  --read-timeout-ms MS    a whole TCP request must arrive within MS ms (default %d)\n"
             "  --max-request-bytes N   largest TCP request (default %d)\n"
-            "  --max-connections N     TCP connections served at once (default %d)\n"
+            "  --max-connections N     TCP connections served at once, 1-1024; when all are busy\n"
+            "                          the oldest still reading is shed (default %d)\n"
+            "  --max-per-address N     TCP connections per source address (default %d)\n"
+            "  --max-queue-ms MS       requests that waited longer are refused, not solved\n"
+            "                          (error 1002); 0: no bound (default %d)\n"
+            "  --max-clients N         clients whose warm start is kept, LRU (default %d)\n"
+            "  --memory-budget-bytes N all buffers together must fit (default %lu)\n"
             "  --time-budget-ms MS     solver time budget per solve, 0 for none (default: as generated)\n"
-            "  --no-kill               refuse {\"Kill\": n} requests\n"
+            "  --allow-kill            let {\"Kill\": n} stop the server (refused by default)\n"
+            "  --no-kill               refuse {\"Kill\": n} requests (the default)\n"
             "  --quiet                 print only the listening lines and errors\n"
             "Stops on SIGINT or SIGTERM (exit code 0).\n",
             prog, MPC_SERVER_DEFAULT_BIND, MPC_SERVER_DEFAULT_TCP_PORT,
             MPC_SERVER_DEFAULT_UDP_PORT, MPC_SERVER_DEFAULT_READ_TIMEOUT_MS,
-            MPC_SERVER_DEFAULT_MAX_REQUEST, MPC_SERVER_DEFAULT_MAX_CONNECTIONS);
+            MPC_SERVER_DEFAULT_MAX_REQUEST, MPC_SERVER_DEFAULT_MAX_CONNECTIONS,
+            MPC_SERVER_DEFAULT_MAX_PER_ADDRESS, MPC_SERVER_DEFAULT_MAX_QUEUE_MS,
+            MPC_SERVER_DEFAULT_MAX_CLIENTS, (unsigned long)MPC_SERVER_DEFAULT_MEMORY_BUDGET);
 }
 
 /* Parse a decimal integer in [lo, hi]; 0 on success. */
@@ -73,6 +88,9 @@ int mpc_server_main(int argc, char **argv, const mpc_solver_view *view)
     const char *prog = (argc > 0 && argv[0]) ? argv[0] : "mpc_server";
     int i, rc;
     double time_budget = -1.0;
+    const char *key_file = NULL;
+    unsigned char key[MPC_AUTH_KEY_SIZE];
+    size_t need;
 
     mpc_server_default_options(&opt);
     for (i = 1; i < argc; i++) {
@@ -86,13 +104,24 @@ int mpc_server_main(int argc, char **argv, const mpc_solver_view *view)
             opt.allow_kill = 0;
             continue;
         }
+        if (strcmp(a, "--allow-kill") == 0) {
+            opt.allow_kill = 1;
+            continue;
+        }
+        if (strcmp(a, "--insecure") == 0) {
+            opt.insecure = 1;
+            continue;
+        }
         if (strcmp(a, "--quiet") == 0) {
             opt.quiet = 1;
             continue;
         }
         if (strcmp(a, "--bind") == 0 || strcmp(a, "--tcp") == 0 || strcmp(a, "--udp") == 0 ||
             strcmp(a, "--read-timeout-ms") == 0 || strcmp(a, "--max-request-bytes") == 0 ||
-            strcmp(a, "--max-connections") == 0 || strcmp(a, "--time-budget-ms") == 0) {
+            strcmp(a, "--max-connections") == 0 || strcmp(a, "--time-budget-ms") == 0 ||
+            strcmp(a, "--key") == 0 || strcmp(a, "--max-per-address") == 0 ||
+            strcmp(a, "--max-queue-ms") == 0 || strcmp(a, "--max-clients") == 0 ||
+            strcmp(a, "--memory-budget-bytes") == 0) {
             const char *val = (i + 1 < argc) ? argv[i + 1] : NULL;
             if (!val) {
                 fprintf(stderr, "%s: error: %s needs a value\n", prog, a);
@@ -109,6 +138,27 @@ int mpc_server_main(int argc, char **argv, const mpc_solver_view *view)
                     return 2;
                 }
                 opt.bind_address = val;
+                continue;
+            }
+            if (strcmp(a, "--key") == 0) {
+                key_file = val;
+                continue;
+            }
+            if (strcmp(a, "--max-per-address") == 0 && parse_long(val, 1, 1024, &v) == 0) {
+                opt.max_per_address = (int)v;
+                continue;
+            }
+            if (strcmp(a, "--max-queue-ms") == 0 && parse_long(val, 0, 3600000, &v) == 0) {
+                opt.max_queue_ms = (int)v;
+                continue;
+            }
+            if (strcmp(a, "--max-clients") == 0 && parse_long(val, 1, 65536, &v) == 0) {
+                opt.max_clients = (int)v;
+                continue;
+            }
+            if (strcmp(a, "--memory-budget-bytes") == 0 &&
+                parse_long(val, 1, LONG_MAX, &v) == 0) {
+                opt.memory_budget = (size_t)v;
                 continue;
             }
             if ((strcmp(a, "--tcp") == 0 || strcmp(a, "--udp") == 0) &&
@@ -152,6 +202,36 @@ int mpc_server_main(int argc, char **argv, const mpc_solver_view *view)
         fprintf(stderr, "%s: error: no solver\n", prog);
         return 1;
     }
+    if (key_file) {
+        char why[300];
+        if (mpc_auth_read_key_file(key_file, key, why, sizeof why) != 0) {
+            fprintf(stderr, "%s: error: --key: %s\n", prog, why);
+            return 2;
+        }
+        opt.key = key;
+    }
+    if (!opt.key && !opt.insecure) {
+        unsigned char a4[16];
+        int loop = 0;
+        if (inet_pton(AF_INET, opt.bind_address, a4) == 1)
+            loop = a4[0] == 127;
+        else if (inet_pton(AF_INET6, opt.bind_address, a4) == 1)
+            loop = memcmp(a4, "\0\0\0\0\0\0\0\0\0\0\0\0\0\0\0\1", 16) == 0;
+        if (!loop) {
+            fprintf(stderr, "%s: error: --bind %s is not a loopback address: give --key FILE so "
+                            "that only key holders can steer the solver, or --insecure to serve "
+                            "it unauthenticated\n", prog, opt.bind_address);
+            return 2;
+        }
+    }
+    need = mpc_server_memory_needed(view, &opt);
+    if (need == 0 || need > opt.memory_budget) {
+        fprintf(stderr, "%s: error: --max-connections %d x --max-request-bytes %lu (and the "
+                        "other buffers) need %lu bytes, more than --memory-budget-bytes %lu\n",
+                prog, opt.max_connections, (unsigned long)opt.max_request_bytes,
+                need ? (unsigned long)need : (unsigned long)-1, (unsigned long)opt.memory_budget);
+        return 2;
+    }
     if (time_budget >= 0.0) {
         if (!view->time_budget_ms) {
             fprintf(stderr, "%s: error: this solver's time budget cannot be changed\n", prog);
@@ -180,5 +260,6 @@ int mpc_server_main(int argc, char **argv, const mpc_solver_view *view)
     }
     rc = mpc_server_run(&server);
     mpc_server_close(&server);
+    memset(key, 0, sizeof key);
     return rc == MPC_OK ? 0 : 1;
 }

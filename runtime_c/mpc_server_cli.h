@@ -14,9 +14,8 @@ extern "C" {
 #endif
 
 /*
- * Parse [--bind ADDR] [--tcp PORT] [--udp PORT] [--read-timeout-ms MS]
- * [--max-request-bytes N] [--max-connections N] [--no-kill] [--quiet]
- * [--help], serve view until SIGINT, SIGTERM or an accepted Kill request.
+ * Parse the options (--help lists them: addresses, ports, key, limits),
+ * serve view until SIGINT, SIGTERM or an accepted Kill (--allow-kill).
  * Returns the process exit code: 0 clean stop or --help, 1 start-up
  * failure, 2 bad arguments.
  */

@@ -72,6 +72,12 @@ typedef struct {
                  const double *y0, const double *q0,
                  double *z_out, double *y_out, mpc_info *info);
     double *time_budget_ms; /* the solver's time budget setting (NULL: not adjustable) */
+    /*
+     * Forget the warm start (NULL: not available): the next solve without
+     * an initial guess starts as the very first one did, and no earlier
+     * plan is kept for the safety guard.
+     */
+    void (*reset)(void *solver);
 } mpc_solver_view;
 
 #ifdef __cplusplus

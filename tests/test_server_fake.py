@@ -26,7 +26,7 @@ ROOT = Path(__file__).resolve().parents[1]
 RT = ROOT / "runtime_c"
 TC = ROOT / "tests" / "c"
 HOST = "127.0.0.1"
-NET_SOURCES = [RT / "json.c", RT / "mpc_protocol.c", RT / "mpc_status.c"]
+NET_SOURCES = [RT / "json.c", RT / "mpc_protocol.c", RT / "mpc_status.c", RT / "mpc_auth.c"]
 SERVER_SOURCES = NET_SOURCES + [RT / "mpc_server.c", RT / "mpc_server_cli.c",
                                 TC / "fake_solver.c", TC / "fake_server_main.c"]
 STRICT = ["-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic", "-g", "-O1"]
@@ -272,7 +272,8 @@ def assert_healthy(srv):
 # ---------------------------------------------------------------- tests
 
 def test_c_unit_tests(build_dir):
-    """The C unit tests (JSON parser, datagram codec, document vectors) pass."""
+    """The C unit tests (JSON parser, SHA-256 and HMAC vectors, datagram codec, document
+    vectors) pass."""
     exe_json = build_dir / "test_json"
     exe_proto = build_dir / "test_protocol"
     _compile(exe_json, [TC / "test_json.c", RT / "json.c"])
@@ -281,6 +282,10 @@ def test_c_unit_tests(build_dir):
     env.update(SAN_ENV)
     r = subprocess.run([str(exe_json)], capture_output=True, text=True, timeout=60, env=env)
     assert r.returncode == 0, r.stdout + r.stderr
+    exe_auth = build_dir / "test_auth"
+    _compile(exe_auth, [TC / "test_auth.c", RT / "mpc_auth.c"])
+    r = subprocess.run([str(exe_auth)], capture_output=True, text=True, timeout=60, env=env)
+    assert r.returncode == 0 and "0 failures" in r.stdout, r.stdout + r.stderr
     r = subprocess.run([str(exe_proto), str(ROOT / "docs" / "PROTOCOL.md")],
                        capture_output=True, text=True, timeout=60, env=env)
     assert r.returncode == 0, r.stdout + r.stderr
@@ -322,9 +327,10 @@ def test_warm_start_and_rejected_request_changes_nothing(server):
     assert bad["code"] == 1800
     d = tcp_json(server.tcp_port, {"Run": {"parameter": [1, 2, 3], "initial_guess": None}})
     assert d["cost"] == 0.0
-    # the warm start is shared between the protocols
+    # the warm start is the client's own: a new UDP client starts from the reset solver
+    # (zeros), without an explicit guess (2 inner iterations in the fake solver)
     r = udp_call(server.udp_port, udp_solve_msg(6, [1, 2, 3]))
-    assert r["cost"] == 0.0 and r["inner"] == 2
+    assert r["cost"] == 23.0 and r["inner"] == 2
 
 
 @pytest.mark.parametrize("text, code, fragment", [
@@ -518,7 +524,9 @@ def test_udp_burst_of_1000(server):
 
 
 def test_sequential_and_parallel_connections_leak_no_fd(server):
-    """200 sequential connections (and 40 at once, more than the 16 slots) leak no fd."""
+    """200 sequential connections leak no fd; of 40 idle connections opened at once from one
+    address (more than its 8 slots), the newest 8 are served and the older ones are shed
+    (closed without a reply), also without a leak."""
     before = server.fd_count()
     for i in range(200):
         kind = i % 4
@@ -535,17 +543,25 @@ def test_sequential_and_parallel_connections_leak_no_fd(server):
     results = [None] * 40
     socks = [socket.create_connection((HOST, server.tcp_port), timeout=10) for _ in range(40)]
 
+    time.sleep(0.3)  # the server accepts them all (shedding the oldest) before they send
+
     def finish(i, c):
         try:
-            c.sendall(json.dumps({"Ping": i}).encode())
-            c.shutdown(socket.SHUT_WR)
+            try:
+                c.sendall(json.dumps({"Ping": i}).encode())
+                c.shutdown(socket.SHUT_WR)
+            except OSError:
+                pass  # shed: already closed by the server
             data = b""
             while True:
-                b = c.recv(4096)
+                try:
+                    b = c.recv(4096)
+                except OSError:
+                    break
                 if not b:
                     break
                 data += b
-            results[i] = json.loads(data)
+            results[i] = json.loads(data) if data else None
         finally:
             c.close()
 
@@ -554,7 +570,7 @@ def test_sequential_and_parallel_connections_leak_no_fd(server):
         t.start()
     for t in threads:
         t.join(timeout=20)
-    assert results == [{"Pong": i} for i in range(40)]
+    assert results == [None] * 32 + [{"Pong": i} for i in range(32, 40)]
     deadline = time.monotonic() + 5
     while server.fd_count() != before and time.monotonic() < deadline:
         time.sleep(0.05)
@@ -564,7 +580,7 @@ def test_sequential_and_parallel_connections_leak_no_fd(server):
 
 def test_out_of_file_descriptors(server_bin, build_dir):
     """With too few fds for its 16 slots the server pauses accepting, then serves everyone."""
-    s = Server(server_bin, build_dir, fd_limit=14)
+    s = Server(server_bin, build_dir, ["--max-per-address", "16"], fd_limit=14)
     try:
         socks = [socket.create_connection((HOST, s.tcp_port), timeout=10) for _ in range(24)]
         time.sleep(0.3)
@@ -627,15 +643,20 @@ def test_signal_clean_exit(server_bin, build_dir, sig):
 
 
 def test_kill_request(server_bin, build_dir):
-    """Kill stops the server (no reply, as OpEn); with --no-kill it is refused."""
-    s = Server(server_bin, build_dir, ["--no-kill"])
-    try:
-        d = tcp_json(s.tcp_port, {"Kill": 1})
-        assert d["code"] == 1000 and "Kill is disabled" in d["message"]
-        assert tcp_json(s.tcp_port, {"Ping": 2}) == {"Pong": 2}
-    finally:
-        assert s.stop() == 0
-    s = Server(server_bin, build_dir)
+    """Kill is refused by default (and with --no-kill); with --allow-kill it stops the server
+    (no reply, as OpEn)."""
+    for flags in ([], ["--no-kill"]):
+        s = Server(server_bin, build_dir, flags)
+        try:
+            d = tcp_json(s.tcp_port, {"Kill": 1})
+            assert d["code"] == 1000 and "Kill is disabled" in d["message"]
+            d = tcp_json(s.tcp_port, {"Kill": 0})
+            assert d["code"] == 1000
+            assert tcp_json(s.tcp_port, {"Ping": 2}) == {"Pong": 2}
+            assert s.proc.poll() is None
+        finally:
+            assert s.stop() == 0
+    s = Server(server_bin, build_dir, ["--allow-kill"])
     try:
         assert tcp_raw(s.tcp_port, b'{"Kill": 1}') == b""
         s.proc.wait(timeout=5)

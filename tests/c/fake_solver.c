@@ -22,6 +22,13 @@ void fake_solver_init(fake_solver *s, mpc_solver_view *view)
     view->nu = FAKE_NU;
     view->solver = s;
     view->solve = fake_solver_solve;
+    view->reset = fake_solver_reset;
+}
+
+void fake_solver_reset(void *solver)
+{
+    fake_solver *s = (fake_solver *)solver;
+    memset(s->last, 0, sizeof s->last);
 }
 
 int fake_solver_solve(void *solver, const double *p, const double *z0, const double *y0,

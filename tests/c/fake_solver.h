@@ -29,6 +29,8 @@ typedef struct {
 
 /* Reset s and fill view so that it serves s. */
 void fake_solver_init(fake_solver *s, mpc_solver_view *view);
+/* The view's reset: the warm start goes back to zeros. */
+void fake_solver_reset(void *solver);
 
 /* The solve function of the view. */
 int fake_solver_solve(void *solver, const double *p, const double *z0, const double *y0,
