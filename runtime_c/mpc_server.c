@@ -39,6 +39,14 @@ enum {
 /* Room the reply buffers keep for an authentication trailer or tag. */
 #define AUTH_ROOM 128
 
+/* The control-message type of a receive timestamp is its option's value (Linux, BSDs). */
+#if defined(SO_TIMESTAMPNS) && !defined(SCM_TIMESTAMPNS)
+#define SCM_TIMESTAMPNS SO_TIMESTAMPNS
+#endif
+#if defined(SO_TIMESTAMP) && !defined(SCM_TIMESTAMP)
+#define SCM_TIMESTAMP SO_TIMESTAMP
+#endif
+
 /* Client id bytes: protocol, family, port (2), address (16). */
 enum { ID_UDP = 1, ID_TCP = 2, ID_SIZE = 20 };
 
@@ -779,13 +787,13 @@ static double udp_arrival(struct msghdr *mh, double mono_now, double real_now)
     struct cmsghdr *cm;
     for (cm = CMSG_FIRSTHDR(mh); cm; cm = CMSG_NXTHDR(mh, cm)) {
         double t = -1.0;
-#if defined(SO_TIMESTAMPNS) && defined(SCM_TIMESTAMPNS)
+#if defined(SO_TIMESTAMPNS)
         if (cm->cmsg_level == SOL_SOCKET && cm->cmsg_type == SCM_TIMESTAMPNS) {
             struct timespec ts;
             memcpy(&ts, CMSG_DATA(cm), sizeof ts);
             t = (double)ts.tv_sec * 1000.0 + (double)ts.tv_nsec / 1e6;
         }
-#elif defined(SO_TIMESTAMP) && defined(SCM_TIMESTAMP)
+#elif defined(SO_TIMESTAMP)
         if (cm->cmsg_level == SOL_SOCKET && cm->cmsg_type == SCM_TIMESTAMP) {
             struct timeval tv;
             memcpy(&tv, CMSG_DATA(cm), sizeof tv);
