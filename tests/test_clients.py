@@ -5,8 +5,8 @@ is started on free loopback ports. For the same request (parameter and
 initial guess, then a warm-started solve) every client must get the same
 bits as the in-process solve doing the same sequence:
 
-* Python's UdpClient and TcpClient (codegen/client.py), and across protocols
-  (the warm start is shared by both);
+* Python's UdpClient and TcpClient (codegen/client.py), and a client between
+  two solves of another (warm starts are per client);
 * the C client (clients/c/mpc_client.h) through clients/c/example.c over UDP,
   and through a small probe program over TCP; the probe also checks the C
   encoder and decoders against the hex vectors of docs/PROTOCOL.md 3.7;
@@ -184,10 +184,24 @@ def test_python_clients_same_bits_as_in_process(server, reference, cases, flagsh
                                         client.solve(c["p2"])],
                                lambda: [reference.solve(c["p"], initial_guess=c["z0"], initial_penalty=100.0),
                                         reference.solve(c["p2"])])
-            # the warm start is the server's, whichever protocol produced it
-            _same_sequence(lambda: [udp.solve(c["p"], initial_guess=c["z0"]), tcp.solve(c["p2"]),
-                                    udp.solve(c["p"])],
-                           lambda: _ref_sequence(reference, steps + [(c["p"], None)]))
+    # the warm start is the client's own: another client (TCP from another address) between
+    # two solves of a UDP client starts from a reset solver and leaves the UDP client's alone
+    sources = iter(range(20, 250))
+    for c in cases:
+        def client_sequence():
+            with UdpClient(HOST, server.udp, timeout=5.0) as a:
+                b = TcpClient(HOST, server.tcp, timeout=10.0, source="127.0.0.%d" % next(sources))
+                return [a.solve(c["p"], initial_guess=c["z0"]), b.solve(c["p2"]), a.solve(c["p"])]
+
+        def reference_sequence():
+            reference.reset()
+            r1 = reference.solve(c["p"], initial_guess=c["z0"])
+            reference.reset()
+            r2 = reference.solve(c["p2"])
+            reference.reset()
+            return [r1, r2, reference.solve(c["p"], initial_guess=r1.solution)]
+
+        _same_sequence(client_sequence, reference_sequence)
 
 
 def test_python_clients_error_codes_keep_warm_start(server, reference, cases):
@@ -346,6 +360,24 @@ static int vectors(void) {
     CHECK(err.request_id == 5 && err.code == 1001 &&
           strcmp(err.message, "unsupported protocol version 2 (this server speaks 1)") == 0);
     CHECK(mpcc_decode_pong(v_solve_reply, sizeof v_solve_reply, &pong, &err) == MPCC_E_PROTOCOL);
+    {   /* authentication (section 5): key 00 01 .. 1f, counter 1 */
+        uint8_t key[32], a[128];
+        uint64_t counter = 0;
+        int i;
+        for (i = 0; i < 32; ++i) key[i] = (uint8_t)i;
+        n = mpcc_encode_ping(a, sizeof a, 42);
+        n = mpcc_sign_datagram(key, a, (size_t)n, sizeof a, 1);
+        CHECK(n == (long)sizeof v_auth_ping && memcmp(a, v_auth_ping, sizeof v_auth_ping) == 0);
+        memcpy(a, v_auth_pong, sizeof v_auth_pong);
+        n = mpcc_verify_datagram(key, a, sizeof v_auth_pong, &counter);
+        CHECK(n == (long)sizeof v_pong && counter == 1 && memcmp(a, v_pong, sizeof v_pong) == 0);
+        memcpy(a, v_auth_pong, sizeof v_auth_pong);
+        a[20] ^= 1;
+        CHECK(mpcc_verify_datagram(key, a, sizeof v_auth_pong, &counter) == -1);
+        key[0] = 1;
+        memcpy(a, v_auth_pong, sizeof v_auth_pong);
+        CHECK(mpcc_verify_datagram(key, a, sizeof v_auth_pong, &counter) == -1);
+    }
     printf("vectors %%s\n", fails ? "FAILED" : "ok");
     return fails ? 1 : 0;
 }
@@ -518,3 +550,70 @@ def test_go_command_error_replies(server, cases, go_cmd):
     r = subprocess.run([str(go_cmd), "-udp", f"{HOST}:{server.udp}", *map(repr, p)], capture_output=True,
                        text=True, timeout=30)
     assert r.returncode == 0 and len(json.loads(r.stdout)["solution"]) == 120, r.stdout + r.stderr
+
+
+# ---------------------------------------------------------------- with a key
+
+KEY = bytes(range(32))
+
+
+@pytest.fixture(scope="module")
+def keyed_server(flagship_folder, tmp_path_factory, budget_lifted):
+    """The flagship server started with --key (the key 00 01 .. 1f)."""
+    d = tmp_path_factory.mktemp("keyed")
+    key_file = d / "uav.key"
+    key_file.write_text(KEY.hex() + "\n")
+    srv = Server(flagship_folder / "uav_nav_server", d,
+                 ["--key", str(key_file)] + (["--time-budget-ms", "0"] if budget_lifted else []))
+    srv.key_file = key_file
+    yield srv
+    srv.stop()
+    assert srv.proc.returncode == 0, srv.log.read_text()
+
+
+def test_all_clients_with_a_key_same_bits(keyed_server, reference, cases, c_example, go_cmd):
+    """Python (UDP, TCP), C (UDP) and Go (UDP, TCP) clients given the key get the in-process bits
+    from a keyed server; without the key or with another one they get nothing solved."""
+    c = cases[0]
+    ref = lambda: _ref_sequence(reference, [(c["p"], c["z0"]), (c["p"], None)])  # noqa: E731
+    for make in (lambda: UdpClient(HOST, keyed_server.udp, timeout=5.0, key=KEY),
+                 lambda: TcpClient(HOST, keyed_server.tcp, timeout=10.0, key=KEY)):
+        def client():
+            k = make()
+            return [k.solve(c["p"], initial_guess=c["z0"]), k.solve(c["p"])]
+        _same_sequence(client, ref)
+
+    def c_client():
+        r = subprocess.run([str(c_example), "-p", str(keyed_server.udp), "-k", str(keyed_server.key_file),
+                            "-t", "5000", "-g", "-z", "-n", "2"], input=_values(c["p"], c["z0"]),
+                           capture_output=True, text=True, timeout=30)
+        assert r.returncode == 0, r.stdout + r.stderr
+        res = _parse_example(r.stdout)
+        for x in res:
+            x.pop("u0")
+        return res
+    _same_sequence(c_client, ref)
+    for proto, addr in (("-udp", f"{HOST}:{keyed_server.udp}"), ("-tcp", f"{HOST}:{keyed_server.tcp}")):
+        def go_client():
+            r = _go_solve(go_cmd, [proto, addr, "-key", str(keyed_server.key_file), "-timeout", "10s", "-n", "2"],
+                          {"parameter": c["p"], "initial_guess": c["z0"]})
+            assert r.returncode == 0, r.stdout + r.stderr
+            lines = [json.loads(x) for x in r.stdout.splitlines()]
+            for x in lines:
+                x.pop("status"), x.pop("solve_time_ms"), x.pop("nu", None), x.pop("lagrange_multipliers")
+            return lines
+        _same_sequence(go_client, ref)
+    # without the key: refused (TCP 1003; UDP solve 1003 "tag required"); with another key: wrong tag
+    with pytest.raises(ServerError) as e:
+        TcpClient(HOST, keyed_server.tcp).solve(c["p"])
+    assert e.value.code == 1003
+    with pytest.raises(ServerError) as e:
+        UdpClient(HOST, keyed_server.udp, timeout=2.0).solve(c["p"])
+    assert e.value.code == 1003 and e.value.message == "tag required"
+    other = keyed_server.key_file.parent / "other.key"
+    other.write_text("ff" * 32)
+    r = subprocess.run([str(c_example), "-p", str(keyed_server.udp), "-k", str(other), "-t", "2000",
+                        *[repr(v) for v in c["p"]]], capture_output=True, text=True, timeout=30)
+    assert r.returncode == 3 and "error 1003: wrong tag" in r.stdout, r.stdout + r.stderr
+    r = _go_solve(go_cmd, ["-tcp", f"{HOST}:{keyed_server.tcp}", "-key", str(other)], {"parameter": c["p"]})
+    assert r.returncode == 3 and '"code":1003' in r.stdout, r.stdout + r.stderr

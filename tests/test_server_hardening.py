@@ -503,9 +503,9 @@ def test_tag_without_key_is_refused(server_bin, build_dir):
         _stop_clean(s)
 
 
-def _doc_block(name):
+def _doc_block(name, kind="vector"):
     text = (ROOT / "docs" / "PROTOCOL.md").read_text()
-    m = re.search(r"<!-- vector: %s -->\s*```text\n(.*?)```" % re.escape(name), text, re.S)
+    m = re.search(r"<!-- %s: %s -->\s*```text\n(.*?)```" % (kind, re.escape(name)), text, re.S)
     assert m, name
     return m.group(1)
 
@@ -525,7 +525,7 @@ def test_protocol_doc_auth_vectors(keyed):
     assert vec == udp_sign(KEY, ping, 1)
     tag = hmac.new(KEY, vec[:-32], hashlib.sha256).digest()
     assert vec[-32:] == tag
-    json_vec = _doc_block("auth-json-ping").strip().encode()
+    json_vec = _doc_block("auth-json-ping", "json-vector").strip().encode()
     assert json_vec == json_sign(KEY, {"Ping": 1}, 1)
     doc = json_vec.replace(json_vec[-66:-2], b"0" * 64)
     assert json_vec[-66:-2] == hmac.new(KEY, doc, hashlib.sha256).hexdigest().encode()
@@ -539,7 +539,7 @@ def test_protocol_doc_auth_vectors(keyed):
         s.shutdown(socket.SHUT_WR)
         raw = b"".join(iter(lambda: s.recv(65536), b""))
     assert json_verify(KEY, raw) == 1 and json.loads(raw)["Pong"] == 1
-    assert raw == _doc_block("auth-json-pong").strip().encode()
+    assert raw == _doc_block("auth-json-pong", "json-vector").strip().encode()
 
 
 # ---------------------------------------------------------------- limits and arguments

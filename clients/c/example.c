@@ -2,14 +2,15 @@
  * example.c - ping the solver server over UDP, solve, print u_0.
  *
  *   cc -std=c99 -Wall -Wextra -Werror -pedantic -O2 example.c -o mpc_example
- *   ./mpc_example [-h HOST] [-p UDP_PORT] [-g] [-n SOLVES] [-z] [-t TIMEOUT_MS] [p0 p1 ...]
+ *   ./mpc_example [-h HOST] [-p UDP_PORT] [-k KEY_FILE] [-g] [-n SOLVES] [-z] [-t TIMEOUT_MS] [p0 p1 ...]
  *
  * The values come from the command line or, when there are none, from
  * stdin (separated by spaces, commas or newlines). With -g the last nz of
  * them are the initial guess (nz learnt from the ping), the rest the
  * parameter; without -g they are all parameter and the server warm-starts.
  * -n K solves K times: the first with the guess (if any), the others warm.
- * -z also prints the whole solution. Reals are printed with %.17g, so they
+ * -k KEY_FILE authenticates with the server's key (64 hex digits, as the
+ * server's --key file). -z also prints the whole solution. Reals are printed with %.17g, so they
  * parse back to the same doubles.
  *
  * Exit code: 0 solved, 3 the server replied with an error (printed as
@@ -21,7 +22,27 @@
 
 static double values[MAX_VALUES];
 static double solution[MAX_VALUES];
-static uint8_t buffer[MPCC_UDP_BUFFER_BYTES(MAX_VALUES, MAX_VALUES, 0)];
+static uint8_t buffer[MPCC_UDP_AUTH_BUFFER_BYTES(MAX_VALUES, MAX_VALUES, 0)];
+
+/* The 32-byte key held as 64 hex digits (and optional whitespace) in path; 0 or -1. */
+static int read_key(const char *path, uint8_t key[32]) {
+    char text[130];
+    size_t n, a = 0, i;
+    FILE *f = fopen(path, "r");
+    if (f == NULL) return -1;
+    n = fread(text, 1, sizeof text - 1, f);
+    fclose(f);
+    text[n] = '\0';
+    while (a < n && (text[a] == ' ' || text[a] == '\n' || text[a] == '\t' || text[a] == '\r')) ++a;
+    for (i = 0; i < 32; ++i) {
+        unsigned v;
+        if (sscanf(text + a + 2 * i, "%2x", &v) != 1) return -1;
+        key[i] = (uint8_t)v;
+    }
+    for (i = a + 64; i < n; ++i)
+        if (text[i] != ' ' && text[i] != '\n' && text[i] != '\t' && text[i] != '\r') return -1;
+    return n >= a + 64 ? 0 : -1;
+}
 
 static int read_values(FILE *in, double *out, size_t cap, size_t *count) {
     char tok[64];
@@ -67,7 +88,8 @@ static void print_result(const mpcc_result *r, int all) {
 }
 
 int main(int argc, char **argv) {
-    const char *host = "127.0.0.1";
+    const char *host = "127.0.0.1", *key_file = NULL;
+    uint8_t key[32];
     long port = 8334, timeout_ms = 1000, solves = 1;
     int with_guess = 0, all = 0, i, rc;
     size_t count = 0;
@@ -82,10 +104,12 @@ int main(int argc, char **argv) {
         else if (strcmp(argv[i], "-p") == 0 && i + 1 < argc) port = strtol(argv[++i], NULL, 10);
         else if (strcmp(argv[i], "-t") == 0 && i + 1 < argc) timeout_ms = strtol(argv[++i], NULL, 10);
         else if (strcmp(argv[i], "-n") == 0 && i + 1 < argc) solves = strtol(argv[++i], NULL, 10);
+        else if (strcmp(argv[i], "-k") == 0 && i + 1 < argc) key_file = argv[++i];
         else if (strcmp(argv[i], "-g") == 0) with_guess = 1;
         else if (strcmp(argv[i], "-z") == 0) all = 1;
         else if (strcmp(argv[i], "--help") == 0) {
-            printf("usage: %s [-h HOST] [-p UDP_PORT] [-g] [-n SOLVES] [-z] [-t TIMEOUT_MS] [values...]\n", argv[0]);
+            printf("usage: %s [-h HOST] [-p UDP_PORT] [-k KEY_FILE] [-g] [-n SOLVES] [-z] [-t TIMEOUT_MS] [values...]\n",
+                   argv[0]);
             return 0;
         } else break;
     }
@@ -108,10 +132,15 @@ int main(int argc, char **argv) {
         return 2;
     }
 
+    if (key_file != NULL && read_key(key_file, key) != 0) {
+        fprintf(stderr, "key file %s: expected 64 hex digits\n", key_file);
+        return 2;
+    }
     if ((rc = mpcc_udp_open(&c, host, (uint16_t)port, (int)timeout_ms)) != MPCC_OK) {
         fprintf(stderr, "open %s:%ld: %s\n", host, port, mpcc_strerror(rc));
         return 1;
     }
+    if (key_file != NULL) mpcc_udp_set_key(&c, key);
     rc = mpcc_udp_ping(&c, &pong, &err);
     if (rc != MPCC_OK) {
         if (rc == MPCC_E_SERVER) printf("error %u: %s\n", (unsigned)err.code, err.message);

@@ -28,6 +28,12 @@
  *
  * Return codes: MPCC_OK (0), MPCC_E_SERVER (1: the server replied with an
  * error, see mpcc_error), or a negative client-side failure (MPCC_E_*).
+ *
+ * Against a server started with --key FILE: mpcc_udp_set_key(&c, key32)
+ * after mpcc_udp_open(); every datagram then carries a counter and an
+ * HMAC-SHA256 tag, replies without a valid tag for this request are
+ * dropped, and the buffer must be MPCC_UDP_AUTH_BUFFER_BYTES(np, nz, ny)
+ * (docs/PROTOCOL.md, section 5).
  */
 #ifndef MPC_CLIENT_H
 #define MPC_CLIENT_H
@@ -83,6 +89,8 @@ extern "C" {
 /* Server error codes (docs/PROTOCOL.md section 1). */
 #define MPCC_CODE_INVALID_REQUEST 1000u
 #define MPCC_CODE_UNSUPPORTED_VERSION 1001u
+#define MPCC_CODE_STALE 1002u           /* waited longer than its bound; not solved */
+#define MPCC_CODE_AUTH 1003u            /* missing, wrong or replayed tag */
 #define MPCC_CODE_INITIAL_GUESS 1600u
 #define MPCC_CODE_MULTIPLIERS 1700u
 #define MPCC_CODE_NOT_FINITE 1800u
@@ -97,6 +105,14 @@ extern "C" {
     MPCC_MAX2_(MPCC_MAX2_(MPCC_SOLVE_REQUEST_BYTES(np, nz, ny),                \
                           MPCC_SOLVE_REPLY_BYTES(nz, ny)),                     \
                MPCC_ERROR_FIXED + MPCC_MESSAGE_MAX)
+
+/* Authentication trailer (u64 counter, 32-byte tag) and a buffer for a signed exchange. */
+#define MPCC_TRAILER_BYTES 40u
+#define MPCC_KEY_BYTES 32u
+#define MPCC_UDP_AUTH_BUFFER_BYTES(np, nz, ny)                                              \
+    (MPCC_SOLVE_REQUEST_BYTES(np, nz, ny) + MPCC_TRAILER_BYTES +                            \
+     MPCC_MAX2_(MPCC_SOLVE_REPLY_BYTES(nz, ny), MPCC_ERROR_FIXED + MPCC_MESSAGE_MAX) +     \
+     MPCC_TRAILER_BYTES)
 
 /* Return codes. */
 #define MPCC_OK 0              /* success */
@@ -120,6 +136,7 @@ typedef struct {
     uint32_t ny0;
     int has_penalty;                    /* 1: send initial_penalty */
     double initial_penalty;             /* must be finite and > 0 when sent */
+    uint32_t max_age_ms;                /* UDP: longest wait in the server before the solve (0: its own) */
 } mpcc_request;
 
 /* A decoded solve reply. Set solution/solution_cap (and multipliers/
@@ -162,6 +179,9 @@ typedef struct {
     int timeout_ms;     /* per attempt */
     int retries;        /* extra attempts after a timeout (0: one try) */
     uint32_t next_id;   /* request ids, from 1, wrapping (0 is never used) */
+    int has_key;        /* 1 after mpcc_udp_set_key() */
+    uint8_t key[32];    /* the server's key */
+    uint64_t counter;   /* last counter sent */
 } mpcc_udp;
 
 /* ------------------------------------------------------------ byte order */
@@ -199,6 +219,128 @@ MPCC_API double mpcc_get_f64(const uint8_t *b) {
     double x;
     memcpy(&x, &v, sizeof x);
     return x;
+}
+
+/* ------------------------------------------------------------ SHA-256, HMAC */
+
+typedef struct {
+    uint32_t h[8];
+    uint64_t len;
+    uint8_t blk[64];
+    size_t used;
+} mpcc_sha256_;
+
+MPCC_API uint32_t mpcc_rotr_(uint32_t x, unsigned n) { return (x >> n) | (x << (32u - n)); }
+
+MPCC_API void mpcc_sha256_block_(uint32_t h[8], const uint8_t *b) {
+    static const uint32_t k[64] = {
+        0x428a2f98u, 0x71374491u, 0xb5c0fbcfu, 0xe9b5dba5u, 0x3956c25bu, 0x59f111f1u, 0x923f82a4u, 0xab1c5ed5u,
+        0xd807aa98u, 0x12835b01u, 0x243185beu, 0x550c7dc3u, 0x72be5d74u, 0x80deb1feu, 0x9bdc06a7u, 0xc19bf174u,
+        0xe49b69c1u, 0xefbe4786u, 0x0fc19dc6u, 0x240ca1ccu, 0x2de92c6fu, 0x4a7484aau, 0x5cb0a9dcu, 0x76f988dau,
+        0x983e5152u, 0xa831c66du, 0xb00327c8u, 0xbf597fc7u, 0xc6e00bf3u, 0xd5a79147u, 0x06ca6351u, 0x14292967u,
+        0x27b70a85u, 0x2e1b2138u, 0x4d2c6dfcu, 0x53380d13u, 0x650a7354u, 0x766a0abbu, 0x81c2c92eu, 0x92722c85u,
+        0xa2bfe8a1u, 0xa81a664bu, 0xc24b8b70u, 0xc76c51a3u, 0xd192e819u, 0xd6990624u, 0xf40e3585u, 0x106aa070u,
+        0x19a4c116u, 0x1e376c08u, 0x2748774cu, 0x34b0bcb5u, 0x391c0cb3u, 0x4ed8aa4au, 0x5b9cca4fu, 0x682e6ff3u,
+        0x748f82eeu, 0x78a5636fu, 0x84c87814u, 0x8cc70208u, 0x90befffau, 0xa4506cebu, 0xbef9a3f7u, 0xc67178f2u};
+    uint32_t w[64], v[8], t1, t2;
+    int i;
+    for (i = 0; i < 16; ++i)
+        w[i] = ((uint32_t)b[4 * i] << 24) | ((uint32_t)b[4 * i + 1] << 16) | ((uint32_t)b[4 * i + 2] << 8) | b[4 * i + 3];
+    for (i = 16; i < 64; ++i)
+        w[i] = w[i - 16] + (mpcc_rotr_(w[i - 15], 7) ^ mpcc_rotr_(w[i - 15], 18) ^ (w[i - 15] >> 3)) + w[i - 7] +
+               (mpcc_rotr_(w[i - 2], 17) ^ mpcc_rotr_(w[i - 2], 19) ^ (w[i - 2] >> 10));
+    memcpy(v, h, sizeof v);
+    for (i = 0; i < 64; ++i) {
+        t1 = v[7] + (mpcc_rotr_(v[4], 6) ^ mpcc_rotr_(v[4], 11) ^ mpcc_rotr_(v[4], 25)) +
+             ((v[4] & v[5]) ^ (~v[4] & v[6])) + k[i] + w[i];
+        t2 = (mpcc_rotr_(v[0], 2) ^ mpcc_rotr_(v[0], 13) ^ mpcc_rotr_(v[0], 22)) +
+             ((v[0] & v[1]) ^ (v[0] & v[2]) ^ (v[1] & v[2]));
+        memmove(v + 1, v, 7 * sizeof v[0]);
+        v[4] += t1;
+        v[0] = t1 + t2;
+    }
+    for (i = 0; i < 8; ++i) h[i] += v[i];
+}
+
+MPCC_API void mpcc_sha256_init_(mpcc_sha256_ *c) {
+    static const uint32_t iv[8] = {0x6a09e667u, 0xbb67ae85u, 0x3c6ef372u, 0xa54ff53au,
+                                   0x510e527fu, 0x9b05688cu, 0x1f83d9abu, 0x5be0cd19u};
+    memcpy(c->h, iv, sizeof iv);
+    c->len = 0;
+    c->used = 0;
+}
+
+MPCC_API void mpcc_sha256_update_(mpcc_sha256_ *c, const uint8_t *p, size_t n) {
+    c->len += n;
+    while (n > 0) {
+        size_t take = 64 - c->used < n ? 64 - c->used : n;
+        memcpy(c->blk + c->used, p, take);
+        c->used += take;
+        p += take;
+        n -= take;
+        if (c->used == 64) {
+            mpcc_sha256_block_(c->h, c->blk);
+            c->used = 0;
+        }
+    }
+}
+
+MPCC_API void mpcc_sha256_final_(mpcc_sha256_ *c, uint8_t out[32]) {
+    uint64_t bits = c->len * 8u;
+    uint8_t pad = 0x80, zero = 0, lenb[8];
+    int i;
+    mpcc_sha256_update_(c, &pad, 1);
+    while (c->used != 56) mpcc_sha256_update_(c, &zero, 1);
+    for (i = 0; i < 8; ++i) lenb[i] = (uint8_t)(bits >> (56 - 8 * i));
+    mpcc_sha256_update_(c, lenb, 8);
+    for (i = 0; i < 8; ++i) {
+        out[4 * i] = (uint8_t)(c->h[i] >> 24);
+        out[4 * i + 1] = (uint8_t)(c->h[i] >> 16);
+        out[4 * i + 2] = (uint8_t)(c->h[i] >> 8);
+        out[4 * i + 3] = (uint8_t)c->h[i];
+    }
+}
+
+/* HMAC-SHA256 with a 32-byte key over msg[0 .. n) into tag. */
+MPCC_API void mpcc_hmac_sha256(const uint8_t key[32], const uint8_t *msg, size_t n, uint8_t tag[32]) {
+    uint8_t pad[64], inner[32];
+    mpcc_sha256_ c;
+    int i;
+    for (i = 0; i < 64; ++i) pad[i] = (uint8_t)((i < 32 ? key[i] : 0) ^ 0x36);
+    mpcc_sha256_init_(&c);
+    mpcc_sha256_update_(&c, pad, 64);
+    mpcc_sha256_update_(&c, msg, n);
+    mpcc_sha256_final_(&c, inner);
+    for (i = 0; i < 64; ++i) pad[i] = (uint8_t)((i < 32 ? key[i] : 0) ^ 0x5c);
+    mpcc_sha256_init_(&c);
+    mpcc_sha256_update_(&c, pad, 64);
+    mpcc_sha256_update_(&c, inner, 32);
+    mpcc_sha256_final_(&c, tag);
+}
+
+/* Appends the authentication trailer to the datagram buf[0 .. len) (header
+ * byte 12 set, counter, tag). Returns the new length or MPCC_E_BUFFER. */
+MPCC_API long mpcc_sign_datagram(const uint8_t key[32], uint8_t *buf, size_t len, size_t cap, uint64_t counter) {
+    if (buf == NULL || len < MPCC_HEADER_BYTES || cap < len + MPCC_TRAILER_BYTES) return MPCC_E_BUFFER;
+    buf[12] = 1;
+    mpcc_put_u64(buf + len, counter);
+    mpcc_hmac_sha256(key, buf, len + 8, buf + len + 8);
+    return (long)(len + MPCC_TRAILER_BYTES);
+}
+
+/* Checks the trailer of buf[0 .. len): on a valid tag, clears header byte 12,
+ * stores the counter and returns the length without the trailer; else -1. */
+MPCC_API long mpcc_verify_datagram(const uint8_t key[32], uint8_t *buf, size_t len, uint64_t *counter) {
+    uint8_t tag[32];
+    unsigned diff = 0;
+    int i;
+    if (buf == NULL || len < MPCC_HEADER_BYTES + MPCC_TRAILER_BYTES || buf[12] != 1) return -1;
+    mpcc_hmac_sha256(key, buf, len - 32, tag);
+    for (i = 0; i < 32; ++i) diff |= (unsigned)(tag[i] ^ buf[len - 32 + (size_t)i]);
+    if (diff != 0) return -1;
+    if (counter != NULL) *counter = mpcc_get_u64(buf + len - MPCC_TRAILER_BYTES);
+    buf[12] = 0;
+    return (long)(len - MPCC_TRAILER_BYTES);
 }
 
 /* ------------------------------------------------------------ encoding */
@@ -240,7 +382,7 @@ MPCC_API long mpcc_encode_solve(uint8_t *buf, size_t cap, uint32_t request_id, c
     mpcc_put_u32(buf + 16, req->np);
     mpcc_put_u32(buf + 20, nz0);
     mpcc_put_u32(buf + 24, ny0);
-    mpcc_put_u32(buf + 28, 0u);
+    mpcc_put_u32(buf + 28, req->max_age_ms);
     mpcc_put_f64(buf + 32, req->has_penalty ? req->initial_penalty : 0.0);
     q = buf + MPCC_SOLVE_FIXED;
     for (i = 0; i < req->np; ++i, q += 8) mpcc_put_f64(q, req->parameter[i]);
@@ -404,6 +546,8 @@ MPCC_API int mpcc_udp_open(mpcc_udp *c, const char *host, uint16_t port, int tim
     c->timeout_ms = timeout_ms > 0 ? timeout_ms : 1000;
     c->retries = 0;
     c->next_id = 1;
+    c->has_key = 0;
+    c->counter = 0;
     if (mpcc_addr_(&sa, host, port) != MPCC_OK) return MPCC_E_ARGUMENT;
     c->fd = socket(AF_INET, SOCK_DGRAM, 0);
     if (c->fd < 0) return MPCC_E_SYSTEM;
@@ -415,6 +559,27 @@ MPCC_API int mpcc_udp_open(mpcc_udp *c, const char *host, uint16_t port, int tim
         return MPCC_E_SYSTEM;
     }
     return MPCC_OK;
+}
+
+/* Authenticate every request with the server's 32-byte key (docs/PROTOCOL.md 5).
+ * Counters start at the wall clock in microseconds, so a restarted client
+ * continues above its old ones. */
+MPCC_API void mpcc_udp_set_key(mpcc_udp *c, const uint8_t key[32]) {
+    struct timespec ts;
+    if (c == NULL || key == NULL) return;
+    memcpy(c->key, key, 32);
+    c->has_key = 1;
+    clock_gettime(CLOCK_REALTIME, &ts);
+    c->counter = (uint64_t)ts.tv_sec * 1000000u + (uint64_t)(ts.tv_nsec / 1000);
+}
+
+MPCC_API uint64_t mpcc_udp_next_counter_(mpcc_udp *c) {
+    struct timespec ts;
+    uint64_t now;
+    clock_gettime(CLOCK_REALTIME, &ts);
+    now = (uint64_t)ts.tv_sec * 1000000u + (uint64_t)(ts.tv_nsec / 1000);
+    c->counter = now > c->counter ? now : c->counter + 1;
+    return c->counter;
 }
 
 MPCC_API void mpcc_udp_close(mpcc_udp *c) {
@@ -486,8 +651,65 @@ MPCC_API int mpcc_udp_exchange(mpcc_udp *c, const uint8_t *req, size_t req_len, 
     return MPCC_E_TIMEOUT;
 }
 
+/* A signed exchange: req[0 .. plain_len) is the plain request (req_cap >=
+ * plain_len + 40), signed afresh with a new counter on every attempt; a
+ * reply counts only with a valid tag and this counter (its trailer is then
+ * stripped), or as the server's unauthenticated error 1003. */
+MPCC_API int mpcc_udp_exchange_signed_(mpcc_udp *c, uint8_t *req, size_t plain_len, size_t req_cap,
+                                       uint32_t request_id, uint8_t *reply, size_t reply_cap,
+                                       size_t *reply_len) {
+    int attempt;
+    for (attempt = 0; attempt <= c->retries; ++attempt) {
+        uint64_t counter = mpcc_udp_next_counter_(c), got = 0;
+        long n = mpcc_sign_datagram(c->key, req, plain_len, req_cap, counter);
+        long deadline = mpcc_now_ms_() + c->timeout_ms;
+        ssize_t sent;
+        if (n < 0) return (int)n;
+        sent = send(c->fd, req, (size_t)n, 0);
+        if (sent < 0 || sent != (ssize_t)n) return MPCC_E_SYSTEM;
+        for (;;) {
+            struct iovec iov;
+            struct msghdr msg;
+            ssize_t r;
+            long plain;
+            uint32_t id;
+            int w = mpcc_wait_(c->fd, POLLIN, deadline);
+            if (w == 0) break;
+            if (w < 0) return MPCC_E_SYSTEM;
+            memset(&msg, 0, sizeof msg);
+            iov.iov_base = reply;
+            iov.iov_len = reply_cap;
+            msg.msg_iov = &iov;
+            msg.msg_iovlen = 1;
+            r = recvmsg(c->fd, &msg, 0);
+            if (r < 0) {
+                if (errno == EINTR || errno == EAGAIN || errno == EWOULDBLOCK) continue;
+                return MPCC_E_SYSTEM;
+            }
+            if ((msg.msg_flags & MSG_TRUNC) || (size_t)r < MPCC_HEADER_BYTES || reply[0] != 0x4D ||
+                reply[1] != 0x50 || reply[2] != 0x43 || reply[3] != 0x31)
+                continue; /* not a reply of the server: dropped */
+            id = mpcc_get_u32(reply + 8);
+            if (id != request_id && id != 0) continue;
+            plain = mpcc_verify_datagram(c->key, reply, (size_t)r, &got);
+            if (plain >= 0 && got == counter) {
+                *reply_len = (size_t)plain;
+                return MPCC_OK;
+            }
+            if (plain < 0 && (size_t)r >= MPCC_ERROR_FIXED && reply[5] == MPCC_T_ERROR && reply[12] == 0 &&
+                mpcc_get_u32(reply + 16) == MPCC_CODE_AUTH) {
+                *reply_len = (size_t)r; /* the server's (unauthenticated) refusal */
+                return MPCC_OK;
+            }
+            /* a reply without a valid tag for this request: not believed */
+        }
+    }
+    return MPCC_E_TIMEOUT;
+}
+
 /* Solves over UDP. buf: work memory for the request and the reply, at least
- * MPCC_UDP_BUFFER_BYTES(np, nz, ny) bytes. res arrays set with mpcc_result_init. */
+ * MPCC_UDP_BUFFER_BYTES(np, nz, ny) bytes (MPCC_UDP_AUTH_BUFFER_BYTES with a
+ * key). res arrays set with mpcc_result_init. */
 MPCC_API int mpcc_udp_solve(mpcc_udp *c, const mpcc_request *req, mpcc_result *res, mpcc_error *err,
                             uint8_t *buf, size_t cap) {
     uint32_t id;
@@ -498,6 +720,13 @@ MPCC_API int mpcc_udp_solve(mpcc_udp *c, const mpcc_request *req, mpcc_result *r
     id = mpcc_udp_next_id_(c);
     len = mpcc_encode_solve(buf, cap, id, req);
     if (len < 0) return (int)len;
+    if (c->has_key) {
+        size_t room = (size_t)len + MPCC_TRAILER_BYTES;
+        if (cap <= room) return MPCC_E_BUFFER;
+        rc = mpcc_udp_exchange_signed_(c, buf, (size_t)len, room, id, buf + room, cap - room, &rlen);
+        if (rc != MPCC_OK) return rc;
+        return mpcc_decode_solve_reply(buf + room, rlen, res, err);
+    }
     rc = mpcc_udp_exchange(c, buf, (size_t)len, id, buf, cap, &rlen);
     if (rc != MPCC_OK) return rc;
     return mpcc_decode_solve_reply(buf, rlen, res, err);
@@ -505,15 +734,18 @@ MPCC_API int mpcc_udp_solve(mpcc_udp *c, const mpcc_request *req, mpcc_result *r
 
 /* Pings over UDP: the solver's name and dimensions into out. */
 MPCC_API int mpcc_udp_ping(mpcc_udp *c, mpcc_pong *out, mpcc_error *err) {
-    uint8_t req[MPCC_HEADER_BYTES];
-    uint8_t reply[MPCC_ERROR_FIXED + MPCC_MESSAGE_MAX + MPCC_PONG_FIXED + MPCC_NAME_MAX];
+    uint8_t req[MPCC_HEADER_BYTES + MPCC_TRAILER_BYTES];
+    uint8_t reply[MPCC_ERROR_FIXED + MPCC_MESSAGE_MAX + MPCC_PONG_FIXED + MPCC_NAME_MAX + MPCC_TRAILER_BYTES];
     size_t rlen = 0;
     uint32_t id;
     int rc;
     if (c == NULL) return MPCC_E_ARGUMENT;
     id = mpcc_udp_next_id_(c);
     mpcc_encode_ping(req, sizeof req, id);
-    rc = mpcc_udp_exchange(c, req, sizeof req, id, reply, sizeof reply, &rlen);
+    if (c->has_key)
+        rc = mpcc_udp_exchange_signed_(c, req, MPCC_HEADER_BYTES, sizeof req, id, reply, sizeof reply, &rlen);
+    else
+        rc = mpcc_udp_exchange(c, req, MPCC_HEADER_BYTES, id, reply, sizeof reply, &rlen);
     if (rc != MPCC_OK) return rc;
     return mpcc_decode_pong(reply, rlen, out, err);
 }

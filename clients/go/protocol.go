@@ -106,6 +106,9 @@ type Request struct {
 	InitialGuess       []float64
 	InitialMultipliers []float64
 	InitialPenalty     *float64
+	// MaxAgeMs (UDP): the longest the request may wait in the server before
+	// its solve; 0: the server's --max-queue-ms.
+	MaxAgeMs uint32
 }
 
 // Result is a solve reply, with OpEn's JSON field names.
@@ -189,7 +192,7 @@ func EncodeSolve(req Request, id uint32) ([]byte, error) {
 	le.PutUint32(b[16:], uint32(len(req.Parameter)))
 	le.PutUint32(b[20:], uint32(len(req.InitialGuess)))
 	le.PutUint32(b[24:], uint32(len(req.InitialMultipliers)))
-	le.PutUint32(b[28:], 0)
+	le.PutUint32(b[28:], req.MaxAgeMs)
 	le.PutUint64(b[32:], math.Float64bits(penalty))
 	off := SolveFixedBytes
 	for _, vs := range [][]float64{req.Parameter, req.InitialGuess, req.InitialMultipliers} {

@@ -19,6 +19,10 @@ type TCPClient struct {
 	Timeout time.Duration // for the whole exchange
 	// MaxReply bounds the reply size (default 16 MiB).
 	MaxReply int64
+	// Key, when set (32 bytes, the server's --key), signs every request and
+	// refuses replies without a valid tag (docs/PROTOCOL.md section 5).
+	Key     []byte
+	counter counter
 }
 
 // NewTCP is a TCP client of addr.
@@ -90,9 +94,37 @@ func errorReply(raw []byte) *ServerError {
 	return &ServerError{Code: e.Code, Message: e.Message}
 }
 
+// signed sends doc, signed when the client has a key, and returns the reply
+// (its tag checked, and "counter" and "tag" still in it).
+func (c *TCPClient) signed(doc []byte) ([]byte, error) {
+	if c.Key == nil {
+		return c.Request(doc)
+	}
+	if err := checkKey(c.Key); err != nil {
+		return nil, err
+	}
+	cnt := c.counter.next()
+	body, err := SignJSON(c.Key, doc, cnt)
+	if err != nil {
+		return nil, err
+	}
+	raw, err := c.Request(body)
+	if err != nil {
+		return nil, err
+	}
+	if got, ok := VerifyJSON(c.Key, raw); ok && got == cnt {
+		return raw, nil
+	}
+	if se := errorReply(raw); se != nil && se.Code == CodeAuth {
+		se.Message += " (unauthenticated reply)"
+		return nil, se
+	}
+	return nil, ErrAuthentication
+}
+
 // Ping sends {"Ping": n} and returns the echoed number.
 func (c *TCPClient) Ping(n int32) (int32, error) {
-	raw, err := c.Request([]byte(fmt.Sprintf(`{"Ping":%d}`, n)))
+	raw, err := c.signed([]byte(fmt.Sprintf(`{"Ping":%d}`, n)))
 	if err != nil {
 		return 0, err
 	}
@@ -122,7 +154,7 @@ func (c *TCPClient) Run(req RunRequest) (*Result, error) {
 	if err != nil {
 		return nil, err
 	}
-	raw, err := c.Request(body)
+	raw, err := c.signed(body)
 	if err != nil {
 		return nil, err
 	}

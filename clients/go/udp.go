@@ -20,6 +20,10 @@ type UDPClient struct {
 	// warm-start solve may be solved twice by the server (the reply was
 	// late, not lost), which moves its warm start: keep 0 when that matters.
 	Retries int
+	// Key, when set (32 bytes, the server's --key), signs every request and
+	// refuses replies without a valid tag (docs/PROTOCOL.md section 5).
+	Key     []byte
+	counter counter
 }
 
 // DialUDP connects a UDP client to addr ("127.0.0.1:8334").
@@ -58,8 +62,16 @@ func (c *UDPClient) Exchange(msg []byte, id uint32) ([]byte, error) {
 }
 
 func (c *UDPClient) exchange(msg []byte, id uint32) ([]byte, error) {
+	if err := checkKey(c.Key); err != nil {
+		return nil, err
+	}
 	for attempt := 0; attempt <= c.Retries; attempt++ {
-		if _, err := c.conn.Write(msg); err != nil {
+		out, cnt := msg, uint64(0)
+		if c.Key != nil {
+			cnt = c.counter.next()
+			out = SignDatagram(c.Key, msg, cnt)
+		}
+		if _, err := c.conn.Write(out); err != nil {
 			return nil, err
 		}
 		deadline := time.Now().Add(c.Timeout)
@@ -80,9 +92,19 @@ func (c *UDPClient) exchange(msg []byte, id uint32) ([]byte, error) {
 			}
 			if n >= HeaderBytes && [4]byte(r[0:4]) == Magic {
 				rid := RequestID(r)
-				if rid == id || (rid == 0 && r[5] == TypeError) {
+				if !(rid == id || (rid == 0 && r[5] == TypeError)) {
+					continue
+				}
+				if c.Key == nil {
 					return append([]byte(nil), r...), nil
 				}
+				if got, plain, ok := VerifyDatagram(c.Key, r); ok && got == cnt {
+					return plain, nil
+				}
+				if r[5] == TypeError && r[authByte] == 0 && n >= 24 && le.Uint32(r[16:]) == CodeAuth {
+					return append([]byte(nil), r...), nil // the server's unauthenticated refusal
+				}
+				// not from the server, or not for this request: ignored
 			}
 		}
 	}

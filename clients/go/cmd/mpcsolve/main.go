@@ -70,7 +70,17 @@ func main() {
 	n := flag.Int("n", 1, "number of solves (the first with the initial guess, the rest warm)")
 	ping := flag.Bool("ping", false, "ping first and print the reply")
 	timeout := flag.Duration("timeout", time.Second, "reply timeout")
+	keyFile := flag.String("key", "", "key file of the server (64 hex digits): sign requests, check replies")
 	flag.Parse()
+	var key []byte
+	if *keyFile != "" {
+		k, err := mpcclient.ReadKeyFile(*keyFile)
+		if err != nil {
+			fmt.Fprintln(os.Stderr, "mpcsolve:", err)
+			os.Exit(2)
+		}
+		key = k
+	}
 	if *udp != "" && *tcp != "" || *n < 1 || *n > 1000000 {
 		fmt.Fprintln(os.Stderr, "mpcsolve: give one of -udp and -tcp; -n between 1 and 1000000")
 		os.Exit(2)
@@ -104,10 +114,12 @@ func main() {
 			os.Exit(1)
 		}
 		defer c.Close()
+		c.Key = key
 		solve = c.Solve
 		doPing = func() (any, error) { return c.Ping() }
 	} else {
 		c := mpcclient.NewTCP(*tcp, *timeout)
+		c.Key = key
 		solve = c.Solve
 		doPing = func() (any, error) {
 			v, err := c.Ping(1)

@@ -1,0 +1,50 @@
+package mpcclient
+
+import (
+	"bytes"
+	"os"
+	"regexp"
+	"testing"
+)
+
+// The authentication vectors of docs/PROTOCOL.md section 5 (key 00 01 .. 1f, counter 1).
+func TestAuthVectors(t *testing.T) {
+	v := loadVectors(t)
+	key := make([]byte, KeyBytes)
+	for i := range key {
+		key[i] = byte(i)
+	}
+	if got := SignDatagram(key, EncodePing(42), 1); !bytes.Equal(got, v["auth-ping"]) {
+		t.Fatalf("signed ping\n got % x\nwant % x", got, v["auth-ping"])
+	}
+	c, plain, ok := VerifyDatagram(key, v["auth-pong"])
+	if !ok || c != 1 || !bytes.Equal(plain, v["pong"]) {
+		t.Fatalf("auth-pong: ok %v counter %d plain % x", ok, c, plain)
+	}
+	bad := append([]byte(nil), v["auth-pong"]...)
+	bad[20] ^= 1
+	if _, _, ok := VerifyDatagram(key, bad); ok {
+		t.Fatal("a changed byte still verifies")
+	}
+	doc, err := os.ReadFile(protocolDoc)
+	if err != nil {
+		t.Fatal(err)
+	}
+	js := func(name string) []byte {
+		m := regexp.MustCompile("<!-- json-vector: " + name + " -->\\s*```text\\n(.*)\\n```").FindSubmatch(doc)
+		if m == nil {
+			t.Fatalf("no json-vector %s", name)
+		}
+		return m[1]
+	}
+	got, err := SignJSON(key, []byte(`{"Ping":1}`), 1)
+	if err != nil || !bytes.Equal(got, js("auth-json-ping")) {
+		t.Fatalf("signed JSON ping %s (%v)", got, err)
+	}
+	if c, ok := VerifyJSON(key, js("auth-json-pong")); !ok || c != 1 {
+		t.Fatalf("auth-json-pong: ok %v counter %d", ok, c)
+	}
+	if _, ok := VerifyJSON(key, bytes.Replace(js("auth-json-pong"), []byte(`"Pong":1`), []byte(`"Pong":2`), 1)); ok {
+		t.Fatal("a changed reply still verifies")
+	}
+}
