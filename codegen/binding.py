@@ -5,14 +5,29 @@
     r.solution, r.cost, r.exit_status, r.num_inner_iterations, ...
 
 Results use OpEn's field names. A rejected request (wrong length, NaN or
-Inf) raises :class:`~codegen.errors.SolverError` and changes nothing,
-the warm start included.
+Inf, a non-real number) raises :class:`~codegen.errors.SolverError` and
+changes nothing, the warm start included.
+
+The shared library is loaded from a private copy named by its SHA-256, so a
+folder rebuilt in the same process (another horizon, another weight) loads
+its new code, and the manifest's dimensions are checked against the library.
+One :class:`Solver` serialises its calls with a lock (threads sharing it
+wait for each other); :meth:`Solver.clone` gives an independent workspace
+for parallel solves.
 """
 from __future__ import annotations
 
+import atexit
 import ctypes as C
+import functools
+import hashlib
 import json
 import math
+import numbers
+import os
+import shutil
+import tempfile
+import threading
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Dict, List, Optional, Sequence, Union
@@ -43,6 +58,94 @@ class _Settings(C.Structure):
                 ("time_budget_ms", C.c_double), ("use_multipliers", C.c_int),
                 ("group_penalty_scale", C.c_void_p), ("group_factor", C.c_void_p),
                 ("group_tolerance", C.c_void_p)]
+
+
+class _View(C.Structure):
+    """mpc_solver_view (runtime_c/mpc_types.h), to check a library against its manifest."""
+    _fields_ = [("name", C.c_char_p), ("nz", C.c_int), ("np", C.c_int), ("ny", C.c_int),
+                ("nu", C.c_int), ("solver", C.c_void_p), ("solve", C.c_void_p),
+                ("time_budget_ms", C.c_void_p), ("reset", C.c_void_p)]
+
+
+#: libraries loaded in this process, by the SHA-256 of their bytes
+_LIBRARIES: Dict[str, C.CDLL] = {}
+_LIBRARIES_LOCK = threading.Lock()
+_PRIVATE_DIR: List[str] = []
+
+
+def _private_dir() -> str:
+    if not _PRIVATE_DIR:
+        d = tempfile.mkdtemp(prefix="codegen-libs-")
+        atexit.register(shutil.rmtree, d, True)
+        _PRIVATE_DIR.append(d)
+    return _PRIVATE_DIR[0]
+
+
+def _load_library(path: Path) -> "tuple[C.CDLL, str]":
+    """The library at ``path`` loaded from a private copy named by its SHA-256 (the same bytes
+    give the same loaded library; changed bytes give the new code, never the old)."""
+    data = path.read_bytes()
+    digest = hashlib.sha256(data).hexdigest()
+    with _LIBRARIES_LOCK:
+        lib = _LIBRARIES.get(digest)
+        if lib is None:
+            copy = Path(_private_dir()) / f"{digest[:32]}-{path.name}"
+            tmp = copy.with_suffix(".part")
+            tmp.write_bytes(data)
+            os.replace(tmp, copy)
+            try:
+                lib = C.CDLL(str(copy))
+            except OSError as e:
+                raise SolverError(f"{path}: cannot load the library: {e}") from None
+            _LIBRARIES[digest] = lib
+    return lib, digest
+
+
+def _locked(method):
+    """Run the method under the solver's lock (one call at a time per Solver)."""
+    @functools.wraps(method)
+    def wrapper(self, *args, **kwargs):
+        with self._lock:
+            return method(self, *args, **kwargs)
+    return wrapper
+
+
+#: C types of the run-time settings: (kind, low, low inclusive, high)
+_SETTING_RANGES = {
+    "tolerance": ("real", 0.0, False, math.inf),
+    "constraint_tolerance": ("real", 0.0, False, math.inf),
+    "initial_penalty": ("real", 0.0, False, math.inf),
+    "penalty_factor": ("real", 1.0, False, math.inf),
+    "sufficient_decrease": ("real", 0.0, True, 1.0),
+    "max_outer_iterations": ("int", 1, True, 2 ** 31 - 1),
+    "max_inner_iterations": ("int", 1, True, 2 ** 31 - 1),
+    "time_budget_ms": ("real", 0.0, True, math.inf),
+}
+
+
+def _real(v: Any) -> bool:
+    """A real number: int or float (numpy's too), not bool, not complex."""
+    return isinstance(v, numbers.Real) and not isinstance(v, (bool, np.bool_))
+
+
+def _check_setting(name: str, v: Any) -> Any:
+    kind, lo, lo_incl, hi = _SETTING_RANGES[name]
+    if kind == "int":
+        if not isinstance(v, numbers.Integral) or isinstance(v, (bool, np.bool_)):
+            raise SolverError(f"setting {name}: expected an integer, got {v!r}")
+        v = int(v)
+        if not lo <= v <= hi:
+            raise SolverError(f"setting {name}: expected an integer from {lo} to {hi} (a C int), got {v}")
+        return v
+    if not _real(v) or not math.isfinite(float(v)):
+        raise SolverError(f"setting {name}: expected a finite real number, got {v!r}")
+    v = float(v)
+    ok = (v >= lo if lo_incl else v > lo) and (v < hi if name == "sufficient_decrease" else v <= hi)
+    if not ok:
+        rng = {"sufficient_decrease": "in [0, 1)", "penalty_factor": "> 1 (the penalty must grow)",
+               "time_budget_ms": ">= 0 (0: no budget)"}.get(name, "> 0")
+        raise SolverError(f"setting {name}: expected a number {rng}, got {v!r}")
+    return v
 
 
 #: settings that may be changed at run time (the workspace fixes lbfgs_memory)
@@ -85,6 +188,30 @@ class SolverResult:
         return self.exit_status == "Converged"
 
 
+def _check_real_block(name: str, val: Any) -> None:
+    """A parameter block's value must hold real numbers only (no bool, complex or string)."""
+    if isinstance(val, (str, bytes)):
+        raise SolverError(f"{name}: expected real numbers, got a string")
+    try:
+        a = np.asarray(val)
+    except (TypeError, ValueError):
+        a = None
+    if a is not None and a.dtype.kind in "iuf":
+        if a.dtype.kind == "f" and isinstance(val, (list, tuple)):
+            flat = [x for it in val for x in (it if isinstance(it, (list, tuple)) else [it])]
+            if any(isinstance(x, (bool, np.bool_)) for x in flat):
+                raise SolverError(f"{name}: expected real numbers, got a boolean")
+        return
+    kinds = {"b": "booleans", "c": "complex numbers", "U": "strings", "S": "strings"}
+    if a is not None and a.dtype.kind in kinds:
+        raise SolverError(f"{name}: expected real numbers, got {kinds[a.dtype.kind]}")
+    # ragged (obstacle items of different lengths) or objects: check every value
+    for it in (val if isinstance(val, (list, tuple)) else [val]):
+        for x in (it if isinstance(it, (list, tuple)) else [it]):
+            if not _real(x):
+                raise SolverError(f"{name}: expected real numbers, got {x!r}")
+
+
 def pack_parameters(manifest: Dict[str, Any], blocks: Dict[str, Any]) -> np.ndarray:
     """p from named blocks by a solver's manifest; obstacle blocks padded, defaults filled in.
 
@@ -100,6 +227,7 @@ def pack_parameters(manifest: Dict[str, Any], blocks: Dict[str, Any]) -> np.ndar
         if name in blocks:
             val = blocks[name]
             flat_given = np.ndim(val) == 1 and len(val) == size and b["kind"] in ("circles", "segments")
+            _check_real_block(name, val)
             if b["kind"] in ("circles", "segments") and not flat_given:
                 items = [list(map(float, it)) for it in val]
                 if len(items) > b["count"]:
@@ -125,7 +253,7 @@ def pack_parameters(manifest: Dict[str, Any], blocks: Dict[str, Any]) -> np.ndar
 class Solver:
     """A generated solver loaded in-process. Use :func:`load`."""
 
-    def __init__(self, folder: Union[str, Path]):
+    def __init__(self, folder: Union[str, Path], _library: "Optional[tuple]" = None):
         folder = Path(folder)
         mpath = folder / "manifest.json"
         if not mpath.exists():
@@ -148,7 +276,10 @@ class Solver:
         lib = folder / m["library"]
         if not lib.exists():
             raise SolverError(f"{lib}: missing; compile the folder (make -C {folder})")
-        self._lib = C.CDLL(str(lib.resolve()))
+        self._lib, self.fingerprint = _library or _load_library(lib)
+        self._lock = threading.RLock()
+        self._groups_on = False
+        self._guard_state: Optional[tuple] = None
         n = self.name
         L = self._lib
         self._size = getattr(L, f"{n}_solver_size")
@@ -183,6 +314,40 @@ class Solver:
         rc = self._init(self._ptr)
         if rc != 0:
             raise SolverError(f"{n}_init failed with code {rc}")
+        self._check_library(lib)
+
+    def _check_library(self, lib: Path) -> None:
+        """The library's own dimensions must be the manifest's (a stale manifest or library is
+        an error here, not a crash later)."""
+        view_fn = getattr(self._lib, f"{self.name}_view", None)
+        if view_fn is None:
+            return
+        view_fn.restype = _View
+        view_fn.argtypes = [C.c_void_p]
+        v = view_fn(self._ptr)
+        got = {"nz": v.nz, "np": v.np, "ny": v.ny, "nu": v.nu}
+        want = {"nz": self.nz, "np": self.np, "ny": self.ny, "nu": self.nu}
+        if got != want:
+            raise SolverError(f"{lib} does not match {self.folder / 'manifest.json'}: the library has "
+                              f"{got}, the manifest {want}; rebuild the folder")
+
+    def clone(self) -> "Solver":
+        """A second solver on the same library with its own workspace (for another thread):
+        the same settings, group settings and guard, and a cold start."""
+        with self._lock:
+            other = Solver(self.folder, _library=(self._lib, self.fingerprint))
+            src, dst = self._settings(self._ptr).contents, other._settings(other._ptr).contents
+            for k in RUNTIME_SETTINGS:
+                setattr(dst, k, getattr(src, k))
+            for which in (0, 1, 2):
+                a, b = self._group_array(self._ptr, which), other._group_array(other._ptr, which)
+                for i in range(len(self.groups)):
+                    b[i] = a[i]
+            other._use_groups(other._ptr, 1 if self._groups_on else 0)
+            other._groups_on = self._groups_on
+            if self._guard_state is not None:
+                other.set_guard(*self._guard_state)
+            return other
 
     # ------------------------------------------------------------- settings
     @property
@@ -192,45 +357,96 @@ class Solver:
         return {k: getattr(s, k) for k in RUNTIME_SETTINGS} | {"lbfgs_memory": s.lbfgs_memory,
                                                                "use_multipliers": s.use_multipliers}
 
+    @_locked
     def set_settings(self, **kwargs: float) -> None:
-        """Change run-time settings (e.g. ``time_budget_ms=0`` to lift the budget)."""
-        s = self._settings(self._ptr).contents
+        """Change run-time settings (e.g. ``time_budget_ms=0`` to lift the budget).
+
+        Every value is checked first against its C type and valid range (iteration limits:
+        integers from 1 to 2^31 - 1; tolerances and the initial penalty: > 0; the penalty
+        factor: > 1; sufficient_decrease: in [0, 1); time_budget_ms: >= 0); a bad one raises
+        :class:`SolverError` naming the setting, and nothing is changed.
+        """
+        checked = {}
         for k, v in kwargs.items():
             if k not in RUNTIME_SETTINGS:
                 raise SolverError(f"setting {k!r} cannot be changed at run time; "
                                   f"these can: {', '.join(RUNTIME_SETTINGS)}")
-            if not isinstance(v, (int, float)) or not math.isfinite(v):
-                raise SolverError(f"setting {k}: expected a finite number, got {v!r}")
-            setattr(s, k, type(getattr(s, k))(v))
+            checked[k] = _check_setting(k, v)
+        s = self._settings(self._ptr).contents
+        for k, v in checked.items():
+            setattr(s, k, v)
 
+    @_locked
     def set_group_settings(self, penalty_scale: Optional[Dict[str, float]] = None,
                            factor: Optional[Dict[str, float]] = None,
                            tolerance: Optional[Dict[str, float]] = None, enable: bool = True) -> None:
-        """Per-constraint-group penalty schedules: initial penalty scale, factor and tolerance."""
-        for which, d in ((0, penalty_scale), (1, factor), (2, tolerance)):
-            if not d:
+        """Per-constraint-group penalty schedules: initial penalty scale (> 0), factor (>= 1:
+        1 keeps that group's penalty fixed) and tolerance (> 0), each a dict by group name.
+
+        All values are checked before any is set; a bad one raises :class:`SolverError`
+        naming the group and the setting.
+        """
+        staged = []
+        for which, what, d in ((0, "penalty_scale", penalty_scale), (1, "factor", factor),
+                               (2, "tolerance", tolerance)):
+            if d is None:
                 continue
-            arr = self._group_array(self._ptr, which)
+            if not isinstance(d, dict):
+                raise SolverError(f"group setting {what}: expected a dict by group name, got {d!r}")
             for g, v in d.items():
                 if g not in self.groups:
-                    raise SolverError(f"unknown constraint group {g!r}; groups: {', '.join(self.groups)}")
-                arr[self.groups.index(g)] = float(v)
+                    raise SolverError(f"{what}: unknown constraint group {g!r}; groups: {', '.join(self.groups)}")
+                if not _real(v) or not math.isfinite(float(v)):
+                    raise SolverError(f"group setting {what}[{g!r}]: expected a finite real number, got {v!r}")
+                v = float(v)
+                if (what == "factor" and not v >= 1.0) or (what != "factor" and not v > 0.0):
+                    raise SolverError(f"group setting {what}[{g!r}]: expected a number "
+                                      f"{'>= 1' if what == 'factor' else '> 0'}, got {v!r}")
+                staged.append((which, self.groups.index(g), v))
+        if not isinstance(enable, (bool, np.bool_)):
+            raise SolverError(f"group settings: enable must be True or False, got {enable!r}")
+        for which, i, v in staged:
+            self._group_array(self._ptr, which)[i] = v
         self._use_groups(self._ptr, 1 if enable else 0)
+        self._groups_on = bool(enable)
 
+    @_locked
     def set_guard(self, enabled: bool, tolerance: Optional[float] = None) -> None:
-        """Turn the safety guard on or off; ``tolerance`` on the guarded group's G entries."""
+        """Turn the safety guard on or off; ``tolerance`` (>= 0) on the guarded group's G entries."""
+        if not isinstance(enabled, (bool, np.bool_)):
+            raise SolverError(f"set_guard: enabled must be True or False, got {enabled!r}")
+        if tolerance is not None and (not _real(tolerance) or not math.isfinite(float(tolerance))
+                                      or float(tolerance) < 0):
+            raise SolverError(f"set_guard: tolerance must be a finite number >= 0, got {tolerance!r}")
         self._set_guard(self._ptr, 1 if enabled else 0, -1.0 if tolerance is None else float(tolerance))
+        self._guard_state = (bool(enabled), tolerance)
 
+    @_locked
     def reset(self) -> None:
         """Forget the warm start (the next solve without a guess starts cold)."""
         self._reset(self._ptr)
 
     # ---------------------------------------------------------------- input
     def _vector(self, v, n: int, what: str) -> np.ndarray:
+        """v as n finite doubles: a flat sequence or 1-D array of real numbers (no bool, complex,
+        string or nested sequence), else :class:`SolverError` naming ``what``."""
+        if isinstance(v, (str, bytes)):
+            raise SolverError(f"{what}: expected {n} real numbers, got a string")
         try:
-            a = np.ascontiguousarray(np.asarray(v, dtype=float).reshape(-1))
+            raw = np.asarray(v)
         except (TypeError, ValueError) as e:
-            raise SolverError(f"{what}: expected {n} numbers ({e})") from None
+            raise SolverError(f"{what}: expected {n} real numbers ({e})") from None
+        if raw.ndim != 1:
+            raise SolverError(f"{what}: expected a flat sequence of {n} real numbers, got "
+                              f"{'a scalar' if raw.ndim == 0 else 'an array of shape %s' % (raw.shape,)}")
+        if raw.dtype.kind not in "iuf" or (raw.dtype == object):
+            kinds = {"b": "booleans", "c": "complex numbers", "U": "strings", "S": "strings",
+                     "O": "objects that are not all real numbers"}
+            raise SolverError(f"{what}: expected real numbers, got {kinds.get(raw.dtype.kind, raw.dtype)}")
+        if isinstance(v, (list, tuple)) and raw.dtype.kind == "f" and \
+                any(isinstance(x, (bool, np.bool_)) for x in v):
+            raise SolverError(f"{what}: expected real numbers, got a boolean")
+        a = np.ascontiguousarray(raw, dtype=float)
         if a.size != n:
             raise SolverError(f"{what}: wrong length: provided {a.size}, expected {n}")
         bad = np.flatnonzero(~np.isfinite(a))
@@ -248,6 +464,7 @@ class Solver:
         return self._vector(p, self.np, "parameter")
 
     # ---------------------------------------------------------------- solve
+    @_locked
     def solve(self, p: Optional[Sequence[float]] = None, initial_guess: Optional[Sequence[float]] = None,
               initial_lagrange_multipliers: Optional[Sequence[float]] = None,
               initial_penalty: Optional[float] = None, **blocks: Any) -> SolverResult:
@@ -305,6 +522,7 @@ class Solver:
         return res
 
     # ------------------------------------------------------------ evaluate
+    @_locked
     def evaluate(self, p: Sequence[float], z: Sequence[float]) -> tuple:
         """(J(z), h(z), G(z)) at parameter p, from the generated C."""
         pa = self._vector(p, self.np, "parameter")
@@ -320,6 +538,7 @@ class Solver:
         G = np.where(self._is_eq, h, np.maximum(h, 0.0))
         return cost.value, h, G
 
+    @_locked
     def evaluate_psi_grad(self, p: Sequence[float], z: Sequence[float], q: float) -> tuple:
         """(psi, grad) of J + q ||G||^2 at p, z, from the generated C."""
         pa = self._vector(p, self.np, "parameter")

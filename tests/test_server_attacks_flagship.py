@@ -11,6 +11,7 @@ Bounded in count and time, loopback only.
 from __future__ import annotations
 
 import socket
+import subprocess
 import struct
 import threading
 import time
@@ -100,3 +101,19 @@ def test_stranger_between_two_solves_changes_nothing(server, flagship_folder):
         g, w = [_key(r) for r in got], [_key(r) for r in want]
         for k in ("solution", "cost", "f2_norm", "num_inner_iterations", "exit_status"):
             assert g[1][k] == w[1][k], k
+
+
+def test_selftest_and_server_arguments_checked(flagship_folder):
+    """The self-test's REPEATS and the server's options are checked for range (exit code 2 with
+    a message naming the problem) instead of overflowing."""
+    exe = flagship_folder / "uav_nav_selftest"
+    for arg in ("536870912", "0", "-3", "abc", "1e3", "99999999999999999999"):
+        r = subprocess.run([str(exe), arg], capture_output=True, text=True, timeout=30)
+        assert r.returncode == 2 and "REPEATS must be an integer from 1 to" in r.stderr, (arg, r.stderr)
+    r = subprocess.run([str(exe), "1"], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0 and "solves=" in r.stdout, r.stdout + r.stderr
+    server = flagship_folder / "uav_nav_server"
+    for args in (["--max-request-bytes", str(1 << 30), "--max-connections", "1024"], ["--max-queue-ms", "-1"],
+                 ["--max-clients", "0"], ["--bind", "0.0.0.0"], ["--tcp", "65536"]):
+        r = subprocess.run([str(server), *args], capture_output=True, text=True, timeout=30)
+        assert r.returncode == 2 and "error" in r.stderr, (args, r.stderr)
