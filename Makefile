@@ -44,8 +44,10 @@ test: venv deps
 bench: venv
 	$(PY) bench/bench_solver.py
 
+# The flagship is regenerated first so that fuzz_flagship fuzzes the current code.
 fuzz: venv deps
-	bash fuzz/run.sh $${SECONDS_EACH:-60}
+	$(PY) -m codegen build examples/uav_nav.py
+	FLAGSHIP_DIR=generated/uav_nav bash fuzz/run.sh $${SECONDS_EACH:-60}
 
 clean:
 	rm -rf generated/*/ $(VENV)

@@ -1,5 +1,6 @@
-"""A short, bounded libFuzzer pass over the JSON request parser and the UDP
-datagram decoder (fuzz/run.sh), 20 seconds per harness.
+"""A short, bounded libFuzzer pass over the JSON request parser, the UDP
+datagram decoder and the real generated flagship driven through both
+protocols (fuzz/run.sh), 20 seconds per harness.
 
 Needs clang with the libFuzzer runtime. When clang is missing and the test
 runs as root with apt-get, it installs clang and libclang-rt-14-dev first; it
@@ -40,17 +41,19 @@ def _try_install_clang():
     return None if _have_clang() else "apt-get ran but no clang is on PATH"
 
 
-def test_fuzz_short_pass(tmp_path):
-    """Both harnesses run SECONDS_EACH seconds without a crash, leak or sanitizer report."""
+def test_fuzz_short_pass(tmp_path, flagship_folder):
+    """The three harnesses run SECONDS_EACH seconds each without a crash, leak or sanitizer
+    report."""
     if not _have_clang():
         reason = _try_install_clang()
         if reason:
             pytest.skip(reason)
-    env = dict(os.environ, FUZZ_OUT=str(tmp_path / "fuzz"))
+    env = dict(os.environ, FUZZ_OUT=str(tmp_path / "fuzz"), FLAGSHIP_DIR=str(flagship_folder))
     r = subprocess.run(["bash", str(ROOT / "fuzz" / "run.sh"), str(SECONDS_EACH)],
                        capture_output=True, text=True, env=env,
-                       timeout=4 * SECONDS_EACH + 300)
+                       timeout=6 * SECONDS_EACH + 400)
     if r.returncode == 77:
         pytest.skip("clang cannot build libFuzzer harnesses here: " + r.stderr.strip()[-500:])
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-6000:]
-    assert r.stdout.count("Done ") == 2, r.stdout
+    assert r.stdout.count("Done ") == 3, r.stdout + r.stderr[-2000:]
+    assert "== fuzz_flagship" in r.stdout
