@@ -105,8 +105,20 @@ ROBOT_README = """# {name} solver for {target}
     ./{name}_selftest 20                       # how fast is it here?
     ./{name}_server --bind 127.0.0.1 --tcp 8333 --udp 8334
 
-It prints the addresses it listens on. Use `--bind 0.0.0.0` to serve other hosts; `--tcp 0` or
-`--udp 0` turns one protocol off; `--no-kill` ignores Kill requests.
+It prints the addresses it listens on; `--tcp 0` or `--udp 0` turns one protocol off. Kill
+requests are refused unless `--allow-kill` is given.
+
+## On the robot's network
+Other hosts need a key: the server refuses a non-loopback `--bind` without `--key` (unless
+`--insecure`). Make a 32-byte key once and give the same file to every client:
+
+    sudo install -d -m 700 /etc/{name}
+    head -c 32 /dev/urandom | od -An -tx1 | tr -d ' \\n' | sudo tee /etc/{name}/{name}.key >/dev/null
+    sudo chmod 600 /etc/{name}/{name}.key
+    ./{name}_server --bind 0.0.0.0 --key /etc/{name}/{name}.key
+
+Every request and reply then carries an HMAC-SHA256 tag and a counter (replays are refused).
+Clients: Python `UdpClient(host, port, key=...)`, C `mpcc_udp_set_key()`, Go `Key`.
 
 ## Check it
     echo '{{"Ping": 1}}' | nc -q 1 127.0.0.1 8333      # answers {{"Pong": 1}}
@@ -116,6 +128,10 @@ It prints the addresses it listens on. Use `--bind 0.0.0.0` to serve other hosts
     sudo install -m 644 {name}.service /etc/systemd/system/
     sudo systemctl daemon-reload && sudo systemctl enable --now {name}
 
+The unit serves loopback only. To serve the robot's network, make the key above and, in the
+unit, swap the `ExecStart` lines and uncomment `LoadCredential` (the server runs as an
+unprivileged dynamic user that reads the key through systemd's credentials).
+
 Solver memory: {solver_memory} bytes (workspace {workspace} bytes). Server binary: {server_bytes} bytes.
 """
 
@@ -124,7 +140,17 @@ Description={name} NMPC solver server (codegen)
 After=network.target
 
 [Service]
-ExecStart=/usr/local/bin/{name}_server --bind 127.0.0.1 --tcp 8333 --udp 8334 --no-kill
+# Loopback only:
+ExecStart=/usr/local/bin/{name}_server --bind 127.0.0.1 --tcp 8333 --udp 8334 --quiet
+# The robot's network, every request authenticated (make the key first, see README.md),
+# instead of the line above:
+#ExecStart=/usr/local/bin/{name}_server --bind 0.0.0.0 --tcp 8333 --udp 8334 --key ${{CREDENTIALS_DIRECTORY}}/key --quiet
+#LoadCredential=key:/etc/{name}/{name}.key
+DynamicUser=yes
+NoNewPrivileges=yes
+ProtectSystem=strict
+ProtectHome=yes
+PrivateTmp=yes
 Restart=always
 RestartSec=1
 Nice=-10
