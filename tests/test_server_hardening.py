@@ -582,3 +582,24 @@ def test_cli_ranges(server_bin, args):
     """Out-of-range values exit 2 naming the option."""
     r = _run(server_bin, args)
     assert r.returncode == 2 and args[0] in r.stderr, (args, r.stderr)
+
+
+@pytest.mark.parametrize("text, words", [
+    (b'{"Ping": 1, "counter": 0, "tag": "' + b"0" * 64 + b'"}', "counter must be an integer from 1 to 2^53"),
+    (b'{"Ping": 1, "counter": 1.5, "tag": "' + b"0" * 64 + b'"}', "counter must be an integer"),
+    (b'{"Ping": 1, "counter": "1", "tag": "' + b"0" * 64 + b'"}', "counter must be an integer"),
+    (b'{"Ping": 1, "counter": 1, "tag": "' + b"A" * 64 + b'"}', "64 lowercase hex digits"),
+    (b'{"Ping": 1, "counter": 1, "tag": "' + b"0" * 63 + b'"}', "64 lowercase hex digits"),
+    (b'{"Ping": 1, "counter": 1}', '"counter" and "tag" go together'),
+    (b'{"Ping": 1, "tag": "' + b"0" * 64 + b'", "tag": "' + b"0" * 64 + b'"}', "duplicate field 'tag'"),
+    (b'{"counter": 1, "tag": "' + b"0" * 64 + b'"}', "expected Run, Ping or Kill"),
+])
+def test_malformed_auth_fields(server_bin, build_dir, text, words):
+    """The counter and tag fields are checked like any other (error 1000 naming the problem);
+    a keyless server sees them before it refuses tags."""
+    s = Server(server_bin, build_dir)
+    try:
+        d = json.loads(tcp_raw(s.tcp_port, text))
+        assert d["code"] == 1000 and words in d["message"], d
+    finally:
+        _stop_clean(s)
