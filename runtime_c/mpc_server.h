@@ -110,7 +110,6 @@ typedef struct {
     mpc_server_client *cur;     /* client of the request being handled (NULL: not yet known) */
     unsigned char cur_id[20];   /* its id */
     double cur_arrival_ms;      /* monotonic arrival time of the request being handled */
-    const char *cur_proto;      /* "udp" or "tcp" */
     int have_key;               /* 1 with a key */
     unsigned char key[32];      /* the key */
     long long round_ms;         /* monotonic time the current poll round began */
