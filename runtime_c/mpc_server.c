@@ -457,7 +457,7 @@ static int before_solve(mpc_proto_work *w)
 {
     mpc_server *s = (mpc_server *)w->hook_ctx;
     const mpc_solver_view *v = s->view;
-    double age = now_ms_f() - s->cur_arrival_ms;
+    double age = s->cur_age_ms;
     int bound = s->opt.max_queue_ms;
     mpc_server_client *c;
     if (w->req.max_age_ms > 0 && (bound == 0 || w->req.max_age_ms < (uint32_t)bound))
@@ -495,13 +495,18 @@ static void after_solve(mpc_proto_work *w)
     s->last_solved = s->cur->serial;
 }
 
-/* Start handling a request of client id that arrived at arrival_ms (monotonic). */
+/*
+ * Start handling a request of client id that arrived at arrival_ms
+ * (monotonic): its age is the time it waited until now, before its own
+ * decoding and solve.
+ */
 static void begin_request(mpc_server *s, const unsigned char *id, double arrival_ms,
                           mpc_server_client *known)
 {
+    double age = now_ms_f() - arrival_ms;
     memcpy(s->cur_id, id, ID_SIZE);
     s->cur = known;
-    s->cur_arrival_ms = arrival_ms;
+    s->cur_age_ms = age > 0.0 ? age : 0.0;
     s->work.before_solve = before_solve;
     s->work.after_solve = after_solve;
     s->work.hook_ctx = s;
@@ -644,13 +649,16 @@ static void conn_request(mpc_server *s, mpc_server_conn *c, long long now)
     id[0] = ID_TCP;
     id[1] = c->addr[0];
     memcpy(id + 4, c->addr + 1, 16);
-    s->cur = NULL;
+    /* A request waits from the start of the round that found it complete (or from its accept,
+     * when that came later in the round) until it is handled. */
+    begin_request(s, id, c->accepted_ms > s->round_ms ? c->accepted_ms : s->round_ms, NULL);
     if (conn_auth(s, c, id, &n, &authed, &counter) != 0) {
+        s->work.before_solve = NULL;
+        s->work.after_solve = NULL;
         conn_reply(s, c, n, 1, now);
         conn_write(s, c, now);
         return;
     }
-    begin_request(s, id, (double)s->round_ms, s->cur);
     a = mpc_json_handle(&s->work, c->in, c->in_len, s->opt.allow_kill, c->out, s->reply_cap, &n);
     s->work.before_solve = NULL;
     s->work.after_solve = NULL;
@@ -989,6 +997,7 @@ static void serve_accept(mpc_server *s, long long now)
         c->close_after = 0;
         c->deadline_ms = now + s->opt.read_timeout_ms;
         c->accepted = ++s->accepts;
+        c->accepted_ms = now_ms_f();
         memcpy(c->addr, addr, sizeof c->addr);
         /* A client that sent its request with the connect is served at once. */
         conn_read(s, c, now);
@@ -1053,7 +1062,7 @@ int mpc_server_run(mpc_server *s)
             return MPC_ERR_WORKSPACE;
         }
         now = now_ms();
-        s->round_ms = now;
+        s->round_ms = now_ms_f();
         /* UDP first: a datagram never waits behind a slow TCP client. */
         if (udp_idx >= 0 && (pf[udp_idx].revents & (POLLIN | POLLERR)))
             serve_udp(s);

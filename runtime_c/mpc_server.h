@@ -66,6 +66,7 @@ typedef struct {
     long long deadline_ms;      /* monotonic time when the slot is given up */
     int close_after;            /* 1: close once the reply is sent (client already half-closed) */
     unsigned long accepted;     /* accept sequence number (the oldest reading one is shed) */
+    double accepted_ms;         /* monotonic time of accept */
     unsigned char addr[17];     /* source address: family byte, then 16 address bytes */
 } mpc_server_conn;
 
@@ -109,10 +110,10 @@ typedef struct {
     unsigned long long counter_floor; /* largest counter of an evicted client */
     mpc_server_client *cur;     /* client of the request being handled (NULL: not yet known) */
     unsigned char cur_id[20];   /* its id */
-    double cur_arrival_ms;      /* monotonic arrival time of the request being handled */
+    double cur_age_ms;          /* how long the request being handled waited before it was read */
     int have_key;               /* 1 with a key */
     unsigned char key[32];      /* the key */
-    long long round_ms;         /* monotonic time the current poll round began */
+    double round_ms;            /* monotonic time the current poll round began */
     unsigned long stale;        /* requests refused as stale */
     unsigned long auth_failures;/* requests refused for authentication */
     unsigned long shed;         /* TCP connections shed */

@@ -260,7 +260,7 @@ def assert_healthy(srv):
     """A good request over each protocol still gets the right answer."""
     d = tcp_json(srv.tcp_port, {"Run": {"parameter": [1.0, 2.0, 3.0],
                                         "initial_guess": [0, 0, 0, 0]}})
-    assert d["exit_status"] == "Converged", d
+    assert d.get("exit_status") == "Converged", d
     assert d["solution"] == [1.0, 2.0, 3.0, 3.0]
     assert d["cost"] == 23.0
     r = udp_call(srv.udp_port, udp_solve_msg(4242, [-1.0, 0.5, 20.0], z0=[0, 0, 0, 0]))
