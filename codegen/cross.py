@@ -118,7 +118,7 @@ Other hosts need a key: the server refuses a non-loopback `--bind` without `--ke
     ./{name}_server --bind 0.0.0.0 --key /etc/{name}/{name}.key
 
 Every request and reply then carries an HMAC-SHA256 tag and a counter (replays are refused).
-Clients: Python `UdpClient(host, port, key=...)`, C `mpcc_udp_set_key()`, Go `Key`.
+Clients: Python `UdpClient(host, port, key=...)`, C `mpcc_udp_set_key()` (TCP: `mpcc_key_init()`), Go `Key`.
 
 ## Check it
     echo '{{"Ping": 1}}' | nc -q 1 127.0.0.1 8333      # answers {{"Pong": 1}}

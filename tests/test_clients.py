@@ -385,9 +385,11 @@ static int vectors(void) {
 static double vals[1024], sol[1024];
 static char work[200000];
 
-/* probe tcp PORT NP [values...]: TCP ping, then solve with the first NP values as the parameter and
-   the rest (if any) as the initial guess, then a warm solve with the same parameter. */
+/* probe tcp|tcpkey PORT NP [values...]: TCP ping, then solve with the first NP values as the
+   parameter and the rest (if any) as the initial guess, then a warm solve with the same parameter;
+   tcpkey signs with the key 00 01 .. 1f. */
 static int tcp(int argc, char **argv) {
+    mpcc_key key, *kp = NULL;
     uint16_t port = (uint16_t)atoi(argv[2]);
     uint32_t np = (uint32_t)atoi(argv[3]), i, k;
     int n = argc - 4, pong = 0, rc;
@@ -395,14 +397,20 @@ static int tcp(int argc, char **argv) {
     mpcc_result res;
     mpcc_error err;
     for (i = 0; i < (uint32_t)n; ++i) vals[i] = strtod(argv[4 + i], NULL);
-    rc = mpcc_tcp_ping("127.0.0.1", port, 5000, 17, &pong);
+    if (strcmp(argv[1], "tcpkey") == 0) {
+        uint8_t raw[32];
+        for (i = 0; i < 32; ++i) raw[i] = (uint8_t)i;
+        mpcc_key_init(&key, raw);
+        kp = &key;
+    }
+    rc = mpcc_tcp_ping_key("127.0.0.1", port, 5000, kp, 17, &pong);
     printf("ping %%d %%d\n", rc, pong);
     memset(&req, 0, sizeof req);
     req.parameter = vals; req.np = np;
     if ((uint32_t)n > np) { req.initial_guess = vals + np; req.nz0 = (uint32_t)n - np; }
     for (k = 0; k < 2; ++k) {
         mpcc_result_init(&res, sol, 1024, NULL, 0);
-        rc = mpcc_tcp_solve("127.0.0.1", port, 10000, &req, &res, &err, work, sizeof work);
+        rc = mpcc_tcp_solve_key("127.0.0.1", port, 10000, kp, &req, &res, &err, work, sizeof work);
         if (rc == MPCC_E_SERVER) { printf("error %%u: %%s\n", (unsigned)err.code, err.message); return 3; }
         if (rc != MPCC_OK) { printf("failed %%s\n", mpcc_strerror(rc)); return 1; }
         printf("status %%u %%s outer %%u inner %%u fpr %%.17g f2_norm %%.17g cost %%.17g penalty %%.17g\n",
@@ -417,7 +425,7 @@ static int tcp(int argc, char **argv) {
 }
 
 int main(int argc, char **argv) {
-    if (argc > 3 && strcmp(argv[1], "tcp") == 0) return tcp(argc, argv);
+    if (argc > 3 && (strcmp(argv[1], "tcp") == 0 || strcmp(argv[1], "tcpkey") == 0)) return tcp(argc, argv);
     return vectors();
 }
 """
@@ -571,9 +579,9 @@ def keyed_server(flagship_folder, tmp_path_factory, budget_lifted):
     assert srv.proc.returncode == 0, srv.log.read_text()
 
 
-def test_all_clients_with_a_key_same_bits(keyed_server, reference, cases, c_example, go_cmd):
-    """Python (UDP, TCP), C (UDP) and Go (UDP, TCP) clients given the key get the in-process bits
-    from a keyed server; without the key or with another one they get nothing solved."""
+def test_all_clients_with_a_key_same_bits(keyed_server, reference, cases, c_example, c_probe, go_cmd):
+    """Python, C and Go clients given the key, over UDP and TCP, get the in-process bits from a
+    keyed server; without the key or with another one they get nothing solved."""
     c = cases[0]
     ref = lambda: _ref_sequence(reference, [(c["p"], c["z0"]), (c["p"], None)])  # noqa: E731
     for make in (lambda: UdpClient(HOST, keyed_server.udp, timeout=5.0, key=KEY),
@@ -593,6 +601,16 @@ def test_all_clients_with_a_key_same_bits(keyed_server, reference, cases, c_exam
             x.pop("u0")
         return res
     _same_sequence(c_client, ref)
+
+    def c_tcp_client():
+        r = run([c_probe, "tcpkey", keyed_server.tcp, len(c["p"]), *[repr(v) for v in c["p"] + c["z0"]]],
+                timeout=60)
+        assert r.returncode == 0, r.stdout + r.stderr
+        assert r.stdout.splitlines()[0] == "ping 0 17"
+        return _parse_example(r.stdout)
+    _same_sequence(c_tcp_client, ref)
+    r = run([c_probe, "tcp", keyed_server.tcp, 3, 1, 2, 3], timeout=60)  # no key
+    assert r.returncode == 3 and "error 1003: authentication required" in r.stdout, r.stdout
     for proto, addr in (("-udp", f"{HOST}:{keyed_server.udp}"), ("-tcp", f"{HOST}:{keyed_server.tcp}")):
         def go_client():
             r = _go_solve(go_cmd, [proto, addr, "-key", str(keyed_server.key_file), "-timeout", "10s", "-n", "2"],

@@ -33,7 +33,8 @@
  * after mpcc_udp_open(); every datagram then carries a counter and an
  * HMAC-SHA256 tag, replies without a valid tag for this request are
  * dropped, and the buffer must be MPCC_UDP_AUTH_BUFFER_BYTES(np, nz, ny)
- * (docs/PROTOCOL.md, section 5).
+ * (docs/PROTOCOL.md, section 5). Over TCP: mpcc_key_init(&k, key32), then
+ * mpcc_tcp_ping_key() / mpcc_tcp_solve_key() with &k.
  */
 #ifndef MPC_CLIENT_H
 #define MPC_CLIENT_H
@@ -879,19 +880,105 @@ MPCC_API int mpcc_json_error_(const char *json, mpcc_error *err) {
     return MPCC_E_SERVER;
 }
 
-/* TCP ping {"Ping": value}; *pong receives the echoed value. */
-MPCC_API int mpcc_tcp_ping(const char *host, uint16_t port, int timeout_ms, int value, int *pong) {
-    char req[48], reply[512];
+/* A key for TCP requests and its counter (the wall clock in microseconds, then increasing). */
+typedef struct {
+    uint8_t key[32];
+    uint64_t counter;
+} mpcc_key;
+
+MPCC_API void mpcc_key_init(mpcc_key *k, const uint8_t key[32]) {
+    struct timespec ts;
+    memcpy(k->key, key, 32);
+    clock_gettime(CLOCK_REALTIME, &ts);
+    k->counter = (uint64_t)ts.tv_sec * 1000000u + (uint64_t)(ts.tv_nsec / 1000);
+}
+
+/* Sends the JSON object buf[0 .. len) signed with k (or plain when k is NULL)
+ * and reads the reply into buf (cap bytes, NUL-terminated). With a key, the
+ * reply must carry a valid tag for this request's counter; its "counter" and
+ * "tag" fields are then removed. A refusal the server could not sign (error
+ * 1003) is passed on as it is. */
+MPCC_API int mpcc_tcp_exchange_key_(const char *host, uint16_t port, int timeout_ms, mpcc_key *k, char *buf,
+                                    size_t len, size_t cap, size_t *reply_len) {
+    static const char hexd[] = "0123456789abcdef";
+    uint8_t tag[32];
+    char got[64];
+    size_t pos, n = 0, i, c0;
+    uint64_t counter, rc_counter;
+    unsigned diff = 0;
+    int w, rc;
+    if (k == NULL) return mpcc_tcp_exchange(host, port, timeout_ms, buf, len, buf, cap, reply_len);
+    if (len < 2 || buf[len - 1] != '}') return MPCC_E_ARGUMENT;
+    {
+        struct timespec ts;
+        uint64_t now;
+        clock_gettime(CLOCK_REALTIME, &ts);
+        now = (uint64_t)ts.tv_sec * 1000000u + (uint64_t)(ts.tv_nsec / 1000);
+        k->counter = now > k->counter ? now : k->counter + 1;
+        counter = k->counter;
+    }
+    w = snprintf(buf + len - 1, cap - (len - 1), ",\"counter\":%llu,\"tag\":\"", (unsigned long long)counter);
+    if (w < 0 || len - 1 + (size_t)w + 67 > cap) return MPCC_E_BUFFER;
+    pos = len - 1 + (size_t)w;
+    memset(buf + pos, '0', 64);
+    buf[pos + 64] = '"';
+    buf[pos + 65] = '}';
+    len = pos + 66;
+    buf[len] = '\0';
+    mpcc_hmac_sha256(k->key, (const uint8_t *)buf, len, tag);
+    for (i = 0; i < 32; ++i) {
+        buf[pos + 2 * i] = hexd[tag[i] >> 4];
+        buf[pos + 2 * i + 1] = hexd[tag[i] & 15];
+    }
+    rc = mpcc_tcp_exchange(host, port, timeout_ms, buf, len, buf, cap, &n);
+    if (rc != MPCC_OK) return rc;
+    *reply_len = n;
+    /* the reply ends with ,"counter":N,"tag":"<64 hex digits>"} */
+    if (n < 90 || buf[n - 1] != '}' || buf[n - 2] != '"' || strncmp(buf + n - 73, "\"tag\":\"", 7) != 0 ||
+        buf[n - 74] != ',')
+        goto unsigned_reply;
+    c0 = n - 75;
+    while (c0 > 0 && buf[c0] >= '0' && buf[c0] <= '9') --c0;
+    if (c0 < 11 || strncmp(buf + c0 - 10, ",\"counter\":", 11) != 0) goto unsigned_reply;
+    rc_counter = strtoull(buf + c0 + 1, NULL, 10);
+    memcpy(got, buf + n - 66, 64);
+    memset(buf + n - 66, '0', 64);
+    mpcc_hmac_sha256(k->key, (const uint8_t *)buf, n, tag);
+    for (i = 0; i < 32; ++i)
+        diff |= (unsigned)(got[2 * i] ^ hexd[tag[i] >> 4]) | (unsigned)(got[2 * i + 1] ^ hexd[tag[i] & 15]);
+    if (diff != 0 || rc_counter != counter) goto unsigned_reply;
+    buf[c0 - 10] = '}';
+    buf[c0 - 9] = '\0';
+    *reply_len = c0 - 9;
+    return MPCC_OK;
+unsigned_reply:
+    {
+        mpcc_error e;
+        if (mpcc_json_error_(buf, &e) == MPCC_E_SERVER && e.code == MPCC_CODE_AUTH) return MPCC_OK;
+    }
+    return MPCC_E_PROTOCOL; /* not a reply of the server for this request */
+}
+
+/* TCP ping {"Ping": value} signed with k (NULL: none); *pong receives the echoed value. */
+MPCC_API int mpcc_tcp_ping_key(const char *host, uint16_t port, int timeout_ms, mpcc_key *k, int value,
+                               int *pong) {
+    char reply[512];
     size_t n = 0;
     const char *v;
     int rc;
-    snprintf(req, sizeof req, "{\"Ping\":%d}", value);
-    rc = mpcc_tcp_exchange(host, port, timeout_ms, req, strlen(req), reply, sizeof reply, &n);
+    snprintf(reply, sizeof reply, "{\"Ping\":%d}", value);
+    rc = mpcc_tcp_exchange_key_(host, port, timeout_ms, k, reply, strlen(reply), sizeof reply, &n);
     if (rc != MPCC_OK) return rc;
+    if (mpcc_json_error_(reply, NULL) == MPCC_E_SERVER) return MPCC_E_SERVER;
     v = mpcc_json_field_(reply, "Pong");
     if (v == NULL) return MPCC_E_PROTOCOL;
     if (pong != NULL) *pong = (int)strtol(v, NULL, 10);
     return MPCC_OK;
+}
+
+/* TCP ping {"Ping": value}; *pong receives the echoed value. */
+MPCC_API int mpcc_tcp_ping(const char *host, uint16_t port, int timeout_ms, int value, int *pong) {
+    return mpcc_tcp_ping_key(host, port, timeout_ms, NULL, value, pong);
 }
 
 /* Appends ,"name":[v0,...] (%.17g, so the values parse back to the same doubles). */
@@ -911,11 +998,13 @@ MPCC_API int mpcc_json_put_array_(char *buf, size_t cap, size_t *off, const char
     return MPCC_OK;
 }
 
-/* Solves over TCP JSON ({"Run": ...}). buf: work memory for the request and
- * the reply text (about 26 bytes per value: 26 * (np + 2 nz + 2 ny) + 512 is
- * ample). Values must be finite (JSON cannot carry NaN or Inf). */
-MPCC_API int mpcc_tcp_solve(const char *host, uint16_t port, int timeout_ms, const mpcc_request *req,
-                            mpcc_result *res, mpcc_error *err, char *buf, size_t cap) {
+/* Solves over TCP JSON ({"Run": ...}), signed with k (NULL: no key). buf:
+ * work memory for the request and the reply text (about 26 bytes per value:
+ * 26 * (np + 2 nz + 2 ny) + 512 is ample, the tag included). Values must be
+ * finite (JSON cannot carry NaN or Inf). */
+MPCC_API int mpcc_tcp_solve_key(const char *host, uint16_t port, int timeout_ms, mpcc_key *key,
+                                const mpcc_request *req, mpcc_result *res, mpcc_error *err, char *buf,
+                                size_t cap) {
     static const char *const names[] = {"Converged", "NotConvergedIterations", "NotConvergedOutOfTime",
                                         "NotFiniteInput", "NotConvergedNotFiniteComputation"};
     size_t off, n = 0;
@@ -943,7 +1032,7 @@ MPCC_API int mpcc_tcp_solve(const char *host, uint16_t port, int timeout_ms, con
     buf[off++] = '}';
     buf[off] = '\0';
     /* the reply may overwrite the request: it is sent before the reply is read */
-    rc = mpcc_tcp_exchange(host, port, timeout_ms, buf, off, buf, cap, &n);
+    rc = mpcc_tcp_exchange_key_(host, port, timeout_ms, key, buf, off, cap, &n);
     if (rc != MPCC_OK) return rc;
     if (mpcc_json_error_(buf, err) == MPCC_E_SERVER) return MPCC_E_SERVER;
     v = mpcc_json_field_(buf, "exit_status");
@@ -979,6 +1068,12 @@ MPCC_API int mpcc_tcp_solve(const char *host, uint16_t port, int timeout_ms, con
     res->ny = (uint32_t)cnt;
     if ((size_t)cnt > res->multipliers_cap) return MPCC_E_BUFFER;
     return MPCC_OK;
+}
+
+/* Solves over TCP JSON without a key (see mpcc_tcp_solve_key). */
+MPCC_API int mpcc_tcp_solve(const char *host, uint16_t port, int timeout_ms, const mpcc_request *req,
+                            mpcc_result *res, mpcc_error *err, char *buf, size_t cap) {
+    return mpcc_tcp_solve_key(host, port, timeout_ms, NULL, req, res, err, buf, cap);
 }
 
 #ifdef __cplusplus
