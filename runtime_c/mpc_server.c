@@ -582,9 +582,7 @@ static int conn_auth(mpc_server *s, mpc_server_conn *c, const unsigned char *id,
     mpc_server_client *cl;
     *authed = 0;
     if (mpc_json_parse_request(w, c->in, c->in_len) != 0) {
-        if (!s->have_key)
-            return 0; /* the handler reports the same error */
-        why = "authentication required: a malformed request cannot carry a valid tag";
+        return 0; /* the handler reports the same error (1000, ...), and solves nothing */
     } else if (!s->have_key) {
         if (!w->req.has_tag)
             return 0;

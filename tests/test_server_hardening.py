@@ -482,6 +482,9 @@ def test_tcp_authentication(keyed):
     with pytest.raises(ServerError) as e:
         TcpClient(HOST, keyed.tcp_port, key=b"\x03" * 32).ping()
     assert e.value.code == CODE_AUTH
+    # a malformed request gets its parse error (nothing is solved either way)
+    d = json.loads(tcp_raw(keyed.tcp_port, b'{"Run": {"parameter": [1, 2 3]}}'))
+    assert d["code"] == 1000 and "expected ',' or ']'" in d["message"]
     # a tampered reply is refused by the client
     raw = json_sign(KEY, {"Ping": 1}, 5)
     assert json_verify(KEY, raw.replace(b'"Ping":1', b'"Ping":2')) is None
