@@ -1,6 +1,6 @@
 """Transport overhead of the solver server over loopback (prints figures; not a test).
 
-    python bench/bench_transport.py [--requests 300] [--folder DIR] [--no-c]
+    python bench/bench_transport.py [--requests 300] [--folder DIR] [--no-c] [--key]
 
 The flagship is built into a temporary folder (or DIR is used) and its
 ``uav_nav_server`` started on free loopback ports with the time budget as
@@ -13,8 +13,12 @@ request the round-trip time is measured by the client and the solver's own
 solve time is taken from the reply, so the transport overhead (round trip
 minus solve time) is a number per request; the table gives medians and p99.
 An empty ping shows the bare round trip. Each mode gets a warm-up pass.
+With --key the server runs with a fresh random key and every client signs its
+requests and checks the replies' tags (docs/PROTOCOL.md section 5), so the
+cost of authentication is the difference to a run without it.
 
-Writes bench/results/transport.json and transport.md and prints the table.
+Writes bench/results/transport.json and transport.md (transport_key.* with
+--key) and prints the table.
 """
 from __future__ import annotations
 
@@ -49,11 +53,11 @@ INSTANCES = ROOT / "bench" / "data" / "instances.npz"
 
 C_LOOP = r"""
 #include "mpc_client.h"
-/* c_loop PORT FILE OUT WARMUP: FILE = u32 count, u32 np, u32 nz, then count x (np + nz) f64 (native
+/* c_loop PORT FILE OUT WARMUP [KEYHEX]: FILE = u32 count, u32 np, u32 nz, then count x (np + nz) f64 (native
    order, written by the benchmark on this host); OUT gets count lines "rtt_ms solve_time_ms status"
    (a ping line first: "ping rtt_ms" x count). */
 static double vals[16384], sol[4096];
-static uint8_t buf[MPCC_UDP_BUFFER_BYTES(4096, 4096, 0)];
+static uint8_t buf[MPCC_UDP_AUTH_BUFFER_BYTES(4096, 4096, 0)];
 static double now_ms(void) {
     struct timespec ts;
     clock_gettime(CLOCK_MONOTONIC, &ts);
@@ -68,12 +72,21 @@ int main(int argc, char **argv) {
     mpcc_result res;
     mpcc_error err;
     mpcc_pong pong;
-    if (argc != 5) return 2;
+    if (argc != 5 && argc != 6) return 2;
     warm = atoi(argv[4]);
     f = fopen(argv[2], "rb");
     if (f == NULL || fread(hdr, sizeof hdr[0], 3, f) != 3 || hdr[1] + hdr[2] > 16384 || hdr[2] > 4096) return 2;
     o = fopen(argv[3], "w");
     if (o == NULL || mpcc_udp_open(&c, "127.0.0.1", (uint16_t)atoi(argv[1]), 2000) != MPCC_OK) return 1;
+    if (argc == 6) {
+        uint8_t key[32];
+        for (i = 0; i < 32; ++i) {
+            unsigned v;
+            if (sscanf(argv[5] + 2 * i, "%2x", &v) != 1) return 2;
+            key[i] = (uint8_t)v;
+        }
+        mpcc_udp_set_key(&c, key);
+    }
     for (i = 0; i < hdr[0]; ++i) {
         double t0 = now_ms();
         if (mpcc_udp_ping(&c, &pong, &err) != MPCC_OK) return 1;
@@ -114,12 +127,12 @@ def free_port(kind: int) -> int:
         return s.getsockname()[1]
 
 
-def start_server(exe: Path, log: Path):
+def start_server(exe: Path, log: Path, extra=()):
     for _ in range(3):
         tcp, udp = free_port(socket.SOCK_STREAM), free_port(socket.SOCK_DGRAM)
         with open(log, "w") as out:
-            proc = subprocess.Popen([str(exe), "--bind", HOST, "--tcp", str(tcp), "--udp", str(udp), "--quiet"],
-                                    stdout=out, stderr=subprocess.STDOUT)
+            proc = subprocess.Popen([str(exe), "--bind", HOST, "--tcp", str(tcp), "--udp", str(udp), "--quiet",
+                                     *extra], stdout=out, stderr=subprocess.STDOUT)
         deadline = time.monotonic() + 10
         while time.monotonic() < deadline and proc.poll() is None:
             if "listening udp" in log.read_text():
@@ -157,7 +170,7 @@ def timed(fn, requests, warmup: int):
     return out
 
 
-def c_mode(folder_tmp: Path, udp_port: int, requests, warmup: int):
+def c_mode(folder_tmp: Path, udp_port: int, requests, warmup: int, key=None):
     cc = os.environ.get("CC", "cc")
     if shutil.which(cc) is None:
         return None, "no C compiler"
@@ -175,8 +188,8 @@ def c_mode(folder_tmp: Path, udp_port: int, requests, warmup: int):
         for p, z in requests:
             f.write(np.concatenate([p, z]).astype("=f8").tobytes())
     out = folder_tmp / "c_loop.out"
-    r = subprocess.run([str(exe), str(udp_port), str(data), str(out), str(warmup)], capture_output=True, text=True,
-                       timeout=600)
+    r = subprocess.run([str(exe), str(udp_port), str(data), str(out), str(warmup)] + ([key.hex()] if key else []),
+                       capture_output=True, text=True, timeout=600)
     if r.returncode != 0:
         return None, f"c_loop failed ({r.returncode}): {r.stderr}"
     pings, solves = [], []
@@ -196,6 +209,7 @@ def main() -> int:
     ap.add_argument("--rounds", type=int, default=3, help="passes over the requests per mode, interleaved")
     ap.add_argument("--folder", type=Path, default=None, help="an already built flagship folder")
     ap.add_argument("--no-c", action="store_true", help="skip the C client")
+    ap.add_argument("--key", action="store_true", help="authenticate every request and reply with a key")
     args = ap.parse_args()
 
     d = np.load(INSTANCES, allow_pickle=False)
@@ -213,12 +227,17 @@ def main() -> int:
             folder = args.folder
         solver = codegen.load(folder)
         budget = solver.settings["time_budget_ms"]
-        proc, tcp_port, udp_port = start_server(Path(folder) / "uav_nav_server", tmp / "server.log")
+        key = os.urandom(32) if args.key else None
+        extra = []
+        if key:
+            (tmp / "bench.key").write_text(key.hex())
+            extra = ["--key", str(tmp / "bench.key")]
+        proc, tcp_port, udp_port = start_server(Path(folder) / "uav_nav_server", tmp / "server.log", extra)
         try:
             res: Dict[str, List] = {"in_process": [], "udp_python": [], "tcp_python": []}
             pings = {"udp_python": [], "tcp_python": []}
-            udp = UdpClient(HOST, udp_port, timeout=2.0)
-            tcp = TcpClient(HOST, tcp_port, timeout=5.0)
+            udp = UdpClient(HOST, udp_port, timeout=2.0, key=key)
+            tcp = TcpClient(HOST, tcp_port, timeout=5.0, key=key)
             c_note = "skipped (--no-c)" if args.no_c else None
             for rnd in range(args.rounds):  # the modes interleaved round by round, so that drift is shared
                 w = warmup if rnd == 0 else 0
@@ -233,7 +252,7 @@ def main() -> int:
                         ping()
                         pings[name].append((time.perf_counter() - t0) * 1e3)
                 if c_note is None:
-                    got, c_note = c_mode(tmp, udp_port, requests, warmup)
+                    got, c_note = c_mode(tmp, udp_port, requests, warmup, key)
                     if got is not None:
                         pings.setdefault("udp_c", []).extend(got[0])
                         res.setdefault("udp_c", []).extend(got[1])
@@ -256,19 +275,21 @@ def main() -> int:
             "requests": len(requests), "rounds": args.rounds, "warmup": warmup, "time_budget_ms": budget,
             "instances": "bench/data/instances.npz, closed_loop, first %d (parameter + shifted warm start)"
                          % len(requests),
-            "load_average": os.getloadavg()[0], "c_client": c_note or "ok"}
+            "load_average": os.getloadavg()[0], "c_client": c_note or "ok", "key": bool(key)}
     out = {"meta": meta, "solve": rows, "ping": ping_rows}
     RESULTS.mkdir(parents=True, exist_ok=True)
-    (RESULTS / "transport.json").write_text(json.dumps(out, indent=2) + "\n")
+    stem = "transport_key" if key else "transport"
+    (RESULTS / f"{stem}.json").write_text(json.dumps(out, indent=2) + "\n")
 
     names = {"in_process": "in-process (ctypes)", "udp_python": "UDP, Python client",
              "tcp_python": "TCP JSON, Python client", "udp_c": "UDP, C client"}
-    L = ["# Transport overhead over loopback", "",
+    L = ["# Transport overhead over loopback" + (", every request and reply authenticated (--key)" if key else ""),
+         "",
          f"CPU: {meta['cpu']}, {meta['cores']} cores; load average {meta['load_average']:.2f}; "
          f"date {meta['date']}; git {git}. {meta['requests']} flagship requests ({meta['instances']}), "
          f"time budget {budget:g} ms as built; {args.rounds} rounds over them, the modes interleaved round "
          f"by round ({args.rounds * len(requests)} samples per mode), {warmup} warm-up requests per mode. "
-         "Command: `python bench/bench_transport.py`.", "",
+         f"Command: `python bench/bench_transport.py{' --key' if key else ''}`.", "",
          "Round trip: measured by the client around one request (for in-process: the binding call). "
          "Solve: the solver's own solve time from the reply. Overhead: round trip minus solve time, "
          "per request (encoding, the socket round trip, decoding; for in-process the ctypes call). "
@@ -286,7 +307,7 @@ def main() -> int:
     if c_note:
         L += ["", f"C client: {c_note}."]
     md = "\n".join(L) + "\n"
-    (RESULTS / "transport.md").write_text(md)
+    (RESULTS / f"{stem}.md").write_text(md)
     print(md)
     return 0
 
