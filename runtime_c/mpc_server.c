@@ -580,9 +580,25 @@ static int conn_auth(mpc_server *s, mpc_server_conn *c, const unsigned char *id,
     const char *why = NULL;
     unsigned char tag[MPC_AUTH_TAG_SIZE], got[MPC_AUTH_TAG_SIZE];
     mpc_server_client *cl;
+    char msg[MPC_MESSAGE_MAX + 1];
     *authed = 0;
     if (mpc_json_parse_request(w, c->in, c->in_len) != 0) {
-        return 0; /* the handler reports the same error (1000, ...), and solves nothing */
+        size_t k;
+        if (!s->have_key)
+            return 0; /* the handler reports the same error (1000, ...), and solves nothing */
+        /* its tag cannot be checked: refused, with the reason it could not be read */
+        static const char prefix[] = "authentication: request not verified: ";
+        size_t m = strlen(w->err.message);
+        k = sizeof prefix - 1;
+        memcpy(msg, prefix, k);
+        if (m > MPC_MESSAGE_MAX - k) { /* clipped, but not inside a UTF-8 sequence */
+            m = MPC_MESSAGE_MAX - k;
+            while (m > 0 && ((unsigned char)w->err.message[m] & 0xC0) == 0x80)
+                m--;
+        }
+        memcpy(msg + k, w->err.message, m);
+        msg[k + m] = '\0';
+        why = msg;
     } else if (!s->have_key) {
         if (!w->req.has_tag)
             return 0;

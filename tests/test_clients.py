@@ -610,7 +610,7 @@ def test_all_clients_with_a_key_same_bits(keyed_server, reference, cases, c_exam
         return _parse_example(r.stdout)
     _same_sequence(c_tcp_client, ref)
     r = run([c_probe, "tcp", keyed_server.tcp, 3, 1, 2, 3], timeout=60)  # no key
-    assert r.returncode == 3 and "error 1003: authentication required" in r.stdout, r.stdout
+    assert r.returncode == 3 and "error 1003: authentication: request not verified" in r.stdout, r.stdout
     for proto, addr in (("-udp", f"{HOST}:{keyed_server.udp}"), ("-tcp", f"{HOST}:{keyed_server.tcp}")):
         def go_client():
             r = _go_solve(go_cmd, [proto, addr, "-key", str(keyed_server.key_file), "-timeout", "10s", "-n", "2"],

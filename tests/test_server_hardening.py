@@ -482,9 +482,12 @@ def test_tcp_authentication(keyed):
     with pytest.raises(ServerError) as e:
         TcpClient(HOST, keyed.tcp_port, key=b"\x03" * 32).ping()
     assert e.value.code == CODE_AUTH
-    # a malformed request gets its parse error (nothing is solved either way)
+    # a malformed request is refused, with the reason it could not be read
     d = json.loads(tcp_raw(keyed.tcp_port, b'{"Run": {"parameter": [1, 2 3]}}'))
-    assert d["code"] == 1000 and "expected ',' or ']'" in d["message"]
+    assert d["code"] == CODE_AUTH and "request not verified" in d["message"] and \
+        "expected ',' or ']'" in d["message"], d
+    d = json.loads(tcp_raw(keyed.tcp_port, b'{"Run": {"parameter": [1, 2]}}'))
+    assert d["code"] == CODE_AUTH and "wrong number of parameters" in d["message"], d
     # a tampered reply is refused by the client
     raw = json_sign(KEY, {"Ping": 1}, 5)
     assert json_verify(KEY, raw.replace(b'"Ping":1', b'"Ping":2')) is None
