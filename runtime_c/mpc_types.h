@@ -81,6 +81,12 @@ typedef struct {
     const char *const *group_names;  /* their names (ngroups) */
     const double *group_violations;  /* after a solve: each group's largest violation, own units */
     const char *(*parameter_name)(int index); /* how messages name entry index of p (may be NULL) */
+    /*
+     * Forget the warm start (NULL: not available): the next solve without
+     * an initial guess starts as the very first one did, and no earlier
+     * plan is kept for the safety guard.
+     */
+    void (*reset)(void *solver);
 } mpc_solver_view;
 
 #ifdef __cplusplus
