@@ -69,7 +69,8 @@ class _View(C.Structure):
     """mpc_solver_view (runtime_c/mpc_types.h), to check a library against its manifest."""
     _fields_ = [("name", C.c_char_p), ("nz", C.c_int), ("np", C.c_int), ("ny", C.c_int),
                 ("nu", C.c_int), ("solver", C.c_void_p), ("solve", C.c_void_p),
-                ("time_budget_ms", C.c_void_p), ("reset", C.c_void_p)]
+                ("time_budget_ms", C.c_void_p), ("ngroups", C.c_int), ("group_names", C.c_void_p),
+                ("group_violations", C.c_void_p), ("parameter_name", C.c_void_p), ("reset", C.c_void_p)]
 
 
 #: libraries loaded in this process, by the SHA-256 of their bytes

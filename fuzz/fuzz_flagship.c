@@ -29,10 +29,10 @@ static const double u_max[UAV_NAV_NU] = FUZZ_U_MAX;
 
 static uav_nav_solver solver;
 static mpc_solver_view view;
-static double mem[2 * UAV_NAV_NZ + UAV_NAV_NP + 8];
+static double mem[2 * UAV_NAV_NZ + UAV_NAV_NP + 2 * UAV_NAV_NH + 64];
 static mpc_proto_work work;
 static unsigned char out[MPC_UDP_MAX_DATAGRAM + 1];
-static double z[UAV_NAV_NZ], y[8];
+static double z[UAV_NAV_NZ], y[UAV_NAV_NH + 1];
 
 int LLVMFuzzerInitialize(int *argc, char ***argv)
 {
@@ -81,7 +81,7 @@ int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size)
         if (n == 0 || n > mpc_udp_reply_capacity(&view) || mpc_udp_read_header(out, n, &h) != 0)
             abort();
         if (h.type == MPC_UDP_SOLVE_REPLY) {
-            if (mpc_udp_decode_solve_reply(out, n, &r, z, UAV_NAV_NZ, y, 8) != 0 || r.nz != UAV_NAV_NZ)
+            if (mpc_udp_decode_solve_reply(out, n, &r, z, UAV_NAV_NZ, y, UAV_NAV_NH + 1) != 0 || r.nz != UAV_NAV_NZ)
                 abort();
             for (i = 0; i < UAV_NAV_NZ; i++)
                 if (!isfinite(z[i]) || z[i] < u_min[i % UAV_NAV_NU] - 1e-9 || z[i] > u_max[i % UAV_NAV_NU] + 1e-9)

@@ -256,8 +256,12 @@ def check_python(cmd: Command, ctx: Context) -> str:
         assert cmd.prints is not None, f"{cmd.source}: say what {cmd.text!r} prints"
         assert r.stdout.strip() == cmd.prints, (r.stdout, cmd.prints)
         return "run"
-    if re.fullmatch(r"python (bench/\S+\.py)", text):
-        _ok(_run([sys.executable, text.split()[1], "--help"], env=_python_env(), timeout=120), cmd.text)
+    m = re.fullmatch(r"python (bench/\S+\.py)((?: --[a-z-]+)*)", text)
+    if m:
+        r = _run([sys.executable, m.group(1), "--help"], env=_python_env(), timeout=120)
+        _ok(r, cmd.text)
+        for opt in m.group(2).split():  # every option the docs use is the script's own
+            assert opt in r.stdout, (opt, r.stdout)
         return "--help"
     if text == "python my_problem.py":
         d = ctx.fresh("user")
@@ -320,6 +324,14 @@ def check_python(cmd: Command, ctx: Context) -> str:
 def check_server(cmd: Command, ctx: Context) -> str:
     for v in variants(ctx.ports(cmd.text)):
         assert v[0] == "generated/uav_nav/uav_nav_server", v
+        v = list(v)
+        if "--bind" in v and not v[v.index("--bind") + 1].startswith("127."):
+            # a robot's address in the docs: tests serve loopback only, so another loopback address
+            v[v.index("--bind") + 1] = "127.0.0.2"
+        if "--key" in v and not Path(v[v.index("--key") + 1]).exists():
+            key = ctx.tmp / "doc.key"  # the key file the docs make first: 32 random bytes as hex
+            key.write_text(os.urandom(32).hex() + "\n")
+            v[v.index("--key") + 1] = str(key)
         args = [str(ctx.folder / "uav_nav_server"), *v[1:]]
         if "--tcp" not in v:  # the documented default ports may be taken on this machine
             args += ["--tcp", str(Context._free(socket.SOCK_STREAM))]
