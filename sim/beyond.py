@@ -197,11 +197,13 @@ def _specs(items: Sequence[int], perception: str, paper: Sequence[str], shipped:
     if 1 in items:
         for sc in PAPER_SCENARIOS:
             specs.append(RunSpec("paper", "paper", sc, P, keep=True, tags={"item": 1, "eq": sc}))
-            specs.append(RunSpec("tunable, default weights", "tune", sc, P, keep=True, tags={"item": 1, "eq": sc}))
+            specs.append(RunSpec("tunable, default weights", "tune_paper", sc, P, keep=True,
+                                 tags={"item": 1, "eq": sc}))
         axes = [parse_axis(a) for a in sweep_axes]
         for i, (vals, w) in enumerate(grid_points(axes, default_weights())):
             for sc in PAPER_SCENARIOS:
-                specs.append(RunSpec("sweep", "tune", sc, P, weights=w, tags={"item": 1, "point": i, "vals": vals}))
+                specs.append(RunSpec("sweep", "tune_paper", sc, P, weights=w,
+                                     tags={"item": 1, "point": i, "vals": vals}))
     if 2 in items:
         for sc in PAPER_SCENARIOS + ("cluttered",):
             specs.append(RunSpec("paper (one schedule)", "paper", sc, P, tags={"item": 2}))
@@ -285,7 +287,7 @@ def run_beyond(out_dir: str | Path = "generated/report/beyond", perception: str 
                 r["dev"] = f"{dev:.1e}" if np.isfinite(dev) else "different length"
                 rows.append(r)
         man_p = json.loads((ensure_variant("paper", generated_dir) / "manifest.json").read_text())
-        man_t = json.loads((ensure_variant("tune", generated_dir) / "manifest.json").read_text())
+        man_t = json.loads((ensure_variant("tune_paper", generated_dir) / "manifest.json").read_text())
         wblocks = ", ".join(f"`{b['name']}` ({b['size']}, default {b['default']})" for b in man_t["parameters"]
                             if b.get("kind") == "weight")
         keys = [parse_axis(a).key for a in SWEEP_AXES]

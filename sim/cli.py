@@ -74,7 +74,7 @@ def _parser() -> argparse.ArgumentParser:
     tu.add_argument("--min-clearance", type=float, default=None,
                     help="clearance a feasible trial keeps [m] (default: the safety distance less 2 cm)")
     tu.add_argument("--max-violation", type=float, default=None,
-                    help="largest per-group ||G|| a feasible trial's solver may report (default: 0.05)")
+                    help="largest violation a feasible trial's solver may report, in the constraints' own units [m, rad] (default: 0.01)")
     tu.add_argument("--max-time", type=float, default=None, help="override the scenarios' max_time_s")
     tu.add_argument("--seed", type=int, default=0, help="seed of the search and of the runs' noise")
     tu.add_argument("--timeout-s", type=float, default=None, help="start no trial after this many seconds")

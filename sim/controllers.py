@@ -36,6 +36,8 @@ class ControlOutput:
     inner_iterations: int = 0
     penalty: float = float("nan")
     group_norms: dict[str, float] = field(default_factory=dict)
+    #: per constraint group, the plan's largest violation in the constraints' own units (metres, radians)
+    group_violations: dict[str, float] = field(default_factory=dict)
     mode: str = "goal"
     circles: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
     segments: np.ndarray = field(default_factory=lambda: np.zeros((0, 4)))
@@ -142,6 +144,7 @@ class NmpcController:
             outer_iterations=int(res.num_outer_iterations), inner_iterations=int(res.num_inner_iterations),
             penalty=float(getattr(res, "penalty", float("nan"))),
             group_norms={str(k): float(v) for k, v in (getattr(res, "group_norms", None) or {}).items()},
+            group_violations={str(k): float(v) for k, v in (getattr(res, "group_violations", None) or {}).items()},
             circles=circ, segments=seg)
 
     def compute(self, x_est: np.ndarray, obstacles: Obstacles) -> ControlOutput:

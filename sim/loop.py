@@ -79,7 +79,7 @@ LOG_COLUMNS = [
     "est_px", "est_py", "est_pz", "T", "phi_ref", "theta_ref", "ref_x", "ref_y", "ref_z",
     "dist_goal", "clearance", "solve_time_ms", "exit_status", "fpr", "f2_norm", "cost",
     "outer_iterations", "inner_iterations", "penalty", "n_circles", "n_segments",
-    "g_obstacles", "g_rate", "mode",
+    "g_obstacles", "g_rate", "mode", "v_obstacles", "v_rate",
 ]
 
 #: exit statuses of the safety guard (the solve did not converge and its plan was unsafe)
@@ -205,6 +205,8 @@ def run_scenario(scenario: Scenario, config: RunConfig | None = None,
             "penalty": out.penalty, "n_circles": len(obstacles.circles), "n_segments": len(obstacles.segments),
             "g_obstacles": out.group_norms.get("obstacles", float("nan")),
             "g_rate": out.group_norms.get("rate", float("nan")), "mode": out.mode,
+            "v_obstacles": out.group_violations.get("obstacles", float("nan")),
+            "v_rate": out.group_violations.get("rate", float("nan")),
         })
         if k % 10 == 0 and cfg.perception == "lidar":
             seen.append(obstacles)
@@ -270,6 +272,10 @@ def run_scenario(scenario: Scenario, config: RunConfig | None = None,
     for g in ("obstacles", "rate"):
         col = np.array([r[f"g_{g}"] for r in log], dtype=float)
         summary[f"max_g_{g}"] = _finite_or_none(float(np.nanmax(col)) if np.isfinite(col).any() else float("nan"))
+        col = np.array([r[f"v_{g}"] for r in log], dtype=float)
+        # the largest violation the solver reported, in the constraints' own units (metres, radians)
+        summary[f"max_violation_{g}"] = _finite_or_none(float(np.nanmax(col)) if np.isfinite(col).any()
+                                                        else float("nan"))
     bar.close(f"{ended} t={steps * TS:.2f}s")
     return RunResult(summary=summary, log=log, path=path_arr, path_t=path_t_arr, scenario=scenario,
                      obstacles_seen=seen)

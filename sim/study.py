@@ -115,7 +115,7 @@ def run_specs(specs: Sequence[RunSpec], workers: int | None = None,
     folders: dict[str, str] = {}
     for spec in specs:
         if spec.variant not in folders:
-            t = tuning if spec.variant == "tune" else None
+            t = tuning if spec.variant in ("tune", "tune_paper") else None
             folders[spec.variant] = str(ensure_variant(spec.variant, generated_dir, t))
     jobs = [(s, folders[s.variant]) for s in specs]
     n = workers if workers is not None else default_workers()

@@ -49,10 +49,10 @@ EXCLUDED_SETTINGS = ("time_budget_ms",)
 DEFAULT_MIN_CLEARANCE = round(SAFETY_DISTANCE - 0.02, 6)
 #: Optuna constraints of a trial (feasible when all are <= 0), in the order of `Score.constraints`
 CONSTRAINT_NAMES = ("collisions", "clearance_shortfall_m", "missed_goals", "violation_excess")
-#: default largest per-group ||G|| a feasible trial's solver may report at any step (units of G);
-#: the defaults stay below 0.022 on the shipped scenarios, a trial that relaxes a constraint
-#: group (a tiny penalty scale) goes far above
-DEFAULT_MAX_VIOLATION = 0.05
+#: default largest violation a feasible trial's solver may report at any step, in the constraints'
+#: own units (metres of penetration into an obstacle's margin, radians of rate excess); the
+#: default formulation meets 1 mm except where a state fixed by x_0 is already inside a margin
+DEFAULT_MAX_VIOLATION = 0.01
 DEFAULT_SCENARIOS = ("cylinder", "two_walls", "opening")
 STUDY_NAME = "tune"
 
@@ -520,8 +520,9 @@ class Score:
 def score(runs: Sequence[dict[str, Any]], min_clearance: float = DEFAULT_MIN_CLEARANCE,
           max_violation: float = DEFAULT_MAX_VIOLATION) -> Score:
     """Score the runs of one trial: infeasible on any collision, clearance below `min_clearance`,
-    missed goal, or a per-group constraint violation (the run summaries' ``max_g_<group>``) above
-    `max_violation`; objective the mean time to goal."""
+    missed goal, or a constraint group violated by more than `max_violation` (the run summaries'
+    ``max_violation_<group>``: the largest violation the solver reported, in the constraints' own
+    units, metres of penetration and radians); objective the mean time to goal."""
     if not runs:
         raise ValueError("score: a trial needs at least one run")
     times: dict[str, float | None] = {}
@@ -542,7 +543,7 @@ def score(runs: Sequence[dict[str, Any]], min_clearance: float = DEFAULT_MIN_CLE
             means.append(float(r["solve_time_mean_ms"]))
         if r.get("solve_time_max_ms") is not None:
             maxes.append(float(r["solve_time_max_ms"]))
-        viol += [float(v) for k, v in r.items() if k.startswith("max_g_") and v is not None]
+        viol += [float(v) for k, v in r.items() if k.startswith("max_violation_") and v is not None]
         bound.append(float(r.get("time_bound_fraction") or 0.0))
     cmin = min(clear)
     shortfall = max(0.0, min_clearance - cmin)

@@ -7,7 +7,8 @@ own folder (``generated/<name>``):
 |-----------|-------------------|------------------------------------------------------|
 | default   | uav_nav           | the toolchain's default formulation (77 parameters)  |
 | paper     | uav_nav_paper     | the paper's formulation (77 parameters)              |
-| tune      | uav_nav_tune      | paper, ``tunable=True``: weights qx, qu, qdu as parameters |
+| tune      | uav_nav_tune      | default, ``tunable=True``: weights qx, qu, qdu as parameters (sweep, tune) |
+| tune_paper | uav_nav_tune_paper | paper, ``tunable=True`` (the study beyond the paper)  |
 | capsule   | uav_nav_capsule   | paper, ``segment_shape="capsule"``                   |
 | alm       | uav_nav_alm       | paper, ``outer_method="alm"``                        |
 | guard     | uav_nav_guard     | paper, ``safety_guard=True``                         |
@@ -32,7 +33,8 @@ TUNING_FILE = DATA_ROOT / "examples" / "uav_nav.tuning.toml"
 VARIANTS: dict[str, dict[str, Any]] = {
     "default": {"name": "uav_nav"},
     "paper": {"name": "uav_nav_paper", "formulation": "paper"},
-    "tune": {"name": "uav_nav_tune", "tunable": True, "formulation": "paper"},
+    "tune": {"name": "uav_nav_tune", "tunable": True},
+    "tune_paper": {"name": "uav_nav_tune_paper", "tunable": True, "formulation": "paper"},
     "capsule": {"name": "uav_nav_capsule", "segment_shape": "capsule", "formulation": "paper"},
     "alm": {"name": "uav_nav_alm", "outer_method": "alm", "formulation": "paper"},
     "guard": {"name": "uav_nav_guard", "safety_guard": True, "formulation": "paper"},

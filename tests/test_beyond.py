@@ -119,14 +119,14 @@ def _run(gen, spec):
 @needs_solver
 def test_tunable_layout_and_default_weights_equal_fixed_build(gen):
     man_p = json.loads((gen.folders["paper"] / "manifest.json").read_text())
-    man_t = json.loads((gen.folders["tune"] / "manifest.json").read_text())
+    man_t = json.loads((gen.folders["tune_paper"] / "manifest.json").read_text())
     assert man_p["np"] == 77 and not any(b.get("kind") == "weight" for b in man_p["parameters"])
     w = {b["name"]: b["default"] for b in man_t["parameters"] if b.get("kind") == "weight"}
     assert man_t["np"] == 91 and w["qx"] == [2.0, 2.0, 40.0, 5.0, 5.0, 5.0, 8.0, 8.0] and w["qdu"] == [10.0, 20.0, 20.0]
     for sc in ("cylinder", "two_walls"):
         # no time budget: a solve cut short by a loaded machine would make the two runs differ
         a = _run(gen, RunSpec("paper", "paper", sc, keep=True, settings={"time_budget_ms": 0.0}))["result"]
-        b = _run(gen, RunSpec("tune", "tune", sc, keep=True, settings={"time_budget_ms": 0.0}))["result"]
+        b = _run(gen, RunSpec("tune", "tune_paper", sc, keep=True, settings={"time_budget_ms": 0.0}))["result"]
         assert a.summary["reached"] and b.summary["reached"]
         assert max_path_deviation(a, b) < 1e-6, sc
 
@@ -314,4 +314,4 @@ def test_study_report_has_a_section_per_item(gen, tmp_path):
     for png in ("shape_cylinder.png", "wall_across_ideal_path.png", "wall_across_lidar_distance.png"):
         assert (path.parent / png).stat().st_size > 0
     summ = json.loads((path.parent / "summary.json").read_text())
-    assert {s["spec"]["variant"] for s in summ} == {"paper", "tune", "capsule", "alm", "guard"}
+    assert {s["spec"]["variant"] for s in summ} == {"paper", "tune_paper", "capsule", "alm", "guard"}

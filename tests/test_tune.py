@@ -177,21 +177,28 @@ def test_bad_options_are_named(gen, tmp_path):
 
 # ------------------------------------------------------------------------ the collision objective
 def test_a_colliding_trial_is_infeasible_even_when_faster(gen, desc, tmp_path):
-    """Large position weights cut the corner between the two walls: faster, and into a wall."""
+    """Large position weights with a solver allowed deep into the margins (constraint tolerance
+    0.3 m, a tiny obstacle penalty) cut the corner between the two walls: faster, and into a wall.
+    (The default formulation keeps the margins whatever the weights: position weights of 1000 do
+    not collide there.)"""
     from sim.tune import Battery, TuneConfig, fly_trial, make_setup, read_battery, run_study, score
     battery = read_battery(["two_walls"])
     assert isinstance(battery, Battery)
-    collide = {"qx.0": 200.0, "qx.1": 200.0}
+    collide = {"qx.0": 200.0, "qx.1": 200.0, "setting.constraint_tolerance": 0.3,
+               "group.penalty_scale.obstacles": 1e-3}
+    weights_only = fly_trial(make_setup({"qx.0": 200.0, "qx.1": 200.0}, desc), battery, str(gen[1]))["runs"]
+    assert not weights_only[0]["collision"] and weights_only[0]["min_clearance_m"] > 0.38
     runs_d = fly_trial(make_setup({}, desc), battery, str(gen[1]))["runs"]
     runs_c = fly_trial(make_setup(collide, desc), battery, str(gen[1]))["runs"]
     sd, sc = score(runs_d), score(runs_c)
     assert runs_c[0]["collision"] and runs_c[0]["min_clearance_m"] < 0.3 and not runs_d[0]["collision"]
     assert runs_c[0]["reached"] and sc.objective < sd.objective - 2.0, (sc.objective, sd.objective)
-    assert sd.feasible and sd.constraints == (0.0, 0.0, 0.0, 0.0) and 0 < sd.max_violation < 0.05
+    assert sd.feasible and sd.constraints == (0.0, 0.0, 0.0, 0.0) and 0 <= sd.max_violation < 0.01
     assert not sc.feasible and sc.collisions == 1 and sc.constraints[0] == 1.0 and sc.constraints[1] > 0.05
     # in a study (embedded local cluster, one worker): the faster colliding trial is never the best
     space = tmp_path / "space.toml"
-    space.write_text('[weights]\n"qx.0" = [0.2, 400]\n"qx.1" = [0.2, 400]\n')
+    space.write_text('[weights]\n"qx.0" = [0.2, 400]\n"qx.1" = [0.2, 400]\n[settings]\nconstraint_tolerance = [0.001, 0.3]\n'
+                     '[groups]\n"penalty_scale.obstacles" = [0.001, 10]\n')
     out = tmp_path / "study"
     res = run_study(TuneConfig(scenarios=["two_walls"], out=out, trials=2, workers=1, space=space,
                                generated_dir=gen[0], report=False), enqueue=[collide])
@@ -324,12 +331,14 @@ def test_a_worker_with_other_sources_refuses_the_trial(gen, desc):
 
 
 def test_a_relaxed_constraint_group_is_infeasible(gen, desc):
-    """A tiny penalty scale on the rate limits lets the solver violate them: rejected."""
+    """A solver allowed 3 cm into the obstacles' margin (constraint tolerance 0.03 m, a tiny
+    obstacle penalty) plans into it: the violation it reports, in metres, rejects the trial."""
     from sim.tune import fly_trial, make_setup, read_battery, score
     battery = read_battery(["cylinder"])
-    relaxed = fly_trial(make_setup({"group.penalty_scale.rate": 0.01}, desc), battery, str(gen[1]), desc.sources)
+    relaxed = fly_trial(make_setup({"setting.constraint_tolerance": 0.03, "group.penalty_scale.obstacles": 0.01},
+                                   desc), battery, str(gen[1]), desc.sources)
     r = relaxed["runs"][0]
-    assert r["reached"] and not r["collision"] and r["max_g_rate"] > 0.08
-    s = score(relaxed["runs"])
-    assert not s.feasible and s.constraints[:3] == (0.0, 0.0, 0.0) and s.constraints[3] > 0.03
-    assert score(relaxed["runs"], max_violation=1.0).feasible
+    assert r["reached"] and not r["collision"] and r["max_violation_obstacles"] > 0.01, r
+    s = score(relaxed["runs"], min_clearance=0.0)  # the violation alone decides
+    assert not s.feasible and s.constraints[:3] == (0.0, 0.0, 0.0) and s.constraints[3] > 0.0
+    assert score(relaxed["runs"], min_clearance=0.0, max_violation=1.0).feasible
