@@ -320,17 +320,20 @@ class Problem:
         self._final = None
 
     def circles(self, n: int, name: str = "circles", position: Tuple[int, int] = (0, 1),
-                group: str = "obstacles", limit: Number = 1e4) -> ca.SX:
+                group: str = "obstacles", limit: Number = 1e4, backoff: Number = 0.0) -> ca.SX:
         """n circular obstacles (cx, cy, r) as a parameter block, r including the safety distance.
 
-        Adds ``[r^2 - (px - cx)^2 - (py - cy)^2]+`` at the position of x_{k+1}; its
-        violation is measured as penetration depth ``r - distance`` in metres.
-        Unused slot: r = 0 anywhere. Every solve refuses a centre coordinate
+        Adds ``[rb^2 - (px - cx)^2 - (py - cy)^2]+`` at the position of x_{k+1}, rb = r +
+        backoff (r > 0); its violation is measured as penetration depth ``r - distance`` in
+        metres, against r itself. A backoff > 0 plans a little outside the circle, so that a
+        plant that drifts from the prediction by less than it stays outside (constraint
+        tightening). Unused slot: r = 0 anywhere. Every solve refuses a centre coordinate
         outside [-limit, limit] or a radius outside [0, limit] (metres).
         """
         self._check_count("circles", n)
         self._check_position("circles", position)
         limit = self._check_limit("circles", limit)
+        backoff = self._check_backoff("circles", backoff)
         blk = self._add_block(name, 3 * n, "circles", pad=[0.0, 0.0, 0.0], item=3)
         blk.fields = ["cx", "cy", "r"]
         self._set_bounds(blk, ([-limit, -limit, 0.0] * n, [limit] * (3 * n)))
@@ -340,10 +343,11 @@ class Problem:
         ix, iy = position
         for c in range(n):
             cx, cy, r = sym[3 * c], sym[3 * c + 1], sym[3 * c + 2]
-            ext = ca.fabs(r) + BBOX_MARGIN
+            ext = ca.fabs(r) + backoff + BBOX_MARGIN
             bbox = self.derived(f"{name}_{c}_bbox", ca.vertcat(cx - ext, cx + ext, cy - ext, cy + ext))
+            rb = ca.if_else(r > 0, r + backoff, r) if backoff > 0 else r
 
-            def build(s: Stage, cx=cx, cy=cy, r=r) -> ca.SX:
+            def build(s: Stage, cx=cx, cy=cy, r=rb) -> ca.SX:
                 px, py = s.x_next[ix], s.x_next[iy]
                 return r * r - (px - cx) ** 2 - (py - cy) ** 2
 
@@ -357,7 +361,7 @@ class Problem:
 
     def segments(self, n: int, safety: Number, name: str = "segments",
                  position: Tuple[int, int] = (0, 1), group: str = "obstacles",
-                 shape: str = "rectangle", limit: Number = 1e4) -> ca.SX:
+                 shape: str = "rectangle", limit: Number = 1e4, backoff: Number = 0.0) -> ca.SX:
         """n wall-like segments (x1, y1, x2, y2) as a parameter block, grown by ``safety``.
 
         ``shape="rectangle"`` (the paper's): the entry is the product of four
@@ -371,19 +375,22 @@ class Problem:
         ``[d^2 - dist^2]+^2`` has a Lipschitz gradient everywhere. A
         zero-length segment gives a disc of radius d.
 
-        Violation is measured as the depth inside the grown shape, in metres.
+        Violation is measured as the depth inside the grown shape, in metres. ``backoff``
+        grows the shape the solver plans with by that much more, while violations are still
+        measured against the shape grown by ``safety`` (constraint tightening, as for circles).
         Unused slot: far away. Every solve refuses a coordinate outside
         [-limit, limit] (metres).
         """
         self._check_count("segments", n)
         self._check_position("segments", position)
         limit = self._check_limit("segments", limit)
+        backoff = self._check_backoff("segments", backoff)
         if not isinstance(safety, (int, float)) or not math.isfinite(safety) or safety < 0:
             raise ProblemError(f"segments: safety must be a finite distance >= 0, got {safety!r}")
         if shape not in ("rectangle", "capsule"):
             raise ProblemError(f"segments: shape must be 'rectangle' or 'capsule', got {shape!r}")
         if shape == "capsule":
-            return self._capsules(n, float(safety), name, position, group, limit)
+            return self._capsules(n, float(safety), name, position, group, limit, backoff)
         blk = self._add_block(name, 4 * n, "segments", pad=[1000.0, 1000.0, 1000.001, 1000.0], item=4)
         blk.fields = ["x1", "y1", "x2", "y2"]
         self._set_bounds(blk, ([-limit] * (4 * n), [limit] * (4 * n)))
@@ -410,15 +417,16 @@ class Problem:
             tx, ty, mx, my, half = (gs[5 * j + i] for i in range(5))
             # the rectangle's corners are m +- half t +- d n, n = (-ty, tx) (from the parameters)
             gtx, gty, gmx, gmy, ghalf = geom[5 * j:5 * j + 5]
-            ex = ca.fabs(gtx) * ghalf + ca.fabs(gty) * d + BBOX_MARGIN
-            ey = ca.fabs(gty) * ghalf + ca.fabs(gtx) * d + BBOX_MARGIN
+            ex = ca.fabs(gtx) * (ghalf + backoff) + ca.fabs(gty) * (d + backoff) + BBOX_MARGIN
+            ey = ca.fabs(gty) * (ghalf + backoff) + ca.fabs(gtx) * (d + backoff) + BBOX_MARGIN
             bbox = self.derived(f"{name}_{j}_bbox", ca.vertcat(gmx - ex, gmx + ex, gmy - ey, gmy + ey))
 
             def build(s: Stage, tx=tx, ty=ty, mx=mx, my=my, half=half) -> ca.SX:
                 px, py = s.x_next[ix], s.x_next[iy]
                 a = tx * (px - mx) + ty * (py - my)
                 b = -ty * (px - mx) + tx * (py - my)
-                return pos(half - a) * pos(half + a) * pos(d - b) * pos(d + b)
+                hb, db = half + backoff, d + backoff
+                return pos(hb - a) * pos(hb + a) * pos(db - b) * pos(db + b)
 
             def depth(s: Stage, tx=tx, ty=ty, mx=mx, my=my, half=half) -> ca.SX:
                 px, py = s.x_next[ix], s.x_next[iy]
@@ -431,7 +439,7 @@ class Problem:
         return blk.symbol
 
     def _capsules(self, n: int, d: float, name: str, position: Tuple[int, int], group: str,
-                  limit: float) -> ca.SX:
+                  limit: float, backoff: float = 0.0) -> ca.SX:
         blk = self._add_block(name, 4 * n, "segments", pad=[1000.0, 1000.0, 1000.001, 1000.0], item=4)
         blk.fields = ["x1", "y1", "x2", "y2"]
         self._set_bounds(blk, ([-limit] * (4 * n), [limit] * (4 * n)))
@@ -452,7 +460,7 @@ class Problem:
 
         for j in range(n):
             x1, y1, x2, y2 = (sym[4 * j + i] for i in range(4))
-            m = d + BBOX_MARGIN
+            m = d + backoff + BBOX_MARGIN
             bbox = self.derived(f"{name}_{j}_bbox", ca.vertcat(ca.fmin(x1, x2) - m, ca.fmax(x1, x2) + m,
                                                               ca.fmin(y1, y2) - m, ca.fmax(y1, y2) + m))
 
@@ -465,7 +473,7 @@ class Problem:
 
             def build(s: Stage, offset=offset) -> ca.SX:
                 ex, ey = offset(s)
-                return d * d - ex * ex - ey * ey
+                return (d + backoff) ** 2 - ex * ex - ey * ey
 
             def depth(s: Stage, offset=offset) -> ca.SX:
                 ex, ey = offset(s)
@@ -496,6 +504,12 @@ class Problem:
     def _check_count(self, what: str, n: int) -> None:
         if not isinstance(n, int) or isinstance(n, bool) or n < 0:
             raise ProblemError(f"{what}: the count must be an integer >= 0, got {n!r}")
+
+    def _check_backoff(self, what: str, backoff: Number) -> float:
+        if not isinstance(backoff, (int, float)) or isinstance(backoff, bool) or not math.isfinite(backoff) \
+                or backoff < 0:
+            raise ProblemError(f"{what}: backoff must be a finite distance >= 0, got {backoff!r}")
+        return float(backoff)
 
     def _check_limit(self, what: str, limit: Number) -> float:
         if not isinstance(limit, (int, float)) or isinstance(limit, bool) or not math.isfinite(limit) \

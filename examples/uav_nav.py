@@ -52,10 +52,10 @@ def dynamics(x: ca.SX, u: ca.SX, p: Any) -> ca.SX:
 FORMULATIONS: Dict[str, Dict[str, Any]] = {
     "default": dict(outer_method="alm", rate_limits="projected", penalty_update="violated", stop_on="scaled_residual",
                     max_outer_iterations=30, sufficient_decrease=0.25, safety_guard=True,
-                    guard_tolerance=5e-3),
+                    guard_tolerance=5e-3, obstacle_backoff=0.03),
     "paper": dict(outer_method="penalty", rate_limits="penalty", penalty_update="all", stop_on="scaled_residual",
                   max_outer_iterations=4, sufficient_decrease=0.0, safety_guard=False,
-                  guard_tolerance=5e-3),
+                  guard_tolerance=5e-3, obstacle_backoff=0.0),
 }
 
 
@@ -66,8 +66,9 @@ def make_problem(name: str = "uav_nav", n_circles: int = 5, n_segments: int = 10
     """The flagship problem; ``n_circles = n_segments = 0`` gives the tracking-only NMPC.
 
     ``formulation``: "default" (augmented Lagrangian, rate limits exact by projection, the
-    safety guard on, at most 30 outer iterations within the time budget: the constraints are
-    met to 1 mm and 1 mrad) or "paper" (the paper's quadratic penalty, q = 1e3 x 4^i for four
+    safety guard on, at most 30 outer iterations within the time budget, obstacles planned with a
+    3 cm back-off so that the plant's drift from the Euler prediction stays outside the margin:
+    the constraints are met to 1 mm and 1 mrad) or "paper" (the paper's quadratic penalty, q = 1e3 x 4^i for four
     outer iterations, rate limits penalised, no guard).
     ``segment_shape``: "rectangle" (the paper's product of four line terms) or
     "capsule" (points within d_s of the segment). ``outer_method``: "penalty"
@@ -87,6 +88,7 @@ def make_problem(name: str = "uav_nav", n_circles: int = 5, n_segments: int = 10
         form["safety_guard"] = bool(safety_guard)
     if n_circles + n_segments == 0:
         form["safety_guard"] = False  # nothing to guard: the tracking-only NMPC
+    backoff = form.pop("obstacle_backoff")
     w = {k: list(v) for k, v in WEIGHTS.items()}
     for k, v in (tuning or {}).items():
         if k not in w:
@@ -102,8 +104,8 @@ def make_problem(name: str = "uav_nav", n_circles: int = 5, n_segments: int = 10
     prob.parameter("uprev", 3, default=[G, 0.0, 0.0])
     prob.initial_state("x0")
     prob.previous_input("uprev")
-    prob.circles(n_circles)
-    prob.segments(n_segments, safety=SAFETY, shape=segment_shape)
+    prob.circles(n_circles, backoff=backoff)
+    prob.segments(n_segments, safety=SAFETY, shape=segment_shape, backoff=backoff)
     if tunable:
         Qx = ca.diag(prob.weight("qx", w["Qx"]))
         Qu = ca.diag(prob.weight("qu", w["Qu"]))

@@ -377,3 +377,35 @@ def test_examples_meet_constraints_and_agree_with_ipopt(example, tmp_path_factor
     met = sum(m for _, _, m, _ in rows)
     assert met >= 0.95 * len(rows), rows
     assert sum(ok) >= 0.95 * len(ok) and len(ok) >= 0.95 * len(rows)
+
+
+def test_backoff_plans_outside_and_measures_the_true_shape(tmp_path):
+    """circles(backoff=b): h is that of the circle grown by b, the violation that of the circle
+    itself; an unused slot (r = 0) stays unused."""
+    prob = codegen.Problem("boff", nx=2, nu=2, horizon=3, ts=0.1)
+    prob.parameter("x0", 2)
+    prob.initial_state("x0")
+    prob.discrete_dynamics(lambda x, u, p: x + 0.1 * u)
+    prob.stage_cost(lambda s: ca.sumsqr(s.u))
+    prob.input_bounds([-1.0, -1.0], [1.0, 1.0])
+    prob.circles(2, backoff=0.05)
+    s = codegen.load(codegen.build(prob, tmp_path))
+    z = np.zeros(6)  # the point stays at x0
+    for d, inside_h, viol in ((1.02, True, 0.0), (0.98, True, 0.02), (1.06, False, 0.0)):
+        p = s.parameter_vector(x0=[d, 0.0], circles=[[0.0, 0.0, 1.0]])
+        _, h, _ = s.evaluate(p, z)
+        assert (h[0] > 0) == inside_h and h[0] == pytest.approx(1.05 ** 2 - d * d, abs=1e-12)
+        gv = (C.c_double * 1)()
+        cost, gn, met = C.c_double(), C.c_double(), C.c_int()
+        dp = C.POINTER(C.c_double)
+        pa = np.ascontiguousarray(p, float)
+        za = np.ascontiguousarray(z, float)
+        assess = getattr(s._lib, "boff_assess")
+        assert assess(s._ptr, pa.ctypes.data_as(dp), za.ctypes.data_as(dp), gv, C.byref(cost), C.byref(gn),
+                      C.byref(met)) == 0
+        assert gv[0] == pytest.approx(viol, abs=1e-12) and met.value == (viol <= TOL)
+    # the unused slot (r = 0, centre at the origin): no circle of radius b where the point is
+    _, h, _ = s.evaluate(s.parameter_vector(x0=[0.01, 0.0], circles=[[5.0, 5.0, 1.0]]), z)
+    assert h[1] <= 0 and h[0] <= 0
+    with pytest.raises(codegen.ProblemError, match="backoff must be a finite distance >= 0"):
+        codegen.Problem("b2", nx=2, nu=1, horizon=2, ts=0.1).circles(1, backoff=-0.1)
