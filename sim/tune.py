@@ -12,7 +12,7 @@ constraint group. ``SPACE.toml`` overrides ranges, pins entries or adds settings
 
 One trial flies every scenario of the battery (with each perception asked for) with one set of
 values and is scored by `score`: a collision, a clearance below the required minimum, a missed
-goal or a constraint group violated beyond the allowed ||G|| makes the trial infeasible (Optuna's constraint, never averaged into the objective); among
+goal or a constraint group violated beyond the allowed violation (metres, radians) makes the trial infeasible (Optuna's constraint, never averaged into the objective); among
 feasible trials the objective is the mean time to goal. Trials are Dask tasks (`fly_trial`): on an
 embedded ``LocalCluster`` of K worker processes, or on the cluster at ``--scheduler``. The study
 lives in ``DIR/study.db`` (SQLite, written by this process only), so a killed run resumes and
@@ -501,7 +501,7 @@ class Score:
 
     objective: mean time to goal over the runs [s] (a missed goal counts as the run's time limit);
     constraints: (collisions, clearance shortfall [m], missed goals, excess of the largest per-group
-    ||G|| the solver reported over the allowed violation), all <= 0 when feasible.
+    violation the solver reported, in metres and radians, over the allowed one), all <= 0 when feasible.
     """
 
     objective: float

@@ -204,7 +204,7 @@ def write_report(out: Path, client: Any, study: Any, rows: Sequence[dict[str, An
              f"{len(rows)} trials in the study ({len(done)} complete, {len(feas)} feasible, "
              f"{sum(r['state'] == 'FAIL' for r in rows)} failed); {len(space.dims)} searched dimensions. "
              f"A trial is feasible when no run collides, every run reaches the goal, the minimum "
-             f"clearance is at least {min_clearance:.2f} m and no constraint group's ||G|| exceeds "
+             f"clearance is at least {min_clearance:.2f} m and no constraint group's violation (metres, radians) exceeds "
              f"{max_violation:g} at any step; the objective is the mean time to goal.", ""]
     if workers:
         lines += [f"Workers of this run: {', '.join(workers)}.", ""]
@@ -226,7 +226,7 @@ def write_report(out: Path, client: Any, study: Any, rows: Sequence[dict[str, An
                   f"| feasible | {_f(d['feasible'])} | {_f(b['feasible'])} |",
                   f"| mean solve time [ms] | {_f(d['solve_time_mean_ms'])} | {_f(b['solve_time_mean_ms'])} |",
                   f"| max solve time [ms] | {_f(d['solve_time_max_ms'])} | {_f(b['solve_time_max_ms'])} |",
-                  f"| largest per-group violation ||G|| | {_f(d.get('max_violation'), 4)} | "
+                  f"| largest per-group violation [m, rad] | {_f(d.get('max_violation'), 4)} | "
                   f"{_f(b.get('max_violation'), 4)} |",
                   f"| steps at the time bound (worst run) | {_f(d.get('time_bound_fraction'), 3)} | "
                   f"{_f(b.get('time_bound_fraction'), 3)} |", ""]
@@ -241,7 +241,7 @@ def write_report(out: Path, client: Any, study: Any, rows: Sequence[dict[str, An
                   f"Held out, mean time to goal: defaults {hs['defaults'].objective:.2f} s "
                   f"({verdict(hs['defaults'], min_clearance, max_violation)}), best {hs['best'].objective:.2f} s "
                   f"({verdict(hs['best'], min_clearance, max_violation)}); largest per-group violation "
-                  f"||G||: defaults {hs['defaults'].max_violation:.4f}, best {hs['best'].max_violation:.4f}.", ""]
+                  f"[m, rad]: defaults {hs['defaults'].max_violation:.4f}, best {hs['best'].max_violation:.4f}.", ""]
         figs["holdout_paths"] = plot_paths(holdout, flown["holdout"], out / "holdout_paths.png",
                                            "Held-out scenarios: best trial against the defaults")
     if best is not None:
