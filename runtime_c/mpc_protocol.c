@@ -63,33 +63,37 @@ static size_t utf8_clip(const char *s, size_t n)
     return (n - (k - 1) >= lead) ? n : k - 1;
 }
 
-/* Set w->err (code and printf-style message); returns -1. */
-static int set_error(mpc_proto_work *w, int code, const char *fmt, ...)
+/* Set w->err (code and message from a va_list); returns -1. */
+static int vset_error(mpc_proto_work *w, int code, const char *fmt, va_list ap)
 {
-    va_list ap;
     size_t n;
     w->err.code = code;
-    va_start(ap, fmt);
     vsnprintf(w->err.message, sizeof w->err.message, fmt, ap);
-    va_end(ap);
     n = strlen(w->err.message);
     w->err.message[utf8_clip(w->err.message, n)] = '\0';
     w->req.kind = MPC_REQ_NONE;
     return -1;
 }
 
+/* Set w->err (code and printf-style message); returns -1. */
+static int set_error(mpc_proto_work *w, int code, const char *fmt, ...)
+{
+    va_list ap;
+    int rc;
+    va_start(ap, fmt);
+    rc = vset_error(w, code, fmt, ap);
+    va_end(ap);
+    return rc;
+}
+
 int mpc_proto_fail(mpc_proto_work *w, int code, const char *fmt, ...)
 {
     va_list ap;
-    size_t n;
-    w->err.code = code;
+    int rc;
     va_start(ap, fmt);
-    vsnprintf(w->err.message, sizeof w->err.message, fmt, ap);
+    rc = vset_error(w, code, fmt, ap);
     va_end(ap);
-    n = strlen(w->err.message);
-    w->err.message[utf8_clip(w->err.message, n)] = '\0';
-    w->req.kind = MPC_REQ_NONE;
-    return -1;
+    return rc;
 }
 
 static int all_finite(const double *x, size_t n, size_t *bad)

@@ -475,7 +475,7 @@ static int group_violation(const mpc_problem *p, const double *z, const double *
 {
     int i, g;
     if (p->violation) {
-        if (p->violation(p->ctx, z, viol) != MPC_EVAL_OK) return 0;
+        if (p->violation(p->ctx, z, h, viol) != MPC_EVAL_OK) return 0;
         for (g = 0; g < p->ngroups; ++g)
             if (!(viol[g] >= 0.0)) return 0; /* NaN is a failed evaluation, never "met" */
         return 1;

@@ -54,10 +54,11 @@ typedef struct {
     /*
      * The largest violation per group at z, in the constraints' own units
      * (metres of penetration for obstacles, input units for rate limits,
-     * the units of h for user constraints; 0 where met), ngroups values.
-     * NULL: max_i G_i per group. Returns MPC_EVAL_OK or MPC_EVAL_FAILED.
+     * the units of h for user constraints; 0 where met), ngroups values,
+     * given h(z) already computed. NULL: max_i G_i per group. Returns
+     * MPC_EVAL_OK or MPC_EVAL_FAILED.
      */
-    int (*violation)(void *ctx, const double *z, double *group_violation);
+    int (*violation)(void *ctx, const double *z, const double *h, double *group_violation);
 } mpc_problem;
 
 /* Settings of one solve; defaults come from the generated header. */
