@@ -1,0 +1,428 @@
+"""Lowering: a checked problem and its per-stage CasADi functions (what the generator emits)."""
+from __future__ import annotations
+
+import math
+from typing import TYPE_CHECKING, Dict, List, Optional, Tuple
+
+import casadi as ca
+
+from .errors import ProblemError
+from .symbols import _NAME_RE, Params, Stage, _as_column, pos
+
+if TYPE_CHECKING:
+    from .problem import Problem
+
+
+class _StateTrig:
+    """While the dynamics are built, casadi.sin and casadi.cos of a state element
+    return symbols (S_j, C_j), so that the generated backward kernel can take
+    their values from the forward pass instead of calling sin and cos again."""
+
+    def __init__(self, x: ca.SX):
+        self.x = x
+        self.used: Dict[int, Tuple[ca.SX, ca.SX]] = {}
+        self._orig = (ca.sin, ca.cos)
+
+    def _index(self, a) -> Optional[int]:
+        if not isinstance(a, ca.SX) or a.shape != (1, 1) or not a.is_symbolic():
+            return None
+        for j in range(self.x.shape[0]):
+            if ca.is_equal(a, self.x[j]):
+                return j
+        return None
+
+    def _pair(self, j: int) -> Tuple[ca.SX, ca.SX]:
+        if j not in self.used:
+            self.used[j] = (ca.SX.sym(f"sin_x{j}"), ca.SX.sym(f"cos_x{j}"))
+        return self.used[j]
+
+    def __enter__(self) -> "_StateTrig":
+        sin0, cos0 = self._orig
+
+        def sin(a):
+            j = self._index(a)
+            return sin0(a) if j is None else self._pair(j)[0]
+
+        def cos(a):
+            j = self._index(a)
+            return cos0(a) if j is None else self._pair(j)[1]
+
+        ca.sin, ca.cos = sin, cos
+        return self
+
+    def __exit__(self, *exc) -> None:
+        ca.sin, ca.cos = self._orig
+
+    def states(self) -> List[int]:
+        """The state indices whose sin and cos were taken, in T's order."""
+        return sorted(self.used)
+
+    def symbols(self) -> Tuple[ca.SX, ca.SX]:
+        """T (S_j, C_j per state, in order) and its expression (sin x_j, cos x_j)."""
+        js = self.states()
+        if not js:
+            return ca.SX(0, 1), ca.SX(0, 1)
+        sin0, cos0 = self._orig
+        sym = ca.vertcat(*[v for j in js for v in self.used[j]])
+        expr = ca.vertcat(*[v for j in js for v in (sin0(self.x[j]), cos0(self.x[j]))])
+        return sym, expr
+
+
+class FinalProblem:
+    """A checked problem with its per-stage CasADi functions, ready for the generator."""
+
+    def __init__(self, prob: "Problem"):
+        self.src = prob
+        P = prob
+        if P._dyn is None:
+            raise ProblemError("dynamics: missing; call continuous_dynamics(...) or discrete_dynamics(...)")
+        if P._stage_cost is None:
+            raise ProblemError("stage_cost: missing; call stage_cost(fn) with a scalar stage cost")
+        if P._lower is None or P._upper is None:
+            raise ProblemError("input_bounds: missing; call input_bounds(lower, upper) with nu numbers each")
+        if len(P._lower) != P.nu or len(P._upper) != P.nu:
+            raise ProblemError(f"input_bounds: expected {P.nu} numbers each, got {len(P._lower)} and {len(P._upper)}")
+        for i, (lo, up) in enumerate(zip(P._lower, P._upper)):
+            if math.isnan(lo) or math.isnan(up) or lo > up or lo == math.inf or up == -math.inf:
+                raise ProblemError(f"input_bounds: entry {i} needs lower <= upper, got [{lo}, {up}]")
+        if P._x0_block is None:
+            raise ProblemError("initial_state: missing; bind the parameter block of x_0 with initial_state(name)")
+        for what, b, size in (("initial_state", P._x0_block, P.nx), ("previous_input", P._uprev_block, P.nu)):
+            if b is None:
+                continue
+            if b not in P.blocks:
+                raise ProblemError(f"{what}: parameter block {b!r} does not exist")
+            if P.blocks[b].size != size:
+                raise ProblemError(f"{what}: block {b!r} has {P.blocks[b].size} numbers, expected {size}")
+        if P._initial_guess is not None and len(P._initial_guess) != P.nu:
+            raise ProblemError(f"initial_guess: expected {P.nu} numbers, got {len(P._initial_guess)}")
+        P.settings_obj.validate()
+
+        self.name = P.name
+        self.nx, self.nu, self.N, self.ts = P.nx, P.nu, P.N, P.ts
+        self.np = P.np
+        self.nz = P.N * P.nu
+        self.blocks = list(P.blocks.values())
+        self.settings = P.settings_obj
+        self.x0_offset = P.blocks[P._x0_block].offset
+        self.uprev_offset = P.blocks[P._uprev_block].offset if P._uprev_block else -1
+        lo = [max(v, -1e300) for v in P._lower]
+        up = [min(v, 1e300) for v in P._upper]
+        self.lower, self.upper = lo, up
+        if P._initial_guess is not None:
+            g = P._initial_guess
+        else:
+            g = [min(max(0.0, l), u) for l, u in zip(lo, up)]
+        self.initial_guess = [min(max(v, l), u) for v, l, u in zip(g, lo, up)]
+
+        x = ca.SX.sym("x", P.nx)
+        u = ca.SX.sym("u", P.nu)
+        up_ = ca.SX.sym("u_prev", P.nu)
+        psyms = [b.symbol for b in self.blocks]
+        p = ca.vertcat(*psyms) if psyms else ca.SX(0, 1)
+        self.d = ca.vertcat(*[ds for _, ds, _ in P._derived]) if P._derived else ca.SX(0, 1)
+        self.d_expr = ca.vertcat(*[de for _, _, de in P._derived]) if P._derived else ca.SX(0, 1)
+        self.nd = int(self.d.shape[0])
+        if self.nd:
+            pset = set(ca.symvar(p)) if p.numel() else set()
+            extra = [str(v) for v in ca.symvar(self.d_expr) if v not in pset]
+            if extra:
+                raise ProblemError(f"derived: depends on symbols that are not parameter blocks: {', '.join(extra)}")
+        params = Params(P.blocks)
+        self.x, self.u, self.u_prev, self.p = x, u, up_, p
+
+        # dynamics; sin and cos of a state are handed over as symbols T, so the
+        # backward kernel takes their values from the forward pass
+        kind, f, integ, sub = P._dyn
+        trig = _StateTrig(x)
+        try:
+            trig.__enter__()
+            if kind == "discrete":
+                xn = _as_column(f(x, u, params), "discrete dynamics F(x, u, p)", P.nx)
+            else:
+                def fc(xx):
+                    return _as_column(f(xx, u, params), "continuous dynamics f(x, u, p)", P.nx)
+                h = P.ts / sub
+                xn = x
+                fc(x)  # shape check at x
+                for _ in range(sub):
+                    if integ == "euler":
+                        xn = xn + h * fc(xn)
+                    else:
+                        k1 = fc(xn)
+                        k2 = fc(xn + h / 2 * k1)
+                        k3 = fc(xn + h / 2 * k2)
+                        k4 = fc(xn + h * k3)
+                        xn = xn + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        except ProblemError:
+            raise
+        except Exception as e:  # CasADi shape errors and the like
+            raise ProblemError(f"dynamics: evaluating the function failed: {e}") from e
+        finally:
+            trig.__exit__()
+        self.trig_sym, self.trig_expr = trig.symbols()
+        self.ntrig = int(self.trig_sym.shape[0])
+        self.trig_states = trig.states()
+        self.x_next_T = xn
+        self.x_next = ca.substitute(xn, self.trig_sym, self.trig_expr) if self.ntrig else xn
+        xn = self.x_next
+        # costs and constraints are built on a free symbol for x_{k+1}, so their
+        # reverse-mode products need no second pass through the dynamics
+        xn_s = ca.SX.sym("x_next", P.nx)
+        self.xn_sym = xn_s
+        stage = Stage(x, u, up_, xn_s, params)
+
+        # cost
+        try:
+            l = P._stage_cost(stage)
+        except Exception as e:
+            raise ProblemError(f"stage_cost: evaluating the function failed: {e}") from e
+        l = self._scalar(l, "stage_cost")
+        if P._terminal_cost is not None:
+            try:
+                V = P._terminal_cost(x, params)
+            except Exception as e:
+                raise ProblemError(f"terminal_cost: evaluating the function failed: {e}") from e
+            V = self._scalar(V, "terminal_cost")
+        else:
+            V = ca.SX(0.0)
+        self.l_free = l
+        self.l, self.V = ca.substitute(l, xn_s, xn), V
+        if P._fallback is not None:
+            try:
+                fb = P._fallback(x, params)
+            except Exception as e:
+                raise ProblemError(f"fallback_input: evaluating the function failed: {e}") from e
+            self.fallback = _as_column(fb, "fallback_input", P.nu)
+        else:
+            self.fallback = ca.DM(self.initial_guess)
+
+        # constraints; rate limits handled exactly (projected) leave h and become chains of z
+        hs, kinds, groups, self.constraint_layout = [], [], [], []
+        self.group_names: List[str] = []
+        #: per input: (max rate, group index) of the exact rate-limit chains
+        self.rate_chains: Dict[int, Tuple[float, int]] = {}
+        projected = self.settings.rate_limits == "projected"
+        for cs in P._constraints:
+            if cs.rates is not None and projected:
+                if cs.group not in self.group_names:
+                    self.group_names.append(cs.group)
+                gi = self.group_names.index(cs.group)
+                for i, r in zip(*cs.rates):
+                    old = self.rate_chains.get(i)
+                    if old is not None and old[1] != gi:
+                        raise ProblemError(f"rate_limit: input {i} is rate-limited in two groups "
+                                           f"({self.group_names[old[1]]!r} and {cs.group!r})")
+                    self.rate_chains[i] = (min(r, old[0]) if old else r, gi)
+                continue
+            try:
+                e = cs.build(stage)
+            except ProblemError:
+                raise
+            except Exception as ex:
+                raise ProblemError(f"{cs.label}: evaluating the function failed: {ex}") from ex
+            e = _as_column(e, cs.label)
+            if cs.group not in self.group_names:
+                self.group_names.append(cs.group)
+            gi = self.group_names.index(cs.group)
+            self.constraint_layout.append({"label": cs.label, "group": cs.group, "kind": cs.kind,
+                                           "offset": len(kinds), "count": int(e.shape[0])})
+            hs.append(e)
+            self.constraint_layout[-1]["_expr"] = e
+            if cs.measure is not None:
+                try:
+                    m = _as_column(cs.measure(stage), f"{cs.label} (violation measure)", int(e.shape[0]))
+                except ProblemError:
+                    raise
+                except Exception as ex:
+                    raise ProblemError(f"{cs.label}: evaluating its violation measure failed: {ex}") from ex
+                self.constraint_layout[-1]["_measure"] = m
+                self.constraint_layout[-1]["measure"] = True
+            if cs.bbox is not None:
+                self.constraint_layout[-1]["bbox_offset"] = self._derived_offset(cs.bbox)
+                self.constraint_layout[-1]["position"] = list(cs.position)
+            kinds += [1 if cs.kind == "eq" else 0] * e.shape[0]
+            groups += [gi] * e.shape[0]
+        self.h = ca.substitute(ca.vertcat(*hs), xn_s, xn) if hs else ca.SX(0, 1)
+        # sets without a bounding box are computed by the stage kernel; the others by
+        # their own kernels, only where x_{k+1} is inside the box
+        base = [c for c in self.constraint_layout if "bbox_offset" not in c]
+        off = 0
+        for c in base:
+            c["base_offset"] = off
+            off += c["count"]
+        self.nh_base = off
+        self.h_base = ca.substitute(ca.vertcat(*[c["_expr"] for c in base]), xn_s, xn) if base else ca.SX(0, 1)
+        self.nh_stage = int(self.h.shape[0])
+        self.nh = self.nh_stage * P.N
+        self.is_eq_stage = kinds
+        self.group_stage = groups
+        if not self.group_names:
+            self.group_names = ["none"]
+        for gname in self.group_names:
+            if not isinstance(gname, str) or not _NAME_RE.match(gname):
+                raise ProblemError(f"constraint group {gname!r}: expected a lower-case C identifier such as 'obstacles'")
+        if len(self.group_names) > 16:
+            raise ProblemError(f"constraint groups: at most 16, got {len(self.group_names)}: "
+                               f"{', '.join(self.group_names)}")
+        # the range every solve checks, per entry of p (infinite: any finite value)
+        self.p_lower: List[float] = []
+        self.p_upper: List[float] = []
+        for b in self.blocks:
+            self.p_lower += b.lower if b.lower is not None else [-math.inf] * b.size
+            self.p_upper += b.upper if b.upper is not None else [math.inf] * b.size
+        self.has_p_bounds = any(math.isfinite(v) for v in self.p_lower + self.p_upper)
+        gg = self.settings.guard_group
+        self.guard_group_index = self.group_names.index(gg) if gg in self.group_names else -1
+        if self.settings.safety_guard and self.guard_group_index < 0:
+            raise ProblemError(f"settings.safety_guard: the guarded group {gg!r} has no constraints; "
+                               f"groups: {', '.join(self.group_names)}")
+
+        # what may each function depend on
+        allowed = set(ca.symvar(ca.vertcat(x, u, up_, p, self.d)))
+        for what, e in (("stage_cost", self.l), ("terminal_cost", V), ("constraints", self.h),
+                        ("dynamics", xn), ("fallback_input", ca.SX(self.fallback))):
+            extra = [str(s) for s in ca.symvar(e) if s not in allowed] if e.numel() else []
+            if extra:
+                raise ProblemError(f"{what}: depends on symbols that are not the state, input or a "
+                                   f"parameter block: {', '.join(extra)}")
+        if self.uprev_offset < 0:
+            uses = [what for what, e in (("stage_cost", self.l), ("constraints", self.h))
+                    if e.numel() and ca.depends_on(e, up_)]
+            if self.rate_chains:
+                uses.append("rate_limit")
+            if uses:
+                raise ProblemError(f"previous_input: {' and '.join(uses)} use u_prev, so u_(-1) is needed; "
+                                   f"bind a parameter block of size {P.nu} with previous_input(name)")
+
+    def _derived_offset(self, sym: ca.SX) -> int:
+        """Index in d of the first entry of a derived symbol vector."""
+        off = 0
+        for _, ds, _ in self.src._derived:
+            if ds.shape == sym.shape and ca.is_equal(ds, sym):
+                return off
+            off += ds.shape[0]
+        raise ProblemError("internal: a bounding box is not among the derived quantities")
+
+    @staticmethod
+    def _scalar(e, what: str) -> ca.SX:
+        if isinstance(e, (int, float)):
+            return ca.SX(float(e))
+        if isinstance(e, ca.DM):
+            e = ca.SX(e)
+        if not isinstance(e, ca.SX):
+            raise ProblemError(f"{what}: expected a scalar CasADi SX expression, got {type(e).__name__}")
+        if e.shape != (1, 1):
+            raise ProblemError(f"{what}: expected a scalar, got shape {e.shape}")
+        return e
+
+    # ----------------------------------------------------------- CasADi functions
+    def pen_expr(self, w: ca.SX, s: ca.SX) -> ca.SX:
+        """sum_i w_i pen_i(h_i + s_i) with pen = [v]+^2 (inequality) or v^2 (equality)."""
+        terms = []
+        for i in range(self.nh_stage):
+            v = self.h[i] + s[i]
+            v = v if self.is_eq_stage[i] else pos(v)
+            terms.append(w[i] * v * v)
+        return ca.sum1(ca.vertcat(*terms)) if terms else ca.SX(0.0)
+
+    def functions(self) -> Dict[str, ca.Function]:
+        """The per-stage kernels the generated C calls (names prefixed with the solver name).
+
+        - ``prep(p) -> d``: parameter-only quantities, once per solve;
+        - ``stage_val(x, u, u_prev, p, d) -> (x_next, l, h_base)``: the forward pass, with
+          the entries of the constraint sets that have no bounding box;
+        - ``cset<j>_val(x, u, u_prev, x_next, p, d) -> h_j``: a set with a bounding box
+          (an obstacle), called only where x_{k+1} is inside the box: outside it every
+          entry is inactive, so G and the gradient are exactly those of h_j = 0;
+        - ``core_adj(x, u, u_prev, p, d, lam) -> (g_x, g_u, g_up)``: gradient of
+          l + lam' F(x, u) (cost and dynamics, no constraints);
+        - ``cset<j>_adj(x, u, u_prev, x_next, p, d, mu) -> (g_x, g_u, g_up, g_xn)``:
+          gradient of mu' h_j for constraint set j, called only for stages where
+          some entry of the set is active (mu != 0): an inactive inequality adds
+          exactly nothing to the gradient;
+        - ``term_val``, ``term_adj``, ``fallback``.
+        """
+        n = self.name
+        x, u, up_, p, d, xn_s = self.x, self.u, self.u_prev, self.p, self.d, self.xn_sym
+        lam = ca.SX.sym("lam", self.nx)
+        T = self.trig_sym
+        # l + lam' F with sin/cos of the states as inputs T; d/dx_j adds the chain
+        # rule through T: dS_j/dx_j = C_j, dC_j/dx_j = -S_j
+        core = ca.substitute(self.l_free, self.xn_sym, self.x_next_T) + ca.dot(lam, self.x_next_T)
+        g_x = ca.gradient(core, x)
+        if self.ntrig:
+            gT = ca.gradient(core, T)
+            extra = [ca.SX(0)] * self.nx
+            for k, j in enumerate(self.trig_states):
+                extra[j] = extra[j] + gT[2 * k] * T[2 * k + 1] - gT[2 * k + 1] * T[2 * k]
+            g_x = g_x + ca.vertcat(*extra)
+        o = {"cse": True}  # common subexpressions eliminated
+        F = {
+            "prep": ca.Function(f"{n}_prep", [p], [self.d_expr], o),
+            "stage_val": ca.Function(f"{n}_stage_val", [x, u, up_, p, d],
+                                     [self.x_next, self.l, self.h_base, self.trig_expr], o),
+            "core_adj": ca.Function(f"{n}_core_adj", [x, u, up_, p, d, lam, T],
+                                    [g_x, ca.gradient(core, u), ca.gradient(core, up_)], o),
+            "term_val": ca.Function(f"{n}_term_val", [x, p, d], [self.V], o),
+            "term_adj": ca.Function(f"{n}_term_adj", [x, p, d], [self.V, ca.gradient(self.V, x)], o),
+            "fallback": ca.Function(f"{n}_fallback", [x, p, d], [ca.SX(self.fallback)], o),
+        }
+        for j, c in enumerate(self.constraint_layout):
+            mu = ca.SX.sym("mu", c["count"])
+            e = ca.dot(mu, c["_expr"])
+            if "bbox_offset" in c:
+                F[f"cset{j}_val"] = ca.Function(f"{n}_cset{j}_val", [x, u, up_, xn_s, p, d], [c["_expr"]], o)
+            if "_measure" in c:
+                F[f"cset{j}_viol"] = ca.Function(f"{n}_cset{j}_viol", [x, u, up_, xn_s, p, d], [c["_measure"]], o)
+            F[f"cset{j}_adj"] = ca.Function(
+                f"{n}_cset{j}_adj", [x, u, up_, xn_s, p, d, mu],
+                [ca.gradient(e, x), ca.gradient(e, u), ca.gradient(e, up_), ca.gradient(e, xn_s)], o)
+        return F
+
+    def horizon_functions(self) -> Dict[str, ca.Function]:
+        """Whole-horizon CasADi functions of (z, p): cost J, constraint vector h and G, the exact
+        rate chains as inequalities ("rate") and the violation measures ("measure").
+
+        For oracles (IPOPT) and for building the same problem in other tools.
+        """
+        z = ca.SX.sym("z", self.nz)
+        p = self.p
+        F = self.functions()
+        d = F["prep"](p)
+        xk = p[self.x0_offset:self.x0_offset + self.nx]
+        uprev = p[self.uprev_offset:self.uprev_offset + self.nu] if self.uprev_offset >= 0 else ca.SX.zeros(self.nu)
+        J = 0
+        hs, ms = [], []
+        for k in range(self.N):
+            uk = z[k * self.nu:(k + 1) * self.nu]
+            xn, lk, hb, _ = F["stage_val"](xk, uk, uprev, p, d)
+            J = J + lk
+            for j, c in enumerate(self.constraint_layout):
+                if "bbox_offset" in c:
+                    hj = F[f"cset{j}_val"](xk, uk, uprev, xn, p, d)
+                else:
+                    hj = hb[c["base_offset"]:c["base_offset"] + c["count"]]
+                hs.append(hj)
+                ms.append(F[f"cset{j}_viol"](xk, uk, uprev, xn, p, d) if f"cset{j}_viol" in F else hj)
+            xk, uprev = xn, uk
+        J = J + F["term_val"](xk, p, d)
+        h = ca.vertcat(*hs) if self.nh else ca.SX(0, 1)
+        eq = self.is_eq_stage * self.N
+        G = ca.vertcat(*[h[i] if eq[i] else pos(h[i]) for i in range(self.nh)]) if self.nh else ca.SX(0, 1)
+        # the exact rate chains as inequalities du - r <= 0, -du - r <= 0 (for hard-constraint oracles)
+        rate = []
+        for i, (r, _) in sorted(self.rate_chains.items()):
+            prev = uprev[i]
+            for k in range(self.N):
+                du = z[k * self.nu + i] - prev
+                rate += [du - r, -du - r]
+                prev = z[k * self.nu + i]
+        hr = ca.vertcat(*rate) if rate else ca.SX(0, 1)
+        m = ca.vertcat(*ms) if self.nh else ca.SX(0, 1)
+        return {"J": ca.Function("J", [z, p], [J]), "h": ca.Function("h", [z, p], [h]),
+                "G": ca.Function("G", [z, p], [G]), "is_eq": eq,
+                "rate": ca.Function("rate", [z, p], [hr]),
+                # per entry of h, the violation measure in the constraint's own units (positive exactly
+                # where h > 0): the constraints as an oracle states them, measure <= 0
+                "measure": ca.Function("measure", [z, p], [m])}
