@@ -95,6 +95,19 @@ def source_fingerprint() -> str:
     return h.hexdigest()
 
 
+def runtime_prefix_header(name: str) -> str:
+    """runtime/mpc_prefix.h of a generated folder: the runtime's symbols prefixed with ``name``.
+
+    With it, that folder's runtime compiles ``mpc_solve`` as ``<name>_mpc_solve``
+    and so on (see runtime_c/mpc_namespace.h), whatever build compiles it, so
+    the objects of several generated solvers link into one program.
+    """
+    return (f"/*\n * mpc_prefix.h - the runtime of solver \"{name}\": its external symbols are\n"
+            f" * {name}_mpc_solve, {name}_mpcj_next, ... (see mpc_namespace.h).\n */\n"
+            f"#ifndef MPC_PREFIX_H\n#define MPC_PREFIX_H\n#ifndef MPC_PREFIX\n#define MPC_PREFIX {name}\n"
+            f"#endif\n#endif /* MPC_PREFIX_H */\n")
+
+
 def workspace_doubles(nz: int, nh: int, memory: int) -> int:
     """The same formula as the runtime's mpc_workspace_doubles()."""
     return 11 * nz + 2 * memory * nz + 2 * memory + 7 * nh
@@ -223,6 +236,8 @@ def generate(problem: Union[Problem, FinalProblem], out_dir: Union[str, Path] = 
     rt.mkdir(exist_ok=True)
     for src in sorted(RUNTIME.glob("*.[ch]")):
         shutil.copy2(src, rt / src.name)
+    # this copy's external symbols carry the solver's name (runtime_c/mpc_namespace.h)
+    (rt / "mpc_prefix.h").write_text(runtime_prefix_header(fp.name))
     server_sources = [f"runtime/{n}" for n in SERVER_RUNTIME if (RUNTIME / n).exists()]
     if len(server_sources) != len(SERVER_RUNTIME) or not (TEMPLATES / "server.c.j2").exists():
         server_sources = []

@@ -16,6 +16,8 @@
 #ifndef MPC_JSON_H
 #define MPC_JSON_H
 
+#include "mpc_namespace.h" /* first: the prefixed names of the runtime's symbols */
+
 #include <stddef.h>
 
 #ifdef __cplusplus

@@ -7,6 +7,8 @@
 #ifndef MPC_AUTH_H
 #define MPC_AUTH_H
 
+#include "mpc_namespace.h" /* first: the prefixed names of the runtime's symbols */
+
 #include <stddef.h>
 #include <stdint.h>
 

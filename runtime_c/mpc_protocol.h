@@ -14,6 +14,8 @@
 #ifndef MPC_PROTOCOL_H
 #define MPC_PROTOCOL_H
 
+#include "mpc_namespace.h" /* first: the prefixed names of the runtime's symbols */
+
 #include <stddef.h>
 #include <stdint.h>
 

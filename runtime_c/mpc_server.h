@@ -9,6 +9,8 @@
 #ifndef MPC_SERVER_H
 #define MPC_SERVER_H
 
+#include "mpc_namespace.h" /* first: the prefixed names of the runtime's symbols */
+
 #include <signal.h>
 #include <stddef.h>
 

@@ -7,6 +7,8 @@
 #ifndef MPC_SERVER_CLI_H
 #define MPC_SERVER_CLI_H
 
+#include "mpc_namespace.h" /* first: the prefixed names of the runtime's symbols */
+
 #include "mpc_types.h"
 
 #ifdef __cplusplus

@@ -13,6 +13,8 @@
 #ifndef MPC_SETS_H
 #define MPC_SETS_H
 
+#include "mpc_namespace.h" /* first: the prefixed names of the runtime's symbols */
+
 #ifdef __cplusplus
 extern "C" {
 #endif

@@ -5,6 +5,8 @@
 #ifndef MPC_TYPES_H
 #define MPC_TYPES_H
 
+#include "mpc_namespace.h" /* first: the prefixed names of the runtime's symbols */
+
 #ifdef __cplusplus
 extern "C" {
 #endif

@@ -14,6 +14,8 @@
 #ifndef MPC_PANOC_H
 #define MPC_PANOC_H
 
+#include "mpc_namespace.h" /* first: the prefixed names of the runtime's symbols */
+
 #include "mpc_types.h"
 
 #ifdef __cplusplus
