@@ -30,7 +30,7 @@ import tempfile
 import threading
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Dict, List, Optional, Sequence, Union
+from typing import Any, Dict, List, Literal, Optional, Sequence, Union
 
 import numpy as np
 
@@ -39,6 +39,10 @@ from .errors import SolverError
 STATUS_NAMES = {0: "Converged", 1: "NotConvergedIterations", 2: "NotConvergedOutOfTime",
                 3: "NotFiniteInput", 4: "NotConvergedNotFiniteComputation",
                 5: "GuardPreviousPlan", 6: "GuardFallback", 7: "NotConvergedInfeasible"}
+
+#: warm_start= of Solver.solve: the C API's mpc_warm_start values
+WARM_STARTS = {"shift": 0, "previous": 1, "none": 2}
+WarmStart = Literal["shift", "previous", "none"]
 
 #: mpc_error codes of the C API
 ERR_NOT_FINITE = -4
@@ -311,6 +315,10 @@ class Solver:
         self._use_groups = getattr(L, f"{n}_use_group_settings")
         self._set_guard = getattr(L, f"{n}_set_guard")
         self._set_guard.argtypes = [C.c_void_p, C.c_int, C.c_double]
+        self._set_warm_start = getattr(L, f"{n}_set_warm_start", None)
+        if self._set_warm_start is not None:
+            self._set_warm_start.restype = C.c_int
+            self._set_warm_start.argtypes = [C.c_void_p, C.c_int]
         dp = C.POINTER(C.c_double)
         for f in (self._init, self._reset, self._solve, self._evaluate, self._evaluate_grad):
             f.restype = C.c_int
@@ -438,7 +446,8 @@ class Solver:
 
     @_locked
     def reset(self) -> None:
-        """Forget the warm start (the next solve without a guess starts cold)."""
+        """Forget the warm start: the next solve without a guess starts from the fallback plan
+        (as ``warm_start="none"``)."""
         self._reset(self._ptr)
 
     # ---------------------------------------------------------------- input
@@ -482,11 +491,26 @@ class Solver:
     @_locked
     def solve(self, p: Optional[Sequence[float]] = None, initial_guess: Optional[Sequence[float]] = None,
               initial_lagrange_multipliers: Optional[Sequence[float]] = None,
-              initial_penalty: Optional[float] = None, **blocks: Any) -> SolverResult:
+              initial_penalty: Optional[float] = None, warm_start: WarmStart = "shift",
+              **blocks: Any) -> SolverResult:
         """Solve for parameter vector ``p`` (or named blocks); returns a :class:`SolverResult`.
 
-        Without ``initial_guess`` the previous solution is the warm start.
+        Without ``initial_guess``, ``warm_start`` says where the solve starts once a
+        previous solution exists: ``"shift"`` (the default) from that solution shifted by
+        one stage, z = (u_1, ..., u_{N-1}, u_{N-1}), as a receding horizon moves on;
+        ``"previous"`` from that solution as it is (a re-solve of the same instance);
+        ``"none"`` from the solver's fallback plan, as after :meth:`reset`. Before any
+        solution, and after :meth:`reset`, every mode starts from the fallback plan. Any
+        start is projected onto the input constraints. ``warm_start`` is ignored when
+        ``initial_guess`` is given.
         """
+        if not isinstance(warm_start, str) or warm_start not in WARM_STARTS:
+            raise SolverError(f"warm_start: expected one of {', '.join(map(repr, WARM_STARTS))}, "
+                              f"got {warm_start!r}")
+        if self._set_warm_start is None and warm_start != "previous":
+            raise SolverError(f"{self.name}: the library has no {self.name}_set_warm_start (built by an "
+                              f"older generator, it starts from the previous solution only); rebuild the "
+                              f"folder, or pass warm_start='previous'")
         if p is None:
             if not blocks:
                 raise SolverError("solve: give the parameter vector p or named blocks")
@@ -510,6 +534,8 @@ class Solver:
         z = np.zeros(self.nz)
         y = np.zeros(max(self.ny, 1))
         info = _Info()
+        if self._set_warm_start is not None:
+            self._set_warm_start(self._ptr, WARM_STARTS[warm_start])
         rc = self._solve(self._ptr, pa.ctypes.data_as(dp),
                          z0.ctypes.data_as(dp) if z0 is not None else None,
                          y0.ctypes.data_as(dp) if y0 is not None else None,

@@ -477,8 +477,14 @@ static int before_solve(mpc_proto_work *w)
             v->reset(v->solver);
         s->last_solved = 0;
     }
+    /* without a guess: the client's last solution shifted by one stage (u_1 .. u_{N-1},
+     * u_{N-1}), as the solver's own warm start; the solver projects it onto its set */
     if (!w->req.has_z0 && c->has_z) {
-        memcpy(w->z0, c->z, sizeof(double) * (size_t)v->nz);
+        size_t nz = (size_t)v->nz, nu = (size_t)v->nu;
+        if (nu == 0 || nu > nz)
+            nu = 0; /* no stages known: the solution as it is */
+        memcpy(w->z0, c->z + nu, sizeof(double) * (nz - nu));
+        memcpy(w->z0 + (nz - nu), c->z + (nz - nu), sizeof(double) * nu);
         w->req.has_z0 = 1;
     }
     return 0;

@@ -34,6 +34,17 @@ typedef enum {
     MPC_NOT_CONVERGED_INFEASIBLE = 7 /* stationary, but a constraint cannot be met from this start */
 } mpc_status;
 
+/*
+ * Where a solve given no initial guess starts, once a previous solution
+ * exists (before that, and after a reset, it starts from the fallback plan).
+ */
+typedef enum {
+    MPC_WARM_SHIFT = 0,    /* the previous solution shifted by one stage: (u_1, ..., u_{N-1}, u_{N-1});
+                              the default (a solver of one stage shifts to itself) */
+    MPC_WARM_PREVIOUS = 1, /* the previous solution as it is */
+    MPC_WARM_NONE = 2      /* the fallback plan, as after a reset (cold) */
+} mpc_warm_start;
+
 /* Statistics of one solve; field names follow OpEn's so its users feel at home. */
 typedef struct {
     mpc_status status;              /* how the solve ended */
@@ -70,8 +81,8 @@ typedef struct {
     int nu;                /* inputs per stage (u_0 is the first nu entries of z) */
     void *solver;          /* the generated solver object */
     /*
-     * Solve for parameter p. z0: initial guess (NULL: the previous solution,
-     * the warm start). y0: multipliers (NULL: default). q0: initial penalty
+     * Solve for parameter p. z0: initial guess (NULL: the solver's warm
+     * start, the previous solution shifted by one stage unless set otherwise). y0: multipliers (NULL: default). q0: initial penalty
      * (NULL: the setting). On MPC_OK, z_out (nz) holds a finite solution and
      * info is filled; on an error nothing, including the warm start, changes.
      */

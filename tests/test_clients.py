@@ -200,7 +200,9 @@ def test_python_clients_same_bits_as_in_process(server, reference, cases, flagsh
             reference.reset()
             r2 = reference.solve(c["p2"])
             reference.reset()
-            return [r1, r2, reference.solve(c["p"], initial_guess=r1.solution)]
+            # the server's warm start: the client's own last solution shifted by one stage
+            z = np.concatenate([r1.solution[reference.nu:], r1.solution[-reference.nu:]])
+            return [r1, r2, reference.solve(c["p"], initial_guess=z)]
 
         _same_sequence(client_sequence, reference_sequence)
 

@@ -16,6 +16,7 @@ import struct
 import threading
 import time
 
+import numpy as np
 import pytest
 
 from codegen.client import UdpClient
@@ -94,7 +95,9 @@ def test_stranger_between_two_solves_changes_nothing(server, flagship_folder):
             ref.reset()
             want = [ref.solve(p, initial_guess=[9.81, 0.0, 0.0] * 40)]
             ref.reset()
-            want.append(ref.solve(p, initial_guess=want[0].solution))
+            # the server's warm start: the controller's last solution shifted by one stage
+            z = want[0].solution
+            want.append(ref.solve(p, initial_guess=np.concatenate([z[ref.nu:], z[-ref.nu:]])))
             if any(r.exit_status == "NotConvergedOutOfTime" for r in got + want) and attempt < 2:
                 continue  # timing decided one side
             break

@@ -321,17 +321,18 @@ def test_run_fields_in_open_order(server):
 
 
 def test_warm_start_and_rejected_request_changes_nothing(server):
-    """Without a guess the previous solution is the start; a rejected request leaves it alone."""
+    """Without a guess the previous solution shifted by one stage is the start; a rejected
+    request leaves it alone."""
     d = tcp_json(server.tcp_port, {"Run": {"parameter": [1, 2, 3]}})
     d = tcp_json(server.tcp_port, {"Run": {"parameter": [1, 2, 3]}})
-    assert d["cost"] == 0.0  # started from the last solution
+    assert d["cost"] == 4.0 + 1.0  # started from the last solution (1, 2, 3, 3) shifted: (3, 3, 3, 3)
     bad = tcp_json(server.tcp_port, {"Run": {"parameter": [5, 5],
                                              "initial_guess": [9, 9, 9, 9]}})
     assert bad["code"] == 3003
     bad = udp_call(server.udp_port, udp_solve_msg(5, [1, 2, float("nan")], z0=[9, 9, 9, 9]))
     assert bad["code"] == 1800
     d = tcp_json(server.tcp_port, {"Run": {"parameter": [1, 2, 3], "initial_guess": None}})
-    assert d["cost"] == 0.0
+    assert d["cost"] == 5.0
     # the warm start is the client's own: a new UDP client starts from the reset solver
     # (zeros), without an explicit guess (2 inner iterations in the fake solver)
     r = udp_call(server.udp_port, udp_solve_msg(6, [1, 2, 3]))

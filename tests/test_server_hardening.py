@@ -109,14 +109,15 @@ def test_warm_start_per_client_udp(server_bin, build_dir):
         rb = decode_reply(_udp(s.udp_port, udp_solve_msg(2, [5.0, 5.0, 5.0]), source="127.0.0.2"))
         assert rb["z"] == [5.0, 5.0, 5.0, 10.0]
         assert rb["cost"] == 25 + 9 + 4 + 49 - 25 - 9 - 4 - 49 + 5 ** 2 * 3 + 100  # from zeros
-        # the first client's warm start is its own solution (cost 0), not B's (cost 78)
+        # the first client's warm start is its own solution shifted by one stage, (3, 3, 3, 3)
+        # (cost 5), not B's (5, 10, 5, 10) (cost 133)
         r2 = solve_a(3, [1.0, 2.0, 3.0])
-        assert r2["cost"] == 0.0, r2
+        assert r2["cost"] == 5.0, r2
         # same address, another port: another client
         rc = decode_reply(_udp(s.udp_port, udp_solve_msg(4, [1.0, 2.0, 3.0])))
         assert rc["cost"] == 23.0
         r3 = solve_a(5, [2.0, 2.0, 3.0])
-        assert r3["cost"] == 1.0 + 1.0  # from (1, 2, 3, 3) to (2, 2, 3, 4)
+        assert r3["cost"] == 1.0 + 1.0 + 1.0  # from (3, 3, 3, 3), (1, 2, 3, 3) shifted, to (2, 2, 3, 4)
         a.close()
     finally:
         _stop_clean(s)
@@ -132,11 +133,12 @@ def test_warm_start_per_client_tcp_and_lru(server_bin, build_dir):
 
         assert run("127.0.0.1", [1, 2, 3]).cost == 23.0
         assert run("127.0.0.2", [4, 4, 4]).cost == 16 * 3 + 64
-        assert run("127.0.0.1", [1, 2, 3]).cost == 0.0
-        assert run("127.0.0.2", [4, 4, 4]).cost == 0.0
+        # each from its own solution shifted by one stage: (3, 3, 3, 3) and (4, 8, 4, 8)
+        assert run("127.0.0.1", [1, 2, 3]).cost == 4 + 1
+        assert run("127.0.0.2", [4, 4, 4]).cost == 16.0
         # a third client evicts the least recently used (127.0.0.1)
         assert run("127.0.0.3", [1, 1, 1]).cost == 1 + 1 + 1 + 4
-        assert run("127.0.0.2", [4, 4, 4]).cost == 0.0
+        assert run("127.0.0.2", [4, 4, 4]).cost == 16.0
         assert run("127.0.0.1", [1, 2, 3]).cost == 23.0
     finally:
         _stop_clean(s)
@@ -167,9 +169,9 @@ def test_stale_udp_requests_refused_not_solved(server_bin, build_dir):
         assert "stale request: waited" in stale[0]["message"] and "100 ms" in stale[0]["message"]
         assert [r["id"] for r in stale] == [10, 11, 12, 13, 14]
         assert any(r["kind"] == "pong" and r["id"] == 99 for r in replies)
-        # nothing was solved: the warm start is still (1, 2, 3, 3)
+        # nothing was solved: the warm start is still (1, 2, 3, 3), shifted: (3, 3, 3, 3)
         c.sendto(udp_solve_msg(2, [1, 2, 3]), (HOST, s.udp_port))
-        assert decode_reply(c.recv(65536))["cost"] == 0.0
+        assert decode_reply(c.recv(65536))["cost"] == 5.0
         # the request's own bound (20 ms) is tighter than the server's 100 ms
         client = UdpClient(HOST, s.udp_port, timeout=3, max_age_ms=20)
         s.proc.send_signal(signal.SIGSTOP)
@@ -421,9 +423,10 @@ def test_udp_without_tag_wrong_tag_and_replay_get_no_solve(keyed):
     assert d["code"] == CODE_AUTH and d["message"] == "replayed counter"
     d = decode_reply(call(udp_sign(KEY, udp_solve_msg(7, [9, 9, 9]), counter[0] - 3)))
     assert d["message"] == "replayed counter"
-    # none of the refused datagrams was solved: the warm start is (1, 2, 4, 3)
+    # none of the refused datagrams was solved: the warm start is (1, 2, 4, 3), shifted:
+    # (4, 3, 4, 3) (after a solve of [9, 9, 9] it would be (9, 10, 9, 10), cost 202)
     _, plain = udp_verify(KEY, call(signed(udp_solve_msg(8, [1, 2, 4]))))
-    assert decode_reply(plain)["cost"] == 0.0
+    assert decode_reply(plain)["cost"] == 9.0 + 1.0
     a.close()
     # the Python client reports a wrong key clearly
     with pytest.raises(ServerError) as e:
@@ -476,8 +479,8 @@ def test_tcp_authentication(keyed):
         s.shutdown(socket.SHUT_WR)
         second = json.loads(b"".join(iter(lambda: s.recv(65536), b"")))
     assert second["code"] == CODE_AUTH and "replayed counter" in second["message"]
-    # no solve happened for the refused ones: 127.0.0.5's warm start is (1, 2, 3, 3)
-    assert c.solve([1, 2, 3]).cost == 0.0
+    # no solve happened for the refused ones: 127.0.0.5's warm start is (1, 2, 3, 3), shifted
+    assert c.solve([1, 2, 3]).cost == 5.0
     assert keyed.proc.poll() is None
     with pytest.raises(ServerError) as e:
         TcpClient(HOST, keyed.tcp_port, key=b"\x03" * 32).ping()
