@@ -13,9 +13,10 @@ __version__ = "0.1.0"
 from .errors import BuildError, CodegenError, ProblemError, SolverError  # noqa: E402
 from .problem import Problem, Stage, pos  # noqa: E402
 from .settings import SolverSettings  # noqa: E402
+from .nlp import Nlp  # noqa: E402
 from .generator import build, generate, compile_folder  # noqa: E402
 from .binding import Solver, SolverResult, load  # noqa: E402
 
-__all__ = ["Problem", "Stage", "pos", "SolverSettings", "build", "generate", "compile_folder",
+__all__ = ["Problem", "Nlp", "Stage", "pos", "SolverSettings", "build", "generate", "compile_folder",
            "load", "Solver", "SolverResult", "CodegenError", "ProblemError", "BuildError",
            "SolverError", "__version__"]

@@ -243,7 +243,14 @@ def pack_parameters(manifest: Dict[str, Any], blocks: Dict[str, Any]) -> np.ndar
             val = blocks[name]
             flat_given = np.ndim(val) == 1 and len(val) == size and b["kind"] in ("circles", "segments")
             _check_real_block(name, val)
-            if b["kind"] in ("circles", "segments") and not flat_given:
+            if b.get("per_stage"):
+                a = np.asarray(val, dtype=float)
+                N, n = b["size"] // b["stage_size"], b["stage_size"]
+                if not (a.shape == (N, n) or (n == 1 and a.shape == (N,))):
+                    raise SolverError(f"{name}: expected an array of shape (N, n) = ({N}, {n}) (one row per "
+                                      f"stage), got shape {a.shape}")
+                flat = list(a.reshape(-1))
+            elif b["kind"] in ("circles", "segments") and not flat_given:
                 items = [list(map(float, it)) for it in val]
                 if len(items) > b["count"]:
                     raise SolverError(f"{name}: {len(items)} items but only {b['count']} slots")
@@ -547,6 +554,8 @@ class Solver:
                 i = index - off
                 if "fields" in b:
                     return f"{b['name']} slot {i // b['item']} ({b['fields'][i % b['item']]})"
+                if b.get("per_stage"):
+                    return f"{b['name']} stage {i // b['stage_size']} [{i % b['stage_size']}]"
                 return f"{b['name']}[{i}]"
             off += b["size"]
         return f"parameter[{index}]"

@@ -18,7 +18,7 @@ import subprocess
 import sys
 import time
 from pathlib import Path
-from typing import Callable, Dict, List, Optional, Sequence, Union
+from typing import TYPE_CHECKING, Dict, List, Optional, Sequence, Union
 
 import casadi as ca
 import jinja2
@@ -26,6 +26,9 @@ import jinja2
 from . import __version__
 from .errors import BuildError, ProblemError
 from .problem import FinalProblem, Problem
+
+if TYPE_CHECKING:
+    from .nlp import Nlp
 
 PACKAGE = Path(__file__).resolve().parent
 ROOT = PACKAGE.parent
@@ -112,6 +115,8 @@ def parameter_names(fp: FinalProblem) -> List[str]:
         for i in range(b.size):
             if b.kind in ("circles", "segments") and b.fields:
                 names.append(f"{b.name} slot {i // b.item} ({b.fields[i % b.item]})")
+            elif b.kind == "stage":
+                names.append(f"{b.name} stage {i // b.item} [{i % b.item}]")
             else:
                 names.append(f"{b.name}[{i}]")
     return names
@@ -138,6 +143,9 @@ def _manifest(fp: FinalProblem, s, work_doubles: int, extra: Dict) -> Dict:
         d = {"name": b.name, "offset": b.offset, "size": b.size, "kind": b.kind}
         if b.default is not None:
             d["default"] = b.default
+        if b.kind == "stage":
+            d["per_stage"] = True
+            d["stage_size"] = b.item
         if b.kind in ("circles", "segments"):
             d["item"] = b.item
             d["count"] = b.size // b.item
@@ -153,6 +161,7 @@ def _manifest(fp: FinalProblem, s, work_doubles: int, extra: Dict) -> Dict:
         blocks.append(d)
     return {
         "name": fp.name,
+        "form": getattr(fp.src, "form", "ocp"),
         "codegen_version": __version__,
         "source_fingerprint": source_fingerprint(),
         "casadi_version": ca.__version__,
@@ -167,6 +176,8 @@ def _manifest(fp: FinalProblem, s, work_doubles: int, extra: Dict) -> Dict:
         "u_min": fp.lower, "u_max": fp.upper,
         "rate_chains": [{"input": i, "max_rate": r, "group": fp.group_names[g]}
                         for i, (r, g) in sorted(fp.rate_chains.items())],
+        "input_sets": [{"inputs": c["inputs"], "set": c["set"].as_dict()} for c in fp.input_sets],
+        "stage_kernels": fp.stage_classes,
         "initial_guess": fp.initial_guess,
         "settings": s.as_dict(),
         "workspace_doubles": work_doubles,
@@ -176,7 +187,7 @@ def _manifest(fp: FinalProblem, s, work_doubles: int, extra: Dict) -> Dict:
     }
 
 
-def generate(problem: Union[Problem, FinalProblem], out_dir: Union[str, Path] = "generated",
+def generate(problem: Union[Problem, "Nlp", FinalProblem], out_dir: Union[str, Path] = "generated",
              instances: Optional[Sequence[Sequence[float]]] = None, verbose: bool = False,
              log: Optional[Log] = None) -> Path:
     """Write ``out_dir/<name>/``: CasADi kernels, glue, Makefile, runtime copy, manifest.
@@ -187,7 +198,7 @@ def generate(problem: Union[Problem, FinalProblem], out_dir: Union[str, Path] = 
     """
     log = log or Log(verbose)
     t = time.perf_counter()
-    fp = problem.finalize() if isinstance(problem, Problem) else problem
+    fp = problem if isinstance(problem, FinalProblem) else problem.finalize()
     funcs = fp.functions()
     log.step("checked the problem, built CasADi functions", t)
     s = fp.settings
@@ -251,6 +262,23 @@ def generate(problem: Union[Problem, FinalProblem], out_dir: Union[str, Path] = 
         p_lower=[c_float(v) for v in fp.p_lower] or ["0"], p_upper=[c_float(v) for v in fp.p_upper] or ["0"],
         param_names=parameter_names(fp),
     )
+    # per kernel family, the C that calls stage k's kernel: the kernel itself, or its entry in a
+    # per-stage table when stages differ
+    kern, tables = {}, []
+    for fam, (variants, of) in fp.kernel_families.items():
+        if len(variants) == 1:
+            kern[fam] = f"{fp.name}_{fam}"
+        else:
+            kern[fam] = f"{fp.name}_{fam}_tab[k]"
+            tables.append({"family": fam, "names": [f"{fp.name}_{fam}_v{m}" for m in of]})
+    sets_ctx = []
+    for j, c in enumerate(fp.input_sets):
+        idx = c["inputs"]
+        contiguous = idx == list(range(idx[0], idx[0] + len(idx)))
+        decl, stmt = c["set"].c_project(f"u + {idx[0]}" if contiguous else "t", len(idx), f"{fp.name}_set{j}")
+        sets_ctx.append({"inputs": idx, "contiguous": contiguous, "decl": decl, "stmt": stmt})
+    ctx.update(input_sets=sets_ctx, set_inputs=[i for c in fp.input_sets for i in c["inputs"]])
+    ctx.update(kern=kern, kernel_tables=tables, nst=fp.nst, st_gather=fp.st_gather, st_stride=fp.st_stride)
     env = _env()
     outputs = {"solver.h.j2": f"{fp.name}_solver.h", "solver.c.j2": f"{fp.name}_solver.c",
                "selftest.c.j2": f"{fp.name}_selftest.c", "Makefile.j2": "Makefile"}
@@ -306,7 +334,7 @@ def compile_folder(folder: Union[str, Path], verbose: bool = False, log: Optiona
     log.step("compiled with the C compiler (make -j2)", t)
 
 
-def build(problem: Union[Problem, FinalProblem], out_dir: Union[str, Path] = "generated",
+def build(problem: Union[Problem, "Nlp", FinalProblem], out_dir: Union[str, Path] = "generated",
           instances: Optional[Sequence[Sequence[float]]] = None, verbose: bool = False,
           compile: bool = True) -> Path:
     """Generate and compile a solver; returns its folder (``out_dir/<name>``)."""

@@ -78,14 +78,19 @@ class FinalProblem:
             raise ProblemError("dynamics: missing; call continuous_dynamics(...) or discrete_dynamics(...)")
         if P._stage_cost is None:
             raise ProblemError("stage_cost: missing; call stage_cost(fn) with a scalar stage cost")
+        if (P._lower is None or P._upper is None) and not P._input_sets:
+            raise ProblemError("input_bounds: missing; call input_bounds(lower, upper) with nu numbers each "
+                               "(-inf / inf for none), or input_set(...)")
         if P._lower is None or P._upper is None:
-            raise ProblemError("input_bounds: missing; call input_bounds(lower, upper) with nu numbers each")
-        if len(P._lower) != P.nu or len(P._upper) != P.nu:
-            raise ProblemError(f"input_bounds: expected {P.nu} numbers each, got {len(P._lower)} and {len(P._upper)}")
-        for i, (lo, up) in enumerate(zip(P._lower, P._upper)):
+            lower0, upper0 = [-math.inf] * P.nu, [math.inf] * P.nu
+        else:
+            lower0, upper0 = list(P._lower), list(P._upper)
+        if len(lower0) != P.nu or len(upper0) != P.nu:
+            raise ProblemError(f"input_bounds: expected {P.nu} numbers each, got {len(lower0)} and {len(upper0)}")
+        for i, (lo, up) in enumerate(zip(lower0, upper0)):
             if math.isnan(lo) or math.isnan(up) or lo > up or lo == math.inf or up == -math.inf:
                 raise ProblemError(f"input_bounds: entry {i} needs lower <= upper, got [{lo}, {up}]")
-        if P._x0_block is None:
+        if P._x0_block is None and P.nx > 0:
             raise ProblemError("initial_state: missing; bind the parameter block of x_0 with initial_state(name)")
         for what, b, size in (("initial_state", P._x0_block, P.nx), ("previous_input", P._uprev_block, P.nu)):
             if b is None:
@@ -102,18 +107,48 @@ class FinalProblem:
         self.nx, self.nu, self.N, self.ts = P.nx, P.nu, P.N, P.ts
         self.np = P.np
         self.nz = P.N * P.nu
-        self.blocks = list(P.blocks.values())
+        self.blocks = sorted(P.blocks.values(), key=lambda b: b.offset)
         self.settings = P.settings_obj
-        self.x0_offset = P.blocks[P._x0_block].offset
+        self.x0_offset = P.blocks[P._x0_block].offset if P._x0_block else 0
         self.uprev_offset = P.blocks[P._uprev_block].offset if P._uprev_block else -1
-        lo = [max(v, -1e300) for v in P._lower]
-        up = [min(v, 1e300) for v in P._upper]
+        # input sets: a box set is intersected with the bounds; the others are projected onto
+        #: per set projected at run time: {"inputs": [...], "set": the sized set}
+        self.input_sets: List[Dict] = []
+        owner: Dict[int, str] = {}
+        for idx, st_ in P._input_sets:
+            if st_.is_box():
+                blo, bup = st_.box(len(idx))
+                for i, a, b in zip(idx, blo, bup):
+                    lower0[i], upper0[i] = max(lower0[i], a), min(upper0[i], b)
+                    if lower0[i] > upper0[i]:
+                        raise ProblemError(f"input_set: {st_!r} and input_bounds leave input {i} no value "
+                                           f"(the intersection is empty)")
+                continue
+            for i in idx:
+                if i in owner:
+                    raise ProblemError(f"input_set: input {i} is in two sets ({owner[i]} and {st_!r}); the "
+                                       f"projection onto their intersection would not be exact")
+                owner[i] = repr(st_)
+            self.input_sets.append({"inputs": list(idx), "set": st_})
+        for i, what in owner.items():
+            if math.isfinite(lower0[i]) or math.isfinite(upper0[i]):
+                raise ProblemError(f"input_set: input {i} is in {what} and has finite input_bounds "
+                                   f"[{lower0[i]}, {upper0[i]}]; the projection onto a set intersected with a box "
+                                   f"would not be exact (give -inf / inf for it, or a Rectangle)")
+        lo = [max(v, -1e300) for v in lower0]
+        up = [min(v, 1e300) for v in upper0]
         self.lower, self.upper = lo, up
         if P._initial_guess is not None:
             g = P._initial_guess
         else:
             g = [min(max(0.0, l), u) for l, u in zip(lo, up)]
-        self.initial_guess = [min(max(v, l), u) for v, l, u in zip(g, lo, up)]
+        g = [min(max(v, l), u) for v, l, u in zip(g, lo, up)]
+        for c in self.input_sets:
+            import numpy as _np
+            v = c["set"].project(_np.array([g[i] for i in c["inputs"]], dtype=float))
+            for i, vi in zip(c["inputs"], v):
+                g[i] = float(vi)
+        self.initial_guess = g
 
         x = ca.SX.sym("x", P.nx)
         u = ca.SX.sym("u", P.nu)
@@ -128,7 +163,17 @@ class FinalProblem:
             extra = [str(v) for v in ca.symvar(self.d_expr) if v not in pset]
             if extra:
                 raise ProblemError(f"derived: depends on symbols that are not parameter blocks: {', '.join(extra)}")
-        params = Params(P.blocks)
+        # the per-stage input st = (k, stage k's numbers of every stage parameter block): the
+        # stage kernels take it, so one kernel serves every stage
+        self.k_sym = ca.SX.sym("k")
+        self.stage_blocks = [b for b in self.blocks if b.kind == "stage"]
+        stage_syms = {b.name: P._stage_symbol(b) for b in self.stage_blocks}
+        self.st = ca.vertcat(self.k_sym, *stage_syms.values())
+        self.nst = int(self.st.shape[0])
+        #: per entry of st after k: the index in p of stage 0's number (stage k adds k * item)
+        self.st_gather = [b.offset + i for b in self.stage_blocks for i in range(b.item)]
+        self.st_stride = [b.item for b in self.stage_blocks for _ in range(b.item)]
+        params = Params(P.blocks, stage_syms)
         self.x, self.u, self.u_prev, self.p = x, u, up_, p
 
         # dynamics; sin and cos of a state are handed over as symbols T, so the
@@ -170,14 +215,26 @@ class FinalProblem:
         # reverse-mode products need no second pass through the dynamics
         xn_s = ca.SX.sym("x_next", P.nx)
         self.xn_sym = xn_s
-        stage = Stage(x, u, up_, xn_s, params)
+        self._kernel_inputs = [x, u, up_, xn_s, p, self.d, self.st]
+
+        def stage(k: int) -> Stage:
+            return Stage(x, u, up_, xn_s, params, k=k, k_symbol=self.k_sym, horizon=P.N)
 
         # cost
-        try:
-            l = P._stage_cost(stage)
-        except Exception as e:
-            raise ProblemError(f"stage_cost: evaluating the function failed: {e}") from e
-        l = self._scalar(l, "stage_cost")
+        def cost_at(k: int):
+            s = stage(k)
+            try:
+                l = P._stage_cost(s)
+            except ProblemError:
+                raise
+            except Exception as e:
+                raise ProblemError(f"stage_cost: evaluating the function failed: {e}") from e
+            return self._scalar(l, "stage_cost"), s.k_read
+
+        l0, reads = cost_at(0)
+        #: per stage callback: its distinct expressions ("variants") and each stage's variant
+        self.cost_variants, self.cost_of = self._per_stage(cost_at, l0, reads, "stage_cost")
+        l = self.cost_variants[0]
         if P._terminal_cost is not None:
             try:
                 V = P._terminal_cost(x, params)
@@ -198,7 +255,7 @@ class FinalProblem:
             self.fallback = ca.DM(self.initial_guess)
 
         # constraints; rate limits handled exactly (projected) leave h and become chains of z
-        hs, kinds, groups, self.constraint_layout = [], [], [], []
+        kinds, groups, self.constraint_layout = [], [], []
         self.group_names: List[str] = []
         #: per input: (max rate, group index) of the exact rate-limit chains
         self.rate_chains: Dict[int, Tuple[float, int]] = {}
@@ -215,34 +272,58 @@ class FinalProblem:
                                            f"({self.group_names[old[1]]!r} and {cs.group!r})")
                     self.rate_chains[i] = (min(r, old[0]) if old else r, gi)
                 continue
-            try:
-                e = cs.build(stage)
-            except ProblemError:
-                raise
-            except Exception as ex:
-                raise ProblemError(f"{cs.label}: evaluating the function failed: {ex}") from ex
-            e = _as_column(e, cs.label)
-            if cs.group not in self.group_names:
-                self.group_names.append(cs.group)
-            gi = self.group_names.index(cs.group)
-            self.constraint_layout.append({"label": cs.label, "group": cs.group, "kind": cs.kind,
-                                           "offset": len(kinds), "count": int(e.shape[0])})
-            hs.append(e)
-            self.constraint_layout[-1]["_expr"] = e
-            if cs.measure is not None:
+
+            def set_at(k: int, cs=cs, rows=None):
+                s = stage(k)
                 try:
-                    m = _as_column(cs.measure(stage), f"{cs.label} (violation measure)", int(e.shape[0]))
+                    e = cs.build(s)
                 except ProblemError:
                     raise
                 except Exception as ex:
-                    raise ProblemError(f"{cs.label}: evaluating its violation measure failed: {ex}") from ex
-                self.constraint_layout[-1]["_measure"] = m
-                self.constraint_layout[-1]["measure"] = True
+                    raise ProblemError(f"{cs.label}: evaluating the function failed: {ex}") from ex
+                e = _as_column(e, cs.label)
+                m = None
+                if cs.measure is not None:
+                    try:
+                        m = _as_column(cs.measure(s), f"{cs.label} (violation measure)", int(e.shape[0]))
+                    except ProblemError:
+                        raise
+                    except Exception as ex:
+                        raise ProblemError(f"{cs.label}: evaluating its violation measure failed: {ex}") from ex
+                return (e, m), s.k_read
+
+            (e, m), reads = set_at(0)
+            variants, of = self._per_stage(set_at, (e, m), reads, cs.label)
+            for kk, (ev, _) in enumerate(variants):
+                if ev.shape[0] != e.shape[0]:
+                    k_bad = of.index(kk)
+                    raise ProblemError(f"{cs.label}: stage {k_bad} gives {ev.shape[0]} entries, stage 0 gives "
+                                       f"{e.shape[0]}; a constraint set has the same entries at every stage "
+                                       f"(give an inactive value, e.g. -1 for an inequality, where it does not "
+                                       f"apply, or use terminal_constraints for x_N)")
+            if cs.group not in self.group_names:
+                self.group_names.append(cs.group)
+            gi = self.group_names.index(cs.group)
+            c = {"label": cs.label, "group": cs.group, "kind": cs.kind,
+                 "offset": len(kinds), "count": int(e.shape[0]),
+                 "_expr": e, "_variants": variants, "_of": of}
+            if len(variants) > 1:
+                c["per_stage"] = True
+            if m is not None:
+                c["_measure"] = m
+                c["measure"] = True
             if cs.bbox is not None:
-                self.constraint_layout[-1]["bbox_offset"] = self._derived_offset(cs.bbox)
-                self.constraint_layout[-1]["position"] = list(cs.position)
+                c["bbox_offset"] = self._derived_offset(cs.bbox)
+                c["position"] = list(cs.position)
+            self.constraint_layout.append(c)
             kinds += [1 if cs.kind == "eq" else 0] * e.shape[0]
             groups += [gi] * e.shape[0]
+        for i in self.rate_chains:
+            if i in owner:
+                raise ProblemError(f"input_set: input {i} is in {owner[i]} and has an exact rate limit "
+                                   f"(rate_limits='projected'); the projection onto both would not be exact "
+                                   f"(use rate_limits='penalty')")
+        hs = [c["_expr"] for c in self.constraint_layout]
         self.h = ca.substitute(ca.vertcat(*hs), xn_s, xn) if hs else ca.SX(0, 1)
         # sets without a bounding box are computed by the stage kernel; the others by
         # their own kernels, only where x_{k+1} is inside the box
@@ -252,6 +333,7 @@ class FinalProblem:
             c["base_offset"] = off
             off += c["count"]
         self.nh_base = off
+        self._base = base
         self.h_base = ca.substitute(ca.vertcat(*[c["_expr"] for c in base]), xn_s, xn) if base else ca.SX(0, 1)
         self.nh_stage = int(self.h.shape[0])
         self.nh = self.nh_stage * P.N
@@ -265,6 +347,8 @@ class FinalProblem:
         if len(self.group_names) > 16:
             raise ProblemError(f"constraint groups: at most 16, got {len(self.group_names)}: "
                                f"{', '.join(self.group_names)}")
+        # the kernels of each stage: per family, its distinct kernels and each stage's kernel
+        self._families()
         # the range every solve checks, per entry of p (infinite: any finite value)
         self.p_lower: List[float] = []
         self.p_upper: List[float] = []
@@ -279,21 +363,84 @@ class FinalProblem:
                                f"groups: {', '.join(self.group_names)}")
 
         # what may each function depend on
-        allowed = set(ca.symvar(ca.vertcat(x, u, up_, p, self.d)))
-        for what, e in (("stage_cost", self.l), ("terminal_cost", V), ("constraints", self.h),
+        allowed = set(ca.symvar(ca.vertcat(x, u, up_, p, self.d, self.st)))
+        every_h = [ev for c in self.constraint_layout for ev, _ in c["_variants"]]
+        h_all = ca.substitute(ca.vertcat(*every_h), xn_s, xn) if every_h else ca.SX(0, 1)
+        l_all = ca.substitute(ca.vertcat(*self.cost_variants), xn_s, xn)
+        for what, e in (("stage_cost", l_all), ("terminal_cost", V), ("constraints", h_all),
                         ("dynamics", xn), ("fallback_input", ca.SX(self.fallback))):
             extra = [str(s) for s in ca.symvar(e) if s not in allowed] if e.numel() else []
             if extra:
                 raise ProblemError(f"{what}: depends on symbols that are not the state, input or a "
                                    f"parameter block: {', '.join(extra)}")
         if self.uprev_offset < 0:
-            uses = [what for what, e in (("stage_cost", self.l), ("constraints", self.h))
+            uses = [what for what, e in (("stage_cost", l_all), ("constraints", h_all))
                     if e.numel() and ca.depends_on(e, up_)]
             if self.rate_chains:
                 uses.append("rate_limit")
             if uses:
                 raise ProblemError(f"previous_input: {' and '.join(uses)} use u_prev, so u_(-1) is needed; "
                                    f"bind a parameter block of size {P.nu} with previous_input(name)")
+
+    def _per_stage(self, at, first, reads: bool, what: str):
+        """A stage callback's distinct expressions over k = 0 .. N-1 and each stage's index in them.
+
+        A callback that never read ``s.k`` gives the same expression at every stage (one kernel);
+        one that did is evaluated at every stage, and stages whose expressions are the same
+        share a kernel.
+        """
+        if not reads or self.N == 1:
+            return [first], [0] * self.N
+        variants, keys, of = [first], [self._key(first)], [0]
+        for k in range(1, self.N):
+            e, _ = at(k)
+            key = self._key(e)
+            if key in keys:
+                of.append(keys.index(key))
+            else:
+                keys.append(key)
+                variants.append(e)
+                of.append(len(variants) - 1)
+        return variants, of
+
+    def _key(self, e) -> str:
+        """A text that is equal for structurally equal expressions (same symbols, same graph)."""
+        outs = [v for v in (e if isinstance(e, tuple) else (e,)) if v is not None]
+        return ca.Function("key", self._kernel_inputs, outs).serialize()
+
+    def _families(self) -> None:
+        """Per kernel family ("stage_val", "core_adj", "cset<j>_val" ...): its distinct kernels
+        (variants) and each stage's variant, from the callbacks' variants."""
+        N = self.N
+        fam: Dict[str, Tuple[List, List[int]]] = {}
+        # stage_val: the cost and the sets without a bounding box
+        combos: List[Tuple[int, ...]] = []
+        of = []
+        for k in range(N):
+            key = (self.cost_of[k],) + tuple(c["_of"][k] for c in self._base)
+            if key not in combos:
+                combos.append(key)
+            of.append(combos.index(key))
+        fam["stage_val"] = (combos, of)
+        fam["core_adj"] = (list(range(len(self.cost_variants))), list(self.cost_of))
+        for j, c in enumerate(self.constraint_layout):
+            nv = len(c["_variants"])
+            if "bbox_offset" in c:
+                fam[f"cset{j}_val"] = (list(range(nv)), list(c["_of"]))
+            if "_measure" in c:
+                fam[f"cset{j}_viol"] = (list(range(nv)), list(c["_of"]))
+            fam[f"cset{j}_adj"] = (list(range(nv)), list(c["_of"]))
+        self.kernel_families = fam
+
+    def kernel_name(self, family: str, k: int) -> str:
+        """The name (in :meth:`functions`) of stage k's kernel of a family."""
+        variants, of = self.kernel_families[family]
+        return family if len(variants) == 1 else f"{family}_v{of[k]}"
+
+    @property
+    def stage_classes(self) -> int:
+        """How many distinct stages the kernels tell apart (1: one kernel set serves all)."""
+        return len(self.kernel_families["stage_val"][0])
 
     def _derived_offset(self, sym: ca.SX) -> int:
         """Index in d of the first entry of a derived symbol vector."""
@@ -329,56 +476,81 @@ class FinalProblem:
     def functions(self) -> Dict[str, ca.Function]:
         """The per-stage kernels the generated C calls (names prefixed with the solver name).
 
+        Every stage kernel takes st = (k, stage k's numbers of the stage parameter blocks).
+
         - ``prep(p) -> d``: parameter-only quantities, once per solve;
-        - ``stage_val(x, u, u_prev, p, d) -> (x_next, l, h_base)``: the forward pass, with
+        - ``stage_val(x, u, u_prev, p, d, st) -> (x_next, l, h_base, T)``: the forward pass, with
           the entries of the constraint sets that have no bounding box;
-        - ``cset<j>_val(x, u, u_prev, x_next, p, d) -> h_j``: a set with a bounding box
+        - ``cset<j>_val(x, u, u_prev, x_next, p, d, st) -> h_j``: a set with a bounding box
           (an obstacle), called only where x_{k+1} is inside the box: outside it every
           entry is inactive, so G and the gradient are exactly those of h_j = 0;
-        - ``core_adj(x, u, u_prev, p, d, lam) -> (g_x, g_u, g_up)``: gradient of
+        - ``core_adj(x, u, u_prev, p, d, st, lam, T) -> (g_x, g_u, g_up)``: gradient of
           l + lam' F(x, u) (cost and dynamics, no constraints);
-        - ``cset<j>_adj(x, u, u_prev, x_next, p, d, mu) -> (g_x, g_u, g_up, g_xn)``:
+        - ``cset<j>_adj(x, u, u_prev, x_next, p, d, st, mu) -> (g_x, g_u, g_up, g_xn)``:
           gradient of mu' h_j for constraint set j, called only for stages where
           some entry of the set is active (mu != 0): an inactive inequality adds
           exactly nothing to the gradient;
-        - ``term_val``, ``term_adj``, ``fallback``.
+        - ``term_val``, ``term_adj``, ``fallback`` (x, p, d, st).
+
+        A family whose callbacks differ between stages (they read ``s.k``) has one kernel per
+        distinct stage, named ``<family>_v<m>`` (:meth:`kernel_name`).
         """
         n = self.name
-        x, u, up_, p, d, xn_s = self.x, self.u, self.u_prev, self.p, self.d, self.xn_sym
+        x, u, up_, p, d, xn_s, st = self.x, self.u, self.u_prev, self.p, self.d, self.xn_sym, self.st
         lam = ca.SX.sym("lam", self.nx)
         T = self.trig_sym
-        # l + lam' F with sin/cos of the states as inputs T; d/dx_j adds the chain
-        # rule through T: dS_j/dx_j = C_j, dC_j/dx_j = -S_j
-        core = ca.substitute(self.l_free, self.xn_sym, self.x_next_T) + ca.dot(lam, self.x_next_T)
-        g_x = ca.gradient(core, x)
-        if self.ntrig:
-            gT = ca.gradient(core, T)
-            extra = [ca.SX(0)] * self.nx
-            for k, j in enumerate(self.trig_states):
-                extra[j] = extra[j] + gT[2 * k] * T[2 * k + 1] - gT[2 * k + 1] * T[2 * k]
-            g_x = g_x + ca.vertcat(*extra)
         o = {"cse": True}  # common subexpressions eliminated
-        F = {
+        F: Dict[str, ca.Function] = {
             "prep": ca.Function(f"{n}_prep", [p], [self.d_expr], o),
-            "stage_val": ca.Function(f"{n}_stage_val", [x, u, up_, p, d],
-                                     [self.x_next, self.l, self.h_base, self.trig_expr], o),
-            "core_adj": ca.Function(f"{n}_core_adj", [x, u, up_, p, d, lam, T],
-                                    [g_x, ca.gradient(core, u), ca.gradient(core, up_)], o),
-            "term_val": ca.Function(f"{n}_term_val", [x, p, d], [self.V], o),
-            "term_adj": ca.Function(f"{n}_term_adj", [x, p, d], [self.V, ca.gradient(self.V, x)], o),
-            "fallback": ca.Function(f"{n}_fallback", [x, p, d], [ca.SX(self.fallback)], o),
+            "term_val": ca.Function(f"{n}_term_val", [x, p, d, st], [self.V], o),
+            "term_adj": ca.Function(f"{n}_term_adj", [x, p, d, st], [self.V, ca.gradient(self.V, x)], o),
+            "fallback": ca.Function(f"{n}_fallback", [x, p, d, st], [ca.SX(self.fallback)], o),
         }
+
+        def named(family: str, m: int) -> str:
+            return family if len(self.kernel_families[family][0]) == 1 else f"{family}_v{m}"
+
+        for m, combo in enumerate(self.kernel_families["stage_val"][0]):
+            l = self.cost_variants[combo[0]]
+            hb = [c["_variants"][combo[1 + i]][0] for i, c in enumerate(self._base)]
+            hb = ca.substitute(ca.vertcat(*hb), xn_s, self.x_next) if hb else ca.SX(0, 1)
+            nm = named("stage_val", m)
+            F[nm] = ca.Function(f"{n}_{nm}", [x, u, up_, p, d, st],
+                                [self.x_next, ca.substitute(l, xn_s, self.x_next), hb, self.trig_expr], o)
+        for m, l in enumerate(self.cost_variants):
+            # l + lam' F with sin/cos of the states as inputs T; d/dx_j adds the chain
+            # rule through T: dS_j/dx_j = C_j, dC_j/dx_j = -S_j
+            core = ca.substitute(l, xn_s, self.x_next_T) + ca.dot(lam, self.x_next_T)
+            g_x = ca.gradient(core, x)
+            if self.ntrig:
+                gT = ca.gradient(core, T)
+                extra = [ca.SX(0)] * self.nx
+                for kk, j in enumerate(self.trig_states):
+                    extra[j] = extra[j] + gT[2 * kk] * T[2 * kk + 1] - gT[2 * kk + 1] * T[2 * kk]
+                g_x = g_x + ca.vertcat(*extra)
+            nm = named("core_adj", m)
+            F[nm] = ca.Function(f"{n}_{nm}", [x, u, up_, p, d, st, lam, T],
+                                [g_x, ca.gradient(core, u), ca.gradient(core, up_)], o)
         for j, c in enumerate(self.constraint_layout):
             mu = ca.SX.sym("mu", c["count"])
-            e = ca.dot(mu, c["_expr"])
-            if "bbox_offset" in c:
-                F[f"cset{j}_val"] = ca.Function(f"{n}_cset{j}_val", [x, u, up_, xn_s, p, d], [c["_expr"]], o)
-            if "_measure" in c:
-                F[f"cset{j}_viol"] = ca.Function(f"{n}_cset{j}_viol", [x, u, up_, xn_s, p, d], [c["_measure"]], o)
-            F[f"cset{j}_adj"] = ca.Function(
-                f"{n}_cset{j}_adj", [x, u, up_, xn_s, p, d, mu],
-                [ca.gradient(e, x), ca.gradient(e, u), ca.gradient(e, up_), ca.gradient(e, xn_s)], o)
+            for m, (ev, mv) in enumerate(c["_variants"]):
+                e = ca.dot(mu, ev)
+                if "bbox_offset" in c:
+                    nm = named(f"cset{j}_val", m)
+                    F[nm] = ca.Function(f"{n}_{nm}", [x, u, up_, xn_s, p, d, st], [ev], o)
+                if "_measure" in c:
+                    nm = named(f"cset{j}_viol", m)
+                    F[nm] = ca.Function(f"{n}_{nm}", [x, u, up_, xn_s, p, d, st], [mv], o)
+                nm = named(f"cset{j}_adj", m)
+                F[nm] = ca.Function(
+                    f"{n}_{nm}", [x, u, up_, xn_s, p, d, st, mu],
+                    [ca.gradient(e, x), ca.gradient(e, u), ca.gradient(e, up_), ca.gradient(e, xn_s)], o)
         return F
+
+    def stage_input(self, p, k: int):
+        """st of stage k from p (a CasADi or numpy vector): (k, stage k's stage-parameter numbers)."""
+        ent = [p[g + k * sd] for g, sd in zip(self.st_gather, self.st_stride)]
+        return ca.vertcat(float(k), *ent)
 
     def horizon_functions(self) -> Dict[str, ca.Function]:
         """Whole-horizon CasADi functions of (z, p): cost J, constraint vector h and G, the exact
@@ -394,19 +566,21 @@ class FinalProblem:
         uprev = p[self.uprev_offset:self.uprev_offset + self.nu] if self.uprev_offset >= 0 else ca.SX.zeros(self.nu)
         J = 0
         hs, ms = [], []
+        K = self.kernel_name
         for k in range(self.N):
             uk = z[k * self.nu:(k + 1) * self.nu]
-            xn, lk, hb, _ = F["stage_val"](xk, uk, uprev, p, d)
+            st = self.stage_input(p, k)
+            xn, lk, hb, _ = F[K("stage_val", k)](xk, uk, uprev, p, d, st)
             J = J + lk
             for j, c in enumerate(self.constraint_layout):
                 if "bbox_offset" in c:
-                    hj = F[f"cset{j}_val"](xk, uk, uprev, xn, p, d)
+                    hj = F[K(f"cset{j}_val", k)](xk, uk, uprev, xn, p, d, st)
                 else:
                     hj = hb[c["base_offset"]:c["base_offset"] + c["count"]]
                 hs.append(hj)
-                ms.append(F[f"cset{j}_viol"](xk, uk, uprev, xn, p, d) if f"cset{j}_viol" in F else hj)
+                ms.append(F[K(f"cset{j}_viol", k)](xk, uk, uprev, xn, p, d, st) if "_measure" in c else hj)
             xk, uprev = xn, uk
-        J = J + F["term_val"](xk, p, d)
+        J = J + F["term_val"](xk, p, d, self.stage_input(p, self.N - 1))
         h = ca.vertcat(*hs) if self.nh else ca.SX(0, 1)
         eq = self.is_eq_stage * self.N
         G = ca.vertcat(*[h[i] if eq[i] else pos(h[i]) for i in range(self.nh)]) if self.nh else ca.SX(0, 1)
@@ -420,9 +594,16 @@ class FinalProblem:
                 prev = z[k * self.nu + i]
         hr = ca.vertcat(*rate) if rate else ca.SX(0, 1)
         m = ca.vertcat(*ms) if self.nh else ca.SX(0, 1)
+        # the input sets as smooth inequalities g(u_k) <= 0 (for hard-constraint oracles)
+        sg = []
+        for c in self.input_sets:
+            for k in range(self.N):
+                sg.append(c["set"].constraints(ca.vertcat(*[z[k * self.nu + i] for i in c["inputs"]])))
+        hsets = ca.vertcat(*sg) if sg else ca.SX(0, 1)
         return {"J": ca.Function("J", [z, p], [J]), "h": ca.Function("h", [z, p], [h]),
                 "G": ca.Function("G", [z, p], [G]), "is_eq": eq,
                 "rate": ca.Function("rate", [z, p], [hr]),
+                "sets": ca.Function("sets", [z, p], [hsets]),
                 # per entry of h, the violation measure in the constraint's own units (positive exactly
                 # where h > 0): the constraints as an oracle states them, measure <= 0
                 "measure": ca.Function("measure", [z, p], [m])}

@@ -39,11 +39,11 @@ class Problem(ObstacleHelpers):
         prob.input_bounds([-1], [1])
     """
 
-    def __init__(self, name: str, nx: int, nu: int, horizon: int, ts: Number):
+    def __init__(self, name: str, nx: int, nu: int, horizon: int, ts: Number, *, _stateless: bool = False):
         if not isinstance(name, str) or not _NAME_RE.match(name):
             raise ProblemError(f"name: expected a lower-case C identifier such as 'uav_nav', got {name!r}")
         for fname, v in (("nx", nx), ("nu", nu), ("horizon", horizon)):
-            if not isinstance(v, int) or isinstance(v, bool) or v < 1:
+            if not isinstance(v, int) or isinstance(v, bool) or v < (0 if fname == "nx" and _stateless else 1):
                 raise ProblemError(f"{fname}: expected an integer >= 1, got {v!r}")
         if not isinstance(ts, (int, float)) or not math.isfinite(ts) or ts <= 0:
             raise ProblemError(f"ts: expected a sampling time > 0 in seconds, got {ts!r}")
@@ -62,6 +62,7 @@ class Problem(ObstacleHelpers):
         self._lower: Optional[List[float]] = None
         self._upper: Optional[List[float]] = None
         self._constraints: List[ConstraintSet] = []
+        self._input_sets: List[Tuple[List[int], object]] = []
         self._initial_guess: Optional[List[float]] = None
         self._derived: List[Tuple[str, ca.SX, ca.SX]] = []
         self._fallback: Optional[Callable[[ca.SX, Params], ca.SX]] = None
@@ -132,8 +133,55 @@ class Problem(ObstacleHelpers):
         blk = ParameterBlock(name, size, self._np, sym, kind, default, pad, item)
         self.blocks[name] = blk
         self._np += size
+        self._layout()
         self._final = None
         return blk
+
+    def _layout(self) -> None:
+        """Offsets of the blocks in p: the plain blocks in the order declared, then the stage
+        parameter blocks (each stage 0 first)."""
+        off = 0
+        for per_stage in (False, True):
+            for b in self.blocks.values():
+                if (b.kind == "stage") == per_stage:
+                    b.offset = off
+                    off += b.size
+
+    def stage_parameter(self, name: str, n: int, default: Optional[Sequence] = None) -> ca.SX:
+        """A block of N x n numbers, n per stage; returns the symbols of one stage's n numbers.
+
+        Inside stage k's callbacks (and the dynamics) ``s.p.<name>`` is stage k's n numbers;
+        inside terminal callbacks (terminal cost and constraints, which see x_N) the last
+        stage's (N-1), whose stage cost also sees x_N. In p the block comes after every plain
+        block, stage 0 first (entry k * n + i is stage k's number i); the manifest marks it
+        ``per_stage``; ``solve(<name>=array of shape (N, n))`` packs it. ``default``: n numbers
+        (the same at every stage) or an (N, n) array.
+        """
+        if not isinstance(n, int) or isinstance(n, bool) or n < 1:
+            raise ProblemError(f"stage_parameter {name!r}: n must be an integer >= 1, got {n!r}")
+        flat = None
+        if default is not None:
+            try:
+                import numpy as _np
+                a = _np.asarray(default, dtype=float)
+            except (TypeError, ValueError):
+                raise ProblemError(f"stage_parameter {name!r}: default must hold numbers, got {default!r}") from None
+            if a.shape == (n,) or (n == 1 and a.shape == ()):
+                a = _np.tile(a.reshape(1, n), (self.N, 1))
+            elif n == 1 and a.shape == (self.N,):
+                a = a.reshape(self.N, 1)
+            if a.shape != (self.N, n):
+                raise ProblemError(f"stage_parameter {name!r}: default must be {n} numbers or an array of "
+                                   f"shape (N, n) = ({self.N}, {n}), got shape {a.shape}")
+            flat = [float(v) for v in a.reshape(-1)]
+        blk = self._add_block(name, self.N * n, "stage", default=flat, item=n)
+        return self._stage_symbol(blk)
+
+    def _stage_symbol(self, blk: ParameterBlock) -> ca.SX:
+        """The symbols of one stage's numbers of a stage parameter block (created once)."""
+        if blk.stage_symbol is None:
+            blk.stage_symbol = ca.SX.sym(f"{blk.name}_k", blk.item)
+        return blk.stage_symbol
 
     @property
     def np(self) -> int:
@@ -202,6 +250,32 @@ class Problem(ObstacleHelpers):
         self._upper = [float(v) for v in upper]
         self._final = None
 
+    def input_set(self, set_, inputs: Optional[Sequence[int]] = None) -> None:
+        """u_k (or its entries ``inputs``) lies in ``set_`` (a :mod:`codegen.sets` set) at every
+        stage, exactly: the solver projects onto it, with the box of :meth:`input_bounds` on the
+        other inputs.
+
+        A :class:`~codegen.sets.Rectangle` or :class:`~codegen.sets.BallInf` is a box and is
+        intersected with the input bounds. Any other set must not share inputs with finite input
+        bounds, another set or an exact rate limit (``rate_limits="projected"``): the projection
+        onto such an intersection would not be exact, and :meth:`finalize` refuses it with
+        :class:`ProblemError`. Without :meth:`input_bounds`, inputs outside every set are free.
+        """
+        from .sets import Set
+        if not isinstance(set_, Set):
+            raise ProblemError(f"input_set: expected a set of codegen.sets (Rectangle, Ball2, BallInf, Halfspace, "
+                               f"SecondOrderCone), got {type(set_).__name__}")
+        idx = list(range(self.nu)) if inputs is None else list(inputs)
+        if not idx:
+            raise ProblemError("input_set: inputs must list at least one input index")
+        for i in idx:
+            if not isinstance(i, int) or isinstance(i, bool) or not (0 <= i < self.nu):
+                raise ProblemError(f"input_set: input index {i!r} is not in 0..{self.nu - 1}")
+        if len(set(idx)) != len(idx):
+            raise ProblemError(f"input_set: inputs {idx} list an input twice")
+        self._input_sets.append((idx, set_.sized(len(idx), "input_set")))
+        self._final = None
+
     def rate_limit(self, inputs: Sequence[int], max_rate: Union[Number, Sequence[Number]],
                    group: str = "rate") -> None:
         """|u_k[i] - u_{k-1}[i]| <= max_rate for each i in ``inputs``, as penalty entries.
@@ -240,6 +314,80 @@ class Problem(ObstacleHelpers):
         """Entries h(stage) <= 0; G = [h]+ (an augmented Lagrangian can shift them)."""
         self._constraints.append(ConstraintSet(group, "ineq", fn, "inequality_constraints"))
         self._final = None
+
+    def equality_constraints(self, fn: ExprFn, group: str = "user") -> None:
+        """Entries c(stage) = 0 (within the constraint tolerance); G = c."""
+        self._constraints.append(ConstraintSet(group, "eq", fn, "equality_constraints"))
+        self._final = None
+
+    def state_bounds(self, lower: Sequence[Number], upper: Sequence[Number], group: str = "states") -> None:
+        """x_min <= x_k <= x_max on every predicted state x_1 .. x_N, one number per state
+        (``-inf`` / ``inf`` for none); violations are measured in the states' own units.
+
+        x_0 is measured, not decided, so it is not bounded. The bounds are inequalities of the
+        outer loop (penalty or augmented Lagrangian), like :meth:`inequality_constraints`.
+        """
+        lo = self._number_list(lower, self.nx, "state_bounds: lower", allow_inf=True)
+        up = self._number_list(upper, self.nx, "state_bounds: upper", allow_inf=True)
+        for i, (a, b) in enumerate(zip(lo, up)):
+            if a > b or a == math.inf or b == -math.inf:
+                raise ProblemError(f"state_bounds: entry {i} needs lower <= upper (finite on at least the "
+                                   f"inner side), got [{a}, {b}]")
+        ents = [(i, 1.0, -b) for i, b in enumerate(up) if math.isfinite(b)] + \
+               [(i, -1.0, a) for i, a in enumerate(lo) if math.isfinite(a)]
+        ents.sort(key=lambda t: (t[0], -t[1]))
+        if not ents:
+            return
+
+        def build(s: Stage) -> ca.SX:
+            return ca.vertcat(*[sg * s.x_next[i] + c for i, sg, c in ents])
+
+        self._constraints.append(ConstraintSet(group, "ineq", build, "state_bounds"))
+        self._state_bounds = (lo, up)
+        self._final = None
+
+    def terminal_constraints(self, fn: Callable[[ca.SX, Params], ca.SX], group: str = "terminal") -> None:
+        """h(x_N, p) <= 0 on the last predicted state; ``fn(x, p)`` returns the column h.
+
+        A stage parameter block reads as the last stage's numbers inside ``fn``.
+        """
+        self._terminal_set(fn, "ineq", "terminal_constraints", group)
+
+    def terminal_equalities(self, fn: Callable[[ca.SX, Params], ca.SX], group: str = "terminal") -> None:
+        """c(x_N, p) = 0 (within the constraint tolerance) on the last predicted state."""
+        self._terminal_set(fn, "eq", "terminal_equalities", group)
+
+    def _terminal_set(self, fn, kind: str, label: str, group: str) -> None:
+        if not callable(fn):
+            raise ProblemError(f"{label}: expected a function fn(x, p), got {type(fn).__name__}")
+        N = self.N
+
+        def build(s: Stage) -> ca.SX:
+            e = _as_column(fn(s.x_next, s.p), label)
+            if s.k == N - 1:
+                return e
+            # the entries exist at every stage (one layout per stage); before the last they are
+            # constants that are never active: -1 for an inequality, 0 for an equality
+            return ca.SX(ca.DM.ones(e.shape[0]) * (-1.0 if kind == "ineq" else 0.0))
+
+        self._constraints.append(ConstraintSet(group, kind, build, label))
+        self._final = None
+
+    @staticmethod
+    def _number_list(v, n: int, what: str, allow_inf: bool = False) -> List[float]:
+        if isinstance(v, (str, bytes)) or not hasattr(v, "__len__"):
+            raise ProblemError(f"{what}: expected {n} numbers, got {v!r}")
+        out = []
+        for x in v:
+            if isinstance(x, bool) or not isinstance(x, (int, float)) and not hasattr(x, "__float__"):
+                raise ProblemError(f"{what}: expected numbers, got {x!r}")
+            f = float(x)
+            if math.isnan(f) or (not allow_inf and math.isinf(f)):
+                raise ProblemError(f"{what}: expected {'numbers' if allow_inf else 'finite numbers'}, got {x!r}")
+            out.append(f)
+        if len(out) != n:
+            raise ProblemError(f"{what}: expected {n} numbers, got {len(out)}")
+        return out
 
     def fallback_input(self, fn: Callable[[ca.SX, Params], ca.SX]) -> None:
         """u = fn(x_0, p): the input the safety guard applies on every stage when it

@@ -37,22 +37,35 @@ class ParameterBlock:
     size: int  #: number of entries
     offset: int  #: index of the first entry in p
     symbol: ca.SX  #: the CasADi symbols of the block
-    kind: str = "plain"  #: "plain", "circles", "segments" or "weight"
+    kind: str = "plain"  #: "plain", "circles", "segments", "weight" or "stage" (per stage, item numbers each)
     default: Optional[List[float]] = None  #: values used when a named solve omits the block
     pad: Optional[List[float]] = None  #: per-item filler for unused obstacle slots
     item: int = 1  #: numbers per item (3 for circles, 4 for segments)
     lower: Optional[List[float]] = None  #: per entry: smallest accepted value (None: any finite)
     upper: Optional[List[float]] = None  #: per entry: largest accepted value (None: any finite)
     fields: Optional[List[str]] = None  #: names of an item's numbers, for messages ("cx", "cy", "r")
+    stage_symbol: Optional[ca.SX] = None  #: a stage parameter block: the symbols of one stage's numbers
 
 
 class Params:
-    """Attribute and item access to the parameter blocks' symbols: ``p.xref``, ``p["xref"]``."""
+    """Attribute and item access to the parameter blocks' symbols: ``p.xref``, ``p["xref"]``.
 
-    def __init__(self, blocks: Dict[str, ParameterBlock]):
+    The same accessor reaches every function that receives parameters. A stage
+    parameter block (:meth:`~codegen.problem.Problem.stage_parameter`) reads as
+    the current stage's ``n`` numbers inside stage callbacks and the dynamics,
+    as the last stage's inside terminal callbacks, as stage 0's inside the
+    fallback input, and as the whole ``N * n`` block elsewhere (``prob.p``).
+    """
+
+    def __init__(self, blocks: Dict[str, ParameterBlock], stage: Optional[Dict[str, ca.SX]] = None):
         self._blocks = blocks
+        self._stage = stage or {}
 
     def __getattr__(self, name: str) -> ca.SX:
+        if name.startswith("__"):
+            raise AttributeError(name)
+        if name in self._stage:
+            return self._stage[name]
         try:
             return self._blocks[name].symbol
         except KeyError:
@@ -62,16 +75,40 @@ class Params:
     def __getitem__(self, name: str) -> ca.SX:
         return self.__getattr__(name)
 
+    def __dir__(self):  # for completion in an interactive session
+        return sorted(self._blocks)
 
-@dataclass
+
 class Stage:
-    """Symbols of one stage, handed to the user's cost and constraint functions."""
+    """Symbols of one stage, handed to the user's cost and constraint functions.
 
-    x: ca.SX  #: state x_k at the start of the stage
-    u: ca.SX  #: input u_k
-    u_prev: ca.SX  #: previous input u_{k-1}
-    x_next: ca.SX  #: x_{k+1} = F(x_k, u_k, p)
-    p: Params  #: the parameter blocks
+    ``s.x`` (x_k), ``s.u`` (u_k), ``s.u_prev`` (u_{k-1}), ``s.x_next`` (x_{k+1} = F(x_k, u_k, p)),
+    ``s.p`` (the parameter blocks; a stage parameter is stage k's numbers), ``s.k`` (the stage
+    index, a Python int 0 .. N-1: costs and constraints may differ per stage; each distinct
+    stage gets kernels of its own) and ``s.k_symbol`` (the stage index as a CasADi symbol:
+    an expression of it keeps one kernel for all stages).
+    """
+
+    def __init__(self, x: ca.SX, u: ca.SX, u_prev: ca.SX, x_next: ca.SX, p: Params, k: int = 0,
+                 k_symbol: Optional[ca.SX] = None, horizon: int = 1):
+        self.x = x
+        self.u = u
+        self.u_prev = u_prev
+        self.x_next = x_next
+        self.p = p
+        self._k = int(k)
+        self.k_symbol = k_symbol if k_symbol is not None else ca.SX(float(k))
+        self.N = int(horizon)  #: the horizon N
+        self.k_read = False  #: whether a callback asked for s.k (then it is evaluated per stage)
+
+    @property
+    def k(self) -> int:
+        """The stage index, 0 .. N-1 (a Python int)."""
+        self.k_read = True
+        return self._k
+
+    def __repr__(self) -> str:
+        return f"Stage(k={self._k} of N={self.N})"
 
 
 @dataclass
