@@ -20,6 +20,150 @@
 #include <float.h>
 #include <math.h>
 
+/* ---------------------------------------------------------------- simple sets */
+
+/* Relative slack of the inside tests: a few units of rounding. */
+#define SET_SLACK (4.0 * DBL_EPSILON)
+
+/*
+ * ||x - c||_2 (c NULL: ||x||_2), scaled by the largest |x_i - c_i|: no
+ * overflow or underflow of the squares. NaN when an entry is NaN, HUGE_VAL
+ * when one is infinite.
+ */
+static double norm2(const double *x, const double *c, int n)
+{
+    double m = 0.0, s = 0.0;
+    int i;
+    for (i = 0; i < n; ++i) {
+        double d = fabs(c ? x[i] - c[i] : x[i]);
+        if (d > m || d != d) m = d; /* a NaN sticks */
+    }
+    if (m != m || m == 0.0 || m == HUGE_VAL) return m;
+    for (i = 0; i < n; ++i) {
+        double q = (c ? x[i] - c[i] : x[i]) / m;
+        s += q * q;
+    }
+    return m * sqrt(s);
+}
+
+static void fill_nan(double *v, int n)
+{
+    int i;
+    for (i = 0; i < n; ++i) v[i] = NAN;
+}
+
+int mpc_project_box(double *v, int n, const double *lo, const double *hi)
+{
+    int i;
+    if (!v || n < 1 || !lo || !hi) return -1;
+    /* v_i = min(max(v_i, lo_i), hi_i); a NaN fails both tests and stays */
+    for (i = 0; i < n; ++i) {
+        if (v[i] < lo[i]) v[i] = lo[i];
+        else if (v[i] > hi[i]) v[i] = hi[i];
+    }
+    return 0;
+}
+
+int mpc_project_ball2(double *v, int n, const double *center, double radius)
+{
+    double d, slack;
+    int i;
+    if (!v || n < 1 || !(radius >= 0.0 && radius < HUGE_VAL)) return -1;
+    /* d = ||v - c||; inside (up to rounding of v and c): unchanged */
+    d = norm2(v, center, n);
+    slack = SET_SLACK * (radius + (center ? norm2(center, NULL, n) : 0.0));
+    if (d <= radius + slack) return 0;
+    if (!(d < HUGE_VAL)) {
+        fill_nan(v, n);
+        return 0;
+    }
+    /* v = c + r (v - c) / d; the unit vector first, so that r / d cannot underflow */
+    for (i = 0; i < n; ++i) {
+        double c = center ? center[i] : 0.0;
+        v[i] = c + ((v[i] - c) / d) * radius;
+    }
+    return 0;
+}
+
+int mpc_project_ballinf(double *v, int n, const double *center, double radius)
+{
+    int i;
+    if (!v || n < 1 || !(radius >= 0.0 && radius < HUGE_VAL)) return -1;
+    /* the box [c_i - r, c_i + r] */
+    for (i = 0; i < n; ++i) {
+        double c = center ? center[i] : 0.0, lo = c - radius, hi = c + radius;
+        if (v[i] < lo) v[i] = lo;
+        else if (v[i] > hi) v[i] = hi;
+    }
+    return 0;
+}
+
+int mpc_project_halfspace(double *v, int n, const double *normal, double offset)
+{
+    double m = 0.0, b, s = 0.0, mag = 0.0, nn = 0.0, f;
+    int i;
+    if (!v || n < 1 || !normal || !(fabs(offset) < HUGE_VAL)) return -1;
+    for (i = 0; i < n; ++i) {
+        double a = fabs(normal[i]);
+        if (a > m || a != a) m = a;
+    }
+    if (!(m > 0.0 && m < HUGE_VAL)) return -1; /* zero, NaN or infinite normal */
+    /* w = normal / m, b = offset / m: the same set; s = w'v - b */
+    b = offset / m;
+    for (i = 0; i < n; ++i) {
+        double w = normal[i] / m, p = w * v[i];
+        s += p;
+        mag += fabs(p);
+        nn += w * w;
+    }
+    s -= b;
+    if (s <= SET_SLACK * (mag + fabs(b)) && s < HUGE_VAL) return 0;
+    if (!(s < HUGE_VAL)) {
+        fill_nan(v, n);
+        return 0;
+    }
+    /* v = v - s w / ||w||^2, with ||w||^2 in [1, n] */
+    f = s / nn;
+    for (i = 0; i < n; ++i) v[i] -= f * (normal[i] / m);
+    return 0;
+}
+
+int mpc_project_soc(double *v, int n, double a)
+{
+    double t, nx, at, h, ca, sa, L, g;
+    int i;
+    if (!v || n < 2 || !(a > 0.0 && a < HUGE_VAL)) return -1;
+    t = v[n - 1];
+    nx = norm2(v, NULL, n - 1);
+    /* inside: ||x|| <= a t, up to rounding */
+    at = a * t;
+    if (nx <= at + SET_SLACK * fabs(at)) return 0;
+    /* the unit direction (a, 1) / h of the boundary ray in the (||x||, t) plane, h = sqrt(1 + a^2) */
+    if (a <= 1.0) {
+        h = sqrt(1.0 + a * a);
+    } else {
+        double q = 1.0 / a;
+        h = a * sqrt(1.0 + q * q);
+    }
+    ca = a / h;
+    sa = 1.0 / h;
+    /* L = (a ||x|| + t) / h, the length of the projection onto the ray; L <= 0: the polar cone */
+    L = ca * nx + sa * t;
+    if (L <= 0.0) {
+        for (i = 0; i < n; ++i) v[i] = 0.0;
+        return 0;
+    }
+    if (!(L < HUGE_VAL && nx < HUGE_VAL)) {
+        fill_nan(v, n);
+        return 0;
+    }
+    /* (x, t) -> L (ca x / ||x||, sa); here ||x|| > 0 */
+    g = L * ca;
+    for (i = 0; i < n - 1; ++i) v[i] = (v[i] / nx) * g;
+    v[n - 1] = L * sa;
+    return 0;
+}
+
 /* A piece of the derivative: g(u) = a u + b on [x0, x1]. */
 #define PIECE 4
 
