@@ -15,7 +15,8 @@ from .problem import Problem, Stage, pos  # noqa: E402
 from .settings import SolverSettings  # noqa: E402
 from .generator import build, generate, compile_folder  # noqa: E402
 from .binding import Solver, SolverResult, load  # noqa: E402
+from . import sets  # noqa: E402
 
 __all__ = ["Problem", "Stage", "pos", "SolverSettings", "build", "generate", "compile_folder",
            "load", "Solver", "SolverResult", "CodegenError", "ProblemError", "BuildError",
-           "SolverError", "__version__"]
+           "SolverError", "sets", "__version__"]
