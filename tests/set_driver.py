@@ -1,0 +1,65 @@
+"""The C driver of the set projections (tests/c/sets_driver.c): build it, feed it cases, read
+its answers. Numbers cross the pipe as hexadecimal floats, so every bit is kept."""
+from __future__ import annotations
+
+import subprocess
+from pathlib import Path
+from typing import List, Sequence, Tuple
+
+import numpy as np
+
+from codegen import sets
+from conftest import RUNTIME, TESTS_C, cc_compile
+
+DRIVER = TESTS_C / "sets_driver.c"
+
+
+def build(out: Path, extra: Sequence[str] = ("-O2",), libs: Sequence[str] = ("-lm",)) -> Path:
+    """The driver compiled with the strict flags (and `extra`) into `out`."""
+    return cc_compile([DRIVER, RUNTIME / "mpc_sets.c"], out, extra=extra, include=[RUNTIME], libs=libs)
+
+
+def hx(x: float) -> str:
+    return float(x).hex()
+
+
+def _vec(xs) -> str:
+    return " ".join(hx(x) for x in xs)
+
+
+def line(s: sets.Set, v: Sequence[float]) -> str:
+    """The driver's input line projecting v onto s (sized to len(v))."""
+    n = len(v)
+    s = s.sized(n, "driver")
+    if isinstance(s, sets.Rectangle):
+        lo, hi = s.box(n)
+        return f"box {n} {_vec(lo)} {_vec(hi)} {_vec(v)}"
+    if isinstance(s, (sets.Ball2, sets.BallInf)):
+        kind = "ball2" if isinstance(s, sets.Ball2) else "ballinf"
+        if s.center is None:
+            return f"{kind}o {n} {hx(s.radius)} {_vec(v)}"
+        return f"{kind} {n} {_vec(s.center)} {hx(s.radius)} {_vec(v)}"
+    if isinstance(s, sets.Halfspace):
+        return f"half {n} {_vec(s.normal)} {hx(s.offset)} {_vec(v)}"
+    if isinstance(s, sets.SecondOrderCone):
+        return f"soc {n} {hx(s.a)} {_vec(v)}"
+    raise TypeError(s)
+
+
+def parse_float(tok: str) -> float:
+    if tok.lstrip("-+") == "nan":
+        return float("nan")
+    return float.fromhex(tok)
+
+
+def run_lines(exe: Path, lines: Sequence[str], env=None) -> Tuple[List[Tuple[int, np.ndarray]], str]:
+    """Run the driver on the lines: ([(rc, v after), ...] one per line, stderr)."""
+    r = subprocess.run([str(exe)], input="\n".join(lines) + "\n", capture_output=True, text=True,
+                       timeout=120, env=env)
+    assert r.returncode == 0, f"driver exit {r.returncode}\n{r.stderr}"
+    out = []
+    for ln in r.stdout.splitlines():
+        toks = ln.split()
+        out.append((int(toks[0]), np.array([parse_float(t) for t in toks[1:]])))
+    assert len(out) == len(lines), (len(out), len(lines))
+    return out, r.stderr
