@@ -28,7 +28,7 @@ from __future__ import annotations
 import math
 import re
 import sys
-from typing import Any, Dict, List, Optional, Sequence, Tuple
+from typing import Any, Callable, Dict, List, Optional, Sequence, Tuple
 
 import casadi as ca
 import numpy as np
@@ -53,7 +53,7 @@ def _show(x: Any) -> str:
     return repr(x.item() if isinstance(x, np.generic) else x)
 
 
-def _number(x: Any, setname: str, field: str, rule: str, ok) -> float:
+def _number(x: Any, setname: str, field: str, rule: str, ok: Callable[[float], bool]) -> float:
     """float(x) if x is a real number (not bool) with ok(x) true, else a ProblemError."""
     if not _is_number(x) or math.isnan(float(x)) or not ok(float(x)):
         raise ProblemError(f"{setname}: {field} must be {rule}, got {_show(x)}")
@@ -116,8 +116,8 @@ def _norm2(d: Sequence[float]) -> float:
 
 
 def _as_point(v: Any) -> np.ndarray:
-    a = np.array(v, dtype=float).reshape(-1)
-    return a
+    """v as a new one-dimensional float array."""
+    return np.array(v, dtype=float).reshape(-1)
 
 
 # ------------------------------------------------------------------ the base class
@@ -153,15 +153,15 @@ class Set:
             raise ProblemError(f"{what}: {self.name} needs {need}, but it applies to {n} numbers")
         return self._with_dim(n)
 
-    def _point(self, v: Any) -> Tuple[np.ndarray, "Set"]:
+    def _point(self, v: Any, method: str) -> Tuple[np.ndarray, "Set"]:
         """v as a float array, and this set sized to it."""
         a = _as_point(v)
-        return a, self.sized(a.size, f"{self.name}.project")
+        return a, self.sized(a.size, f"{self.name}.{method}")
 
     # -- numerics (numpy reference of the C projections)
     def project(self, v: Any) -> np.ndarray:
         """The Euclidean projection of v onto the set (a new array), as the C function computes it."""
-        a, s = self._point(v)
+        a, s = self._point(v, "project")
         return s._project(a.copy())
 
     def _project(self, v: np.ndarray) -> np.ndarray:
@@ -169,7 +169,7 @@ class Set:
 
     def distance(self, v: Any) -> float:
         """Euclidean distance from v to the set, in the set's units: 0 inside (up to rounding), NaN for NaN."""
-        a, s = self._point(v)
+        a, s = self._point(v, "distance")
         return s._distance(a)
 
     def _distance(self, v: np.ndarray) -> float:
@@ -370,7 +370,7 @@ class Ball2(_Ball):
         slack = SLACK * (self.radius + _norm2(c))
         if d <= self.radius + slack:
             return 0.0
-        return d - self.radius if d < math.inf else math.nan
+        return d - self.radius  # inf for an infinite entry, NaN for a NaN
 
     def _constraints(self, v: ca.SX) -> ca.SX:
         c = ca.DM(self._c(v.numel()))
@@ -463,7 +463,7 @@ class Halfspace(Set):
         s, slack, nn, _ = self._residual(v)
         if s <= slack and s < math.inf:
             return 0.0
-        return s / math.sqrt(nn) if s < math.inf else math.nan
+        return s / math.sqrt(nn)
 
     def _constraints(self, v: ca.SX) -> ca.SX:
         return ca.dot(ca.DM(self.normal), v) - self.offset
@@ -542,8 +542,6 @@ class SecondOrderCone(Set):
         L = ca_ * nx + sa * t
         if L <= 0.0:
             return _norm2([nx, t])
-        if not (L < math.inf and nx < math.inf):
-            return math.nan
         # the distance to the ray, along its normal (sa, -ca) in the (||x||, t) plane
         return sa * nx - ca_ * t
 

@@ -293,6 +293,9 @@ def test_closed_forms_huge_and_tiny(driver):
         (SecondOrderCone(1e200), [1.0, -1e-190], [1.0, 1e-200]),   # almost the halfspace t >= 0
         (SecondOrderCone(1e-200), [3.0, 4.0, 1.0], [0.6e-200, 0.8e-200, 1.0]),  # almost the ray x = 0
         (BallInf(None, 1e-300), [1e300, -1e-301], [1e-300, -1e-301]),
+        (SecondOrderCone(2.0), [0.0, 0.0, -3.0], [0.0, 0.0, 0.0]),  # the polar cone
+        (SecondOrderCone(1.0), [3.0, 4.0, -5.0], [0.0, 0.0, 0.0]),  # its boundary
+        (SecondOrderCone(2.0), [3.0, 4.0, 0.0], [2.4, 3.2, 2.0]),  # beta = (a ||x|| + t) / (1 + a^2) = 2
     ]
     res, _ = set_driver.run_lines(driver, [set_driver.line(s, v) for s, v, _ in cases])
     for (s, v, want), (rc, out) in zip(cases, res):
@@ -327,6 +330,10 @@ def test_non_finite_input(driver):
         np.testing.assert_array_equal(s.project(v), want, err_msg=f"{s} {v}")
         if any(map(math.isnan, v)):
             assert math.isnan(s.distance(v)) and not s.contains(v) and not s.contains(v, tol=1e300)
+        elif np.array_equal(want, v):
+            assert s.distance(v) == 0.0 and s.contains(v)
+        else:
+            assert s.distance(v) == INF and not s.contains(v, tol=1e300)
 
 
 def test_c_bad_arguments_leave_v_alone(driver):
