@@ -63,3 +63,37 @@ def run_lines(exe: Path, lines: Sequence[str], env=None) -> Tuple[List[Tuple[int
         out.append((int(toks[0]), np.array([parse_float(t) for t in toks[1:]])))
     assert len(out) == len(lines), (len(out), len(lines))
     return out, r.stderr
+
+
+def mixed_lines(seed: int = 3, count: int = 400) -> List[str]:
+    """Driver lines over every kind of set: seeded random sets and points of dimensions 1 .. 200
+    at scales 1e-200 .. 1e200, NaN and infinite entries, and bad arguments."""
+    rng = np.random.default_rng(seed)
+    lines = []
+    for i in range(count):
+        n = int(rng.choice([1, 2, 3, 7, 200]))
+        f = float(10.0 ** rng.choice([-200, -150, 0, 0, 0, 150, 200]))
+        v = f * rng.normal(size=n) * 10 ** rng.uniform(-1, 1)
+        if i % 17 == 0:
+            v[int(rng.integers(n))] = float(rng.choice([np.nan, np.inf, -np.inf]))
+        kind = i % 5
+        c = None if i % 2 else list(f * rng.normal(size=n))
+        if kind == 0:
+            lo = f * rng.uniform(-2, 0, n)
+            s = sets.Rectangle(list(lo), list(lo + f * rng.uniform(0, 2, n)))
+        elif kind == 1:
+            s = sets.Ball2(c, f * float(rng.uniform(0, 2)))
+        elif kind == 2:
+            s = sets.BallInf(c, f * float(rng.uniform(0, 2)))
+        elif kind == 3:
+            s = sets.Halfspace(list(rng.normal(size=n) * float(10.0 ** rng.choice([-200, 0, 200]))),
+                               f * float(rng.normal()))
+        else:
+            s = sets.SecondOrderCone(float(10.0 ** rng.uniform(-3, 3)))
+            if n == 1:
+                v = np.append(v, f)
+        lines.append(line(s, list(v)))
+    one = hx(1.0)
+    lines += [f"ball2o 2 {hx(-1.0)} {one} {one}", f"half 2 0 0 {one} {one} {one}", f"soc 1 1 {one}",
+              "box 0", "soc -1 1", "ballinfo -3 1"]
+    return lines

@@ -1,5 +1,6 @@
 """The generated flagship folder under AddressSanitizer and UBSan, warnings
-as errors with another compiler, and bitwise repeatability."""
+as errors with another compiler, and bitwise repeatability; the set
+projections of runtime_c/mpc_sets.c under the sanitizers too."""
 from __future__ import annotations
 
 import os
@@ -9,6 +10,7 @@ import numpy as np
 import pytest
 
 import codegen
+import set_driver
 from conftest import SANITIZE, run
 
 SAN_MAKE = [f"EXTRA_CFLAGS={' '.join(SANITIZE)}", "LDLIBS=-lm -fsanitize=address,undefined"]
@@ -62,3 +64,22 @@ def test_same_solve_same_bits_across_solvers(flagship_folder, uav):
     r1 = a.solve(seq[3], initial_guess=guess)
     r2 = a.solve(seq[3], initial_guess=guess)
     assert r1.solution.tobytes() == r2.solution.tobytes()
+
+
+def test_set_projections_under_asan_ubsan(tmp_path):
+    """The box, ball, halfspace and cone projections, driven over seeded random sets and points
+    (dimensions up to 200, entries 1e-200 .. 1e200, NaN and infinities, bad arguments), under
+    AddressSanitizer and UBSan with float division by zero trapped: no report, and the same bits
+    as the plain -O2 build (which tests/test_sets.py checks against numpy)."""
+    san = ["-fsanitize=address,undefined,float-divide-by-zero"]
+    plain = set_driver.build(tmp_path / "sets_plain")
+    checked = set_driver.build(tmp_path / "sets_san", extra=["-O1", *SANITIZE, *san], libs=["-lm", *san])
+    lines = set_driver.mixed_lines()
+    want, _ = set_driver.run_lines(plain, lines)
+    got, err = set_driver.run_lines(checked, lines, env={**os.environ, "ASAN_OPTIONS": "detect_leaks=1",
+                                                         "UBSAN_OPTIONS": "print_stacktrace=1"})
+    assert "runtime error" not in err and "Sanitizer" not in err, err
+    assert [rc for rc, _ in got[-6:]] == [-1] * 6
+    assert sum(rc == 0 for rc, _ in got) == len(lines) - 6
+    for (rw, w), (rg, g), ln in zip(want, got, lines):
+        assert rw == rg and w.tobytes() == g.tobytes(), ln
