@@ -66,7 +66,7 @@ class Nlp:
         if self._has_set:
             raise ProblemError("decision_set: given twice; the projection onto an intersection of sets "
                                "would not be exact")
-        self._prob.input_set(set_)
+        self._prob._add_input_set(set_, None, "decision_set")
         self._has_set = True
         return self
 

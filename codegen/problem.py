@@ -261,9 +261,12 @@ class Problem(ObstacleHelpers):
         onto such an intersection would not be exact, and :meth:`finalize` refuses it with
         :class:`ProblemError`. Without :meth:`input_bounds`, inputs outside every set are free.
         """
+        self._add_input_set(set_, inputs, "input_set")
+
+    def _add_input_set(self, set_, inputs: Optional[Sequence[int]], what: str) -> None:
         from .sets import Set
         if not isinstance(set_, Set):
-            raise ProblemError(f"input_set: expected a set of codegen.sets (Rectangle, Ball2, BallInf, Halfspace, "
+            raise ProblemError(f"{what}: expected a set of codegen.sets (Rectangle, Ball2, BallInf, Halfspace, "
                                f"SecondOrderCone), got {type(set_).__name__}")
         idx = list(range(self.nu)) if inputs is None else list(inputs)
         if not idx:
@@ -273,7 +276,7 @@ class Problem(ObstacleHelpers):
                 raise ProblemError(f"input_set: input index {i!r} is not in 0..{self.nu - 1}")
         if len(set(idx)) != len(idx):
             raise ProblemError(f"input_set: inputs {idx} list an input twice")
-        self._input_sets.append((idx, set_.sized(len(idx), "input_set")))
+        self._input_sets.append((idx, set_.sized(len(idx), what)))
         self._final = None
 
     def rate_limit(self, inputs: Sequence[int], max_rate: Union[Number, Sequence[Number]],

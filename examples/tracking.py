@@ -48,7 +48,7 @@ def make_problem(name: str = "tracking") -> codegen.Problem:
     prob.terminal_equalities(lambda x, p: x[2:4])
     prob.terminal_constraints(lambda x, p: ca.vertcat(x[0:2] - p.ref - TERMINAL_BOX,
                                                       p.ref - x[0:2] - TERMINAL_BOX))
-    prob.settings(tolerance=1e-6, constraint_tolerance=1e-4, max_inner_iterations=2000, time_budget_ms=0)
+    prob.settings(tolerance=1e-4, constraint_tolerance=1e-4, time_budget_ms=0)
     return prob
 
 
