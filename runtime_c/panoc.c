@@ -29,7 +29,7 @@
 #define PANOC_QUB_SLACK 1e-6        /* relative slack in the quadratic upper bound test */
 #define PANOC_MAX_L_UPDATES 10      /* L doublings per iteration at most */
 #define PANOC_MAX_LS 10             /* tau halvings at most before the safe step */
-#define LBFGS_SY_EPS 1e-10          /* reject a pair when s'y is below this */
+#define LBFGS_SY_EPS 1e-10          /* reject a pair when s'y <= eps s's (its curvature, scale-free) */
 #define LBFGS_CBFGS_EPS 1e-8        /* C-BFGS: reject unless s'y/s's > eps * ||fpr|| */
 
 double mpc_now_ms(void)
@@ -187,8 +187,11 @@ static void lbfgs_reset(panoc_state *st)
 
 /*
  * Offer the pair (z, fpr): s = z - zold, y = fpr - fprold. A pair is kept
- * when s'y > 1e-10 and s'y / s's > 1e-8 ||fpr|| (C-BFGS); on rejection the
- * old point stays, so the next s spans two steps.
+ * when s'y > 1e-10 s's and s'y / s's > 1e-8 ||fpr|| (C-BFGS); on rejection the
+ * old point stays, so the next s spans two steps. (OpEn rejects s'y <= 1e-10
+ * absolutely; with a small gamma, y = gamma (grad' - grad) makes every pair of
+ * a badly scaled problem fall below that, and PANOC degrades to projected
+ * gradient steps. The curvature s'y / s's does not depend on the scale.)
  */
 static void lbfgs_update(panoc_state *st)
 {
@@ -214,7 +217,7 @@ static void lbfgs_update(panoc_state *st)
             ss += si * si;
             yy += yi * yi;
         }
-        if (!(ss > DBL_MIN) || !(sy > LBFGS_SY_EPS) || !(sy / ss > LBFGS_CBFGS_EPS * st->nfpr))
+        if (!(ss > DBL_MIN) || !(sy > LBFGS_SY_EPS * ss) || !(sy / ss > LBFGS_CBFGS_EPS * st->nfpr))
             return; /* rejected: slot content is scratch, zold kept */
         st->rho[slot] = 1.0 / sy;
         st->lb_h0 = sy / yy;

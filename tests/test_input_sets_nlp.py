@@ -283,3 +283,22 @@ def test_nlp_errors():
     nlp.decision_set(Ball2(None, 1.0))
     with pytest.raises(ProblemError, match=r"decision_set: given twice"):
         nlp.decision_set(Halfspace([1.0, 0.0], 0.0))
+
+
+def test_examples_nlp_portfolio_converges_with_its_settings(tmp_path):
+    """examples/nlp.py's QP (one equality with a large penalty weight relative to the cost):
+    converged with the example's settings and equal to IPOPT's optimum. The L-BFGS pairs of such
+    a badly scaled subproblem have tiny s'y; a pair is kept by its curvature s'y / s's, not by an
+    absolute s'y (which left PANOC taking plain gradient steps: 30 outer x 500 inner, far off)."""
+    from conftest import import_example
+    mod = import_example("nlp")
+    nlp = mod.portfolio()
+    fp = nlp.finalize()
+    s = codegen.load(codegen.build(nlp, tmp_path))
+    oracle = ipopt_hard(fp)
+    for mu in ([0.05, 0.04, 0.09, 0.03], [0.02, 0.08, 0.01, 0.05], [0.1, 0.1, 0.1, 0.1]):
+        r = s.solve(mu=mu)
+        assert r.exit_status == "Converged", (mu, r.exit_status, r.num_inner_iterations)
+        f_ip, z_ip = oracle(mu, r.solution)
+        assert abs(r.cost - f_ip) <= 1e-6 * max(abs(f_ip), 1e-3), (r.cost, f_ip)
+        assert np.all(r.solution >= 0) and abs(r.solution.sum() - 1.0) <= 1e-7
