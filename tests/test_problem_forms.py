@@ -258,3 +258,28 @@ def test_manifest_of_stage_parameter_is_json(built):
     fp, s = built("track_plain")
     m = json.loads((s.folder / "manifest.json").read_text()) if hasattr(s, "folder") else s.manifest
     assert any(b.get("per_stage") for b in m["parameters"])
+
+
+def test_tracking_example_builds_from_the_command_line_and_matches_ipopt(tmp_path):
+    """examples/tracking.py uses only the issue's names (stage_parameter, state_bounds, input_set,
+    terminal_equalities, terminal_constraints): built by `python -m codegen build`, solved on seeded
+    instances, constraints met by numpy and the cost within 1e-4 of IPOPT's (a convex problem)."""
+    import subprocess
+    import sys
+    from conftest import ROOT, import_example
+    r = subprocess.run([sys.executable, "-m", "codegen", "build", str(ROOT / "examples" / "tracking.py"),
+                        "--out", str(tmp_path)], capture_output=True, text=True, timeout=300, cwd=ROOT)
+    assert r.returncode == 0, r.stdout + r.stderr
+    mod = import_example("tracking")
+    fp = mod.make_problem().finalize()
+    s = codegen.load(tmp_path / "tracking")
+    oracle = ipopt_hard(fp)
+    tol = s.manifest["settings"]["constraint_tolerance"]
+    for inst in mod.random_instances(8, seed=2):
+        s.reset()
+        res = s.solve(**inst)
+        assert res.exit_status == "Converged", res.exit_status
+        v = mod.violations(inst["x0"], inst["ref"], res.solution)
+        assert max(v.values()) <= tol, v
+        f_ip, _ = oracle(s.parameter_vector(**inst), res.solution)
+        assert abs(res.cost - f_ip) <= 1e-4 * abs(f_ip), (res.cost, f_ip)
