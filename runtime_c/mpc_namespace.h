@@ -38,6 +38,11 @@
 
 /* mpc_sets.h */
 #define mpc_project_rate_chain MPC_NS(mpc_project_rate_chain)
+#define mpc_project_box MPC_NS(mpc_project_box)
+#define mpc_project_ball2 MPC_NS(mpc_project_ball2)
+#define mpc_project_ballinf MPC_NS(mpc_project_ballinf)
+#define mpc_project_halfspace MPC_NS(mpc_project_halfspace)
+#define mpc_project_soc MPC_NS(mpc_project_soc)
 #define mpc_rate_chain_scratch MPC_NS(mpc_rate_chain_scratch)
 
 /* json.h */
