@@ -19,6 +19,11 @@ Extraction (`extract_obstacles`), from the scan alone:
 
 Detected circles carry their fitted radius r_real; the safety distance d_s is added when packing
 (r = r_real + d_s); segments are packed as detected and are grown by d_s inside the constraint.
+
+With tracking (`LidarPerception(..., tracking=True)`, `sim.tracking`), the circles of each scan are
+associated with those of the scans before, and every circle is handed on with a velocity
+estimate; walls stay segments. The tracks' errors against the true moving circles are measured at
+every step (`LidarPerception.track_errors`).
 """
 from __future__ import annotations
 
@@ -29,27 +34,46 @@ import numpy as np
 
 from .lidar import Lidar, LidarConfig, Scan
 from .scene import SAFETY_DISTANCE, Scene, point_segment_distance
+from .tracking import CircleTracker, TrackerConfig
 
 SELECTION_RADIUS = 3.0
 UNUSED_CIRCLE = (1000.0, 1000.0, 0.0)
 UNUSED_SEGMENT = (1000.0, 1000.0, 1000.001, 1000.0)
+#: an unused slot of a moving-circle block: (cx, cy, r, vx, vy) far away, r = 0, standing
+UNUSED_MOVING_CIRCLE = (1000.0, 1000.0, 0.0, 0.0, 0.0)
+#: prediction horizon of the flagship, N Ts (s): how far ahead a moving circle's path is looked at
+#: when choosing which circles fill the slots
+HORIZON_S = 2.0
 
 
 @dataclass
 class Obstacles:
-    """Obstacles in the world frame: circles (n, 3) = (cx, cy, r_real), segments (m, 4)."""
+    """Obstacles in the world frame: circles (n, 3) = (cx, cy, r_real), segments (m, 4), and the
+    circles' centre velocities (n, 2) (zero when unknown or standing)."""
 
     circles: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
     segments: np.ndarray = field(default_factory=lambda: np.zeros((0, 4)))
+    velocities: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         self.circles = np.asarray(self.circles, dtype=float).reshape(-1, 3)
         self.segments = np.asarray(self.segments, dtype=float).reshape(-1, 4)
+        if self.velocities is None:
+            self.velocities = np.zeros((len(self.circles), 2))
+        self.velocities = np.asarray(self.velocities, dtype=float).reshape(-1, 2)
+        if len(self.velocities) != len(self.circles):
+            raise ValueError(f"velocities: {len(self.velocities)} rows for {len(self.circles)} circles")
 
     @staticmethod
-    def from_scene(scene: Scene) -> "Obstacles":
-        """The true obstacles of a scene, polygons given as their edges (ideal perception)."""
-        return Obstacles(scene.circles.copy(), scene.all_segments())
+    def from_scene(scene: Scene, t: float = 0.0) -> "Obstacles":
+        """The true obstacles of a scene at time t (moving circles where they are, with their
+        velocities), polygons given as their edges (ideal perception)."""
+        vel = np.vstack([np.zeros((len(scene.circles), 2)), scene.moving_velocities_at(t)])
+        return Obstacles(scene.at(t).circles.copy(), scene.all_segments(), vel)
+
+    def frozen(self) -> "Obstacles":
+        """The same obstacles with every velocity set to zero (a scan taken as a still world)."""
+        return Obstacles(self.circles, self.segments)
 
 
 @dataclass(frozen=True)
@@ -218,9 +242,20 @@ def obstacle_distances(position: np.ndarray, obstacles: Obstacles) -> tuple[np.n
     return dc, ds
 
 
+def swept_distances(position: np.ndarray, obstacles: Obstacles, horizon_s: float = HORIZON_S) -> np.ndarray:
+    """Distance from a position to each circle's surface anywhere along its centre's path over the
+    next `horizon_s` seconds at its velocity (clamped at 0); for a standing circle, the distance now."""
+    p = np.asarray(position, dtype=float)[:2]
+    if not len(obstacles.circles):
+        return np.zeros(0)
+    segs = np.hstack([obstacles.circles[:, :2], obstacles.circles[:, :2] + horizon_s * obstacles.velocities])
+    d = point_segment_distance(p[None, :], segs)[0]
+    return np.maximum(d - obstacles.circles[:, 2], 0.0)
+
+
 def select_obstacles(position: np.ndarray, obstacles: Obstacles, n_circles: int, n_segments: int,
-                     radius: float = SELECTION_RADIUS, safety_distance: float = SAFETY_DISTANCE
-                     ) -> tuple[np.ndarray, np.ndarray]:
+                     radius: float = SELECTION_RADIUS, safety_distance: float = SAFETY_DISTANCE,
+                     moving: bool = False, horizon_s: float = HORIZON_S) -> tuple[np.ndarray, np.ndarray]:
     """Pick the obstacles the NMPC sees and fill its slots.
 
     Circles and segments within `radius` of `position` (distance to the real surface of a circle,
@@ -228,16 +263,26 @@ def select_obstacles(position: np.ndarray, obstacles: Obstacles, n_circles: int,
     counts and padded: unused circles are (1000, 1000, 0) (r = 0), unused segments
     (1000, 1000, 1000.001, 1000). Circle radii are returned as r_real + safety_distance.
 
-    Returns (n_circles, 3) and (n_segments, 4) arrays.
+    With `moving`, circles are (cx, cy, r, vx, vy) (unused: (1000, 1000, 0, 0, 0)) and a circle's
+    distance is the smallest along its path over the next `horizon_s` seconds
+    (`swept_distances`), so that one coming towards the UAV is kept before it is near.
+
+    Returns (n_circles, 3) (or (n_circles, 5) with `moving`) and (n_segments, 4) arrays.
     """
     dc, ds = obstacle_distances(position, obstacles)
-    circ = np.tile(np.array(UNUSED_CIRCLE), (n_circles, 1))
+    if moving:
+        dc = swept_distances(position, obstacles, horizon_s)
+        circ = np.tile(np.array(UNUSED_MOVING_CIRCLE), (n_circles, 1))
+    else:
+        circ = np.tile(np.array(UNUSED_CIRCLE), (n_circles, 1))
     seg = np.tile(np.array(UNUSED_SEGMENT), (n_segments, 1))
     if n_circles and len(dc):
         order = np.argsort(dc, kind="stable")
         order = order[dc[order] <= radius][:n_circles]
         chosen = obstacles.circles[order].copy()
         chosen[:, 2] += safety_distance
+        if moving:
+            chosen = np.hstack([chosen, obstacles.velocities[order]])
         circ[:len(order)] = chosen
     if n_segments and len(ds):
         order = np.argsort(ds, kind="stable")
@@ -247,31 +292,42 @@ def select_obstacles(position: np.ndarray, obstacles: Obstacles, n_circles: int,
 
 
 class IdealPerception:
-    """Reports the scene's true obstacles (polygons as their edges) at every step."""
+    """Reports the scene's true obstacles (polygons as their edges, moving circles where they are,
+    with their true velocities) at every step."""
 
     name = "ideal"
 
     def __init__(self, scene: Scene) -> None:
+        self.scene = scene
         self.obstacles = Obstacles.from_scene(scene)
         self.last_scan: Scan | None = None
 
     def update(self, t: float, true_position: np.ndarray, estimated_position: np.ndarray) -> Obstacles:
         """The obstacles known at time t."""
+        if self.scene.moving:
+            self.obstacles = Obstacles.from_scene(self.scene, t)
         return self.obstacles
+
+    def track_errors(self, t: float) -> tuple[float, float]:
+        """Nothing is estimated: NaN (the reported circles are the truth)."""
+        return float("nan"), float("nan")
 
 
 class LidarPerception:
     """Scans at the LiDAR's scan rate and reports only what `extract_obstacles` finds.
 
-    The scan is cast from the true position; the returned points are placed in the world with the
-    estimated position, so estimate noise moves the obstacle map. Between scans the last
-    extraction is held.
+    The scan is cast from the true position, in the scene as it is at the scan's time (moving
+    circles where they are then); the returned points are placed in the world with the estimated
+    position, so estimate noise moves the obstacle map. Between scans the last extraction is
+    held. With `tracking`, the circles go through a `CircleTracker`: every step reports the tracks,
+    centres predicted to the step's time, with their velocities.
     """
 
     name = "lidar"
 
     def __init__(self, scene: Scene, lidar: LidarConfig | None = None,
-                 extractor: ExtractorConfig | None = None, seed: int = 0) -> None:
+                 extractor: ExtractorConfig | None = None, seed: int = 0, tracking: bool = False,
+                 tracker: TrackerConfig | None = None) -> None:
         self.scene = scene
         self.lidar = Lidar(lidar, seed=seed)
         self.extractor = extractor or ExtractorConfig(range_noise_std=self.lidar.config.noise_std)
@@ -279,16 +335,46 @@ class LidarPerception:
         self.next_scan_t = 0.0
         self.obstacles = Obstacles()
         self.last_scan: Scan | None = None
+        self.tracker = CircleTracker(tracker) if tracking else None
 
     def update(self, t: float, true_position: np.ndarray, estimated_position: np.ndarray) -> Obstacles:
         """The obstacles known at time t (a new scan is taken when one is due)."""
         if t + 1e-9 >= self.next_scan_t:
-            scan = self.lidar.scan(true_position, self.scene)
+            scan = self.lidar.scan(true_position, self.scene.at(t))
             scan.origin = np.asarray(estimated_position, dtype=float)[:2].copy()
             self.last_scan = scan
             self.obstacles = extract_obstacles(scan, self.extractor)
+            if self.tracker is not None:
+                self.tracker.update(t, self.obstacles.circles, scan.origin)
             self.next_scan_t += self.period
+        if self.tracker is not None:
+            circ, vel = self.tracker.circles(t)
+            return Obstacles(circ, self.obstacles.segments, vel)
         return self.obstacles
+
+    def track_errors(self, t: float, match_distance: float = 0.5) -> tuple[float, float]:
+        """The largest centre error [m] and velocity error [m/s] at time t over the reported circles
+        that lie within `match_distance` of a true moving circle (each against the nearest
+        one); NaN when none does (or the scene has no moving circle). Without tracking, a
+        reported circle's velocity is zero."""
+        truth = self.scene.moving_circles_at(t)
+        if not len(truth):
+            return float("nan"), float("nan")
+        true_v = self.scene.moving_velocities_at(t)
+        if self.tracker is not None:
+            circ, vel = self.tracker.circles(t)
+        else:
+            circ, vel = self.obstacles.circles, np.zeros((len(self.obstacles.circles), 2))
+        pos_err, vel_err = [], []
+        for c, v in zip(circ, vel):
+            d = np.linalg.norm(truth[:, :2] - c[:2], axis=1)
+            j = int(np.argmin(d))
+            if d[j] <= match_distance:
+                pos_err.append(d[j])
+                vel_err.append(float(np.linalg.norm(true_v[j] - v)))
+        if not pos_err:
+            return float("nan"), float("nan")
+        return float(max(pos_err)), float(max(vel_err))
 
 
 class ParameterLayout:
@@ -301,6 +387,7 @@ class ParameterLayout:
 
     def __init__(self, blocks: Sequence[dict], np_total: int | None = None) -> None:
         self.blocks = {b["name"]: (int(b["offset"]), int(b["size"])) for b in blocks}
+        self.items = {b["name"]: int(b["item"]) for b in blocks if "item" in b}
         end = max((o + s for o, s in self.blocks.values()), default=0)
         self.size = int(np_total) if np_total is not None else end
         if end > self.size:
@@ -312,6 +399,10 @@ class ParameterLayout:
         if "parameters" not in manifest:
             raise ValueError("the solver manifest has no 'parameters' list")
         return ParameterLayout(manifest["parameters"], manifest.get("np"))
+
+    def item(self, name: str, default: int = 1) -> int:
+        """Numbers per item of a block, from the manifest's "item" (`default` when it has none)."""
+        return self.items.get(name, default)
 
     def count(self, name: str, width: int) -> int:
         """Number of `width`-wide entries the block holds (0 if the block is absent)."""

@@ -4,10 +4,16 @@ A scenario file is JSON::
 
     {"name": "cylinder", "start": [x, y, z], "goal": [x, y, z],
      "circles": [[cx, cy, r_real], ...], "segments": [[x1, y1, x2, y2], ...],
-     "polygons": [[[x, y], ...], ...], "max_time_s": 20}
+     "polygons": [[[x, y], ...], ...], "max_time_s": 20,
+     "moving_circles": [{"radius": r_real, "path": [[t0, x0, y0], [t1, x1, y1], ...]}, ...]}
 
 Radii are the real obstacle radii, without the safety distance. Obstacles are vertical
 (cylinders, walls, prisms) of unlimited height, so all geometry is planar in (x, y).
+
+A moving circle's centre moves piecewise-linearly through the listed (time, x, y) points (times
+in seconds from the start, strictly increasing), stands at its first point before t0 and holds its
+last point after the last time. The ray caster, the clearance measure and the collision test see
+it where it is at each instant (`Scene.at`).
 """
 from __future__ import annotations
 
@@ -28,23 +34,94 @@ class ScenarioError(ValueError):
 
 
 @dataclass
+class MovingCircle:
+    """A cylinder whose centre moves piecewise-linearly through timed way-points.
+
+    Attributes:
+        radius: real radius in metres (without the safety distance).
+        path: (k, 3) array of (t, x, y), times strictly increasing; the centre stands at the first
+            point before its time and holds the last point after its time.
+    """
+
+    radius: float
+    path: np.ndarray
+
+    def __post_init__(self) -> None:
+        self.radius = float(self.radius)
+        self.path = np.asarray(self.path, dtype=float).reshape(-1, 3)
+
+    def position(self, t: float | np.ndarray) -> np.ndarray:
+        """Centre (x, y) at time t (a number: shape (2,); an array of k times: shape (k, 2))."""
+        tt = np.asarray(t, dtype=float)
+        pts = np.column_stack([np.interp(tt.reshape(-1), self.path[:, 0], self.path[:, 1]),
+                               np.interp(tt.reshape(-1), self.path[:, 0], self.path[:, 2])])
+        return pts[0] if tt.ndim == 0 else pts
+
+    def velocity(self, t: float) -> np.ndarray:
+        """Centre velocity (vx, vy) at time t: that of the path piece holding t (zero outside the
+        path's time span; at a way-point, the piece that starts there)."""
+        tp = self.path[:, 0]
+        if len(tp) < 2 or t < tp[0] or t >= tp[-1]:
+            return np.zeros(2)
+        i = int(np.searchsorted(tp, t, side="right")) - 1
+        return (self.path[i + 1, 1:] - self.path[i, 1:]) / (tp[i + 1] - tp[i])
+
+
+@dataclass
 class Scene:
     """Real obstacles of a world.
 
     Attributes:
-        circles: (n, 3) array of (cx, cy, r_real).
+        circles: (n, 3) array of (cx, cy, r_real), standing still.
         segments: (m, 4) array of (x1, y1, x2, y2) wall segments (zero thickness).
         polygons: list of (k, 2) vertex arrays (closed implicitly, solid inside).
+        moving: moving cylinders (`MovingCircle`); `at(t)` gives the scene frozen at time t.
     """
 
     circles: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
     segments: np.ndarray = field(default_factory=lambda: np.zeros((0, 4)))
     polygons: list[np.ndarray] = field(default_factory=list)
+    moving: list[MovingCircle] = field(default_factory=list)
 
     def __post_init__(self) -> None:
         self.circles = np.asarray(self.circles, dtype=float).reshape(-1, 3)
         self.segments = np.asarray(self.segments, dtype=float).reshape(-1, 4)
         self.polygons = [np.asarray(p, dtype=float).reshape(-1, 2) for p in self.polygons]
+        self.moving = list(self.moving)
+
+    def moving_circles_at(self, t: float) -> np.ndarray:
+        """(k, 3) array of the moving circles' (cx, cy, r_real) at time t."""
+        return np.array([[*m.position(t), m.radius] for m in self.moving]).reshape(-1, 3)
+
+    def moving_velocities_at(self, t: float) -> np.ndarray:
+        """(k, 2) array of the moving circles' centre velocities at time t."""
+        return np.array([m.velocity(t) for m in self.moving]).reshape(-1, 2)
+
+    def at(self, t: float) -> "Scene":
+        """The static scene of time t: the still circles followed by the moving ones where they are."""
+        if not self.moving:
+            return self
+        return Scene(np.vstack([self.circles, self.moving_circles_at(t)]), self.segments, self.polygons)
+
+    def static(self) -> "Scene":
+        """The scene without its moving circles."""
+        return Scene(self.circles, self.segments, self.polygons) if self.moving else self
+
+    def moving_clearance(self, points: np.ndarray, times: float | np.ndarray) -> np.ndarray:
+        """Distance from each (x, y) point to the nearest moving circle's surface at that point's
+        time (`times`: one time, or one per point); inf without moving circles."""
+        pts = np.atleast_2d(np.asarray(points, dtype=float))[:, :2]
+        tt = np.broadcast_to(np.asarray(times, dtype=float), (len(pts),))
+        best = np.full(len(pts), np.inf)
+        for m in self.moving:
+            best = np.minimum(best, np.linalg.norm(pts - m.position(tt), axis=1) - m.radius)
+        return best if np.ndim(points) > 1 else float(best[0])
+
+    def clearance_at(self, points: np.ndarray, times: float | np.ndarray) -> np.ndarray:
+        """Clearance (as `clearance`) to every obstacle, the moving circles where they are at each
+        point's time."""
+        c = np.minimum(self.clearance(points), self.moving_clearance(points, times))
+        return c if np.ndim(points) > 1 else float(c)
 
     def polygon_edges(self) -> np.ndarray:
         """All polygon edges as (k, 4) segments."""
@@ -56,7 +133,8 @@ class Scene:
         return np.vstack([self.segments, self.polygon_edges()])
 
     def clearance(self, points: np.ndarray) -> np.ndarray:
-        """Distance from each (x, y) point to the nearest real obstacle surface.
+        """Distance from each (x, y) point to the nearest still obstacle surface (moving circles:
+        `moving_clearance`, `clearance_at`).
 
         Negative inside a circle or a polygon. `points` is (k, 2) or (2,); returns (k,) or a float.
         """
@@ -128,6 +206,8 @@ class Scenario:
             "segments": self.scene.segments.tolist(),
             "polygons": [p.tolist() for p in self.scene.polygons],
             "max_time_s": self.max_time_s,
+            **({"moving_circles": [{"radius": m.radius, "path": m.path.tolist()} for m in self.scene.moving]}
+               if self.scene.moving else {}),
         }
 
 
@@ -153,16 +233,40 @@ def _list(value: Any, where: str) -> list:
     return list(value)
 
 
+def _moving_circle(value: Any, where: str) -> MovingCircle:
+    if not isinstance(value, dict):
+        raise ScenarioError(f"{where}: expected an object {{\"radius\": r, \"path\": [[t, x, y], ...]}}, got {value!r}")
+    unknown = sorted(set(value) - {"radius", "path"})
+    if unknown:
+        raise ScenarioError(f"{where}.{unknown[0]}: unknown field (allowed: path, radius)")
+    for key in ("radius", "path"):
+        if key not in value:
+            raise ScenarioError(f"{where}.{key}: missing field")
+    radius = _number(value["radius"], f"{where}.radius")
+    if radius <= 0:
+        raise ScenarioError(f"{where}.radius: radius must be positive, got {radius}")
+    pts = _list(value["path"], f"{where}.path")
+    if not pts:
+        raise ScenarioError(f"{where}.path: expected at least one [t, x, y] point")
+    path = np.array([_vector(p, 3, f"{where}.path[{j}]") for j, p in enumerate(pts)])
+    for j in range(1, len(path)):
+        if path[j, 0] <= path[j - 1, 0]:
+            raise ScenarioError(f"{where}.path[{j}]: times must increase, got t = {path[j, 0]:g} after "
+                                f"{path[j - 1, 0]:g}")
+    return MovingCircle(radius, path)
+
+
 def scenario_from_dict(data: Any, clearance_required: float = UAV_RADIUS) -> Scenario:
     """Validate a scenario dictionary and build a Scenario.
 
     Raises ScenarioError naming the field on: a missing field, a wrong type or length, a
-    non-positive radius, a degenerate polygon, a non-positive time limit, or a start or goal
-    closer than `clearance_required` to (or inside) an obstacle.
+    non-positive radius, a degenerate polygon, a non-positive time limit, a moving circle's path
+    whose times do not increase, or a start or goal closer than `clearance_required` to (or
+    inside) an obstacle (for the start, the moving circles at t = 0 too).
     """
     if not isinstance(data, dict):
         raise ScenarioError(f"scenario: expected a JSON object, got {type(data).__name__}")
-    known = {"name", "start", "goal", "circles", "segments", "polygons", "max_time_s"}
+    known = {"name", "start", "goal", "circles", "segments", "polygons", "max_time_s", "moving_circles"}
     unknown = sorted(set(data) - known)
     if unknown:
         raise ScenarioError(f"{unknown[0]}: unknown field (allowed: {', '.join(sorted(known))})")
@@ -197,9 +301,13 @@ def scenario_from_dict(data: Any, clearance_required: float = UAV_RADIUS) -> Sce
         if area <= 1e-12:
             raise ScenarioError(f"polygons[{i}]: the polygon has zero area")
         polygons.append(arr)
-    scene = Scene(np.array(circles).reshape(-1, 3), np.array(segments).reshape(-1, 4), polygons)
+    moving = [_moving_circle(m, f"moving_circles[{i}]")
+              for i, m in enumerate(_list(data.get("moving_circles", []), "moving_circles"))]
+    scene = Scene(np.array(circles).reshape(-1, 3), np.array(segments).reshape(-1, 4), polygons, moving)
     for key, point in (("start", start), ("goal", goal)):
         c = scene.clearance(point[:2])
+        if key == "start":  # a moving circle may cross the goal later, but not start on the UAV
+            c = min(c, scene.moving_clearance(point[:2], 0.0))
         if c < clearance_required:
             where = "inside an obstacle" if c < 0 else f"{c:.3f} m from an obstacle (UAV radius {clearance_required} m)"
             raise ScenarioError(f"{key}: the {key} position is {where}")
