@@ -39,7 +39,8 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--escape", action="store_true",
                      help="stall detection and escape supervisor around the NMPC (sim/supervisor.py)")
     run.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
-    demo = sub.add_parser("demo", help="the paper's three scenarios with the NMPC and both APFs")
+    demo = sub.add_parser("demo", help="the paper's three scenarios with the NMPC and both APFs, then the "
+                                       "moving obstacles with nmpc, nmpc-static and the enhanced APF")
     demo.add_argument("--out", type=Path, default=Path("generated/report"))
     demo.add_argument("--perception", choices=PERCEPTIONS, default="lidar")
     demo.add_argument("--seed", type=int, default=0)
@@ -142,10 +143,15 @@ def main(argv: Sequence[str] | None = None) -> int:
                               generated_dir=args.generated)
             print(f"report: {path}")
             return 0
-        from .report import comparison_table, run_demo
+        from .report import MOVING_COLUMNS, MOVING_SCENARIOS, comparison_table, run_demo
         summaries = run_demo(args.out, perception=args.perception, seed=args.seed,
                              progress=not args.no_progress, generated_dir=args.generated)
-        print(comparison_table(summaries))
+        paper = [s for s in summaries if s["scenario"] not in MOVING_SCENARIOS]
+        moving = [s for s in summaries if s["scenario"] in MOVING_SCENARIOS]
+        print(comparison_table(paper))
+        if moving:
+            print("\nMoving obstacles:")
+            print(comparison_table(moving, columns=MOVING_COLUMNS))
         print(f"report: {Path(args.out) / 'report.md'}")
         return 0
     except ScenarioError as exc:

@@ -1,8 +1,9 @@
 """Controllers of the navigation loop: the NMPC and two artificial-potential-field methods.
 
-* `NmpcController` wraps a generated solver (the flagship ``uav_nav`` or, for the APFs, the
-  tracking-only ``uav_track``). It packs the parameter vector by the blocks of the solver's
-  manifest, warm-starts each solve with the previous solution shifted by one stage, and keeps
+* `NmpcController` wraps a generated solver (the flagship ``uav_nav``, its moving-obstacle build
+  ``uav_nav_moving`` or, for the APFs, the tracking-only ``uav_track``). It packs the parameter
+  vector by the blocks of the solver's manifest (circles with their velocities when the block
+  has 5 numbers per slot), warm-starts each solve with the previous solution shifted by one stage, and keeps
   uprev = the input applied last.
 * `ApfController` shapes the position reference given to a tracking NMPC with a potential field,
   in a baseline and an enhanced variant (see its docstring for the exact formulas).
@@ -81,7 +82,13 @@ class NmpcController:
         self.nz = int(man.get("nz", self.N * self.nu))
         if self.nu != NU or int(man.get("nx", NX)) != NX:
             raise ValueError(f"the solver has nx={man.get('nx')}, nu={self.nu}; the UAV model needs nx={NX}, nu={NU}")
-        self.n_circles = self.layout.count("circles", 3)
+        #: circles of 5 numbers (cx, cy, r, vx, vy): the build predicts moving circles
+        self.circle_width = self.layout.item("circles", 3)
+        if self.circle_width not in (3, 5):
+            raise ValueError(f"the solver's circles block has {self.circle_width} numbers per slot; "
+                             "expected 3 (cx, cy, r) or 5 (cx, cy, r, vx, vy)")
+        self.moving = self.circle_width == 5
+        self.n_circles = self.layout.count("circles", self.circle_width)
         self.n_segments = self.layout.count("segments", 4)
         self.goal = np.asarray(goal, dtype=float).reshape(3)
         self.uref = np.asarray(uref, dtype=float).reshape(NU)
@@ -119,7 +126,8 @@ class NmpcController:
         x_est = np.asarray(x_est, dtype=float).reshape(NX)
         if obstacles is None:
             obstacles = Obstacles()
-        circ, seg = select_obstacles(x_est[:2], obstacles, self.n_circles, self.n_segments)
+        circ, seg = select_obstacles(x_est[:2], obstacles, self.n_circles, self.n_segments, moving=self.moving,
+                                     horizon_s=self.N * float(self.solver.manifest.get("Ts", 0.05)))
         p = self.layout.pack(x0=x_est, xref=xref, uref=self.uref, uprev=self.u_prev,
                              circles=circ, segments=seg, **self.weights)
         if self.ny and self.multipliers != "solver":

@@ -15,7 +15,9 @@ from .perception import IdealPerception, LidarPerception, Obstacles
 from .scene import UAV_RADIUS, Scenario
 from .progress import ProgressBar
 
-CONTROLLERS = ("nmpc", "apf-baseline", "apf-enhanced")
+CONTROLLERS = ("nmpc", "nmpc-static", "apf-baseline", "apf-enhanced")
+#: the controllers of the paper's comparison
+PAPER_CONTROLLERS = ("nmpc", "apf-baseline", "apf-enhanced")
 PERCEPTIONS = ("ideal", "lidar")
 
 
@@ -24,7 +26,11 @@ class RunConfig:
     """Options of one closed-loop run.
 
     Attributes:
-        controller: "nmpc", "apf-baseline" or "apf-enhanced".
+        controller: "nmpc", "nmpc-static", "apf-baseline" or "apf-enhanced". On a scenario with
+            moving circles, "nmpc" flies the moving-obstacle build (`uav_nav_moving`) with the
+            circles' velocities (LiDAR: tracked from scan to scan), "nmpc-static" the flagship
+            build with every scan taken as a still world; without moving circles both are the
+            flagship NMPC. The potential fields always see a still world.
         perception: "ideal" (true obstacles) or "lidar" (what the extractor finds in scans).
         plant: model coefficients of the simulated UAV (differ from NOMINAL for mismatch).
         noise: state-estimate noise.
@@ -80,6 +86,7 @@ LOG_COLUMNS = [
     "dist_goal", "clearance", "solve_time_ms", "exit_status", "fpr", "f2_norm", "cost",
     "outer_iterations", "inner_iterations", "penalty", "n_circles", "n_segments",
     "g_obstacles", "g_rate", "mode", "v_obstacles", "v_rate",
+    "clearance_static", "clearance_moving", "track_pos_err", "track_vel_err",
 ]
 
 #: exit statuses of the safety guard (the solve did not converge and its plan was unsafe)
@@ -105,30 +112,33 @@ class RunResult:
 
 def make_controller(name: str, goal: np.ndarray, generated_dir: str | Path | None = None,
                     solvers: dict[str, Any] | None = None, server: str | None = None,
-                    escape: bool = False) -> Any:
+                    escape: bool = False, moving: bool = False) -> Any:
     """Controller `name` for a goal; solvers are built or loaded on demand unless given.
 
-    `solvers` may hold already loaded solvers under "nav" and "track". With `server`
-    (``udp://HOST:PORT`` or ``tcp://HOST:PORT``) the controller's solver (the flagship for "nmpc",
-    the tracking NMPC for the APFs) is a socket client of that running server instead.
-    With `escape`, the NMPC is wrapped in the stall-detection and escape supervisor.
+    `solvers` may hold already loaded solvers under "nav", "nav_moving" and "track". With
+    `server` (``udp://HOST:PORT`` or ``tcp://HOST:PORT``) the controller's solver (the flagship
+    for "nmpc", the tracking NMPC for the APFs) is a socket client of that running server instead.
+    With `escape`, the NMPC is wrapped in the stall-detection and escape supervisor. With `moving`
+    (the scenario has moving circles), "nmpc" uses the moving-obstacle build.
     """
     from .solvers import connect_solver, load_solver
 
     if name not in CONTROLLERS:
         raise ValueError(f"unknown controller {name!r}; expected one of {', '.join(CONTROLLERS)}")
     solvers = solvers if solvers is not None else {}
-    kind = "nav" if name == "nmpc" else "track"
+    kind = {"nmpc": "nav_moving" if moving else "nav", "nmpc-static": "nav"}.get(name, "track")
     if server is not None:
         solvers = dict(solvers)
         solvers[kind] = connect_solver(kind, server, generated_dir)
     elif kind not in solvers:
         solvers[kind] = load_solver(kind, generated_dir)
-    if name == "nmpc":
+    if name in ("nmpc", "nmpc-static"):
+        ctrl = NmpcController(solvers[kind], goal)
+        ctrl.name = name
         if escape:
             from .supervisor import EscapeSupervisor
-            return EscapeSupervisor(NmpcController(solvers["nav"], goal), goal)
-        return NmpcController(solvers["nav"], goal)
+            return EscapeSupervisor(ctrl, goal)
+        return ctrl
     if escape:
         raise ValueError("the escape supervisor wraps the NMPC controller only")
     if name in ("apf-baseline", "apf-enhanced"):
@@ -157,15 +167,18 @@ def run_scenario(scenario: Scenario, config: RunConfig | None = None,
     cfg.validate()
     if controller is None:
         controller = make_controller(cfg.controller, scenario.goal, cfg.generated_dir, solvers, cfg.server,
-                                     escape=cfg.escape)
+                                     escape=cfg.escape, moving=bool(scenario.scene.moving))
     controller.reset()
     x0 = np.zeros(NX)
     x0[:3] = scenario.start
     plant = Plant(x0, params=cfg.plant, noise=cfg.noise, ts=TS, substeps=cfg.substeps, seed=cfg.seed)
+    moving = bool(scenario.scene.moving)
+    # the controller predicts moving circles when its solver has velocity slots
+    predicts = bool(getattr(getattr(controller, "nmpc", controller), "moving", False))
     if cfg.perception == "ideal":
         perception: IdealPerception | LidarPerception = IdealPerception(scenario.scene)
     else:
-        perception = LidarPerception(scenario.scene, cfg.lidar, seed=cfg.seed + 1)
+        perception = LidarPerception(scenario.scene, cfg.lidar, seed=cfg.seed + 1, tracking=moving and predicts)
     max_time = cfg.max_time_s if cfg.max_time_s is not None else scenario.max_time_s
     n_steps = int(math.ceil(max_time / TS - 1e-9))
     bar = ProgressBar(n_steps, label=f"{scenario.name}/{cfg.controller}/{cfg.perception}", enabled=cfg.progress)
@@ -185,12 +198,17 @@ def run_scenario(scenario: Scenario, config: RunConfig | None = None,
         t = k * TS
         x_est = plant.estimate()
         obstacles = perception.update(t, plant.x[:2], x_est[:2])
+        if moving and not predicts:
+            obstacles = obstacles.frozen()  # every scan a still world
         out = controller.compute(x_est, obstacles)
         traj = plant.step(out.u)
         sub_t = t + TS * np.arange(1, cfg.substeps + 1) / cfg.substeps
         path.extend(traj[1:])
         path_t.extend(sub_t.tolist())
-        clear = scenario.scene.clearance(plant.x[:2])
+        clear_static = scenario.scene.clearance(plant.x[:2])
+        clear_moving = scenario.scene.moving_clearance(plant.x[:2], t + TS)
+        clear = min(clear_static, clear_moving)
+        pos_err, vel_err = perception.track_errors(t)
         dist = float(np.linalg.norm(plant.x[:3] - goal))
         x = plant.x
         log.append({
@@ -207,6 +225,8 @@ def run_scenario(scenario: Scenario, config: RunConfig | None = None,
             "g_rate": out.group_norms.get("rate", float("nan")), "mode": out.mode,
             "v_obstacles": out.group_violations.get("obstacles", float("nan")),
             "v_rate": out.group_violations.get("rate", float("nan")),
+            "clearance_static": clear_static, "clearance_moving": clear_moving,
+            "track_pos_err": pos_err, "track_vel_err": vel_err,
         })
         if k % 10 == 0 and cfg.perception == "lidar":
             seen.append(obstacles)
@@ -226,8 +246,14 @@ def run_scenario(scenario: Scenario, config: RunConfig | None = None,
             break
     path_arr = np.array(path)
     path_t_arr = np.array(path_t)
-    clearances = scenario.scene.clearance(path_arr[:, :2])
+    clear_s = scenario.scene.clearance(path_arr[:, :2])
+    clear_m = scenario.scene.moving_clearance(path_arr[:, :2], path_t_arr)
+    clearances = np.minimum(clear_s, clear_m)
     min_clear = float(np.min(clearances)) if np.isfinite(clearances).any() else float("inf")
+    min_clear_s = float(np.min(clear_s)) if np.isfinite(clear_s).any() else float("inf")
+    min_clear_m = float(np.min(clear_m)) if np.isfinite(clear_m).any() else float("inf")
+    pos_err = np.array([r["track_pos_err"] for r in log], dtype=float)
+    vel_err = np.array([r["track_vel_err"] for r in log], dtype=float)
     st = np.array([r["solve_time_ms"] for r in log], dtype=float)
     st = st[np.isfinite(st)]
     status = [r["exit_status"] for r in log]
@@ -246,6 +272,16 @@ def run_scenario(scenario: Scenario, config: RunConfig | None = None,
         "time_to_goal_s": None if time_to_goal is None else round(time_to_goal, 10),
         "min_clearance_m": _finite_or_none(min_clear),
         "collision": bool(min_clear < UAV_RADIUS),
+        "min_clearance_static_m": _finite_or_none(min_clear_s),
+        "min_clearance_moving_m": _finite_or_none(min_clear_m),
+        "collision_moving": bool(min_clear_m < UAV_RADIUS),
+        "collision_static": bool(min_clear_s < UAV_RADIUS),
+        # perception against the truth: per step, the largest error over the reported circles
+        # near a true moving circle (centre [m], velocity [m/s]); mean and max over the steps
+        "track_pos_err_mean_m": _finite_or_none(float(np.nanmean(pos_err)) if np.isfinite(pos_err).any() else float("nan")),
+        "track_pos_err_max_m": _finite_or_none(float(np.nanmax(pos_err)) if np.isfinite(pos_err).any() else float("nan")),
+        "track_vel_err_mean_mps": _finite_or_none(float(np.nanmean(vel_err)) if np.isfinite(vel_err).any() else float("nan")),
+        "track_vel_err_max_mps": _finite_or_none(float(np.nanmax(vel_err)) if np.isfinite(vel_err).any() else float("nan")),
         "stalled": stalled,
         "ended": ended,
         "duration_s": round(steps * TS, 10),

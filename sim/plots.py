@@ -59,6 +59,45 @@ def draw_scene(ax: plt.Axes, scene: Scene, safety: float = SAFETY_DISTANCE) -> N
             ax.add_patch(Polygon(_rectangle(seg, safety), closed=True, fill=False, ls=":", color="tab:red", lw=0.7))
 
 
+def snapshot_times(results: Sequence[RunResult], count: int = 4) -> np.ndarray:
+    """A few instants spread over the longest run (for the moving obstacles' snapshots)."""
+    t_end = max(float(r.path_t[-1]) for r in results)
+    return np.linspace(0.0, t_end, count + 1)[1:] if t_end > 0 else np.zeros(0)
+
+
+def draw_moving(ax: plt.Axes, scene: Scene, results: Sequence[RunResult], colors: Sequence[str],
+                safety: float = SAFETY_DISTANCE, count: int = 4) -> None:
+    """The moving circles' centre paths over the runs (dotted, arrow at the end), and at a few
+    instants each circle where it is then (filled, with its margin) and each run's UAV where it is
+    then (a dot of the run's colour), labelled with the time."""
+    if not scene.moving:
+        return
+    times = snapshot_times(results, count)
+    t_end = max(float(r.path_t[-1]) for r in results)
+    tt = np.linspace(0.0, t_end, 200)
+    shades = plt.cm.Purples(np.linspace(0.45, 0.95, max(len(times), 1)))
+    for m in scene.moving:
+        c = m.position(tt)
+        ax.plot(c[:, 0], c[:, 1], ls=":", color="tab:purple", lw=1.2, zorder=2)
+        if len(c) > 1 and np.linalg.norm(c[-1] - c[-2]) > 1e-9:
+            ax.annotate("", xy=tuple(c[-1]), xytext=tuple(c[-2]),
+                        arrowprops=dict(arrowstyle="->", color="tab:purple", lw=1.2))
+        for t, shade in zip(times, shades):
+            p = m.position(t)
+            ax.add_patch(Circle(tuple(p), m.radius, color=shade, alpha=0.55, zorder=2))
+            ax.add_patch(Circle(tuple(p), m.radius + safety, fill=False, ls="--", color=shade, lw=0.8, zorder=2))
+            ax.annotate(f"{t:.1f}s", tuple(p), fontsize=6, ha="center", va="center", zorder=4)
+    for res, color in zip(results, colors):
+        for t in times:
+            if t > res.path_t[-1] + 1e-9:
+                continue
+            i = int(np.searchsorted(res.path_t, t))
+            i = min(i, len(res.path) - 1)
+            ax.plot(*res.path[i, :2], "o", ms=4, color=color, mec="k", mew=0.5, zorder=5)
+            ax.annotate(f"{t:.1f}s", tuple(res.path[i, :2]), xytext=(3, 3), textcoords="offset points",
+                        fontsize=6, color=color, zorder=5)
+
+
 def finish_path_axes(ax: plt.Axes, sc, results: Sequence[RunResult], title: str, y_span: float = 2.0,
                      fontsize: int = 8, title_size: float | None = None) -> None:
     """Start and goal marks, equal aspect, limits around every path (at least +-y_span in y),
@@ -88,12 +127,18 @@ def plot_paths(results: Sequence[RunResult], path: str | Path, title: str | None
                 ax.add_patch(Circle((cx, cy), r, fill=False, color="tab:green", lw=0.4, alpha=0.4))
             for s in obs.segments:
                 ax.plot(s[[0, 2]], s[[1, 3]], color="tab:green", lw=0.6, alpha=0.35)
+    colors = []
     for res in results:
         label = f"{res.summary['controller']}"
         line, = ax.plot(res.path[:, 0], res.path[:, 1], lw=1.8, label=label, zorder=3)
+        colors.append(line.get_color())
         ax.add_patch(Circle(tuple(res.path[-1, :2]), UAV_RADIUS, fill=False, color=line.get_color(), lw=0.8))
-    finish_path_axes(ax, sc, results, title or f"{sc.name}: path (dashed: safety margin {SAFETY_DISTANCE} m)",
-                     y_span=2.0, fontsize=8)
+    draw_moving(ax, sc.scene, results, colors)
+    default = f"{sc.name}: path (dashed: safety margin {SAFETY_DISTANCE} m)"
+    if sc.scene.moving:
+        default = (f"{sc.name}: paths; moving obstacles (dotted) and the UAVs at the same instants\n"
+                   f"(dashed: safety margin {SAFETY_DISTANCE} m)")
+    finish_path_axes(ax, sc, results, title or default, y_span=2.0, fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)

@@ -1,8 +1,11 @@
 """Building (on demand) and loading the generated solvers that the controllers call.
 
-Two solvers are used, both from ``examples/uav_nav.py``'s ``make_problem``:
+Three solvers are used, all from ``examples/uav_nav.py``'s ``make_problem``:
 
 * ``uav_nav``: the flagship navigation NMPC (5 circle and 10 segment slots);
+* ``uav_nav_moving``: the same with moving circles (``moving_circles=True``: each slot
+  (cx, cy, r, vx, vy), the centre predicted at constant velocity over the horizon), flown by
+  ``nmpc`` on scenarios with moving circles;
 * ``uav_track``: the same problem without obstacle slots (Nc = Nr = 0), the tracking NMPC that
   follows the reference shaped by an artificial potential field.
 
@@ -26,9 +29,11 @@ DATA_ROOT = Path(__file__).resolve().parent if INSTALLED else REPO_ROOT
 DEFAULT_GENERATED = Path("generated") if INSTALLED else REPO_ROOT / "generated"
 EXAMPLE = DATA_ROOT / "examples" / "uav_nav.py"
 
-SOLVERS = {
-    "nav": ("uav_nav", 5, 10),
-    "track": ("uav_track", 0, 0),
+#: kind -> (folder name, circle slots, segment slots, further make_problem options)
+SOLVERS: dict[str, tuple[str, int, int, dict[str, Any]]] = {
+    "nav": ("uav_nav", 5, 10, {}),
+    "nav_moving": ("uav_nav_moving", 5, 10, {"moving_circles": True}),
+    "track": ("uav_track", 0, 0, {}),
 }
 
 
@@ -69,10 +74,10 @@ def solvers_available() -> bool:
 
 
 def ensure_solver(kind: str, generated_dir: str | Path | None = None) -> Path:
-    """Folder of solver `kind` ("nav" or "track"), generating and compiling it if needed."""
+    """Folder of solver `kind` ("nav", "nav_moving" or "track"), generating and compiling it if needed."""
     if kind not in SOLVERS:
         raise ValueError(f"unknown solver kind {kind!r}; expected one of {', '.join(SOLVERS)}")
-    name, n_circles, n_segments = SOLVERS[kind]
+    name, n_circles, n_segments, options = SOLVERS[kind]
     out_dir = Path(generated_dir) if generated_dir is not None else DEFAULT_GENERATED
     folder = out_dir / name
     codegen = _codegen()
@@ -84,7 +89,7 @@ def ensure_solver(kind: str, generated_dir: str | Path | None = None) -> Path:
             current = None
         if current == codegen.generator.source_fingerprint():
             return folder
-    problem = _example().make_problem(name=name, n_circles=n_circles, n_segments=n_segments)
+    problem = _example().make_problem(name=name, n_circles=n_circles, n_segments=n_segments, **options)
     try:
         built = codegen.build(problem, out_dir=str(out_dir))
     except Exception as exc:  # the generator's own error, reported with context
