@@ -2,7 +2,8 @@
 
 Each helper adds a parameter block and one constraint set per obstacle, with a
 bounding box (the generated code skips the set where the position is outside it)
-and a violation measure in metres."""
+and a violation measure in metres. Circles may move: ``circles(n, moving=True)``
+predicts each centre at constant velocity over the horizon."""
 from __future__ import annotations
 
 import math
@@ -14,12 +15,16 @@ from .errors import ProblemError
 
 from .symbols import BBOX_MARGIN, ConstraintSet, Number, Stage, pos
 
+#: default largest speed of a moving circle's centre, per axis (m/s): a solve refuses more
+MAX_SPEED = 100.0
+
 
 class ObstacleHelpers:
     """The obstacle methods of :class:`~codegen.problem.Problem`."""
 
     def circles(self, n: int, name: str = "circles", position: Tuple[int, int] = (0, 1),
-                group: str = "obstacles", limit: Number = 1e4, backoff: Number = 0.0) -> ca.SX:
+                group: str = "obstacles", limit: Number = 1e4, backoff: Number = 0.0,
+                moving: bool = False, max_speed: Number = MAX_SPEED) -> ca.SX:
         """n circular obstacles (cx, cy, r) as a parameter block, r including the safety distance.
 
         Adds ``[rb^2 - (px - cx)^2 - (py - cy)^2]+`` at the position of x_{k+1}, rb = r +
@@ -28,11 +33,25 @@ class ObstacleHelpers:
         plant that drifts from the prediction by less than it stays outside (constraint
         tightening). Unused slot: r = 0 anywhere. Every solve refuses a centre coordinate
         outside [-limit, limit] or a radius outside [0, limit] (metres).
+
+        ``moving=True``: each slot is (cx, cy, r, vx, vy), and at stage k (constraint on x_{k+1})
+        the centre is ``(cx, cy) + (k + 1) Ts (vx, vy)``: the circle's position at the time of
+        x_{k+1} if it keeps its velocity. One kernel serves every stage (the stage index is a
+        run-time input); the bounding box covers the centre's whole path over the horizon,
+        ``[cx + min(0, N Ts vx) - e, cx + max(0, N Ts vx) + e]`` (likewise in y, e = r +
+        backoff), and the violation is measured against the moved centre too. Every solve also
+        refuses a velocity component outside [-max_speed, max_speed] (m/s, default 100). Unused
+        slot: r = 0 (any centre and velocity).
         """
         self._check_count("circles", n)
         self._check_position("circles", position)
         limit = self._check_limit("circles", limit)
         backoff = self._check_backoff("circles", backoff)
+        if not isinstance(moving, bool):
+            raise ProblemError(f"circles: moving must be True or False, got {moving!r}")
+        if moving:
+            speed = self._check_limit("circles", max_speed, "max_speed", "speed (m/s)")
+            return self._moving_circles(n, name, position, group, limit, backoff, speed)
         blk = self._add_block(name, 3 * n, "circles", pad=[0.0, 0.0, 0.0], item=3)
         blk.fields = ["cx", "cy", "r"]
         self._set_bounds(blk, ([-limit, -limit, 0.0] * n, [limit] * (3 * n)))
@@ -55,6 +74,45 @@ class ObstacleHelpers:
                 return r - ca.sqrt((px - cx) ** 2 + (py - cy) ** 2)
 
             self._constraints.append(ConstraintSet(group, "ineq", build, f"circles({name})[{c}]",
+                                                   bbox=bbox, position=(ix, iy), measure=depth))
+        return blk.symbol
+
+    def _moving_circles(self, n: int, name: str, position: Tuple[int, int], group: str, limit: float,
+                        backoff: float, max_speed: float) -> ca.SX:
+        blk = self._add_block(name, 5 * n, "circles", pad=[0.0] * 5, item=5)
+        blk.fields = ["cx", "cy", "r", "vx", "vy"]
+        blk.moving = True  # type: ignore[attr-defined]
+        self._set_bounds(blk, ([-limit, -limit, 0.0, -max_speed, -max_speed] * n,
+                               [limit, limit, limit, max_speed, max_speed] * n))
+        if n == 0:
+            return blk.symbol
+        sym = blk.symbol
+        ix, iy = position
+        ts, horizon = self.ts, self.N * self.ts
+        for c in range(n):
+            cx, cy, r, vx, vy = (sym[5 * c + i] for i in range(5))
+            ext = ca.fabs(r) + backoff + BBOX_MARGIN
+            sx, sy = horizon * vx, horizon * vy  # the centre's displacement over the horizon
+            bbox = self.derived(f"{name}_{c}_bbox", ca.vertcat(
+                cx + ca.fmin(0.0, sx) - ext, cx + ca.fmax(0.0, sx) + ext,
+                cy + ca.fmin(0.0, sy) - ext, cy + ca.fmax(0.0, sy) + ext))
+            rb = ca.if_else(r > 0, r + backoff, r) if backoff > 0 else r
+
+            def centre(s: Stage, cx=cx, cy=cy, vx=vx, vy=vy) -> Tuple[ca.SX, ca.SX]:
+                tk = (s.k_symbol + 1.0) * ts  # time of x_{k+1}
+                return cx + tk * vx, cy + tk * vy
+
+            def build(s: Stage, centre=centre, r=rb) -> ca.SX:
+                px, py = s.x_next[ix], s.x_next[iy]
+                mx, my = centre(s)
+                return r * r - (px - mx) ** 2 - (py - my) ** 2
+
+            def depth(s: Stage, centre=centre, r=r) -> ca.SX:
+                px, py = s.x_next[ix], s.x_next[iy]
+                mx, my = centre(s)
+                return r - ca.sqrt((px - mx) ** 2 + (py - my) ** 2)
+
+            self._constraints.append(ConstraintSet(group, "ineq", build, f"circles({name}, moving)[{c}]",
                                                    bbox=bbox, position=(ix, iy), measure=depth))
         return blk.symbol
 
@@ -192,10 +250,10 @@ class ObstacleHelpers:
             raise ProblemError(f"{what}: backoff must be a finite distance >= 0, got {backoff!r}")
         return float(backoff)
 
-    def _check_limit(self, what: str, limit: Number) -> float:
+    def _check_limit(self, what: str, limit: Number, field: str = "limit", unit: str = "distance") -> float:
         if not isinstance(limit, (int, float)) or isinstance(limit, bool) or not math.isfinite(limit) \
                 or limit <= 0:
-            raise ProblemError(f"{what}: limit must be a finite distance > 0, got {limit!r}")
+            raise ProblemError(f"{what}: {field} must be a finite {unit} > 0, got {limit!r}")
         return float(limit)
 
     def _check_position(self, what: str, position: Tuple[int, int]) -> None:

@@ -7,6 +7,10 @@ Every number as stated in docs/FLAGSHIP.md. Build with
 Parameter vector (77 numbers): x0 (8), xref (8), uref (3), uprev (3),
 circles (5 x (cx, cy, r), r including the safety distance), segments
 (10 x (x1, y1, x2, y2)).
+
+The variant ``make_problem(moving_circles=True)`` (87 numbers) has moving
+circles instead: 5 x (cx, cy, r, vx, vy), the centre at stage k predicted at
+(cx, cy) + (k + 1) Ts (vx, vy); segments at offset 47.
 """
 from __future__ import annotations
 
@@ -62,8 +66,13 @@ FORMULATIONS: Dict[str, Dict[str, Any]] = {
 def make_problem(name: str = "uav_nav", n_circles: int = 5, n_segments: int = 10,
                  tuning: Optional[Dict[str, Any]] = None, tunable: bool = False,
                  segment_shape: str = "rectangle", outer_method: Optional[str] = None,
-                 safety_guard: Optional[bool] = None, formulation: str = "default") -> codegen.Problem:
+                 safety_guard: Optional[bool] = None, formulation: str = "default",
+                 moving_circles: bool = False) -> codegen.Problem:
     """The flagship problem; ``n_circles = n_segments = 0`` gives the tracking-only NMPC.
+
+    ``moving_circles``: the circle slots are (cx, cy, r, vx, vy) and each centre is predicted at
+    constant velocity over the horizon (docs/FLAGSHIP.md, "Moving circles"); the parameter
+    vector then has 87 numbers, segments at offset 47.
 
     ``formulation``: "default" (augmented Lagrangian, rate limits exact by projection, the
     safety guard on, at most 30 outer iterations within the time budget, obstacles planned with a
@@ -104,7 +113,7 @@ def make_problem(name: str = "uav_nav", n_circles: int = 5, n_segments: int = 10
     prob.parameter("uprev", 3, default=[G, 0.0, 0.0])
     prob.initial_state("x0")
     prob.previous_input("uprev")
-    prob.circles(n_circles, backoff=backoff)
+    prob.circles(n_circles, backoff=backoff, moving=bool(moving_circles))
     prob.segments(n_segments, safety=SAFETY, shape=segment_shape, backoff=backoff)
     if tunable:
         Qx = ca.diag(prob.weight("qx", w["Qx"]))
@@ -139,14 +148,20 @@ problem = make_problem()
 
 
 def parameter(x0, xref=None, uprev=None, circles=(), segments=(), n_circles: int = 5,
-              n_segments: int = 10) -> List[float]:
-    """A flagship parameter vector, obstacle slots padded as docs/FLAGSHIP.md says."""
+              n_segments: int = 10, moving: bool = False) -> List[float]:
+    """A flagship parameter vector, obstacle slots padded as docs/FLAGSHIP.md says.
+
+    ``moving``: for the ``moving_circles=True`` build, circles are (cx, cy, r, vx, vy)."""
     xref = list(xref) if xref is not None else [0.0] * 8
     uprev = list(uprev) if uprev is not None else [G, 0.0, 0.0]
     p = list(map(float, x0)) + list(map(float, xref)) + [G, 0.0, 0.0] + list(map(float, uprev))
     circles = [list(map(float, c)) for c in circles]
     segments = [list(map(float, s)) for s in segments]
-    circles += [[0.0, 0.0, 0.0]] * (n_circles - len(circles))
+    width = 5 if moving else 3
+    for i, c in enumerate(circles):
+        if len(c) != width:
+            raise ValueError(f"circles[{i}]: expected {width} numbers, got {len(c)}")
+    circles += [[0.0] * width] * (n_circles - len(circles))
     segments += [[1000.0, 1000.0, 1000.001, 1000.0]] * (n_segments - len(segments))
     for c in circles:
         p += c
@@ -188,11 +203,22 @@ def rollout(p: Sequence[float], z: Sequence[float]) -> np.ndarray:
     return np.array(out)
 
 
-def violations(p: Sequence[float], z: Sequence[float], n_circles: int = 5, n_segments: int = 10) -> Dict[str, float]:
+def moving_centres(circle: Sequence[float], n: int = 40, ts: float = 0.05) -> np.ndarray:
+    """Centres (n x 2) of a moving circle (cx, cy, r, vx, vy) at the times of x_1 .. x_n:
+    (cx, cy) + (k + 1) Ts (vx, vy) for stage k (numpy)."""
+    c = np.asarray(circle, float)
+    t = ts * np.arange(1, n + 1)
+    return c[None, 0:2] + t[:, None] * c[None, 3:5]
+
+
+def violations(p: Sequence[float], z: Sequence[float], n_circles: int = 5, n_segments: int = 10,
+               moving: bool = False) -> Dict[str, float]:
     """The plan's constraint violations computed from the inputs alone, outside the solver (numpy).
 
     Returns {"obstacles": metres (largest penetration into a circle's radius or a segment's
     grown rectangle), "rate": radians (largest |du| beyond the rate limit), "box": input units}.
+    ``moving``: the ``moving_circles=True`` layout, each circle's centre moved to its predicted
+    position at every stage.
     """
     p = np.asarray(p, float)
     zz = np.asarray(z, float).reshape(-1, 3)
@@ -200,12 +226,14 @@ def violations(p: Sequence[float], z: Sequence[float], n_circles: int = 5, n_seg
     pos = xs[:, :2]
     obst = 0.0
     c0 = 22
-    for c in p[c0:c0 + 3 * n_circles].reshape(-1, 3):
+    width = 5 if moving else 3
+    for c in p[c0:c0 + width * n_circles].reshape(-1, width):
         if c[2] <= 0:
             continue
-        d = np.hypot(pos[:, 0] - c[0], pos[:, 1] - c[1])
+        centre = moving_centres(c, len(pos)) if moving else c[None, 0:2]
+        d = np.hypot(pos[:, 0] - centre[:, 0], pos[:, 1] - centre[:, 1])
         obst = max(obst, float(np.max(c[2] - d)))
-    s0 = c0 + 3 * n_circles
+    s0 = c0 + width * n_circles
     for sg in p[s0:s0 + 4 * n_segments].reshape(-1, 4):
         a1, a2 = sg[:2], sg[2:]
         L = float(np.hypot(*(a2 - a1)))
