@@ -60,9 +60,22 @@ def draw_scene(ax: plt.Axes, scene: Scene, safety: float = SAFETY_DISTANCE) -> N
 
 
 def snapshot_times(results: Sequence[RunResult], count: int = 4) -> np.ndarray:
-    """A few instants spread over the longest run (for the moving obstacles' snapshots)."""
+    """Instants for the moving obstacles' snapshots: when each run came closest to a moving
+    circle, then instants spread over the time the circles move (within the runs), `count` at most."""
+    sc = results[0].scenario.scene
     t_end = max(float(r.path_t[-1]) for r in results)
-    return np.linspace(0.0, t_end, count + 1)[1:] if t_end > 0 else np.zeros(0)
+    times: list[float] = []
+    for r in results:
+        c = sc.moving_clearance(r.path[:, :2], r.path_t)
+        if np.isfinite(c).any():
+            times.append(round(float(r.path_t[int(np.argmin(c))]), 1))
+    t_move = min(max((float(m.path[-1, 0]) for m in sc.moving), default=0.0), t_end)
+    for t in np.linspace(0.0, t_move, count + 1)[1:]:
+        if len(set(times)) >= count:
+            break
+        if all(abs(t - u) > 0.3 for u in times):
+            times.append(round(float(t), 1))
+    return np.array(sorted(set(times))[:count])
 
 
 def draw_moving(ax: plt.Axes, scene: Scene, results: Sequence[RunResult], colors: Sequence[str],
