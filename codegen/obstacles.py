@@ -41,7 +41,9 @@ class ObstacleHelpers:
         ``[cx + min(0, N Ts vx) - e, cx + max(0, N Ts vx) + e]`` (likewise in y, e = r +
         backoff), and the violation is measured against the moved centre too. Every solve also
         refuses a velocity component outside [-max_speed, max_speed] (m/s, default 100). Unused
-        slot: r = 0 (any centre and velocity).
+        slot: r = 0 (any centre and velocity). Constant velocity is the common case; a predicted
+        path of any shape is a stage parameter holding each stage's centre, with the constraint
+        written by ``inequality_constraints``.
         """
         self._check_count("circles", n)
         self._check_position("circles", position)
