@@ -63,6 +63,10 @@ FORMULATIONS: Dict[str, Dict[str, Any]] = {
 }
 
 
+#: extra back-off of moving circles in the default formulation (m), on top of obstacle_backoff
+MOVING_BACKOFF = 0.03
+
+
 def make_problem(name: str = "uav_nav", n_circles: int = 5, n_segments: int = 10,
                  tuning: Optional[Dict[str, Any]] = None, tunable: bool = False,
                  segment_shape: str = "rectangle", outer_method: Optional[str] = None,
@@ -113,7 +117,10 @@ def make_problem(name: str = "uav_nav", n_circles: int = 5, n_segments: int = 10
     prob.parameter("uprev", 3, default=[G, 0.0, 0.0])
     prob.initial_state("x0")
     prob.previous_input("uprev")
-    prob.circles(n_circles, backoff=backoff, moving=bool(moving_circles))
+    # a moving circle is planned with a larger back-off: the plant's drift from the prediction
+    # adds to the obstacle's own motion (relative speeds up to twice the UAV's)
+    prob.circles(n_circles, backoff=backoff + (MOVING_BACKOFF if moving_circles and backoff > 0 else 0.0),
+                 moving=bool(moving_circles))
     prob.segments(n_segments, safety=SAFETY, shape=segment_shape, backoff=backoff)
     if tunable:
         Qx = ca.diag(prob.weight("qx", w["Qx"]))

@@ -55,7 +55,7 @@ def test_predicted_constraint_against_numpy(moving_final, uav):
     assert len(circle_sets) == 5
     offsets = [moving_final.constraint_layout[j]["offset"] for j in circle_sets]
     rng = np.random.default_rng(11)
-    backoff = 0.03
+    backoff = uav.FORMULATIONS["default"]["obstacle_backoff"] + uav.MOVING_BACKOFF  # 6 cm
     for _ in range(8):
         p = np.array(random_moving_instance(rng, uav, k_circles=5))
         z = np.tile([9.81, 0.0, 0.0], N) + rng.normal(scale=[0.5, 0.1, 0.1], size=(N, 3)).reshape(-1)
@@ -140,5 +140,5 @@ def test_closed_loop_crossing_prediction_keeps_the_margin(tmp_path_factory):
     static = run_scenario(sc, RunConfig(controller="nmpc-static", **cfg), solvers=solvers).summary
     moving = run_scenario(sc, RunConfig(controller="nmpc", **cfg), solvers=solvers).summary
     assert static["min_clearance_moving_m"] < 0.4 - 0.02 or static["collision"]
-    assert not moving["collision"] and moving["min_clearance_moving_m"] >= 0.4 - 0.01
+    assert not moving["collision"] and moving["min_clearance_moving_m"] >= 0.4
     assert moving["controller"] == "nmpc" and static["controller"] == "nmpc-static"
