@@ -10,12 +10,10 @@ pass, and the whole folder compiles in well under a second.
 from __future__ import annotations
 
 import json
-import math
 import os
 import re
 import shutil
 import subprocess
-import sys
 import time
 from pathlib import Path
 from typing import TYPE_CHECKING, Dict, List, Optional, Sequence, Union
@@ -26,6 +24,7 @@ import jinja2
 from . import __version__
 from .errors import BuildError, ProblemError
 from .problem import FinalProblem, Problem
+from .sets import c_double
 
 if TYPE_CHECKING:
     from .nlp import Nlp
@@ -45,15 +44,7 @@ SERVER_RUNTIME = ["json.c", "mpc_protocol.c", "mpc_auth.c", "mpc_server.c", "mpc
 
 def c_float(v: float) -> str:
     """A double as exact C text (repr round-trips); infinities mapped to HUGE_VAL."""
-    v = float(v)
-    if math.isnan(v):
-        raise ProblemError("a NaN cannot be rendered into C")
-    if math.isinf(v):
-        return "HUGE_VAL" if v > 0 else "-HUGE_VAL"
-    r = repr(v)
-    if "e" not in r and "." not in r and "inf" not in r:
-        r += ".0"
-    return r
+    return c_double(v)
 
 
 _ARG_CHECK = re.compile(r"arg\[(\d+)\]\? arg\[\1\]\[(\d+)\] : 0")

@@ -13,6 +13,16 @@ if TYPE_CHECKING:
     from .problem import Problem
 
 
+def _evaluate(fn, stage: Stage, what: str):
+    """fn(stage), a user's callback: its own ProblemError as it is, any other failure named."""
+    try:
+        return fn(stage)
+    except ProblemError:
+        raise
+    except Exception as e:
+        raise ProblemError(f"{what}: evaluating the function failed: {e}") from e
+
+
 class _StateTrig:
     """While the dynamics are built, casadi.sin and casadi.cos of a state element
     return symbols (S_j, C_j), so that the generated backward kernel can take
@@ -223,13 +233,7 @@ class FinalProblem:
         # cost
         def cost_at(k: int):
             s = stage(k)
-            try:
-                l = P._stage_cost(s)
-            except ProblemError:
-                raise
-            except Exception as e:
-                raise ProblemError(f"stage_cost: evaluating the function failed: {e}") from e
-            return self._scalar(l, "stage_cost"), s.k_read
+            return self._scalar(_evaluate(P._stage_cost, s, "stage_cost"), "stage_cost"), s.k_read
 
         l0, reads = cost_at(0)
         #: per stage callback: its distinct expressions ("variants") and each stage's variant
@@ -273,23 +277,13 @@ class FinalProblem:
                     self.rate_chains[i] = (min(r, old[0]) if old else r, gi)
                 continue
 
-            def set_at(k: int, cs=cs, rows=None):
+            def set_at(k: int, cs=cs):
                 s = stage(k)
-                try:
-                    e = cs.build(s)
-                except ProblemError:
-                    raise
-                except Exception as ex:
-                    raise ProblemError(f"{cs.label}: evaluating the function failed: {ex}") from ex
-                e = _as_column(e, cs.label)
+                e = _as_column(_evaluate(cs.build, s, cs.label), cs.label)
                 m = None
                 if cs.measure is not None:
-                    try:
-                        m = _as_column(cs.measure(s), f"{cs.label} (violation measure)", int(e.shape[0]))
-                    except ProblemError:
-                        raise
-                    except Exception as ex:
-                        raise ProblemError(f"{cs.label}: evaluating its violation measure failed: {ex}") from ex
+                    m = _as_column(_evaluate(cs.measure, s, f"{cs.label} (violation measure)"),
+                                   f"{cs.label} (violation measure)", int(e.shape[0]))
                 return (e, m), s.k_read
 
             (e, m), reads = set_at(0)

@@ -77,6 +77,16 @@ def _vector(x: Any, setname: str, field: str, finite: bool) -> List[float]:
     return out
 
 
+def _project_box(v: np.ndarray, lo: Sequence[float], hi: Sequence[float]) -> np.ndarray:
+    """v clipped to [lo, hi] entry by entry, in place (as mpc_project_box: NaN stays NaN)."""
+    for i in range(v.size):
+        if v[i] < lo[i]:
+            v[i] = lo[i]
+        elif v[i] > hi[i]:
+            v[i] = hi[i]
+    return v
+
+
 def c_double(v: float) -> str:
     """A double as exact C text (repr round-trips); infinities as HUGE_VAL / -HUGE_VAL."""
     v = float(v)
@@ -273,17 +283,10 @@ class Rectangle(Set):
         return list(s.lower), list(s.upper)
 
     def _project(self, v: np.ndarray) -> np.ndarray:
-        lo, hi = self.box(v.size)
-        for i in range(v.size):
-            if v[i] < lo[i]:
-                v[i] = lo[i]
-            elif v[i] > hi[i]:
-                v[i] = hi[i]
-        return v
+        return _project_box(v, *self.box(v.size))
 
     def _constraints(self, v: ca.SX) -> ca.SX:
-        lo, hi = self.box(v.numel())
-        return _box_constraints(v, lo, hi)
+        return _box_constraints(v, *self.box(v.numel()))
 
     def _c_project(self, ptr: str, n: int, ident: str) -> Tuple[str, str]:
         decls = "\n".join([_c_array(f"{ident}_lo", self.lower), _c_array(f"{ident}_hi", self.upper)])
@@ -395,17 +398,10 @@ class BallInf(_Ball):
         return [x - self.radius for x in c], [x + self.radius for x in c]
 
     def _project(self, v: np.ndarray) -> np.ndarray:
-        lo, hi = self.box(v.size)
-        for i in range(v.size):
-            if v[i] < lo[i]:
-                v[i] = lo[i]
-            elif v[i] > hi[i]:
-                v[i] = hi[i]
-        return v
+        return _project_box(v, *self.box(v.size))
 
     def _constraints(self, v: ca.SX) -> ca.SX:
-        lo, hi = self.box(v.numel())
-        return _box_constraints(v, lo, hi)
+        return _box_constraints(v, *self.box(v.numel()))
 
     def _c_project(self, ptr: str, n: int, ident: str) -> Tuple[str, str]:
         return self._c_project_call("mpc_project_ballinf", ptr, n, ident)

@@ -20,7 +20,7 @@ import pytest
 import codegen
 from codegen.errors import ProblemError
 from codegen.sets import Ball2, BallInf, Halfspace, Rectangle, SecondOrderCone
-from test_problem_forms import ipopt_hard, rollout, step
+from test_problem_forms import ipopt_hard, step
 
 N, TS = 15, 0.1
 
@@ -192,13 +192,9 @@ def test_box_set_intersects_bounds():
 # ------------------------------------------------------------------ Nlp
 
 def rosenbrock():
-    nlp = codegen.Nlp("rosen", nz=3)
-    nlp.parameter("a", 1, default=[1.0])
-    nlp.parameter("b", 1, default=[100.0])
-    nlp.cost(lambda z, p: sum((p.a[0] - z[i]) ** 2 + p.b[0] * (z[i + 1] - z[i] ** 2) ** 2 for i in range(2)))
-    nlp.decision_set(Ball2(None, 1.2))
-    nlp.inequalities(lambda z, p: z[0] + z[1] + z[2] - 2.5)
-    nlp.equalities(lambda z, p: z[2] - 0.5 * z[0] - 0.4)
+    """examples/nlp.py's constrained Rosenbrock, solved to a tighter tolerance."""
+    from conftest import import_example
+    nlp = import_example("nlp").make_problem()
     nlp.settings(tolerance=1e-7, constraint_tolerance=1e-6, time_budget_ms=0, max_inner_iterations=20000)
     return nlp
 

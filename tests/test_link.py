@@ -25,9 +25,9 @@ from codegen.generator import CORE_RUNTIME, SERVER_RUNTIME, c_float
 from conftest import CC, CFLAGS_STRICT, run
 
 
-def dint_problem() -> codegen.Problem:
+def dint_problem(name: str = "dint", horizon: int = 12) -> codegen.Problem:
     """A double integrator towards a target, acceleration boxed (one input, 12 stages)."""
-    prob = codegen.Problem("dint", nx=2, nu=1, horizon=12, ts=0.1)
+    prob = codegen.Problem(name, nx=2, nu=1, horizon=horizon, ts=0.1)
     prob.parameter("x0", 2)
     prob.parameter("target", 1, default=[1.0])
     prob.initial_state("x0")

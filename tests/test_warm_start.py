@@ -28,15 +28,7 @@ P2 = {"dint": [0.25, 0.3, 1.0], "planar": [0.02, 0.0, 0.2, 0.05, 0.5, -0.4], "nl
 
 def nlp_problem() -> codegen.Problem:
     """The double integrator with one stage: a plain NLP (z = u_0)."""
-    prob = codegen.Problem("nlp1", nx=2, nu=1, horizon=1, ts=0.1)
-    prob.parameter("x0", 2)
-    prob.parameter("target", 1, default=[1.0])
-    prob.initial_state("x0")
-    prob.continuous_dynamics(lambda x, u, p: ca.vertcat(x[1], u[0]), integrator="rk4")
-    prob.stage_cost(lambda s: 10 * (s.x_next[0] - s.p.target) ** 2 + s.x_next[1] ** 2 + 0.1 * s.u[0] ** 2)
-    prob.input_bounds([-1.0], [1.0])
-    prob.settings(time_budget_ms=0)
-    return prob
+    return dint_problem("nlp1", horizon=1)
 
 
 @pytest.fixture(scope="module")
