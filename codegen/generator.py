@@ -165,7 +165,7 @@ def _manifest(fp: FinalProblem, s, work_doubles: int, extra: Dict) -> Dict:
         blocks.append(d)
     return {
         "name": fp.name,
-        "form": getattr(fp.src, "form", "ocp"),
+        "form": fp.src.form,
         "codegen_version": __version__,
         "source_fingerprint": source_fingerprint(),
         "casadi_version": ca.__version__,

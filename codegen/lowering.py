@@ -470,17 +470,18 @@ class FinalProblem:
     def functions(self) -> Dict[str, ca.Function]:
         """The per-stage kernels the generated C calls (names prefixed with the solver name).
 
-        Every stage kernel takes st = (k, stage k's numbers of the stage parameter blocks).
+        Every stage kernel takes st = (k, stage k's numbers of the stage parameter blocks), and
+        every one begins (x, u, u_prev, p, d, st): the glue sets p and d once per pass.
 
         - ``prep(p) -> d``: parameter-only quantities, once per solve;
         - ``stage_val(x, u, u_prev, p, d, st) -> (x_next, l, h_base, T)``: the forward pass, with
           the entries of the constraint sets that have no bounding box;
-        - ``cset<j>_val(x, u, u_prev, x_next, p, d, st) -> h_j``: a set with a bounding box
+        - ``cset<j>_val(x, u, u_prev, p, d, st, x_next) -> h_j``: a set with a bounding box
           (an obstacle), called only where x_{k+1} is inside the box: outside it every
           entry is inactive, so G and the gradient are exactly those of h_j = 0;
         - ``core_adj(x, u, u_prev, p, d, st, lam, T) -> (g_x, g_u, g_up)``: gradient of
           l + lam' F(x, u) (cost and dynamics, no constraints);
-        - ``cset<j>_adj(x, u, u_prev, x_next, p, d, st, mu) -> (g_x, g_u, g_up, g_xn)``:
+        - ``cset<j>_adj(x, u, u_prev, p, d, st, x_next, mu) -> (g_x, g_u, g_up, g_xn)``:
           gradient of mu' h_j for constraint set j, called only for stages where
           some entry of the set is active (mu != 0): an inactive inequality adds
           exactly nothing to the gradient;
@@ -531,13 +532,13 @@ class FinalProblem:
                 e = ca.dot(mu, ev)
                 if "bbox_offset" in c:
                     nm = named(f"cset{j}_val", m)
-                    F[nm] = ca.Function(f"{n}_{nm}", [x, u, up_, xn_s, p, d, st], [ev], o)
+                    F[nm] = ca.Function(f"{n}_{nm}", [x, u, up_, p, d, st, xn_s], [ev], o)
                 if "_measure" in c:
                     nm = named(f"cset{j}_viol", m)
-                    F[nm] = ca.Function(f"{n}_{nm}", [x, u, up_, xn_s, p, d, st], [mv], o)
+                    F[nm] = ca.Function(f"{n}_{nm}", [x, u, up_, p, d, st, xn_s], [mv], o)
                 nm = named(f"cset{j}_adj", m)
                 F[nm] = ca.Function(
-                    f"{n}_{nm}", [x, u, up_, xn_s, p, d, st, mu],
+                    f"{n}_{nm}", [x, u, up_, p, d, st, xn_s, mu],
                     [ca.gradient(e, x), ca.gradient(e, u), ca.gradient(e, up_), ca.gradient(e, xn_s)], o)
         return F
 
@@ -568,11 +569,11 @@ class FinalProblem:
             J = J + lk
             for j, c in enumerate(self.constraint_layout):
                 if "bbox_offset" in c:
-                    hj = F[K(f"cset{j}_val", k)](xk, uk, uprev, xn, p, d, st)
+                    hj = F[K(f"cset{j}_val", k)](xk, uk, uprev, p, d, st, xn)
                 else:
                     hj = hb[c["base_offset"]:c["base_offset"] + c["count"]]
                 hs.append(hj)
-                ms.append(F[K(f"cset{j}_viol", k)](xk, uk, uprev, xn, p, d, st) if "_measure" in c else hj)
+                ms.append(F[K(f"cset{j}_viol", k)](xk, uk, uprev, p, d, st, xn) if "_measure" in c else hj)
             xk, uprev = xn, uk
         J = J + F["term_val"](xk, p, d, self.stage_input(p, self.N - 1))
         h = ca.vertcat(*hs) if self.nh else ca.SX(0, 1)

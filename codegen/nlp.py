@@ -34,7 +34,8 @@ class Nlp:
         self.nz = nz
         self._prob = Problem(name, nx=0, nu=nz, horizon=1, ts=1.0, _stateless=True)
         self._prob.discrete_dynamics(lambda x, u, p: ca.SX(0, 1))
-        self._prob.form = "nlp"  # type: ignore[attr-defined]
+        self._prob.input_bounds([-float("inf")] * nz, [float("inf")] * nz)  # a decision set narrows them
+        self._prob.form = "nlp"
         self._has_set = False
         self._has_cost = False
 
@@ -98,7 +99,4 @@ class Nlp:
         """Check every field; the lowered one-stage problem."""
         if not self._has_cost:
             raise ProblemError("cost: missing; call cost(fn) with fn(z, p) a scalar")
-        if not self._has_set:
-            self._prob.input_bounds([-float("inf")] * self.nz, [float("inf")] * self.nz)
-            self._has_set = True
         return self._prob.finalize()

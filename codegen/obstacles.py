@@ -53,54 +53,35 @@ class ObstacleHelpers:
             raise ProblemError(f"circles: moving must be True or False, got {moving!r}")
         if moving:
             speed = self._check_limit("circles", max_speed, "max_speed", "speed (m/s)")
-            return self._moving_circles(n, name, position, group, limit, backoff, speed)
-        blk = self._add_block(name, 3 * n, "circles", pad=[0.0, 0.0, 0.0], item=3)
-        blk.fields = ["cx", "cy", "r"]
-        self._set_bounds(blk, ([-limit, -limit, 0.0] * n, [limit] * (3 * n)))
-        if n == 0:
-            return blk.symbol
-        sym = blk.symbol
-        ix, iy = position
-        for c in range(n):
-            cx, cy, r = sym[3 * c], sym[3 * c + 1], sym[3 * c + 2]
-            ext = ca.fabs(r) + backoff + BBOX_MARGIN
-            bbox = self.derived(f"{name}_{c}_bbox", ca.vertcat(cx - ext, cx + ext, cy - ext, cy + ext))
-            rb = ca.if_else(r > 0, r + backoff, r) if backoff > 0 else r
-
-            def build(s: Stage, cx=cx, cy=cy, r=rb) -> ca.SX:
-                px, py = s.x_next[ix], s.x_next[iy]
-                return r * r - (px - cx) ** 2 - (py - cy) ** 2
-
-            def depth(s: Stage, cx=cx, cy=cy, r=r) -> ca.SX:
-                px, py = s.x_next[ix], s.x_next[iy]
-                return r - ca.sqrt((px - cx) ** 2 + (py - cy) ** 2)
-
-            self._constraints.append(ConstraintSet(group, "ineq", build, f"circles({name})[{c}]",
-                                                   bbox=bbox, position=(ix, iy), measure=depth))
-        return blk.symbol
-
-    def _moving_circles(self, n: int, name: str, position: Tuple[int, int], group: str, limit: float,
-                        backoff: float, max_speed: float) -> ca.SX:
-        blk = self._add_block(name, 5 * n, "circles", pad=[0.0] * 5, item=5)
-        blk.fields = ["cx", "cy", "r", "vx", "vy"]
-        blk.moving = True  # type: ignore[attr-defined]
-        self._set_bounds(blk, ([-limit, -limit, 0.0, -max_speed, -max_speed] * n,
-                               [limit, limit, limit, max_speed, max_speed] * n))
-        if n == 0:
-            return blk.symbol
+            blk = self._add_block(name, 5 * n, "circles", pad=[0.0] * 5, item=5)
+            blk.fields = ["cx", "cy", "r", "vx", "vy"]
+            blk.moving = True  # type: ignore[attr-defined]
+            self._set_bounds(blk, ([-limit, -limit, 0.0, -speed, -speed] * n,
+                                   [limit, limit, limit, speed, speed] * n))
+        else:
+            blk = self._add_block(name, 3 * n, "circles", pad=[0.0, 0.0, 0.0], item=3)
+            blk.fields = ["cx", "cy", "r"]
+            self._set_bounds(blk, ([-limit, -limit, 0.0] * n, [limit] * (3 * n)))
         sym = blk.symbol
         ix, iy = position
         ts, horizon = self.ts, self.N * self.ts
         for c in range(n):
-            cx, cy, r, vx, vy = (sym[5 * c + i] for i in range(5))
+            cx, cy, r = (sym[blk.item * c + i] for i in range(3))
             ext = ca.fabs(r) + backoff + BBOX_MARGIN
-            sx, sy = horizon * vx, horizon * vy  # the centre's displacement over the horizon
-            bbox = self.derived(f"{name}_{c}_bbox", ca.vertcat(
-                cx + ca.fmin(0.0, sx) - ext, cx + ca.fmax(0.0, sx) + ext,
-                cy + ca.fmin(0.0, sy) - ext, cy + ca.fmax(0.0, sy) + ext))
+            if moving:
+                vx, vy = sym[5 * c + 3], sym[5 * c + 4]
+                sx, sy = horizon * vx, horizon * vy  # the centre's displacement over the horizon
+                box = ca.vertcat(cx + ca.fmin(0.0, sx) - ext, cx + ca.fmax(0.0, sx) + ext,
+                                 cy + ca.fmin(0.0, sy) - ext, cy + ca.fmax(0.0, sy) + ext)
+            else:
+                vx = vy = None
+                box = ca.vertcat(cx - ext, cx + ext, cy - ext, cy + ext)
+            bbox = self.derived(f"{name}_{c}_bbox", box)
             rb = ca.if_else(r > 0, r + backoff, r) if backoff > 0 else r
 
             def centre(s: Stage, cx=cx, cy=cy, vx=vx, vy=vy) -> Tuple[ca.SX, ca.SX]:
+                if vx is None:
+                    return cx, cy
                 tk = (s.k_symbol + 1.0) * ts  # time of x_{k+1}
                 return cx + tk * vx, cy + tk * vy
 
@@ -114,7 +95,8 @@ class ObstacleHelpers:
                 mx, my = centre(s)
                 return r - ca.sqrt((px - mx) ** 2 + (py - my) ** 2)
 
-            self._constraints.append(ConstraintSet(group, "ineq", build, f"circles({name}, moving)[{c}]",
+            label = f"circles({name}, moving)[{c}]" if moving else f"circles({name})[{c}]"
+            self._constraints.append(ConstraintSet(group, "ineq", build, label,
                                                    bbox=bbox, position=(ix, iy), measure=depth))
         return blk.symbol
 

@@ -48,6 +48,7 @@ class Problem(ObstacleHelpers):
         if not isinstance(ts, (int, float)) or not math.isfinite(ts) or ts <= 0:
             raise ProblemError(f"ts: expected a sampling time > 0 in seconds, got {ts!r}")
         self.name = name
+        self.form = "ocp"  #: "ocp", or "nlp" for a codegen.Nlp (one stage, no state)
         self.nx = nx
         self.nu = nu
         self.N = horizon
