@@ -502,6 +502,9 @@ class Solver:
               **blocks: Any) -> SolverResult:
         """Solve for parameter vector ``p`` (or named blocks); returns a :class:`SolverResult`.
 
+        Blocks left out take their defaults, so ``solve()`` with no arguments solves a problem
+        whose blocks all have defaults (or that has none, as an NLP without parameters).
+
         Without ``initial_guess``, ``warm_start`` says where the solve starts once a
         previous solution exists: ``"shift"`` (the default) from that solution shifted by
         one stage, z = (u_1, ..., u_{N-1}, u_{N-1}), as a receding horizon moves on;
@@ -519,9 +522,12 @@ class Solver:
                               f"older generator, it starts from the previous solution only); rebuild the "
                               f"folder, or pass warm_start='previous'")
         if p is None:
-            if not blocks:
-                raise SolverError("solve: give the parameter vector p or named blocks")
-            p = self.parameter_vector(**blocks)
+            try:
+                p = self.parameter_vector(**blocks)  # blocks left out take their defaults
+            except SolverError as e:
+                if blocks:
+                    raise
+                raise SolverError(f"solve: give the parameter vector p or named blocks ({e})") from None
         elif blocks:
             raise SolverError("solve: give either p or named blocks, not both")
         pa = self._vector(p, self.np, "parameter")

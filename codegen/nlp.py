@@ -7,6 +7,7 @@
     nlp.inequalities(lambda z, p: z[0] + z[1] - 1.2)
     solver = codegen.load(codegen.build(nlp))
     r = solver.solve([1.0], initial_guess=[0.0, 0.0])
+    r = solver.solve()                  # every block has a default (or there is none)
 
 An :class:`Nlp` lowers to the same internal form as an OCP: one stage with no state and no
 dynamics, z the stage's input. The generator, runtime, binding, server and clients therefore
@@ -20,6 +21,7 @@ import casadi as ca
 
 from .errors import ProblemError
 from .problem import Problem
+from .settings import NLP_DEFAULTS
 from .symbols import Number, Params
 
 ZFn = Callable[[ca.SX, Params], Any]
@@ -36,6 +38,7 @@ class Nlp:
         self._prob.discrete_dynamics(lambda x, u, p: ca.SX(0, 1))
         self._prob.input_bounds([-float("inf")] * nz, [float("inf")] * nz)  # a decision set narrows them
         self._prob.form = "nlp"
+        self._prob.settings(**NLP_DEFAULTS)
         self._has_set = False
         self._has_cost = False
 
@@ -91,7 +94,8 @@ class Nlp:
         return self
 
     def settings(self, **kwargs: Any) -> "Nlp":
-        """Solver settings by name (see :class:`~codegen.settings.SolverSettings`)."""
+        """Solver settings by name (see :class:`~codegen.settings.SolverSettings`); an Nlp starts
+        from :data:`~codegen.settings.NLP_DEFAULTS` (no time budget, tolerances 1e-6)."""
         self._prob.settings(**kwargs)
         return self
 

@@ -117,3 +117,18 @@ class SolverSettings:
     def as_dict(self) -> Dict[str, Any]:
         """The settings as a plain dictionary (for the manifest)."""
         return asdict(self)
+
+
+#: The defaults of a :class:`codegen.Nlp`, where they differ from an OCP's: a plain NLP is solved
+#: once, not every sampling period, so there is no time budget, the stop tests ask for six digits
+#: (inner residual and constraint violation 1e-6), the first penalty is 10 (1e3, the flagship's,
+#: runs some published test problems off to |z| ~ 1e37) and the iteration caps are the bound that
+#: ends a solve instead of the clock. ``nlp.settings(...)`` overrides any of them.
+NLP_DEFAULTS: Dict[str, Any] = {
+    "time_budget_ms": 0.0,
+    "initial_penalty": 10.0,
+    "tolerance": 1e-6,
+    "constraint_tolerance": 1e-6,
+    "max_inner_iterations": 5000,
+    "max_outer_iterations": 50,
+}

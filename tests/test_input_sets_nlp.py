@@ -298,3 +298,60 @@ def test_examples_nlp_portfolio_converges_with_its_settings(tmp_path):
         f_ip, z_ip = oracle(mu, r.solution)
         assert abs(r.cost - f_ip) <= 1e-6 * max(abs(f_ip), 1e-3), (r.cost, f_ip)
         assert np.all(r.solution >= 0) and abs(r.solution.sum() - 1.0) <= 1e-7
+
+
+def test_nlp_without_parameters_builds_and_solves_with_no_arguments(tmp_path):
+    """An Nlp with no parameter block builds (self-test, server and all) and solve() takes no
+    arguments; with the NLP defaults (no time budget, tolerances 1e-6) Rosenbrock from its
+    classical start and HS071 from the book's start reach their published optima to 1e-6."""
+    from codegen.settings import NLP_DEFAULTS
+    rosen = codegen.Nlp("rosen0", nz=2)
+    rosen.cost(lambda z, p: (1 - z[0]) ** 2 + 100 * (z[1] - z[0] ** 2) ** 2)
+    rosen.initial_guess([-1.2, 1.0])
+    folder = codegen.build(rosen, tmp_path)
+    s = codegen.load(folder)
+    assert s.np == 0
+    for k, v in NLP_DEFAULTS.items():
+        assert s.manifest["settings"][k] == v, k
+    r = s.solve()
+    assert r.exit_status == "Converged", r.exit_status
+    assert np.max(np.abs(r.solution - 1.0)) <= 1e-6, r.solution
+    assert s.solve([], warm_start="none").solution.tolist() == s.solve(warm_start="none").solution.tolist()
+
+    hs071 = codegen.Nlp("hs071", nz=4)
+    hs071.cost(lambda z, p: z[0] * z[3] * (z[0] + z[1] + z[2]) + z[2])
+    hs071.decision_set(Rectangle([1.0] * 4, [5.0] * 4))
+    hs071.inequalities(lambda z, p: 25.0 - z[0] * z[1] * z[2] * z[3])
+    hs071.equalities(lambda z, p: ca.sumsqr(z) - 40.0)
+    hs071.initial_guess([1.0, 5.0, 5.0, 1.0])
+    r = codegen.load(codegen.build(hs071, tmp_path)).solve()
+    z = r.solution
+    assert r.exit_status == "Converged", r.exit_status
+    assert abs(r.cost - 17.0140173) <= 1e-6 * 17.0140173, r.cost
+    assert np.all(z >= 1.0) and np.all(z <= 5.0)
+    assert 25.0 - np.prod(z) <= 1e-6 and abs(z @ z - 40.0) <= 1e-6
+
+
+def test_ocp_solve_with_no_arguments_takes_every_default(tmp_path):
+    """solve() on an OCP whose blocks all have defaults is solve(p of the defaults); one block
+    without a default makes solve() a SolverError naming it."""
+    def ocp(name, x0_default):
+        prob = codegen.Problem(name, nx=2, nu=1, horizon=10, ts=0.1)
+        prob.parameter("x0", 2, default=x0_default)
+        prob.weight("w", [1.0, 0.1])
+        prob.initial_state("x0")
+        prob.continuous_dynamics(lambda x, u, p: ca.vertcat(x[1], u[0]))
+        prob.stage_cost(lambda s: s.p.w[0] * ca.sumsqr(s.x_next) + s.p.w[1] * ca.sumsqr(s.u))
+        prob.input_bounds([-1.0], [1.0])
+        prob.settings(time_budget_ms=0)
+        return prob
+    s = codegen.load(codegen.build(ocp("dflt", [1.0, -0.5]), tmp_path))
+    a = s.solve(warm_start="none")
+    b = s.solve([1.0, -0.5, 1.0, 0.1], warm_start="none")
+    assert a.exit_status == "Converged" and a.solution.tolist() == b.solution.tolist()
+    assert np.max(np.abs(a.solution)) <= 1.0 and a.cost < b.cost + 1e-12
+    s2 = codegen.load(codegen.build(ocp("nodflt", None), tmp_path))
+    with pytest.raises(codegen.SolverError, match=r"solve: give the parameter vector p or named blocks "
+                                                  r"\(parameter block 'x0' is missing and has no default\)"):
+        s2.solve()
+    assert s2.solve(x0=[1.0, -0.5], warm_start="none").solution.tolist() == a.solution.tolist()
