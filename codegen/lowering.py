@@ -23,6 +23,30 @@ def _evaluate(fn, stage: Stage, what: str):
         raise ProblemError(f"{what}: evaluating the function failed: {e}") from e
 
 
+def _with_box(st_, idx: List[int], lower: List[float], upper: List[float]):
+    """The set a non-box input set is projected onto, with the input bounds of its inputs: the
+    set alone when those bounds are infinite or hold the set strictly inside, the exact
+    :class:`~codegen.sets.BoxIntersection` for a ball or halfspace, else a ProblemError."""
+    from .sets import Ball2, BoxIntersection, Halfspace
+    lo, up = [lower[i] for i in idx], [upper[i] for i in idx]
+    if not any(math.isfinite(v) for v in lo + up):
+        return st_
+    if isinstance(st_, Ball2):
+        c = st_._c(len(idx))
+        if all(ci - st_.radius > a and ci + st_.radius < b for ci, a, b in zip(c, lo, up)):
+            return st_  # inside the box: its projection lies in the box
+    if isinstance(st_, (Ball2, Halfspace)):
+        try:
+            return BoxIntersection(st_, lo, up)
+        except ProblemError as e:
+            raise ProblemError(f"input_set: {e} (input_bounds of inputs {idx})") from None
+    bounded = [i for i in idx if math.isfinite(lower[i]) or math.isfinite(upper[i])]
+    raise ProblemError(f"input_set: {st_!r} on inputs {idx} and finite input_bounds on input(s) {bounded}: the "
+                       f"projection onto a {st_.name} intersected with a box has no exact form (only a Ball2 or "
+                       f"a Halfspace with a box has); give -inf / inf bounds for those inputs, or write the "
+                       f"bounds as inequality_constraints")
+
+
 class _StateTrig:
     """While the dynamics are built, casadi.sin and casadi.cos of a state element
     return symbols (S_j, C_j), so that the generated backward kernel can take
@@ -125,6 +149,7 @@ class FinalProblem:
         #: per set projected at run time: {"inputs": [...], "set": the sized set}
         self.input_sets: List[Dict] = []
         owner: Dict[int, str] = {}
+        # the box sets first: every box narrows the bounds, whatever the order of the calls
         for idx, st_ in P._input_sets:
             if st_.is_box():
                 blo, bup = st_.box(len(idx))
@@ -133,18 +158,15 @@ class FinalProblem:
                     if lower0[i] > upper0[i]:
                         raise ProblemError(f"input_set: {st_!r} and input_bounds leave input {i} no value "
                                            f"(the intersection is empty)")
+        for idx, st_ in P._input_sets:
+            if st_.is_box():
                 continue
             for i in idx:
                 if i in owner:
                     raise ProblemError(f"input_set: input {i} is in two sets ({owner[i]} and {st_!r}); the "
                                        f"projection onto their intersection would not be exact")
                 owner[i] = repr(st_)
-            self.input_sets.append({"inputs": list(idx), "set": st_})
-        for i, what in owner.items():
-            if math.isfinite(lower0[i]) or math.isfinite(upper0[i]):
-                raise ProblemError(f"input_set: input {i} is in {what} and has finite input_bounds "
-                                   f"[{lower0[i]}, {upper0[i]}]; the projection onto a set intersected with a box "
-                                   f"would not be exact (give -inf / inf for it, or a Rectangle)")
+            self.input_sets.append({"inputs": list(idx), "set": _with_box(st_, idx, lower0, upper0)})
         lo = [max(v, -1e300) for v in lower0]
         up = [min(v, 1e300) for v in upper0]
         self.lower, self.upper = lo, up

@@ -66,12 +66,19 @@ class Nlp:
 
     def decision_set(self, set_) -> "Nlp":
         """z in ``set_`` (a box :class:`~codegen.sets.Rectangle` or any set of :mod:`codegen.sets`),
-        handled exactly by projection."""
-        if self._has_set:
-            raise ProblemError("decision_set: given twice; the projection onto an intersection of sets "
-                               "would not be exact")
+        handled exactly by projection.
+
+        Called again, z lies in the intersection: boxes intersect with each other and with one
+        :class:`~codegen.sets.Ball2` or :class:`~codegen.sets.Halfspace` (projected exactly onto
+        the intersection); two sets that are not boxes, or a
+        :class:`~codegen.sets.SecondOrderCone` with a box, are refused (no exact projection)."""
+        from .sets import Set
+        other = isinstance(set_, Set) and not set_.is_box()
+        if other and self._has_set:
+            raise ProblemError("decision_set: two sets that are not boxes; the projection onto their "
+                               "intersection would not be exact")
         self._prob._add_input_set(set_, None, "decision_set")
-        self._has_set = True
+        self._has_set = self._has_set or other
         return self
 
     def inequalities(self, fn: ZFn, group: str = "inequalities") -> "Nlp":

@@ -257,9 +257,13 @@ class Problem(ObstacleHelpers):
         other inputs.
 
         A :class:`~codegen.sets.Rectangle` or :class:`~codegen.sets.BallInf` is a box and is
-        intersected with the input bounds. Any other set must not share inputs with finite input
-        bounds, another set or an exact rate limit (``rate_limits="projected"``): the projection
-        onto such an intersection would not be exact, and :meth:`finalize` refuses it with
+        intersected with the input bounds. A :class:`~codegen.sets.Ball2` or
+        :class:`~codegen.sets.Halfspace` with finite input bounds on its inputs is projected
+        exactly onto the intersection (:class:`~codegen.sets.BoxIntersection`; a ball strictly
+        inside the box alone). A :class:`~codegen.sets.SecondOrderCone` must not have finite
+        bounds on its inputs, and no set that is not a box may share inputs with another such set
+        or an exact rate limit (``rate_limits="projected"``): the projection onto those
+        intersections has no exact form, and :meth:`finalize` refuses them with
         :class:`ProblemError`. Without :meth:`input_bounds`, inputs outside every set are free.
         """
         self._add_input_set(set_, inputs, "input_set")

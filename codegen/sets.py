@@ -35,7 +35,7 @@ import numpy as np
 
 from .errors import ProblemError
 
-__all__ = ["Set", "Rectangle", "Ball2", "BallInf", "Halfspace", "SecondOrderCone"]
+__all__ = ["Set", "Rectangle", "Ball2", "BallInf", "Halfspace", "SecondOrderCone", "BoxIntersection"]
 
 #: relative slack of the inside tests, as SET_SLACK in runtime_c/mpc_sets.c
 SLACK = 4.0 * sys.float_info.epsilon
@@ -554,3 +554,200 @@ class SecondOrderCone(Set):
 
     def __repr__(self) -> str:
         return f"SecondOrderCone(a={self.a!r})"
+
+
+# ------------------------------------------------------------------ a ball or halfspace with a box
+
+class BoxIntersection(Set):
+    """A :class:`Ball2` or :class:`Halfspace` intersected with the box lower <= v <= upper.
+
+    What ``input_set`` with finite ``input_bounds`` on the same inputs projects onto. The
+    projection is exact to rounding: it is the box projection of a point on a line parametrised
+    by the other set's multiplier (ball: clip(c + t (v - c)), t in [0, 1]; halfspace:
+    clip(v - mu w), mu >= 0), where the distance to the center grows with t and w'x falls with
+    mu piecewise; the root is bracketed between the values where an entry meets a bound, and
+    the one piece that holds it is solved in closed form (as ``mpc_project_ball2_box`` and
+    ``mpc_project_halfspace_box`` in runtime_c/mpc_sets.c, with the same operations in the same
+    order). clip(v) inside the other set is the projection (points of the intersection stay bit
+    for bit). A NaN or infinite entry makes every entry NaN. An empty intersection is refused.
+    """
+
+    def __init__(self, inner: Set, lower: Sequence[float], upper: Sequence[float]):
+        if not isinstance(inner, (Ball2, Halfspace)):
+            raise ProblemError(f"BoxIntersection: the set must be a Ball2 or a Halfspace (their intersection with a "
+                               f"box has an exact projection), got {inner!r}")
+        lo = _vector(lower, "BoxIntersection", "lower", finite=False)
+        hi = _vector(upper, "BoxIntersection", "upper", finite=False)
+        if len(lo) != len(hi):
+            raise ProblemError(f"BoxIntersection: lower has {len(lo)} entries but upper has {len(hi)}")
+        for i, (a, b) in enumerate(zip(lo, hi)):
+            if a > b or a == math.inf or b == -math.inf:
+                raise ProblemError(f"BoxIntersection: entry {i} needs lower <= upper, got [{a!r}, {b!r}]")
+        self.inner: Set = inner.sized(len(lo), "BoxIntersection")  #: the ball or halfspace
+        self.lower: List[float] = lo  #: the box's lower bounds
+        self.upper: List[float] = hi  #: the box's upper bounds
+        self.dim = len(lo)
+        if self._empty():
+            raise ProblemError(f"{self.inner!r} and the box [{lo}, {hi}] have no point in common (the intersection "
+                               f"is empty)")
+
+    def _empty(self) -> bool:
+        s = self.inner
+        if isinstance(s, Ball2):
+            c = s._c(self.dim)
+            near = _project_box(np.array(c, dtype=float), self.lower, self.upper)
+            return _norm2([near[i] - c[i] for i in range(self.dim)]) > s.radius
+        w, b, _ = s._scaled()
+        least = 0.0
+        for wi, a, h in zip(w, self.lower, self.upper):
+            least += wi * (a if wi > 0 else h) if wi != 0.0 else 0.0
+        return least > b
+
+    def _with_dim(self, n: int) -> "BoxIntersection":
+        return self
+
+    @staticmethod
+    def _finite(v: np.ndarray) -> bool:
+        if all(abs(x) < math.inf for x in v):
+            return True
+        v[:] = math.nan
+        return False
+
+    # -- the ball
+    def _ball_x(self, vi: float, c: float, lo: float, hi: float, t: float) -> float:
+        return _clip1(vi if t == 1.0 else c + t * (vi - c), lo, hi)
+
+    def _ball_dist(self, v, c, t: float) -> float:
+        return _norm2([self._ball_x(v[i], c[i], self.lower[i], self.upper[i], t) - c[i] for i in range(v.size)])
+
+    def _project_ball(self, v: np.ndarray) -> np.ndarray:
+        s, n, lo, hi = self.inner, v.size, self.lower, self.upper
+        r = s.radius
+        c = s._c(n)
+        slack = SLACK * (r + (_norm2(c) if s.center is not None else 0.0))
+        if self._ball_dist(v, c, 1.0) <= r + slack:
+            return _project_box(v, lo, hi)
+        m = 0.0
+        for i in range(n):
+            e = abs(v[i] - c[i])
+            if e > m:
+                m = e
+        if m == 0.0:
+            return _project_box(v, lo, hi)
+        a, b = 0.0, 1.0
+        for i in range(n):
+            d = v[i] - c[i]
+            if d == 0.0:
+                continue
+            for bound in (lo[i], hi[i]):
+                tb = (bound - c[i]) / d
+                if a < tb < b:
+                    if self._ball_dist(v, c, tb) <= r:
+                        a = tb
+                    else:
+                        b = tb
+        tm = a + 0.5 * (b - a)
+        A = D = 0.0
+        for i in range(n):
+            y = c[i] + tm * (v[i] - c[i])
+            if lo[i] < y < hi[i]:
+                q = (v[i] - c[i]) / m
+                D += q * q
+            else:
+                q = (_clip1(y, lo[i], hi[i]) - c[i]) / m
+                A += q * q
+        rho = r / m
+        num = rho * rho - A
+        t = math.sqrt(num / D) if D > 0.0 and num > 0.0 else a
+        t = min(max(t, a), b)
+        for i in range(n):
+            v[i] = self._ball_x(v[i], c[i], lo[i], hi[i], t)
+        return v
+
+    # -- the halfspace
+    def _half_g(self, v, w, b: float, mu: float) -> Tuple[float, float]:
+        s = mag = 0.0
+        for i in range(v.size):
+            p = w[i] * _clip1(v[i] if mu == 0.0 else v[i] - mu * w[i], self.lower[i], self.upper[i])
+            s += p
+            mag += abs(p)
+        return s - b, mag
+
+    def _project_half(self, v: np.ndarray) -> np.ndarray:
+        n, lo, hi = v.size, self.lower, self.upper
+        mx = max(abs(x) for x in self.inner.normal)
+        w = [x / mx for x in self.inner.normal]
+        b = self.inner.offset / mx
+        s, mag = self._half_g(v, w, b, 0.0)
+        if s <= SLACK * (mag + abs(b)):
+            return _project_box(v, lo, hi)
+        a, e = 0.0, math.inf
+        for i in range(n):
+            if w[i] == 0.0:
+                continue
+            for bound in (lo[i], hi[i]):
+                mb = (v[i] - bound) / w[i]
+                if a < mb < e:
+                    if self._half_g(v, w, b, mb)[0] > 0.0:
+                        a = mb
+                    else:
+                        e = mb
+        mm = a + 0.5 * (e - a) if e < math.inf else 2.0 * a + 1.0
+        A = F = D = 0.0
+        for i in range(n):
+            y = v[i] - mm * w[i]
+            if lo[i] < y < hi[i]:
+                F += w[i] * v[i]
+                D += w[i] * w[i]
+            else:
+                A += w[i] * _clip1(y, lo[i], hi[i])
+        mu = (A + F - b) / D if D > 0.0 else a
+        mu = min(max(mu, a), e)
+        for i in range(n):
+            v[i] = _clip1(v[i] - mu * w[i], lo[i], hi[i])
+        # one more step from the point itself along the entries inside the box (v - mu w cancels)
+        s, mag = self._half_g(v, w, b, 0.0)
+        if s > SLACK * (mag + abs(b)):
+            D = 0.0
+            for i in range(n):
+                if lo[i] < v[i] < hi[i]:
+                    D += w[i] * w[i]
+            if D > 0.0:
+                f = s / D
+                for i in range(n):
+                    if lo[i] < v[i] < hi[i]:
+                        v[i] = _clip1(v[i] - f * w[i], lo[i], hi[i])
+        return v
+
+    def _project(self, v: np.ndarray) -> np.ndarray:
+        if not self._finite(v):
+            return v
+        return self._project_ball(v) if isinstance(self.inner, Ball2) else self._project_half(v)
+
+    def _constraints(self, v: ca.SX) -> ca.SX:
+        return ca.vertcat(_box_constraints(v, self.lower, self.upper), self.inner._constraints(v))
+
+    def _c_project(self, ptr: str, n: int, ident: str) -> Tuple[str, str]:
+        box = [_c_array(f"{ident}_lo", self.lower), _c_array(f"{ident}_hi", self.upper)]
+        s = self.inner
+        if isinstance(s, Ball2):
+            if s.center is None:
+                return "\n".join(box), (f"mpc_project_ball2_box({ptr}, {n}, NULL, {c_double(s.radius)}, {ident}_lo, "
+                                        f"{ident}_hi);")
+            return ("\n".join(box + [_c_array(f"{ident}_center", s.center)]),
+                    f"mpc_project_ball2_box({ptr}, {n}, {ident}_center, {c_double(s.radius)}, {ident}_lo, {ident}_hi);")
+        return ("\n".join(box + [_c_array(f"{ident}_normal", s.normal)]),
+                f"mpc_project_halfspace_box({ptr}, {n}, {ident}_normal, {c_double(s.offset)}, {ident}_lo, "
+                f"{ident}_hi);")
+
+    def as_dict(self) -> Dict[str, Any]:
+        return {"kind": "box_intersection", "dim": self.dim, "set": self.inner.as_dict(),
+                "lower": [_json_float(x) for x in self.lower], "upper": [_json_float(x) for x in self.upper]}
+
+    def __repr__(self) -> str:
+        return f"BoxIntersection({self.inner!r}, lower={self.lower!r}, upper={self.upper!r})"
+
+
+def _clip1(y: float, lo: float, hi: float) -> float:
+    """y clipped to [lo, hi] (as clip1 in runtime_c/mpc_sets.c: a NaN stays)."""
+    return lo if y < lo else (hi if y > hi else y)

@@ -43,6 +43,8 @@
 #define mpc_project_ballinf MPC_NS(mpc_project_ballinf)
 #define mpc_project_halfspace MPC_NS(mpc_project_halfspace)
 #define mpc_project_soc MPC_NS(mpc_project_soc)
+#define mpc_project_ball2_box MPC_NS(mpc_project_ball2_box)
+#define mpc_project_halfspace_box MPC_NS(mpc_project_halfspace_box)
 #define mpc_rate_chain_scratch MPC_NS(mpc_rate_chain_scratch)
 
 /* json.h */

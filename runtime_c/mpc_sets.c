@@ -164,6 +164,190 @@ int mpc_project_soc(double *v, int n, double a)
     return 0;
 }
 
+/* ------------------------------------------------- a ball or a halfspace with a box */
+
+static double clip1(double y, double lo, double hi)
+{
+    return y < lo ? lo : (y > hi ? hi : y);
+}
+
+/* Entry i of x(t) = clip(c + t (v - c)): clip(v_i) itself at t = 1. */
+static double ball_box_x(double vi, double c, double lo, double hi, double t)
+{
+    return clip1(t == 1.0 ? vi : c + t * (vi - c), lo, hi);
+}
+
+/* ||x(t) - c||, scaled by its largest entry as norm2(). */
+static double ball_box_dist(const double *v, int n, const double *center, const double *lo, const double *hi,
+                            double t)
+{
+    double m = 0.0, s = 0.0;
+    int i;
+    for (i = 0; i < n; ++i) {
+        double c = center ? center[i] : 0.0, e = fabs(ball_box_x(v[i], c, lo[i], hi[i], t) - c);
+        if (e > m) m = e;
+    }
+    if (m == 0.0 || !(m < HUGE_VAL)) return m;
+    for (i = 0; i < n; ++i) {
+        double c = center ? center[i] : 0.0, q = (ball_box_x(v[i], c, lo[i], hi[i], t) - c) / m;
+        s += q * q;
+    }
+    return m * sqrt(s);
+}
+
+static int finite_point(double *v, int n)
+{
+    int i;
+    for (i = 0; i < n; ++i)
+        if (!(fabs(v[i]) < HUGE_VAL)) {
+            fill_nan(v, n);
+            return 0;
+        }
+    return 1;
+}
+
+int mpc_project_ball2_box(double *v, int n, const double *center, double radius, const double *lo,
+                          const double *hi)
+{
+    double slack, m = 0.0, a = 0.0, b = 1.0, tm, A = 0.0, D = 0.0, rho, num, t;
+    int i, side;
+    if (!v || n < 1 || !lo || !hi || !(radius >= 0.0 && radius < HUGE_VAL)) return -1;
+    if (!finite_point(v, n)) return 0;
+    /* clip(v) in the ball (the Ball2 test): the projection */
+    slack = SET_SLACK * (radius + (center ? norm2(center, NULL, n) : 0.0));
+    if (ball_box_dist(v, n, center, lo, hi, 1.0) <= radius + slack) {
+        for (i = 0; i < n; ++i) v[i] = clip1(v[i], lo[i], hi[i]);
+        return 0;
+    }
+    for (i = 0; i < n; ++i) {
+        double e = fabs(v[i] - (center ? center[i] : 0.0));
+        if (e > m) m = e;
+    }
+    if (m == 0.0) { /* v = c outside the box, farther than radius: empty; the box point nearest c */
+        for (i = 0; i < n; ++i) v[i] = clip1(v[i], lo[i], hi[i]);
+        return 0;
+    }
+    /* bracket the t with ||x(t) - c|| = radius between consecutive breakpoints */
+    for (i = 0; i < n; ++i) {
+        double c = center ? center[i] : 0.0, d = v[i] - c;
+        if (d == 0.0) continue;
+        for (side = 0; side < 2; ++side) {
+            double tb = ((side ? hi[i] : lo[i]) - c) / d;
+            if (tb > a && tb < b) {
+                if (ball_box_dist(v, n, center, lo, hi, tb) <= radius) a = tb;
+                else b = tb;
+            }
+        }
+    }
+    /* on (a, b) each entry is free or at one bound: ||x(t) - c||^2 = A + t^2 D (units of m) */
+    tm = a + 0.5 * (b - a);
+    for (i = 0; i < n; ++i) {
+        double c = center ? center[i] : 0.0, y = c + tm * (v[i] - c);
+        if (lo[i] < y && y < hi[i]) {
+            double q = (v[i] - c) / m;
+            D += q * q;
+        } else {
+            double q = (clip1(y, lo[i], hi[i]) - c) / m;
+            A += q * q;
+        }
+    }
+    rho = radius / m;
+    num = rho * rho - A;
+    t = (D > 0.0 && num > 0.0) ? sqrt(num / D) : a;
+    if (t < a) t = a;
+    if (t > b) t = b;
+    for (i = 0; i < n; ++i) {
+        double c = center ? center[i] : 0.0;
+        v[i] = ball_box_x(v[i], c, lo[i], hi[i], t);
+    }
+    return 0;
+}
+
+/* w'x(mu) - b with x(mu) = clip(v - mu w) (clip(v) at mu = 0), w = normal / mx, b = offset / mx. */
+static double half_box_g(const double *v, int n, const double *normal, double mx, double b, const double *lo,
+                         const double *hi, double mu, double *mag)
+{
+    double s = 0.0, g = 0.0;
+    int i;
+    for (i = 0; i < n; ++i) {
+        double w = normal[i] / mx, p = w * clip1(mu == 0.0 ? v[i] : v[i] - mu * w, lo[i], hi[i]);
+        s += p;
+        g += fabs(p);
+    }
+    if (mag) *mag = g;
+    return s - b;
+}
+
+int mpc_project_halfspace_box(double *v, int n, const double *normal, double offset, const double *lo,
+                              const double *hi)
+{
+    double mx = 0.0, b, s, mag, a = 0.0, e = HUGE_VAL, mm, A = 0.0, F = 0.0, D = 0.0, mu;
+    int i, side;
+    if (!v || n < 1 || !normal || !lo || !hi || !(fabs(offset) < HUGE_VAL)) return -1;
+    for (i = 0; i < n; ++i) {
+        double q = fabs(normal[i]);
+        if (q > mx || q != q) mx = q;
+    }
+    if (!(mx > 0.0 && mx < HUGE_VAL)) return -1;
+    if (!finite_point(v, n)) return 0;
+    b = offset / mx;
+    /* clip(v) in the halfspace (the Halfspace test): the projection */
+    s = half_box_g(v, n, normal, mx, b, lo, hi, 0.0, &mag);
+    if (s <= SET_SLACK * (mag + fabs(b))) {
+        for (i = 0; i < n; ++i) v[i] = clip1(v[i], lo[i], hi[i]);
+        return 0;
+    }
+    /* bracket the mu with w'x(mu) = b between consecutive breakpoints (a, e) */
+    for (i = 0; i < n; ++i) {
+        double w = normal[i] / mx;
+        if (w == 0.0) continue;
+        for (side = 0; side < 2; ++side) {
+            double mb = (v[i] - (side ? hi[i] : lo[i])) / w;
+            if (mb > a && mb < e) {
+                if (half_box_g(v, n, normal, mx, b, lo, hi, mb, NULL) > 0.0) a = mb;
+                else e = mb;
+            }
+        }
+    }
+    /* on (a, e) each entry is free or at one bound: w'x(mu) - b = A + F - mu D - b */
+    mm = e < HUGE_VAL ? a + 0.5 * (e - a) : 2.0 * a + 1.0;
+    for (i = 0; i < n; ++i) {
+        double w = normal[i] / mx, y = v[i] - mm * w;
+        if (lo[i] < y && y < hi[i]) {
+            F += w * v[i];
+            D += w * w;
+        } else {
+            A += w * clip1(y, lo[i], hi[i]);
+        }
+    }
+    mu = D > 0.0 ? (A + F - b) / D : a;
+    if (mu < a) mu = a;
+    if (mu > e) mu = e;
+    for (i = 0; i < n; ++i) {
+        double w = normal[i] / mx;
+        v[i] = clip1(v[i] - mu * w, lo[i], hi[i]);
+    }
+    /* v - mu w cancels (a far v, a point near 0): one more step from the point itself, along
+       the entries strictly inside the box, takes w'x - b from a unit of rounding of v to one
+       of the point */
+    s = half_box_g(v, n, normal, mx, b, lo, hi, 0.0, &mag);
+    if (s > SET_SLACK * (mag + fabs(b))) {
+        D = 0.0;
+        for (i = 0; i < n; ++i) {
+            double w = normal[i] / mx;
+            if (lo[i] < v[i] && v[i] < hi[i]) D += w * w;
+        }
+        if (D > 0.0) {
+            double f = s / D;
+            for (i = 0; i < n; ++i) {
+                double w = normal[i] / mx;
+                if (lo[i] < v[i] && v[i] < hi[i]) v[i] = clip1(v[i] - f * w, lo[i], hi[i]);
+            }
+        }
+    }
+    return 0;
+}
+
 /* A piece of the derivative: g(u) = a u + b on [x0, x1]. */
 #define PIECE 4
 

@@ -92,6 +92,30 @@ int mpc_project_halfspace(double *v, int n, const double *normal, double offset)
  */
 int mpc_project_soc(double *v, int n, double a);
 
+/*
+ * A ball or a halfspace intersected with the box lo <= v <= hi (lo, hi may
+ * hold -HUGE_VAL, HUGE_VAL), exactly. The projection of v is the box
+ * projection of a point on a line, parametrised by the multiplier of the
+ * ball or halfspace constraint:
+ *     ball:      x(t) = clip(c + t (v - c)),  t in [0, 1]  (t = 1 / (1 + lambda)),
+ *     halfspace: x(m) = clip(v - m w),        m >= 0,
+ * where ||x(t) - c|| grows with t and w'x(m) falls with m, each piecewise
+ * (smooth between the values where an entry meets a bound). The search
+ * brackets the root between those breakpoints (O(n^2) evaluations, no
+ * scratch), then solves the one piece in closed form: exact to rounding.
+ * clip(v) inside the other set (ball: the Ball2 test, halfspace: the
+ * Halfspace test, both on clip(v)): v = clip(v), so points of the
+ * intersection stay bit for bit. An empty intersection (the box farther
+ * than radius from c, or w'x > offset on the whole box) gives the box
+ * point nearest to the ball's center / with the least w'x. A NaN or an
+ * infinite entry of v makes every entry NaN. Returns 0, or -1 for bad
+ * arguments (as the sets alone, and lo or hi NULL).
+ */
+int mpc_project_ball2_box(double *v, int n, const double *center, double radius, const double *lo,
+                          const double *hi);
+int mpc_project_halfspace_box(double *v, int n, const double *normal, double offset, const double *lo,
+                              const double *hi);
+
 #ifdef __cplusplus
 }
 #endif

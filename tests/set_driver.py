@@ -43,6 +43,13 @@ def line(s: sets.Set, v: Sequence[float]) -> str:
         return f"half {n} {_vec(s.normal)} {hx(s.offset)} {_vec(v)}"
     if isinstance(s, sets.SecondOrderCone):
         return f"soc {n} {hx(s.a)} {_vec(v)}"
+    if isinstance(s, sets.BoxIntersection):
+        box = f"{_vec(s.lower)} {_vec(s.upper)} {_vec(v)}"
+        if isinstance(s.inner, sets.Halfspace):
+            return f"halfbox {n} {_vec(s.inner.normal)} {hx(s.inner.offset)} {box}"
+        if s.inner.center is None:
+            return f"ball2boxo {n} {hx(s.inner.radius)} {box}"
+        return f"ball2box {n} {_vec(s.inner.center)} {hx(s.inner.radius)} {box}"
     raise TypeError(s)
 
 

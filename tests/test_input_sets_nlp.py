@@ -31,10 +31,13 @@ SETS = {
     "rectangle": (Rectangle([-0.5, -1.0], [0.8, 0.3]), [0, 1]),
     # (a_x, a_y, t): |(a_x, a_y)| <= 0.8 t, t the third input (a thrust-like magnitude)
     "soc": (SecondOrderCone(0.8), [0, 1, 2]),
+    # with input_bounds that cut the set: projected exactly onto the intersection
+    "ball2_box": (Ball2([0.2, -0.1], 1.0), [0, 1], ([-0.5, -1.5], [0.9, 0.3])),
+    "halfspace_box": (Halfspace([1.0, 2.0], 0.5), [0, 1], ([-0.6, -0.8], [0.9, 0.5])),
 }
 
 
-def mass_problem(name, set_, inputs):
+def mass_problem(name, set_, inputs, bounds=None):
     nu = 3 if len(inputs) == 3 else 2
     prob = codegen.Problem(name, nx=4, nu=nu, horizon=N, ts=TS)
     prob.parameter("x0", 4)
@@ -46,6 +49,8 @@ def mass_problem(name, set_, inputs):
                     + 0.05 * ca.sumsqr(s.u[0:2]) + extra(s))
     if nu == 3:
         prob.input_bounds([-math.inf] * 3, [math.inf] * 3)
+    if bounds is not None:
+        prob.input_bounds(*bounds)
     prob.input_set(set_, inputs)
     prob.settings(tolerance=1e-7, constraint_tolerance=1e-5, time_budget_ms=0, max_inner_iterations=5000)
     return prob
@@ -58,9 +63,12 @@ def built(tmp_path_factory):
 
     def get(key):
         if key not in cache:
-            set_, inputs = SETS[key]
-            prob = mass_problem(f"mass_{key}", set_, inputs)
-            cache[key] = (prob.finalize(), codegen.load(codegen.build(prob, out)), set_.sized(len(inputs), "t"))
+            set_, inputs, *bounds = SETS[key]
+            prob = mass_problem(f"mass_{key}", set_, inputs, *bounds)
+            fp = prob.finalize()
+            # the set the solver projects onto (with a box: their intersection)
+            st = fp.input_sets[0]["set"] if fp.input_sets else set_.sized(len(inputs), "t")  # a box: the bounds
+            cache[key] = (fp, codegen.load(codegen.build(prob, out)), st)
         return cache[key]
     return get
 
@@ -91,7 +99,7 @@ def test_input_set_active_met_and_matches_ipopt(built, key):
     assert st.distance(g) <= 1e-15
 
 
-@pytest.mark.parametrize("key", ["ball2", "halfspace", "soc"])
+@pytest.mark.parametrize("key", ["ball2", "halfspace", "soc", "ball2_box", "halfspace_box"])
 def test_boundary_point_stays_on_the_boundary(built, key):
     """The optimal plan lies on the boundary; solving again from it keeps the boundary inputs' bits."""
     fp, s, st = built(key)
@@ -148,14 +156,46 @@ def test_degenerate_sets_refused(make, msg):
         make()
 
 
-def test_inexact_combinations_refused(tmp_path):
-    # a ball on inputs with finite bounds
+def test_sets_with_bounds_compose():
+    """A ball or halfspace with finite bounds on its inputs: their exact intersection; a ball
+    strictly inside the box: the ball alone (the box changes nothing); both in the manifest."""
+    from codegen.sets import BoxIntersection
+    prob = _base()
+    prob.input_bounds([-5, -5], [5, 5])
+    prob.input_set(Ball2(None, 1.5))
+    fp = prob.finalize()
+    assert isinstance(fp.input_sets[0]["set"], Ball2)
+    prob = _base(nu=3)
+    prob.input_bounds([-1, -1, -2], [1, 1, 2])
+    prob.input_set(Halfspace([1.0, 1.0], 0.5), inputs=[0, 2])
+    fp = prob.finalize()
+    st = fp.input_sets[0]["set"]
+    assert isinstance(st, BoxIntersection) and st.lower == [-1.0, -2.0] and st.upper == [1.0, 2.0]
+    assert fp.initial_guess == [0.0, 0.0, 0.0]
+    # a ball tangent to the box is not strictly inside: the intersection (exact either way)
     prob = _base()
     prob.input_bounds([-1, -1], [1, 1])
-    prob.input_set(Ball2(None, 0.5))
-    with pytest.raises(ProblemError, match=r"input_set: input 0 is in Ball2.*has finite input_bounds"):
+    prob.input_set(Ball2(None, 1.0))
+    assert isinstance(prob.finalize().input_sets[0]["set"], BoxIntersection)
+
+
+def test_inexact_combinations_refused(tmp_path):
+    # a cone on inputs with finite bounds: no exact projection onto the intersection
+    prob = _base(nu=3)
+    prob.input_bounds([-1, -1, 0], [1, 1, 2])
+    prob.input_set(SecondOrderCone(0.5), inputs=[0, 1, 2])
+    with pytest.raises(ProblemError, match=r"input_set: SecondOrderCone\(a=0.5\) on inputs \[0, 1, 2\] and finite "
+                                           r"input_bounds on input\(s\) \[0, 1, 2\]: the projection onto a "
+                                           r"SecondOrderCone intersected with a box has no exact form"):
         codegen.build(prob, tmp_path)
     assert list(tmp_path.iterdir()) == []
+    # a ball and a box with no common point
+    prob = _base()
+    prob.input_bounds([2, 2], [3, 3])
+    prob.input_set(Ball2(None, 1.0))
+    with pytest.raises(ProblemError, match=r"input_set: Ball2\(center=None, radius=1.0\) and the box .* have no point "
+                                           r"in common \(the intersection is empty\) \(input_bounds of inputs \[0, 1\]\)"):
+        prob.finalize()
     # two sets sharing an input
     prob = _base(nu=3)
     prob.input_bounds([-math.inf] * 3, [math.inf] * 3)
@@ -277,8 +317,12 @@ def test_nlp_errors():
     with pytest.raises(ProblemError, match=r"decision_set: Ball2 has dimension 3, but it applies to 2 numbers"):
         nlp.decision_set(Ball2([0, 0, 0], 1.0))
     nlp.decision_set(Ball2(None, 1.0))
-    with pytest.raises(ProblemError, match=r"decision_set: given twice"):
+    with pytest.raises(ProblemError, match=r"decision_set: two sets that are not boxes"):
         nlp.decision_set(Halfspace([1.0, 0.0], 0.0))
+    nlp.decision_set(Rectangle([-0.5, -0.5], [0.5, 2.0]))  # a box with it: their exact intersection
+    nlp.cost(lambda z, p: ca.sumsqr(z - ca.DM([3.0, 3.0])))
+    st = nlp.finalize().input_sets[0]["set"]
+    assert st.lower == [-0.5, -0.5] and st.upper == [0.5, 2.0] and st.inner.radius == 1.0
 
 
 def test_examples_nlp_portfolio_converges_with_its_settings(tmp_path):

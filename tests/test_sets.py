@@ -19,7 +19,7 @@ import pytest
 import codegen
 from codegen import sets
 from codegen.errors import ProblemError
-from codegen.sets import Ball2, BallInf, Halfspace, Rectangle, SecondOrderCone
+from codegen.sets import Ball2, BallInf, BoxIntersection, Halfspace, Rectangle, SecondOrderCone
 
 import set_driver
 from conftest import RUNTIME, cc_compile
@@ -29,7 +29,7 @@ sp = pytest.importorskip("scipy.sparse")
 
 INF = math.inf
 EPS = np.finfo(float).eps
-KINDS = ["rectangle", "ball2", "ballinf", "halfspace", "soc"]
+KINDS = ["rectangle", "ball2", "ballinf", "halfspace", "soc", "ball2box", "halfbox"]
 PER_SIDE = 100  # random points inside and outside, per kind
 
 
@@ -57,6 +57,25 @@ def instances(kind: str, rng) -> list:
             if n >= 3:
                 w[1] = 0.0
             out.append(Halfspace(list(w), float(rng.uniform(-2, 2))))
+        elif kind in ("ball2box", "halfbox"):
+            # a box with open sides and a pinned entry around a point q of it, and a ball or halfspace
+            # through q's neighbourhood that cuts the box
+            c = None if k % 2 == 0 else list(rng.uniform(-1, 1, n))
+            q = np.zeros(n) if c is None else np.array(c)
+            lo = q - rng.uniform(0.2, 1.5, n)
+            hi = q + rng.uniform(0.2, 1.5, n)
+            if n >= 2:
+                lo[0], hi[-1] = -INF, INF
+            if n >= 4:
+                lo[2] = hi[2] = q[2]
+            if kind == "ball2box":
+                inner = Ball2(c, float(rng.uniform(0.3, 2.0)))
+            else:
+                w = rng.normal(size=n)
+                if n >= 3:
+                    w[1] = 0.0
+                inner = Halfspace(list(w), float(w @ q + rng.uniform(-0.1, 1.0) * np.linalg.norm(w)))
+            out.append(BoxIntersection(inner, list(lo), list(hi)))
         else:
             out.append(SecondOrderCone([0.3, 1.0, 2.5][k % 3]).sized(n, "test"))
     return out
@@ -73,8 +92,9 @@ def random_points(kind: str, seed: int = 11):
         i += 1
         n = s.dim
         base = np.zeros(n)
-        if isinstance(s, (Ball2, BallInf)) and s.center is not None:
-            base = np.array(s.center)
+        inner = s.inner if isinstance(s, BoxIntersection) else s
+        if isinstance(inner, (Ball2, BallInf)) and inner.center is not None:
+            base = np.array(inner.center)
         scale = 10 ** rng.uniform(-1, 1)
         v = base + scale * rng.normal(size=n)
         if isinstance(s, SecondOrderCone) and rng.random() < 0.5:
@@ -98,6 +118,9 @@ def driver(tmp_path_factory):
 def scale_of(s: sets.Set, v) -> float:
     """The scale errors are measured against: the point's and the set's magnitudes."""
     m = [1.0, float(np.max(np.abs(v)))]
+    if isinstance(s, BoxIntersection):
+        m += [abs(x) for x in s.lower + s.upper if math.isfinite(x)]
+        s = s.inner
     if isinstance(s, (Ball2, BallInf)):
         m += [s.radius] + (list(map(abs, s.center)) if s.center else [])
     if isinstance(s, Rectangle):
@@ -113,7 +136,33 @@ def clarabel_projection(s: sets.Set, v: np.ndarray) -> np.ndarray:
     """argmin ||w - v||^2 over w in s, by Clarabel (A w + slack = b, slack in the cone)."""
     n = v.size
     I = np.eye(n)
-    if s.is_box():
+    if isinstance(s, BoxIntersection):
+        # a pinned entry as an equality (zero cone: two opposite rows leave no interior and
+        # Clarabel a few 1e-7 off), the box's rows (nonnegative cone), the ball's cone or the
+        # halfspace's row
+        eqs = [i for i in range(n) if s.lower[i] == s.upper[i]]
+        Aeq, beq = I[eqs].reshape(len(eqs), n), np.array([s.lower[i] for i in eqs])
+        rows, b = [], []
+        for i in range(n):
+            if i in eqs:
+                continue
+            if math.isfinite(s.upper[i]):
+                rows.append(I[i]); b.append(s.upper[i])
+            if math.isfinite(s.lower[i]):
+                rows.append(-I[i]); b.append(-s.lower[i])
+        inner = s.inner
+        zc = [clarabel.ZeroConeT(len(eqs))] if eqs else []
+        if isinstance(inner, Halfspace):
+            rows.append(np.array(inner.normal)); b.append(inner.offset)
+            A, b = np.vstack([Aeq, np.array(rows)]), np.concatenate([beq, b])
+            cones = zc + [clarabel.NonnegativeConeT(len(rows))]
+        else:
+            c = np.zeros(n) if inner.center is None else np.array(inner.center)
+            nb = len(b)
+            A = np.vstack([Aeq, np.array(rows).reshape(nb, n), np.zeros((1, n)), -I])
+            b = np.concatenate([beq, b, [inner.radius], -c])
+            cones = zc + ([clarabel.NonnegativeConeT(nb)] if nb else []) + [clarabel.SecondOrderConeT(n + 1)]
+    elif s.is_box():
         lo, hi = s.box(n)
         rows, b = [], []
         for i in range(n):
@@ -142,7 +191,7 @@ def clarabel_projection(s: sets.Set, v: np.ndarray) -> np.ndarray:
         raise TypeError(s)
     # the tightest tolerance Clarabel reports Solved at (at 1e-12 and the default refinement, some
     # cone instances end AlmostSolved a few 1e-6 off)
-    for tol in (1e-11, 1e-10, 1e-9):
+    for tol in (1e-11, 1e-10, 1e-9, 1e-8, 1e-7):
         st = clarabel.DefaultSettings()
         st.verbose = False
         st.tol_gap_abs = st.tol_gap_rel = st.tol_feas = tol
@@ -165,7 +214,13 @@ def test_project_equals_clarabel(points, kind):
         w = clarabel_projection(s, v)
         err = float(np.max(np.abs(p - w))) / scale_of(s, v)
         worst = max(worst, err)
-        assert err < 1e-7, (s, v, p, w)
+        if isinstance(s, BoxIntersection) and err >= 1e-7:
+            # a ball or halfspace tangent to a box face: Clarabel's interior point stops up to 1e-6
+            # short; ours must then be at least as close to v (and feasible, below), and the KKT
+            # test below checks it on its own
+            assert float(np.sum((p - v) ** 2)) <= float(np.sum((w - v) ** 2)) and err < 1e-5, (s, v, p, w)
+        else:
+            assert err < 1e-7, (s, v, p, w)
         # the projection is in the set, and the distance is the length of the step
         assert s.contains(p), (s, v, p)
         assert s.distance(v) == pytest.approx(float(np.linalg.norm(v - p)), rel=1e-9, abs=1e-12 * scale_of(s, v))
@@ -174,6 +229,43 @@ def test_project_equals_clarabel(points, kind):
         else:
             assert s.distance(v) > 0.0
     print(f"{kind}: worst |numpy - clarabel| / scale = {worst:.1e}")
+
+
+@pytest.mark.parametrize("kind", ["ball2box", "halfbox"])
+def test_box_intersection_meets_kkt(points, kind):
+    """A ball or halfspace with a box: the projection p meets the KKT conditions, checked with
+    numpy alone: p in the box, g(p) = ||p - c|| - r or w'p - b <= 0 (to rounding), and with the
+    multiplier lam >= 0 fitted on the free entries, v - p - lam grad g(p) is zero on the free
+    entries, <= 0 at a lower bound, >= 0 at an upper bound; lam = 0 where g(p) < 0."""
+    active = 0
+    for s, v, _ in points[kind]:
+        p = s.project(v)
+        sc = scale_of(s, v)
+        lo, hi = np.array(s.lower), np.array(s.upper)
+        assert np.all(p >= lo) and np.all(p <= hi)
+        if isinstance(s.inner, Ball2):
+            c = np.array(s.inner._c(s.dim))
+            g, grad = float(np.linalg.norm(p - c)) - s.inner.radius, p - c
+        else:
+            wn = np.array(s.inner.normal)
+            g, grad = float(wn @ p) - s.inner.offset, wn
+        assert g <= 1e-14 * sc * max(1.0, float(np.max(np.abs(grad)))), (s, v, p, g)
+        r = v - p
+        free = (p > lo) & (p < hi)
+        tight = g >= -1e-12 * sc * max(1.0, float(np.max(np.abs(grad))))
+        if tight and np.any(free & (grad != 0)):
+            lam = float(r[free] @ grad[free]) / float(grad[free] @ grad[free])
+            active += 1
+        else:
+            lam = 0.0  # the set's constraint inactive (or no free entry moves it): the box alone
+        assert lam >= -1e-12, (s, v, lam)
+        res = r - lam * grad
+        tol = 1e-9 * sc
+        pinned = lo == hi  # either sign
+        assert np.all(np.abs(res[free]) <= tol), (s, v, p, res)
+        assert np.all(res[(p == lo) & ~pinned] <= tol) and np.all(res[(p == hi) & ~pinned] >= -tol), (s, v, p, res)
+    print(f"{kind}: KKT met on {len(points[kind])} points, the set's constraint active at {active}")
+    assert active >= 20, active
 
 
 # ------------------------------------------------------------------ (b) C functions vs numpy
@@ -253,6 +345,8 @@ def scaled(s: sets.Set, f: float) -> sets.Set:
         return type(s)(None if s.center is None else [f * x for x in s.center], f * s.radius).sized(s.dim, "t")
     if isinstance(s, Halfspace):
         return Halfspace(s.normal, f * s.offset)
+    if isinstance(s, BoxIntersection):
+        return BoxIntersection(scaled(s.inner, f), [f * x for x in s.lower], [f * x for x in s.upper])
     return s
 
 
@@ -322,6 +416,8 @@ def test_non_finite_input(driver):
         (SecondOrderCone(), [INF, 1.0], [nan, nan]),
         (SecondOrderCone(), [1.0, INF], [1.0, INF]),  # inside
         (SecondOrderCone(), [1.0, -INF], [0.0, 0.0]),  # the polar cone
+        (BoxIntersection(Ball2(None, 1.0), [-1.0, -0.5], [1.0, 0.5]), [nan, 0.0], [nan, nan]),
+        (BoxIntersection(Halfspace([1.0, 1.0], 0.0), [-1.0, -0.5], [1.0, 0.5]), [0.0, nan], [nan, nan]),
     ]
     res, _ = set_driver.run_lines(driver, [set_driver.line(s, v) for s, v, _ in cases])
     for (s, v, want), (rc, out) in zip(cases, res):
@@ -343,13 +439,15 @@ def test_c_bad_arguments_leave_v_alone(driver):
              f"ball2o 2 inf {one} {one}", f"ballinfo 1 {set_driver.hx(-0.5)} {one}",
              f"half 2 0 0 {one} {one} {one}", f"half 2 nan 1 {one} {one} {one}",
              f"half 1 1 inf {one}", f"soc 2 0 {one} {one}", f"soc 2 nan {one} {one}",
-             f"soc 1 1 {one}", "ball2o 0 1", "box 0", "soc -1 1", "ballinfo -3 1"]
+             f"soc 1 1 {one}", "ball2o 0 1", "box 0", "soc -1 1", "ballinfo -3 1",
+             f"ball2boxo 1 {set_driver.hx(-1.0)} 0 {one} {one}", f"ball2boxo 1 inf 0 {one} {one}",
+             f"halfbox 1 0 0 0 {one} {one}", f"halfbox 1 1 inf 0 {one} {one}", "ball2boxo 0 1", "halfbox -2 1"]
     res, _ = set_driver.run_lines(driver, lines)
     for ln, (rc, out) in zip(lines, res):
         assert rc == -1, ln
         assert np.all(out == 1.0), ln
     res = subprocess.run([str(driver)], input="nullv 1\n", capture_output=True, text=True, timeout=60)
-    assert res.stdout.split() == ["-1"] * 5
+    assert res.stdout.split() == ["-1"] * 7
 
 
 # ------------------------------------------------------------------ (c) constructor errors
@@ -387,8 +485,23 @@ def test_c_bad_arguments_leave_v_alone(driver):
     (lambda: SecondOrderCone(math.nan), "SecondOrderCone: a must be a finite number > 0, got nan"),
     (lambda: SecondOrderCone(INF), "SecondOrderCone: a must be a finite number > 0, got inf"),
     (lambda: SecondOrderCone(True), "SecondOrderCone: a must be a finite number > 0, got True"),
+    (lambda: BoxIntersection(SecondOrderCone(), [0.0, 0.0], [1.0, 1.0]),
+     "BoxIntersection: the set must be a Ball2 or a Halfspace (their intersection with a box has an exact "
+     "projection), got SecondOrderCone(a=1.0)"),
+    (lambda: BoxIntersection(Ball2([3.0, 0.0], 1.0), [-1.0, -1.0], [1.0, 1.0]),
+     "Ball2(center=[3.0, 0.0], radius=1.0) and the box [[-1.0, -1.0], [1.0, 1.0]] have no point in common "
+     "(the intersection is empty)"),
+    (lambda: BoxIntersection(Halfspace([1.0, 1.0], -2.5), [-1.0, -INF], [1.0, 1.0]), None),
+    (lambda: BoxIntersection(Halfspace([1.0, 0.0], -2.5), [-1.0, -1.0], [1.0, INF]),
+     "Halfspace(normal=[1.0, 0.0], offset=-2.5) and the box [[-1.0, -1.0], [1.0, inf]] have no point in "
+     "common (the intersection is empty)"),
+    (lambda: BoxIntersection(Ball2(None, 1.0), [0.0, 2.0], [1.0, 1.0]),
+     "BoxIntersection: entry 1 needs lower <= upper, got [2.0, 1.0]"),
 ])
 def test_constructor_errors(make, msg):
+    if msg is None:  # a valid set (the open side makes the intersection non-empty)
+        make()
+        return
     with pytest.raises(ProblemError) as e:
         make()
     assert str(e.value) == msg
