@@ -9,6 +9,7 @@ from typing import List, Sequence, Tuple
 import numpy as np
 
 from codegen import sets
+from codegen.errors import ProblemError
 from conftest import RUNTIME, TESTS_C, cc_compile
 
 DRIVER = TESTS_C / "sets_driver.c"
@@ -100,6 +101,25 @@ def mixed_lines(seed: int = 3, count: int = 400) -> List[str]:
             if n == 1:
                 v = np.append(v, f)
         lines.append(line(s, list(v)))
+    for i in range(count // 4):
+        # a ball or a halfspace with a box around a point q of both, at scales 1e-200 .. 1e200
+        n = int(rng.choice([1, 2, 3, 7, 200]))
+        f = float(10.0 ** rng.choice([-200, -150, 0, 0, 0, 150, 200]))
+        v = f * rng.normal(size=n) * 10 ** rng.uniform(-1, 1)
+        if i % 11 == 0:
+            v[int(rng.integers(n))] = float(rng.choice([np.nan, np.inf, -np.inf]))
+        q = np.zeros(n) if i % 3 == 0 else f * rng.normal(size=n)
+        lo, hi = q - f * rng.uniform(0, 2, n), q + f * rng.uniform(0, 2, n)
+        lo[rng.random(n) < 0.2] = -np.inf
+        hi[rng.random(n) < 0.2] = np.inf
+        w = rng.normal(size=n)
+        b = float(np.dot(w, q) + f * rng.uniform(0, 1))
+        try:
+            inner = sets.Ball2(None if i % 3 == 0 else list(q), f * float(rng.uniform(0, 2))) if i % 2 else \
+                sets.Halfspace(list(w), b)
+            lines.append(line(sets.BoxIntersection(inner, list(lo), list(hi)), list(v)))
+        except ProblemError:  # rounding left the set a hair off every box point: skip
+            continue
     one = hx(1.0)
     lines += [f"ball2o 2 {hx(-1.0)} {one} {one}", f"half 2 0 0 {one} {one} {one}", f"soc 1 1 {one}",
               "box 0", "soc -1 1", "ballinfo -3 1"]
