@@ -224,9 +224,10 @@ def generate(problem: Union[Problem, "Nlp", FinalProblem], out_dir: Union[str, P
     _strip_null_checks(folder / f"{fp.name}_kernels.c")
     casadi_w = max(f.sz_w() for f in funcs.values())
     casadi_iw = max(f.sz_iw() for f in funcs.values())
-    for f in funcs.values():
-        if f.sz_arg() > 8 or f.sz_res() > 5:
-            raise BuildError(f"kernel {f.name()} needs {f.sz_arg()} argument pointers; the glue has 8")
+    # the glue's argument and result pointer arrays: a kernel that calls a casadi.Function of the
+    # user's (an interpolant, ...) uses the entries after its own inputs for the call
+    sz_arg = max([8] + [int(f.sz_arg()) for f in funcs.values()])
+    sz_res = max([5] + [int(f.sz_res()) for f in funcs.values()])
     csets = [{"index": j, "offset": c["offset"], "count": c["count"], "eq": c["kind"] == "eq",
               "label": c["label"], "bbox": c.get("bbox_offset", -1), "pos": c.get("position", [0, 0]),
               "base": c.get("base_offset", -1), "measure": bool(c.get("measure")),
@@ -254,7 +255,7 @@ def generate(problem: Union[Problem, "Nlp", FinalProblem], out_dir: Union[str, P
         nh_stage=fp.nh_stage, nh=nh, ngroups=len(fp.group_names), groups=fp.group_names,
         ny=nh if s.outer_method == "alm" else 0,
         blocks=fp.blocks, x0_offset=fp.x0_offset, uprev_offset=fp.uprev_offset,
-        s=_CSettings(s), work_doubles=work, casadi_w=casadi_w, casadi_iw=casadi_iw,
+        s=_CSettings(s), work_doubles=work, casadi_w=casadi_w, casadi_iw=casadi_iw, sz_arg=sz_arg, sz_res=sz_res,
         lower=[c_float(v) for v in fp.lower * fp.N], upper=[c_float(v) for v in fp.upper * fp.N],
         guess=[c_float(v) for v in fp.initial_guess * fp.N],
         is_eq=[str(v) for v in fp.is_eq_stage * fp.N] or ["0"],

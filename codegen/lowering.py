@@ -47,6 +47,38 @@ def _with_box(st_, idx: List[int], lower: List[float], upper: List[float]):
                        f"bounds as inequality_constraints")
 
 
+#: classes of casadi.Function that generate C (the kernels call them, and their derivatives)
+_CODEGEN_CLASSES = {"SXFunction", "MXFunction", "BSplineInterpolant", "LinearInterpolant", "LinearInterpolantJac",
+                    "BSpline", "BSplineParametric", "Map", "Switch"}
+
+
+def _check_calls(what: str, f: ca.Function) -> None:
+    """The casadi.Functions a user's callback calls (an interpolant, ...) stay calls in the SX
+    graph (an MX Function is expanded into it): each, and everything it calls, must generate C,
+    and the ones called directly must have reverse-mode derivatives, else a ProblemError names
+    the call and why."""
+    def walk(g: ca.Function, top: bool, seen: Dict[str, str]) -> None:
+        for name in g.get_function():
+            h = g.get_function(name)
+            if name in seen:
+                continue
+            seen[name] = h.class_name()
+            if h.class_name() not in _CODEGEN_CLASSES:
+                kind = "a Python casadi.Callback" if h.class_name() == "CallbackInternal" else h.class_name()
+                raise ProblemError(f"{what}: calls casadi.Function {name!r} ({kind}), which CasADi cannot turn "
+                                   f"into C code; write it with CasADi operations (or an interpolant) so "
+                                   f"the solver can be generated")
+            if top:
+                try:
+                    h.reverse(1)
+                except Exception as e:
+                    raise ProblemError(f"{what}: calls casadi.Function {name!r} ({h.class_name()}), which has no "
+                                       f"derivatives ({str(e).strip().splitlines()[-1]}); the solver needs the "
+                                       f"gradient of every callback") from None
+            walk(h, False, seen)
+    walk(f, True, {})
+
+
 class _StateTrig:
     """While the dynamics are built, casadi.sin and casadi.cos of a state element
     return symbols (S_j, C_j), so that the generated backward kernel can take
@@ -389,6 +421,12 @@ class FinalProblem:
             if extra:
                 raise ProblemError(f"{what}: depends on symbols that are not the state, input or a "
                                    f"parameter block: {', '.join(extra)}")
+
+        # the dynamics first: the costs and constraints of x_next contain them
+        for what, e in (("dynamics", xn), ("stage_cost", l_all), ("terminal_cost", V), ("constraints", h_all),
+                        ("fallback_input", ca.SX(self.fallback))):
+            if e.numel() and not e.is_constant():
+                _check_calls(what, ca.Function("calls", [ca.vertcat(*ca.symvar(e))], [e]))
         if self.uprev_offset < 0:
             uses = [what for what, e in (("stage_cost", l_all), ("constraints", h_all))
                     if e.numel() and ca.depends_on(e, up_)]

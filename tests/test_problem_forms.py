@@ -283,3 +283,92 @@ def test_tracking_example_builds_from_the_command_line_and_matches_ipopt(tmp_pat
         assert max(v.values()) <= tol, v
         f_ip, _ = oracle(s.parameter_vector(**inst), res.solution)
         assert abs(res.cost - f_ip) <= 1e-4 * abs(f_ip), (res.cost, f_ip)
+
+
+# ------------------------------------------------------------------ casadi.Functions in callbacks
+
+def _track_problem(name, curvature, speed_cap, vref=lambda s_: 2.0):
+    """A point on a curved track (arc length s, lateral offset d, speeds): the curvature along s
+    in the dynamics, a speed cap over (s, d) in a constraint, a reference speed along s and an
+    SX and an MX casadi.Function in the cost."""
+    xs = ca.SX.sym("e", 2)
+    sx_fn = ca.Function("lateral_cost", [xs], [4.0 * xs[0] ** 2 + 0.5 * xs[1] ** 2])
+    xm = ca.MX.sym("u", 2)
+    mx_fn = ca.Function("effort", [xm], [ca.sumsqr(xm)])
+    prob = codegen.Problem(name, nx=4, nu=2, horizon=N, ts=TS)
+    prob.parameter("x0", 4, default=[0.0, 0.3, 1.0, 0.0])
+    prob.initial_state("x0")
+
+    def f(x, u, p):  # x = (s, d, v_s, v_d): along and across the track
+        k = curvature(x[0])
+        return ca.vertcat(x[2] * (1 - k * x[1]), x[3], u[0] + k * x[2] * x[3], u[1] - k * x[2] ** 2)
+    prob.continuous_dynamics(f, integrator="rk4")
+    prob.stage_cost(lambda s: (s.x_next[2] - vref(s.x_next[0])) ** 2 + sx_fn(s.x_next[1:3] - ca.DM([0.0, 2.0]))
+                    + 0.1 * mx_fn(s.u))
+    prob.inequality_constraints(lambda s: s.x_next[2] - speed_cap(ca.vertcat(s.x_next[0], s.x_next[1])),
+                                group="speed")
+    prob.input_bounds([-3.0, -3.0], [3.0, 3.0])
+    prob.settings(tolerance=1e-7, constraint_tolerance=TOL, time_budget_ms=0, max_inner_iterations=5000)
+    return prob
+
+
+def test_interpolants_and_functions_in_callbacks_match_ipopt(tmp_path):
+    """casadi.Functions called inside callbacks (B-spline interpolants in 1-D and 2-D, a linear
+    interpolant, SX and MX Functions) build: the kernels call the generated interpolants (and
+    their derivatives), the glue gives them the argument pointers they need. The plan matches
+    IPOPT on the same functions with the constraints hard (1e-4), and numpy (the interpolants
+    evaluated by CasADi, the rollout by hand) finds the speed cap met."""
+    grid = np.linspace(-1.0, 12.0, 27)
+    curvature = ca.interpolant("curvature", "bspline", [grid], list(0.15 * np.sin(0.6 * grid)))
+    sg, dg = np.linspace(-1.0, 12.0, 14), np.linspace(-2.0, 2.0, 5)
+    cap = 1.6 + 0.3 * np.cos(0.5 * sg)[:, None] - 0.1 * dg[None, :] ** 2
+    speed_cap = ca.interpolant("speed_cap", "bspline", [sg, dg], list(cap.ravel(order="F")))
+    vref = ca.interpolant("vref", "linear", [sg], list(2.0 + 0.02 * sg))  # linear data: no kinks
+    prob = _track_problem("track_interp", curvature, speed_cap, vref)
+    assert any("vref" in f.get_function() for f in prob.finalize().functions().values())
+    fp = prob.finalize()
+    s = codegen.load(codegen.build(prob, tmp_path))
+    oracle = ipopt_hard(fp)
+    for x0 in ([0.0, 0.3, 1.0, 0.0], [2.0, -0.4, 1.8, 0.2], [5.0, 0.0, 0.5, -0.1]):
+        r = s.solve(x0=x0, warm_start="none")
+        assert r.exit_status == "Converged", r.exit_status
+        f_ip, _ = oracle(x0, r.solution)
+        assert abs(r.cost - f_ip) <= 1e-4 * abs(f_ip), (r.cost, f_ip)
+        # numpy rollout (RK4) with the interpolants evaluated numerically
+        x = np.array(x0, float)
+        worst = -np.inf
+        for u in r.solution.reshape(N, 2):
+            def fx(x):
+                k = float(curvature(x[0]))
+                return np.array([x[2] * (1 - k * x[1]), x[3], u[0] + k * x[2] * x[3], u[1] - k * x[2] ** 2])
+            k1 = fx(x); k2 = fx(x + TS / 2 * k1); k3 = fx(x + TS / 2 * k2); k4 = fx(x + TS * k3)
+            x = x + TS / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+            worst = max(worst, x[2] - float(speed_cap(ca.DM([x[0], x[1]]))))
+        assert worst <= TOL, worst
+
+
+def test_function_without_c_code_is_refused_by_name(tmp_path):
+    """A casadi.Callback (Python code) inside a callback: a ProblemError naming the call and why,
+    before anything is written."""
+    class Bump(ca.Callback):
+        def __init__(self):
+            ca.Callback.__init__(self)
+            self.construct("bump", {})
+
+        def get_n_in(self):
+            return 1
+
+        def get_n_out(self):
+            return 1
+
+        def eval(self, a):
+            return [ca.sin(a[0])]
+
+    bump = Bump()
+    grid = np.linspace(-1.0, 12.0, 14)
+    cap = ca.interpolant("cap", "linear", [grid, np.array([-2.0, 2.0])], [2.0] * 28)
+    prob = _track_problem("track_cb", lambda s_: 0.1 * bump(s_), cap)
+    with pytest.raises(ProblemError, match=r"dynamics: calls casadi.Function 'bump' \(a Python casadi.Callback\), "
+                                           r"which CasADi cannot turn into C code"):
+        codegen.build(prob, tmp_path)
+    assert list(tmp_path.iterdir()) == []
