@@ -231,6 +231,8 @@ def generate(problem: Union[Problem, "Nlp", FinalProblem], out_dir: Union[str, P
     csets = [{"index": j, "offset": c["offset"], "count": c["count"], "eq": c["kind"] == "eq",
               "label": c["label"], "bbox": c.get("bbox_offset", -1), "pos": c.get("position", [0, 0]),
               "base": c.get("base_offset", -1), "measure": bool(c.get("measure")),
+              "soft": "soft" in c, "l1": [c_float(v) for v in c.get("soft", {}).get("l1", [])],
+              "l2": [c_float(v) for v in c.get("soft", {}).get("l2", [])],
               "group": fp.group_names.index(c["group"])} for j, c in enumerate(fp.constraint_layout)]
     log.step("CasADi code generation (per-stage kernels)", t)
 
@@ -256,6 +258,7 @@ def generate(problem: Union[Problem, "Nlp", FinalProblem], out_dir: Union[str, P
         ny=nh if s.outer_method == "alm" else 0,
         blocks=fp.blocks, x0_offset=fp.x0_offset, uprev_offset=fp.uprev_offset,
         s=_CSettings(s), work_doubles=work, casadi_w=casadi_w, casadi_iw=casadi_iw, sz_arg=sz_arg, sz_res=sz_res,
+        soft_sets=any(c["soft"] for c in csets),
         lower=[c_float(v) for v in fp.lower * fp.N], upper=[c_float(v) for v in fp.upper * fp.N],
         guess=[c_float(v) for v in fp.initial_guess * fp.N],
         is_eq=[str(v) for v in fp.is_eq_stage * fp.N] or ["0"],

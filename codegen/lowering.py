@@ -363,9 +363,16 @@ class FinalProblem:
             if cs.bbox is not None:
                 c["bbox_offset"] = self._derived_offset(cs.bbox)
                 c["position"] = list(cs.position)
+            if cs.soft is not None:
+                c["soft"] = self._soft_weights(cs.soft, int(e.shape[0]))
             self.constraint_layout.append(c)
             kinds += [1 if cs.kind == "eq" else 0] * e.shape[0]
             groups += [gi] * e.shape[0]
+        for gname in self.group_names:
+            kinds_of = {"soft" in c for c in self.constraint_layout if c["group"] == gname}
+            if len(kinds_of) > 1:
+                raise ProblemError(f"soft_constraints: group {gname!r} holds soft and hard constraints; a soft "
+                                   f"group is met by its own rule, so give the soft ones a group of their own")
         for i in self.rate_chains:
             if i in owner:
                 raise ProblemError(f"input_set: input {i} is in {owner[i]} and has an exact rate limit "
@@ -495,6 +502,21 @@ class FinalProblem:
     def stage_classes(self) -> int:
         """How many distinct stages the kernels tell apart (1: one kernel set serves all)."""
         return len(self.kernel_families["stage_val"][0])
+
+    @staticmethod
+    def _soft_weights(soft, n: int) -> Dict[str, List[float]]:
+        """l1 and l2 of a soft set, one per entry (a number stands for every entry)."""
+        out = {}
+        for name, v in zip(("l1", "l2"), soft):
+            vals = [float(x) for x in v] if isinstance(v, (list, tuple)) else [float(v)] * n
+            if len(vals) != n:
+                raise ProblemError(f"soft_constraints: {name} has {len(vals)} numbers but the function gives {n} "
+                                   f"entries")
+            out[name] = vals
+        if any(a == 0.0 and b == 0.0 for a, b in zip(out["l1"], out["l2"])):
+            raise ProblemError("soft_constraints: an entry has l1 = l2 = 0 (a constraint at no price); give l1 > 0 "
+                               "or l2 > 0")
+        return out
 
     def _derived_offset(self, sym: ca.SX) -> int:
         """Index in d of the first entry of a derived symbol vector."""

@@ -323,6 +323,29 @@ class Problem(ObstacleHelpers):
         self._constraints.append(ConstraintSet(group, "ineq", fn, "inequality_constraints"))
         self._final = None
 
+    def soft_constraints(self, fn: ExprFn, l1: Union[Number, Sequence[Number]] = 0.0,
+                         l2: Union[Number, Sequence[Number]] = 0.0, group: str = "soft") -> None:
+        """Entries h(stage) <= 0 that may be violated at a price: the cost gains
+        l1 [h]+ + l2 [h]+^2 per entry (an exact L1 penalty plus an L2 one, as acados' zl / Zl).
+
+        Written with a slack per entry: h <= sigma, sigma >= 0 at cost l1 sigma + l2 sigma^2; the
+        slack is eliminated in closed form inside the outer loop's penalty term, so the
+        decision variable stays z = (u_0 .. u_{N-1}). With l1 above the constraint's multiplier
+        the constraint holds exactly whenever it can. ``l1``, ``l2``: numbers >= 0 (not both 0),
+        or one per entry. The entries form their own group (``group``, default "soft"), which
+        no hard constraint may share: its violation is that of h <= sigma (met when the
+        slacks account for h, in h's units), not h itself; :attr:`cost` excludes the price.
+        """
+        for name, v in (("l1", l1), ("l2", l2)):
+            vals = list(v) if isinstance(v, (list, tuple)) else [v]
+            for x in vals:
+                if isinstance(x, bool) or not isinstance(x, (int, float)) or not math.isfinite(x) or x < 0:
+                    raise ProblemError(f"soft_constraints: {name} must hold finite numbers >= 0, got {x!r}")
+        if not callable(fn):
+            raise ProblemError(f"soft_constraints: expected a function fn(stage), got {type(fn).__name__}")
+        self._constraints.append(ConstraintSet(group, "ineq", fn, "soft_constraints", soft=(l1, l2)))
+        self._final = None
+
     def equality_constraints(self, fn: ExprFn, group: str = "user") -> None:
         """Entries c(stage) = 0 (within the constraint tolerance); G = c."""
         self._constraints.append(ConstraintSet(group, "eq", fn, "equality_constraints"))

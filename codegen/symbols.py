@@ -126,6 +126,9 @@ class ConstraintSet:
     measure: Optional[ExprFn] = None
     #: rate limits: (input indices, max rates); these sets may be handled exactly by projection
     rates: Optional[Tuple[List[int], List[float]]] = None
+    #: soft constraints: (l1, l2), numbers or one per entry: h <= sigma, sigma >= 0 at cost
+    #: l1 sigma + l2 sigma^2 (an exact L1 plus L2 penalty on the violation)
+    soft: Optional[Tuple[object, object]] = None
 
 
 

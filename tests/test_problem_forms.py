@@ -372,3 +372,69 @@ def test_function_without_c_code_is_refused_by_name(tmp_path):
                                            r"which CasADi cannot turn into C code"):
         codegen.build(prob, tmp_path)
     assert list(tmp_path.iterdir()) == []
+
+
+# ------------------------------------------------------------------ soft constraints
+
+def test_soft_constraints_match_ipopt_with_explicit_slacks(tmp_path):
+    """examples/soft.py: a soft wall (l1 [h]+ + l2 [h]+^2). IPOPT solves the slack form with the
+    slacks as variables (h <= sigma, sigma >= 0, cost J + l1 sigma + l2 sigma^2); our cost plus
+    the price numpy computes from the returned inputs equals IPOPT's optimum. Where the cart can
+    stop, the exact L1 part keeps the plan at the wall (no overshoot); where it cannot, the
+    overshoot is IPOPT's. The wall is reported as its own group, met by its own rule."""
+    from conftest import import_example
+    mod = import_example("soft")
+    prob = mod.make_problem()
+    fp = prob.finalize()
+    assert fp.group_names == ["wall"] and fp.constraint_layout[0]["soft"]["l1"] == [mod.L1] * 1
+    s = codegen.load(codegen.build(prob, tmp_path))
+    H = fp.horizon_functions()
+    z, sg, p = ca.SX.sym("z", fp.nz), ca.SX.sym("sigma", fp.N), ca.SX.sym("p", fp.np)
+    h = H["h"](z, p)
+    nlp = {"x": ca.vertcat(z, sg), "p": p, "f": H["J"](z, p) + ca.sum1(mod.L1 * sg + mod.L2 * sg ** 2),
+           "g": h - sg}
+    ip = ca.nlpsol("slack", "ipopt", nlp, {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes",
+                                           "ipopt.tol": 1e-12})
+    for v0, overshoots in ((1.0, False), (1.6, True), (1.3, False), (1.45, True)):
+        pv = [0.0, v0, 1.0]
+        r = s.solve(pv, warm_start="none")
+        assert r.exit_status == "Converged", r.exit_status
+        over = np.maximum(mod.rollout(pv[:2], r.solution)[:, 0] - 1.0, 0.0)
+        price = float(np.sum(mod.L1 * over + mod.L2 * over ** 2))
+        sol = ip(x0=np.zeros(fp.nz + fp.N), p=pv, lbx=[-1.0] * fp.nz + [0.0] * fp.N,
+                 ubx=[1.0] * fp.nz + [np.inf] * fp.N, ubg=0.0)
+        assert ip.stats()["success"]
+        f_ip = float(sol["f"])
+        assert abs(r.cost + price - f_ip) <= 1e-6 * abs(f_ip), (v0, r.cost + price, f_ip)
+        over_ip = max(float(np.max(np.array(sol["x"])[fp.nz:])), 0.0)
+        if overshoots:
+            assert over.max() > 0.05 and abs(over.max() - over_ip) <= 1e-4, (over.max(), over_ip)
+        else:
+            assert over.max() <= 1e-6 and over_ip <= 1e-6
+        assert r.constraints_met and r.group_violations["wall"] <= 1e-6
+
+
+def test_soft_constraints_errors():
+    prob = codegen.Problem("softbad", nx=1, nu=1, horizon=3, ts=0.1)
+    with pytest.raises(ProblemError, match=r"soft_constraints: l1 must hold finite numbers >= 0, got -1"):
+        prob.soft_constraints(lambda s: s.x_next, l1=-1)
+    with pytest.raises(ProblemError, match=r"soft_constraints: expected a function"):
+        prob.soft_constraints(3.0, l1=1.0)
+    prob.parameter("x0", 1)
+    prob.initial_state("x0")
+    prob.discrete_dynamics(lambda x, u, p: x + u)
+    prob.stage_cost(lambda s: ca.sumsqr(s.u))
+    prob.input_bounds([-1.0], [1.0])
+    prob.soft_constraints(lambda s: ca.vertcat(s.x_next[0] - 1, -s.x_next[0] - 1), l1=[1.0, 2.0, 3.0])
+    with pytest.raises(ProblemError, match=r"soft_constraints: l1 has 3 numbers but the function gives 2 entries"):
+        prob.finalize()
+    prob = codegen.Problem("softbad2", nx=1, nu=1, horizon=3, ts=0.1)
+    prob.parameter("x0", 1)
+    prob.initial_state("x0")
+    prob.discrete_dynamics(lambda x, u, p: x + u)
+    prob.stage_cost(lambda s: ca.sumsqr(s.u))
+    prob.input_bounds([-1.0], [1.0])
+    prob.soft_constraints(lambda s: s.x_next[0] - 1, l1=1.0, group="g")
+    prob.inequality_constraints(lambda s: -s.x_next[0] - 1, group="g")
+    with pytest.raises(ProblemError, match=r"group 'g' holds soft and hard constraints"):
+        prob.finalize()
