@@ -1,6 +1,7 @@
 """The features beyond the paper in closed loop: runtime weights and the sweep, per-group penalty
 schedules, capsule walls, the augmented Lagrangian, the safety guard, stall detection and escape,
 and the study runner. Solvers are built into a temporary folder (never into generated/)."""
+import dataclasses
 import json
 import math
 import subprocess
@@ -113,6 +114,9 @@ def gen(tmp_path_factory):
 
 
 def _run(gen, spec):
+    """execute(spec) with the time budget lifted (unless the spec sets one): the closed loop's
+    statuses and path must not depend on how loaded the machine is."""
+    spec = dataclasses.replace(spec, settings={"time_budget_ms": 0.0, **(spec.settings or {})})
     return execute(spec, gen.folders[spec.variant])
 
 
@@ -161,6 +165,8 @@ def test_group_schedule_changes_the_group_penalties(gen):
     spec = RunSpec("g", "paper", "cylinder")
     plain = make_solver(gen.folders["paper"], spec)
     grouped = make_solver(gen.folders["paper"], RunSpec("g", "paper", "cylinder", groups=GROUP_SCHEDULE))
+    for s in (plain, grouped):  # outer iteration counts must not depend on the machine's load
+        s.set_settings(time_budget_ms=0)
     assert plain.groups == ["obstacles", "rate"]
     # flying at 1 m/s towards a cylinder 1.2 m ahead: the first penalty is not enough
     p = plain.parameter_vector(x0=[0, 0, 1, 1.0, 0, 0, 0, 0], xref=[6, 0, 1, 0, 0, 0, 0, 0],
@@ -260,8 +266,10 @@ def test_guard_triggers_on_starved_solves_and_is_counted(gen):
 @needs_solver
 def test_guard_never_triggers_on_converged_solves(gen):
     from sim.study import make_solver
-    on = make_solver(gen.folders["guard"], RunSpec("g", "guard", "cluttered"))
-    off = make_solver(gen.folders["guard"], RunSpec("g", "guard", "cluttered", guard=(False, None)))
+    # no time budget: which solves converge must not depend on the machine's load
+    on = make_solver(gen.folders["guard"], RunSpec("g", "guard", "cluttered", settings={"time_budget_ms": 0.0}))
+    off = make_solver(gen.folders["guard"], RunSpec("g", "guard", "cluttered", guard=(False, None),
+                                                    settings={"time_budget_ms": 0.0}))
     tol = on.manifest["settings"]["guard_tolerance"]
     paired = Paired(on, off)
     sc = load_scenario(SCEN / "cluttered.json")

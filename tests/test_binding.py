@@ -101,6 +101,7 @@ def test_named_solve_equals_positional(flagship, uav):
     p = uav.parameter(x0, xref, circles=circles, segments=segments)
     assert np.array_equal(flagship.parameter_vector(x0=x0, xref=xref, circles=circles, segments=segments), p)
     guess = np.tile([9.81, 0.0, 0.0], 40)
+    flagship.set_settings(time_budget_ms=0)  # a solve cut short by a loaded machine would differ
     r1 = flagship.solve(p, initial_guess=guess)
     r2 = flagship.solve(x0=x0, xref=xref, circles=circles, segments=segments, initial_guess=guess)
     assert r1.solution.tobytes() == r2.solution.tobytes()
@@ -135,6 +136,8 @@ def test_bad_request_rejected_and_warm_start_kept(flagship_folder, uav, field, w
     the next good (warm-started) solve gives the same bits as without it."""
     ins = uav.instances()
     a, b = codegen.load(flagship_folder), codegen.load(flagship_folder)
+    for s in (a, b):  # the same bits and iterations whatever the machine's load
+        s.set_settings(time_budget_ms=0)
     ra, rb = a.solve(ins[1]), b.solve(ins[1])
     assert ra.solution.tobytes() == rb.solution.tobytes()
     with pytest.raises(codegen.SolverError, match=field) as ei:
@@ -149,6 +152,7 @@ def test_bad_request_rejected_and_warm_start_kept(flagship_folder, uav, field, w
 
 def test_same_solve_twice_same_bits(flagship, uav):
     guess = np.tile([9.81, 0.0, 0.0], 40)
+    flagship.set_settings(time_budget_ms=0)
     for p in uav.instances():
         r1 = flagship.solve(p, initial_guess=guess)
         r2 = flagship.solve(p, initial_guess=guess)

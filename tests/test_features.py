@@ -41,6 +41,8 @@ def test_paper_layout_kept_and_tunable_layout_extends_it(flagship_paper, variant
 def test_runtime_weights_equal_the_built_ones_and_change_the_answer(flagship_paper, variants, uav):
     flagship = flagship_paper
     t = codegen.load(variants["tune"])
+    for s in (flagship, t):  # the same bits whatever the machine's load
+        s.set_settings(time_budget_ms=0)
     for p in uav.instances()[:3]:
         flagship.reset()
         t.reset()
@@ -174,13 +176,13 @@ def test_guard_falls_back_only_when_unconverged_and_unsafe(variants, uav):
     g = codegen.load(variants["guard"])
     # heading at 2 m/s into a cylinder 0.6 m ahead, solves starved of iterations
     p = uav.parameter([0.0, 0.0, 1.0, 2.0, 0.0, 0.0, 0.0, 0.0], GOAL, circles=[[0.6, 0.0, 0.7]])
-    g.set_settings(max_outer_iterations=1, max_inner_iterations=2)
+    g.set_settings(max_outer_iterations=1, max_inner_iterations=2, time_budget_ms=0)
     r = g.solve(p)
     assert r.exit_status == "GuardFallback"
     # the guard only ever returns a plan that violates the obstacles less than the solver's
     plain = codegen.load(variants["guard"])
     plain.set_guard(False)
-    plain.set_settings(max_outer_iterations=1, max_inner_iterations=2)
+    plain.set_settings(max_outer_iterations=1, max_inner_iterations=2, time_budget_ms=0)
     worst = lambda z: g.evaluate(p, z)[2].reshape(40, 19)[:, :15].max()  # noqa: E731
     assert worst(r.solution) < worst(plain.solve(p).solution)
     # braking rolled out: u_k = (g, vy_k / 2, -vx_k / 2) at the state the braking itself leads to,

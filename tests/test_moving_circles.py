@@ -75,6 +75,7 @@ def test_predicted_constraint_against_numpy(moving_final, uav):
 
 def test_solver_meets_the_predicted_constraints(moving_folder, uav):
     solver = codegen.load(moving_folder)
+    solver.set_settings(time_budget_ms=0)  # statuses independent of the machine's load
     rng = np.random.default_rng(5)
     met = 0
     for _ in range(12):
@@ -94,6 +95,7 @@ def test_bounding_box_covers_the_swept_path(moving_folder, uav):
     # its swept box is not. Planned as standing, the path runs into where it will be; planned as
     # moving, the plan keeps out
     solver = codegen.load(moving_folder)
+    solver.set_settings(time_budget_ms=0)  # the status must not depend on the machine's load
     x0 = [0.0, 0.0, 1.0, 1.0, 0.0, 0.0, 0.0, 0.0]
     goal = [8.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0]
     moving = [6.0, 0.1, 0.7, -2.5, 0.0]

@@ -76,19 +76,22 @@ def test_burst_of_300_hard_solves_then_ping_within_100ms(server):
     assert stale > 0 and solved > 0
 
 
-def test_stranger_between_two_solves_changes_nothing(server, flagship_folder):
+def test_stranger_between_two_solves_changes_nothing(flagship_folder, tmp_path):
     """A controller flies an instance with a wall; a datagram from 127.0.0.2 without obstacles
-    comes between its two solves; the controller's second (warm) solve is the in-process one."""
+    comes between its two solves; the controller's second (warm) solve is the in-process one.
+    Server and in-process solver have no time budget: the bits must not depend on the load."""
     uav = import_example()
     ps = random_obstacle_instances(6, seed=5)
     walls = [ps[1], ps[4], ps[2]]  # segments (walls), and walls with circles
     ref = codegen.load(flagship_folder)
-    for p in walls:
-        x0 = list(p[:8])
-        empty = uav.parameter(x0, [6.0, 0.0, 1.0, 0, 0, 0, 0, 0])  # the same UAV, no obstacles
-        for attempt in range(3):
-            with UdpClient(HOST, server.udp, timeout=5.0) as ctl, \
-                    UdpClient(HOST, server.udp, timeout=5.0, source="127.0.0.2") as stranger:
+    ref.set_settings(time_budget_ms=0)
+    srv = Server(flagship_folder / "uav_nav_server", tmp_path, ["--time-budget-ms", "0"])
+    try:
+        for p in walls:
+            x0 = list(p[:8])
+            empty = uav.parameter(x0, [6.0, 0.0, 1.0, 0, 0, 0, 0, 0])  # the same UAV, no obstacles
+            with UdpClient(HOST, srv.udp, timeout=30.0) as ctl, \
+                    UdpClient(HOST, srv.udp, timeout=30.0, source="127.0.0.2") as stranger:
                 got = [ctl.solve(p, initial_guess=[9.81, 0.0, 0.0] * 40)]
                 stranger.solve(empty)
                 got.append(ctl.solve(p))
@@ -98,12 +101,12 @@ def test_stranger_between_two_solves_changes_nothing(server, flagship_folder):
             # the server's warm start: the controller's last solution shifted by one stage
             z = want[0].solution
             want.append(ref.solve(p, initial_guess=np.concatenate([z[ref.nu:], z[-ref.nu:]])))
-            if any(r.exit_status == "NotConvergedOutOfTime" for r in got + want) and attempt < 2:
-                continue  # timing decided one side
-            break
-        g, w = [_key(r) for r in got], [_key(r) for r in want]
-        for k in ("solution", "cost", "f2_norm", "num_inner_iterations", "exit_status"):
-            assert g[1][k] == w[1][k], k
+            g, w = [_key(r) for r in got], [_key(r) for r in want]
+            for k in ("solution", "cost", "f2_norm", "num_inner_iterations", "exit_status"):
+                assert g[1][k] == w[1][k], k
+    finally:
+        srv.stop()
+    assert srv.proc.returncode == 0, srv.log.read_text()
 
 
 def test_selftest_and_server_arguments_checked(flagship_folder):

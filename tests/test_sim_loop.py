@@ -130,6 +130,8 @@ def gen_dir(tmp_path_factory):
     from sim.solvers import load_solver
     d = tmp_path_factory.mktemp("generated")
     _cache["solvers"] = {"nav": load_solver("nav", d), "track": load_solver("track", d)}
+    for s in _cache["solvers"].values():  # closed loops whose verdict must not depend on the machine's load
+        s.set_settings(time_budget_ms=0)
     return d
 
 

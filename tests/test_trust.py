@@ -182,8 +182,10 @@ def test_property_converged_or_met_means_met_in_numpy(flagship, uav):
 ])
 def test_bad_geometry_refused_naming_the_slot(flagship, uav, block, item, field, value):
     good = uav.parameter([0.0, 0.0, 1.0, 0.5, 0.0, 0.0, 0.0, 0.0], GOAL, circles=[[2.0, 0.1, 0.7]])
+    flagship.set_settings(time_budget_ms=0)
     first = flagship.solve(good)
     fresh = codegen.load(flagship.folder)
+    fresh.set_settings(time_budget_ms=0)
     fresh.solve(good)
     kw = {"circles": [item]} if block == "circles" else {"segments": [item]}
     bad = uav.parameter([0.0, 0.0, 1.0, 0.5, 0.0, 0.0, 0.0, 0.0], GOAL, **kw)
@@ -222,6 +224,7 @@ def test_non_finite_constraint_is_a_failed_evaluation(tmp_path):
     prob.stage_cost(lambda s: ca.sumsqr(s.x_next - 1.0) + 0.1 * ca.sumsqr(s.u))
     prob.input_bounds([-1.0], [1.0])
     prob.inequality_constraints(lambda s: ca.sqrt(s.p.a) * s.x_next[0] - 0.5)
+    prob.settings(time_budget_ms=0)
     s = codegen.load(codegen.build(prob, tmp_path))
     ok = s.solve(x0=[0.0], a=[1.0])
     assert ok.exit_status == "Converged" and ok.constraints_met
@@ -257,6 +260,7 @@ def test_cold_start_at_a_wall_meets_the_constraints_or_says_so(flagship, uav):
     """No initial guess, 1.5 m/s, a wall across the path 1.2 m ahead: the plan meets the constraints
     (numpy) or carries a guard status; it never claims constraints_met while inside the wall."""
     p = uav.parameter([0.0, 0.0, 1.0, 1.5, 0.0, 0.0, 0.0, 0.0], GOAL, segments=[[1.2, -2.0, 1.2, 2.0]])
+    flagship.set_settings(time_budget_ms=0)  # the status must not depend on how loaded the machine is
     flagship.reset()
     r = flagship.solve(p)
     v = uav.violations(p, r.solution)
