@@ -2,9 +2,10 @@
 
 State x = (px, py, heading, speed), input u = (acceleration, steering angle). RK4 over
 Ts = 0.1 s, N = 30 stages, box and rate limits on both inputs, two circular obstacles
-(radius including the safety distance). Default settings: the rate limits are exact
-(projected), the obstacles handled by the augmented Lagrangian, violations measured in
-metres and input units.
+(radius including the safety distance). Default settings: the rate limits are penalised
+entries [du - r]+ (``rate_limits="penalty"``, as the manifest says; ``"projected"`` makes them
+exact), the obstacles handled by the augmented Lagrangian, violations measured in metres and
+input units.
 
     python -m codegen build examples/bicycle.py
 
