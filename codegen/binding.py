@@ -38,7 +38,8 @@ from .errors import SolverError
 
 STATUS_NAMES = {0: "Converged", 1: "NotConvergedIterations", 2: "NotConvergedOutOfTime",
                 3: "NotFiniteInput", 4: "NotConvergedNotFiniteComputation",
-                5: "GuardPreviousPlan", 6: "GuardFallback", 7: "NotConvergedInfeasible"}
+                5: "GuardPreviousPlan", 6: "GuardFallback", 7: "NotConvergedInfeasible",
+                8: "NotConvergedDiverged"}
 
 #: warm_start= of Solver.solve: the C API's mpc_warm_start values
 WARM_STARTS = {"shift": 0, "previous": 1, "none": 2}
@@ -56,7 +57,8 @@ class _Info(C.Structure):
                 ("cost", C.c_double), ("psi", C.c_double), ("penalty", C.c_double),
                 ("solve_time_ms", C.c_double), ("num_gradient_evaluations", C.c_int),
                 ("num_cost_evaluations", C.c_int), ("max_violation", C.c_double),
-                ("constraints_met", C.c_int), ("error_index", C.c_int)]
+                ("constraints_met", C.c_int), ("error_index", C.c_int),
+                ("stationarity", C.c_double), ("complementarity", C.c_double)]
 
 
 class _Settings(C.Structure):

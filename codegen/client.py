@@ -11,8 +11,9 @@ timeouts raise :class:`ServerTimeout`.
 
 Against a server started with ``--key FILE``, give both clients the same
 32-byte secret: ``UdpClient(..., key=secret)``, ``TcpClient(..., key=secret)``.
-Every request then carries a counter and an HMAC-SHA256 tag, and every reply
-is checked against the key before it is believed (docs/PROTOCOL.md, section 6).
+Every request then carries the client's id, the server's epoch, a counter and
+an HMAC-SHA256 tag, and every reply is checked against the key before it is
+believed (docs/PROTOCOL.md, section 6).
 """
 from __future__ import annotations
 
@@ -21,6 +22,7 @@ import hmac
 import itertools
 import json
 import math
+import os
 import re
 import socket
 import struct
@@ -39,11 +41,15 @@ VERSION = 1
 T_SOLVE, T_PING, T_SOLVE_REPLY, T_PONG, T_ERROR = 0x01, 0x02, 0x81, 0x82, 0x8F
 F_GUESS, F_MULT, F_PENALTY = 0x1, 0x2, 0x4
 AUTH_BYTE = 12          #: header byte that is 1 when an authentication trailer follows
-TRAILER = 40            #: u64 counter + 32-byte HMAC-SHA256 tag
+TRAILER = 56            #: u64 client id, u64 epoch, u64 counter, 32-byte HMAC-SHA256 tag
 KEY_SIZE = 32           #: bytes of a key
+KEY_MIN_DISTINCT = 8    #: a key with fewer different byte values is refused as weak
+COUNTER_MAX = 2 ** 53   #: counters run from 1 to 2^53
 CODE_STALE = 1002       #: the request waited longer than its bound and was not solved
 CODE_AUTH = 1003        #: missing, wrong or replayed authentication
-_REPLY_TAG = re.compile(rb',"counter":([0-9]+),"tag":"([0-9a-f]{64})"}$')
+CODE_EPOCH = 1004       #: signed for another server epoch: sign again for the reply's epoch
+_REPLY_TAG = re.compile(rb',"client":"([0-9a-f]{16})","epoch":"([0-9a-f]{16})",'
+                        rb'"counter":([0-9]+),"tag":"([0-9a-f]{64})"}$')
 
 
 class ServerError(CodegenError):
@@ -63,13 +69,34 @@ class AuthenticationError(CodegenError):
     """A reply that should carry a valid tag did not."""
 
 
+def weak_key(key: bytes) -> bool:
+    """True for a trivially weak key: fewer than 8 different byte values (all zeros, ...)."""
+    return len(set(key)) < KEY_MIN_DISTINCT
+
+
 def read_key_file(path: Union[str, Path]) -> bytes:
-    """The 32-byte key held as 64 hex digits in ``path`` (the server's ``--key`` file)."""
-    text = Path(path).read_text().strip()
-    if len(text) != 2 * KEY_SIZE or any(c not in "0123456789abcdefABCDEF" for c in text):
+    """The 32-byte key held as 64 hex digits in ``path`` (the server's ``--key`` file).
+
+    As the server, refuses a file writable by its group or others and a weak key."""
+    path = Path(path)
+    try:
+        mode = path.stat().st_mode
+        raw = path.read_bytes()[:4097]
+    except OSError as e:
+        raise CodegenError(f"cannot read key file {path}: {e.strerror}") from None
+    if mode & 0o022:
+        raise CodegenError(f"key file {path} is writable by {'others' if mode & 0o002 else 'its group'} "
+                           f"(mode {mode & 0o777:03o}): make it the owner's only (chmod 600)")
+    text = raw.decode("ascii", "replace").strip(" \t\n\r\v\f")
+    if len(raw) > 4096 or len(text) != 2 * KEY_SIZE or \
+            any(c not in "0123456789abcdefABCDEF" for c in text):
         raise CodegenError(f"key file {path}: expected 64 hex digits (a 32-byte key), "
                            f"found {len(text)} characters")
-    return bytes.fromhex(text)
+    key = bytes.fromhex(text)
+    if weak_key(key):
+        raise CodegenError(f"key file {path} holds a weak key (fewer than {KEY_MIN_DISTINCT} "
+                           f"different byte values, such as all zeros): make one from random bytes")
+    return key
 
 
 def _check_key(key: Any) -> Optional[bytes]:
@@ -84,59 +111,70 @@ def _check_key(key: Any) -> Optional[bytes]:
     return key
 
 
-class _Counter:
-    """Request counters: microseconds of the wall clock, strictly increasing, so a restarted
-    client continues above the counters it used before."""
+class _Auth:
+    """A keyed client's identity: its random client id, the server epoch it learnt from the
+    last signed reply (0 before the first), and its counters (microseconds of the wall clock,
+    strictly increasing)."""
 
-    def __init__(self) -> None:
+    def __init__(self, key: bytes) -> None:
+        self.key = key
+        self.client = 0
+        while self.client == 0:
+            self.client = int.from_bytes(os.urandom(8), "little")
+        self.epoch = 0
         self._last = 0
         self._lock = threading.Lock()
 
     def next(self) -> int:
+        """A fresh counter."""
         with self._lock:
             self._last = max(self._last + 1, time.time_ns() // 1000)
             return self._last
 
 
-def udp_sign(key: bytes, datagram: bytes, counter: int) -> bytes:
-    """``datagram`` with its authentication trailer (header byte 12 set, counter, tag)."""
-    msg = datagram[:AUTH_BYTE] + b"\x01" + datagram[AUTH_BYTE + 1:] + struct.pack("<Q", counter)
+def udp_sign(key: bytes, datagram: bytes, client: int, epoch: int, counter: int) -> bytes:
+    """``datagram`` with its authentication trailer (header byte 12 set; client id, epoch,
+    counter, tag)."""
+    msg = datagram[:AUTH_BYTE] + b"\x01" + datagram[AUTH_BYTE + 1:] + \
+        struct.pack("<QQQ", client, epoch, counter)
     return msg + hmac.new(key, msg, hashlib.sha256).digest()
 
 
 def udp_verify(key: bytes, datagram: bytes) -> Optional[tuple]:
-    """(counter, datagram without its trailer, byte 12 cleared) if the tag is right, else None."""
+    """(client, epoch, counter, datagram without its trailer and byte 12 cleared) if the tag
+    is right, else None."""
     if len(datagram) < 16 + TRAILER or datagram[AUTH_BYTE] != 1:
         return None
     body, tag = datagram[:-32], datagram[-32:]
     if not hmac.compare_digest(hmac.new(key, body, hashlib.sha256).digest(), tag):
         return None
-    counter = struct.unpack_from("<Q", body, len(body) - 8)[0]
-    plain = body[:-8]
-    return counter, plain[:AUTH_BYTE] + b"\x00" + plain[AUTH_BYTE + 1:]
+    client, epoch, counter = struct.unpack_from("<QQQ", body, len(body) - 24)
+    plain = body[:-24]
+    return client, epoch, counter, plain[:AUTH_BYTE] + b"\x00" + plain[AUTH_BYTE + 1:]
 
 
-def json_sign(key: bytes, obj: Any, counter: int) -> bytes:
-    """The JSON request ``obj`` with ``"counter"`` and ``"tag"`` (tag over the document with
-    the tag's 64 digits as zeros)."""
-    text = json.dumps(obj, separators=(",", ":")).encode()
+def json_sign(key: bytes, obj: Any, client: int, epoch: int, counter: int) -> bytes:
+    """The JSON request ``obj`` with ``"client"``, ``"epoch"``, ``"counter"`` and, last,
+    ``"tag"`` (the tag over the document with the tag's 64 digits as zeros)."""
+    text = json.dumps(obj, separators=(",", ":"), allow_nan=False).encode()
     if not text.endswith(b"}"):
         raise CodegenError("only a JSON object can carry a tag")
-    head = text[:-1] + b',"counter":%d,"tag":"' % counter
+    head = text[:-1] + b',"client":"%016x","epoch":"%016x","counter":%d,"tag":"' % (
+        client, epoch, counter)
     doc = head + b"0" * 64 + b'"}'
     tag = hmac.new(key, doc, hashlib.sha256).hexdigest().encode()
     return head + tag + b'"}'
 
 
-def json_verify(key: bytes, raw: bytes) -> Optional[int]:
-    """The counter of a JSON reply whose tag is right, else None."""
+def json_verify(key: bytes, raw: bytes) -> Optional[tuple]:
+    """(client, epoch, counter) of a JSON reply whose tag is right, else None."""
     m = _REPLY_TAG.search(raw)
     if not m:
         return None
-    doc = raw[:m.start(2)] + b"0" * 64 + raw[m.end(2):]
-    if not hmac.compare_digest(hmac.new(key, doc, hashlib.sha256).hexdigest().encode(), m.group(2)):
+    doc = raw[:m.start(4)] + b"0" * 64 + raw[m.end(4):]
+    if not hmac.compare_digest(hmac.new(key, doc, hashlib.sha256).hexdigest().encode(), m.group(4)):
         return None
-    return int(m.group(1))
+    return int(m.group(1), 16), int(m.group(2), 16), int(m.group(3))
 
 
 class _Named:
@@ -187,7 +225,7 @@ class UdpClient(_Named):
         self.retries = retries
         self.key = _check_key(key)
         self.max_age_ms = max_age_ms
-        self._counter = _Counter()
+        self._auth = _Auth(self.key) if self.key is not None else None
         self.sock = socket.socket(socket.AF_INET6 if ":" in host else socket.AF_INET,
                                   socket.SOCK_DGRAM)
         if source is not None:
@@ -212,23 +250,33 @@ class UdpClient(_Named):
         return MAGIC + struct.pack("<BBHII", VERSION, kind, flags, request_id, 0)
 
     def _exchange(self, msg: bytes, rid: int) -> bytes:
-        for attempt in range(self.retries + 1):
+        attempt = resigned = 0
+        while attempt <= self.retries:
+            attempt += 1
             counter = 0
             out = msg
-            if self.key is not None:
-                counter = self._counter.next()
-                out = udp_sign(self.key, msg, counter)
+            auth = self._auth
+            if auth is not None:
+                counter = auth.next()
+                out = udp_sign(auth.key, msg, auth.client, auth.epoch, counter)
             self.sock.sendto(out, self.addr)
             try:
                 while True:
                     r = self.sock.recv(65536)
                     if not (len(r) >= 16 and r[:4] == MAGIC and struct.unpack_from("<I", r, 8)[0] in (rid, 0)):
                         continue
-                    if self.key is None:
+                    if auth is None:
                         return r
-                    v = udp_verify(self.key, r)
-                    if v is not None and v[0] == counter:
-                        return v[1]
+                    v = udp_verify(auth.key, r)
+                    if v is not None and v[0] == auth.client and v[2] == counter:
+                        auth.epoch = v[1]
+                        plain = v[3]
+                        if plain[5] == T_ERROR and len(plain) >= 20 and not resigned and \
+                                struct.unpack_from("<I", plain, 16)[0] == CODE_EPOCH:
+                            resigned = 1  # a new server epoch: sign again for it, once
+                            attempt -= 1
+                            break
+                        return plain
                     if v is None and r[5] == T_ERROR and len(r) >= 24 and \
                             struct.unpack_from("<I", r, 16)[0] == CODE_AUTH:
                         n = struct.unpack_from("<H", r, 20)[0]
@@ -282,15 +330,15 @@ class UdpClient(_Named):
         status, outer, inner, nz, ny, nu = struct.unpack_from("<6I", r, 16)
         fpr, dy, f2, cost, penalty, ms = struct.unpack_from("<6d", r, 40)
         t = 88 + 8 * (nz + ny)
-        if len(r) < t + 16:
-            raise CodegenError(f"reply of {len(r)} bytes, expected at least {t + 16}")
+        if len(r) < t + 32:
+            raise CodegenError(f"reply of {len(r)} bytes, expected at least {t + 32}")
         ng, flags = struct.unpack_from("<II", r, t)
-        (max_violation,) = struct.unpack_from("<d", r, t + 8)
-        if len(r) != t + 16 + 8 * ng:
-            raise CodegenError(f"reply of {len(r)} bytes, expected {t + 16 + 8 * ng}")
+        max_violation, stationarity, complementarity = struct.unpack_from("<3d", r, t + 8)
+        if len(r) != t + 32 + 8 * ng:
+            raise CodegenError(f"reply of {len(r)} bytes, expected {t + 32 + 8 * ng}")
         z = np.array(struct.unpack_from(f"<{nz}d", r, 88))
         y = list(struct.unpack_from(f"<{ny}d", r, 88 + 8 * nz))
-        gv = struct.unpack_from(f"<{ng}d", r, t + 16)
+        gv = struct.unpack_from(f"<{ng}d", r, t + 32)
         names = list(groups) if groups is not None and len(groups) == ng else [str(i) for i in range(ng)]
         res = SolverResult(exit_status=STATUS_NAMES.get(status, str(status)), num_outer_iterations=outer,
                            num_inner_iterations=inner, last_problem_norm_fpr=fpr, delta_y_norm_over_c=dy,
@@ -299,6 +347,8 @@ class UdpClient(_Named):
                            num_gradient_evaluations=-1, num_cost_evaluations=-1,
                            max_violation=max_violation, group_violations=dict(zip(names, gv)),
                            constraints_met=bool(flags & 1))
+        res.stationarity = stationarity  # type: ignore[attr-defined]
+        res.complementarity = complementarity  # type: ignore[attr-defined]
         res._nu = nu
         return res
 
@@ -329,7 +379,7 @@ class TcpClient(_Named):
         self.timeout = timeout
         self.key = _check_key(key)
         self.source = source
-        self._counter = _Counter()
+        self._auth = _Auth(self.key) if self.key is not None else None
         self._load_manifest(manifest)
         self.nu = int(nu) if nu is not None else (int(self.manifest["nu"]) if self.manifest else None)
 
@@ -337,13 +387,22 @@ class TcpClient(_Named):
         """Send one JSON request, return the parsed reply (None when the server sent nothing).
 
         With a key, ``obj`` is signed and the reply must carry a valid tag for this request
-        (raises :class:`AuthenticationError` otherwise); raw bytes are sent as they are."""
+        (raises :class:`AuthenticationError` otherwise); raw bytes are sent as they are. A
+        signed refusal for a new server epoch (1004) is answered by signing again, once."""
+        d = self._request_once(obj)
+        if self._auth is not None and not isinstance(obj, (bytes, bytearray)) and \
+                isinstance(d, dict) and d.get("type") == "Error" and d.get("code") == CODE_EPOCH:
+            d = self._request_once(obj)
+        return d
+
+    def _request_once(self, obj: Any) -> Any:
         counter = 0
+        auth = self._auth
         if isinstance(obj, (bytes, bytearray)):
             data = bytes(obj)
-        elif self.key is not None:
-            counter = self._counter.next()
-            data = json_sign(self.key, obj, counter)
+        elif auth is not None:
+            counter = auth.next()
+            data = json_sign(auth.key, obj, auth.client, auth.epoch, counter)
         else:
             data = json.dumps(obj).encode()
         try:
@@ -363,15 +422,16 @@ class TcpClient(_Named):
         if not raw:
             return None
         d = json.loads(raw)
-        if self.key is not None and counter:
-            got = json_verify(self.key, raw)
-            if got is None or got != counter:
+        if auth is not None and counter:
+            got = json_verify(auth.key, raw)
+            if got is None or got[0] != auth.client or got[2] != counter:
                 if isinstance(d, dict) and d.get("type") == "Error" and d.get("code") == CODE_AUTH:
                     raise ServerError(CODE_AUTH, str(d.get("message")) + " (unauthenticated reply)")
                 raise AuthenticationError("TCP reply without a valid tag for this request: "
                                           + raw[:200].decode("utf-8", "replace"))
-            d.pop("counter", None)
-            d.pop("tag", None)
+            auth.epoch = got[1]
+            for k in ("client", "epoch", "counter", "tag"):
+                d.pop(k, None)
         return d
 
     def ping(self, n: int = 1) -> int:
@@ -405,5 +465,7 @@ class TcpClient(_Named):
                            num_cost_evaluations=-1, max_violation=d.get("max_violation", math.nan),
                            group_violations=dict(d.get("group_violations", {})),
                            constraints_met=bool(d.get("constraints_met", False)))
+        res.stationarity = d.get("stationarity", math.nan)  # type: ignore[attr-defined]
+        res.complementarity = d.get("complementarity", math.nan)  # type: ignore[attr-defined]
         res._nu = self.nu
         return res

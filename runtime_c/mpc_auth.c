@@ -3,11 +3,13 @@
  * files (see mpc_auth.h). Tested against the NIST SHA-256 examples and the
  * RFC 4231 HMAC vectors in tests/c/test_auth.c.
  */
+#define _POSIX_C_SOURCE 200809L
 #include "mpc_auth.h"
 
 #include <errno.h>
 #include <stdio.h>
 #include <string.h>
+#include <sys/stat.h>
 
 static const uint32_t K256[64] = {
     0x428a2f98u, 0x71374491u, 0xb5c0fbcfu, 0xe9b5dba5u, 0x3956c25bu, 0x59f111f1u, 0x923f82a4u,
@@ -199,13 +201,31 @@ void mpc_auth_to_hex(const unsigned char *in, size_t n, char *hex)
     }
 }
 
-static int is_space(int ch) { return ch == ' ' || ch == '\t' || ch == '\n' || ch == '\r'; }
+static int is_space(int ch)
+{
+    return ch == ' ' || ch == '\t' || ch == '\n' || ch == '\r' || ch == '\v' || ch == '\f';
+}
+
+int mpc_auth_weak_key(const unsigned char key[MPC_AUTH_KEY_SIZE])
+{
+    unsigned char seen[256];
+    int i, distinct = 0;
+    memset(seen, 0, sizeof seen);
+    for (i = 0; i < MPC_AUTH_KEY_SIZE; i++) {
+        if (!seen[key[i]])
+            distinct++;
+        seen[key[i]] = 1;
+    }
+    return distinct < MPC_AUTH_MIN_DISTINCT;
+}
 
 int mpc_auth_read_key_file(const char *path, unsigned char key[MPC_AUTH_KEY_SIZE], char *why,
                            size_t cap)
 {
-    char text[160];
+    char text[MPC_AUTH_KEY_FILE_MAX];
+    unsigned char k[MPC_AUTH_KEY_SIZE];
     size_t n, a = 0, b;
+    struct stat st;
     FILE *f;
     if (!path || !*path) {
         snprintf(why, cap, "no key file given");
@@ -216,10 +236,24 @@ int mpc_auth_read_key_file(const char *path, unsigned char key[MPC_AUTH_KEY_SIZE
         snprintf(why, cap, "cannot open key file '%s': %s", path, strerror(errno));
         return -1;
     }
+    if (fstat(fileno(f), &st) != 0) {
+        snprintf(why, cap, "cannot read key file '%s': %s", path, strerror(errno));
+        fclose(f);
+        return -1;
+    }
+    if (st.st_mode & (S_IWGRP | S_IWOTH)) {
+        snprintf(why, cap, "key file '%s' is writable by %s (mode %03o): anyone who can change "
+                 "it can replace the key; make it the owner's only (chmod 600)", path,
+                 (st.st_mode & S_IWOTH) ? "others" : "its group",
+                 (unsigned)(st.st_mode & 0777));
+        fclose(f);
+        return -1;
+    }
     n = fread(text, 1, sizeof text, f);
     fclose(f);
     if (n == sizeof text) {
         snprintf(why, cap, "key file '%s' is too long: it must hold 64 hex digits", path);
+        memset(text, 0, sizeof text);
         return -1;
     }
     b = n;
@@ -230,12 +264,23 @@ int mpc_auth_read_key_file(const char *path, unsigned char key[MPC_AUTH_KEY_SIZE
     if (b - a != 2 * MPC_AUTH_KEY_SIZE) {
         snprintf(why, cap, "key file '%s' holds %lu characters, expected 64 hex digits (a 32-byte "
                  "key)", path, (unsigned long)(b - a));
+        memset(text, 0, sizeof text);
         return -1;
     }
-    if (mpc_auth_from_hex(text + a, key, MPC_AUTH_KEY_SIZE) != 0) {
+    if (mpc_auth_from_hex(text + a, k, MPC_AUTH_KEY_SIZE) != 0) {
         snprintf(why, cap, "key file '%s' holds a character that is not a hex digit", path);
+        memset(text, 0, sizeof text);
         return -1;
     }
     memset(text, 0, sizeof text);
+    if (mpc_auth_weak_key(k)) {
+        snprintf(why, cap, "key file '%s' holds a weak key (fewer than %d different byte values, "
+                 "such as all zeros): make one from random bytes, e.g. head -c 32 /dev/urandom | "
+                 "od -An -tx1 | tr -d ' \\n'", path, MPC_AUTH_MIN_DISTINCT);
+        memset(k, 0, sizeof k);
+        return -1;
+    }
+    memcpy(key, k, sizeof k);
+    memset(k, 0, sizeof k);
     return 0;
 }

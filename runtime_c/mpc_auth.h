@@ -60,10 +60,20 @@ int mpc_auth_from_hex(const char *hex, unsigned char *out, size_t n);
 /* Write n bytes as 2 n lowercase hex digits (no terminator). */
 void mpc_auth_to_hex(const unsigned char *in, size_t n, char *hex);
 
+/* A key with fewer different byte values than this is refused as weak (a random key has ~30). */
+#define MPC_AUTH_MIN_DISTINCT 8
+/* Longest key file read (64 digits and any whitespace around them). */
+#define MPC_AUTH_KEY_FILE_MAX 4096
+
+/* 1 if the key is trivially weak: fewer than MPC_AUTH_MIN_DISTINCT different byte values. */
+int mpc_auth_weak_key(const unsigned char key[MPC_AUTH_KEY_SIZE]);
+
 /*
  * Read a key file: 64 hex digits, optionally surrounded by whitespace
- * (a trailing newline included), nothing else. Returns 0 with the key in
- * key, or -1 with a sentence in why (cap bytes, NUL-terminated).
+ * (a trailing newline included), nothing else. The file must not be
+ * writable by its group or others, and the key must not be weak. Returns 0
+ * with the key in key, or -1 with a sentence naming the file in why (cap
+ * bytes, NUL-terminated).
  */
 int mpc_auth_read_key_file(const char *path, unsigned char key[MPC_AUTH_KEY_SIZE], char *why,
                            size_t cap);

@@ -67,6 +67,7 @@
 
 /* mpc_protocol.h */
 #define mpc_json_handle              MPC_NS(mpc_json_handle)
+#define mpc_json_respond             MPC_NS(mpc_json_respond)
 #define mpc_json_parse_request       MPC_NS(mpc_json_parse_request)
 #define mpc_json_reply_capacity      MPC_NS(mpc_json_reply_capacity)
 #define mpc_json_write_error         MPC_NS(mpc_json_write_error)
@@ -94,6 +95,7 @@
 #define mpc_auth_from_hex      MPC_NS(mpc_auth_from_hex)
 #define mpc_auth_read_key_file MPC_NS(mpc_auth_read_key_file)
 #define mpc_auth_to_hex        MPC_NS(mpc_auth_to_hex)
+#define mpc_auth_weak_key      MPC_NS(mpc_auth_weak_key)
 #define mpc_hmac_final         MPC_NS(mpc_hmac_final)
 #define mpc_hmac_init          MPC_NS(mpc_hmac_init)
 #define mpc_hmac_sha256        MPC_NS(mpc_hmac_sha256)

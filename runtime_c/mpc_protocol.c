@@ -146,6 +146,8 @@ int mpc_proto_solve(mpc_proto_work *w)
     else if (!isfinite(info->penalty)) field = "penalty";
     else if (!isfinite(info->solve_time_ms)) field = "solve_time_ms";
     else if (!isfinite(info->max_violation)) field = "max_violation";
+    else if (!isfinite(info->stationarity)) field = "stationarity";
+    else if (!isfinite(info->complementarity)) field = "complementarity";
     else if (v->ngroups > MPC_UDP_MAX_GROUPS || (v->ngroups > 0 && !v->group_violations))
         field = "group_violations";
     else {
@@ -245,6 +247,8 @@ static int read_number_array(mpc_proto_work *w, mpcj_parser *p, mpcj_event ev, c
         if (n < cap)
             dst[n] = p->number;
         n++;
+        if (w->yield && n % MPC_PROTO_YIELD_VALUES == 0)
+            w->yield(w);
     }
     *count = n;
     *present = 1;
@@ -355,34 +359,84 @@ static int parse_run(mpc_proto_work *w, mpcj_parser *p)
     return 0;
 }
 
-/* One of the top-level fields "counter" (integer 1 .. 2^53) and "tag" (64 hex digits). */
-static int parse_auth_field(mpc_proto_work *w, mpcj_parser *p, const char *text, int *seen_counter,
-                            int *seen_tag)
+/* Authentication members of a request's top-level object (docs/PROTOCOL.md, section 6). */
+enum { A_CLIENT = 0, A_EPOCH, A_COUNTER, A_TAG, A_COUNT };
+static const char *const auth_fields[A_COUNT] = {"client", "epoch", "counter", "tag"};
+
+/* Index of the current key among auth_fields, or -1. */
+static int auth_field(const mpcj_parser *p)
 {
-    int is_tag = key_is(p, "tag");
+    int a;
+    for (a = 0; a < A_COUNT; a++)
+        if (key_is(p, auth_fields[a]))
+            return a;
+    return -1;
+}
+
+/* n lowercase hex digits at s into *v (n <= 16); 0, or -1 if one is not a lowercase hex digit. */
+static int read_hex_u64(const char *s, size_t n, uint64_t *v)
+{
+    size_t i;
+    *v = 0;
+    for (i = 0; i < n; i++) {
+        char c = s[i];
+        int d = (c >= '0' && c <= '9') ? c - '0' : (c >= 'a' && c <= 'f') ? c - 'a' + 10 : -1;
+        if (d < 0)
+            return -1;
+        *v = (*v << 4) | (uint64_t)d;
+    }
+    return 0;
+}
+
+/*
+ * One of the top-level members "client" and "epoch" (16 lowercase hex digits), "counter" (an
+ * integer from 1 to 2^53, read from its digits, never through a double) and "tag" (64 lowercase
+ * hex digits). seen: which were given.
+ */
+static int parse_auth_field(mpc_proto_work *w, mpcj_parser *p, const char *text, int a, int *seen)
+{
     mpcj_event ev;
-    if (is_tag ? *seen_tag : *seen_counter)
+    const char *tok;
+    size_t n;
+    if (seen[a])
         return set_error(w, MPC_CODE_INVALID_REQUEST, "invalid request: duplicate field '%s'",
-                         is_tag ? "tag" : "counter");
+                         auth_fields[a]);
     ev = mpcj_next(p);
     if (ev == MPCJ_ERROR)
         return syntax_error(w, p, NULL, 0);
-    if (!is_tag) {
-        if (ev != MPCJ_NUMBER || !(p->number >= 1.0 && p->number <= 9007199254740992.0) ||
-            p->number != floor(p->number))
+    tok = text + p->token_pos;
+    n = p->pos - p->token_pos;
+    seen[a] = 1;
+    if (a == A_COUNTER) {
+        uint64_t v = 0;
+        size_t i;
+        int ok = ev == MPCJ_NUMBER && n >= 1 && n <= 16;
+        for (i = 0; ok && i < n; i++) {
+            if (tok[i] < '0' || tok[i] > '9')
+                ok = 0;
+            else
+                v = v * 10 + (uint64_t)(tok[i] - '0');
+        }
+        if (!ok || v < 1 || v > MPC_AUTH_COUNTER_MAX)
             return set_error(w, MPC_CODE_INVALID_REQUEST,
                              "invalid request: counter must be an integer from 1 to 2^53");
-        w->req.counter = (uint64_t)p->number;
-        *seen_counter = 1;
+        w->req.counter = v;
         return 0;
     }
-    /* The token is the quoted string: 64 hex digits need no escapes, so they are the raw bytes. */
-    if (ev != MPCJ_STRING || p->pos - p->token_pos != MPC_JSON_TAG_DIGITS + 2 ||
-        strspn(text + p->token_pos + 1, "0123456789abcdef") < MPC_JSON_TAG_DIGITS)
+    /* The token is the quoted string: hex digits need no escapes, so they are the raw bytes. */
+    if (a == A_TAG) {
+        if (ev != MPCJ_STRING || n != MPC_JSON_TAG_DIGITS + 2 ||
+            strspn(tok + 1, "0123456789abcdef") < MPC_JSON_TAG_DIGITS)
+            return set_error(w, MPC_CODE_INVALID_REQUEST,
+                             "invalid request: tag must be a string of 64 lowercase hex digits");
+        w->req.tag_pos = p->token_pos + 1;
+        return 0;
+    }
+    if (ev != MPCJ_STRING || n != 18 ||
+        read_hex_u64(tok + 1, 16, a == A_CLIENT ? &w->req.client : &w->req.epoch) != 0)
         return set_error(w, MPC_CODE_INVALID_REQUEST,
-                         "invalid request: tag must be a string of 64 lowercase hex digits");
-    w->req.tag_pos = p->token_pos + 1;
-    *seen_tag = 1;
+                         "invalid request: %s must be a string of 16 lowercase hex digits",
+                         auth_fields[a]);
     return 0;
 }
 
@@ -391,7 +445,8 @@ int mpc_json_parse_request(mpc_proto_work *w, const char *text, size_t len)
     mpcj_parser p;
     mpcj_event ev;
     mpc_request_kind kind;
-    int seen_counter = 0, seen_tag = 0;
+    int seen[A_COUNT] = {0, 0, 0, 0};
+    int a, given = 0;
 
     memset(&w->req, 0, sizeof w->req);
     memset(&w->err, 0, sizeof w->err);
@@ -411,8 +466,9 @@ int mpc_json_parse_request(mpc_proto_work *w, const char *text, size_t len)
         if (ev == MPCJ_END_OBJECT)
             break;
         /* ev is MPCJ_KEY here: the tokenizer allows nothing else in an object. */
-        if (key_is(&p, "counter") || key_is(&p, "tag")) {
-            if (parse_auth_field(w, &p, text, &seen_counter, &seen_tag))
+        a = auth_field(&p);
+        if (a >= 0) {
+            if (parse_auth_field(w, &p, text, a, seen))
                 return -1;
             continue;
         }
@@ -438,13 +494,16 @@ int mpc_json_parse_request(mpc_proto_work *w, const char *text, size_t len)
     if (kind == MPC_REQ_NONE)
         return set_error(w, MPC_CODE_INVALID_REQUEST,
                          "invalid request: empty object, expected Run, Ping or Kill");
-    if (seen_counter != seen_tag)
+    for (a = 0; a < A_COUNT; a++)
+        given += seen[a];
+    if (given != 0 && given != A_COUNT)
         return set_error(w, MPC_CODE_INVALID_REQUEST,
-                         "invalid request: \"counter\" and \"tag\" go together");
+                         "invalid request: \"client\", \"epoch\", \"counter\" and \"tag\" go "
+                         "together");
     ev = mpcj_next(&p);
     if (ev != MPCJ_END)
         return syntax_error(w, &p, NULL, 0);
-    w->req.has_tag = seen_tag;
+    w->req.has_tag = given == A_COUNT;
     w->req.kind = kind;
     return 0;
 }
@@ -517,6 +576,10 @@ size_t mpc_json_write_solution(const mpc_proto_work *w, char *out, size_t cap)
     mpcj_w_end_object(&jw);
     mpcj_w_key(&jw, "constraints_met");
     mpcj_w_bool(&jw, in->constraints_met);
+    mpcj_w_key(&jw, "stationarity");
+    mpcj_w_number(&jw, in->stationarity);
+    mpcj_w_key(&jw, "complementarity");
+    mpcj_w_number(&jw, in->complementarity);
     mpcj_w_end_object(&jw);
     return mpcj_w_finish(&jw) ? 0 : jw.len;
 }
@@ -524,8 +587,17 @@ size_t mpc_json_write_solution(const mpc_proto_work *w, char *out, size_t cap)
 mpc_action mpc_json_handle(mpc_proto_work *w, const char *text, size_t len,
                            int allow_kill, char *out, size_t cap, size_t *out_len)
 {
+    if (mpc_json_parse_request(w, text, len) == 0)
+        return mpc_json_respond(w, allow_kill, out, cap, out_len);
+    *out_len = mpc_json_write_error(out, cap, w->err.code, w->err.message);
+    return MPC_ACTION_REPLY;
+}
+
+mpc_action mpc_json_respond(mpc_proto_work *w, int allow_kill, char *out, size_t cap,
+                            size_t *out_len)
+{
     size_t n = 0;
-    if (mpc_json_parse_request(w, text, len) == 0) {
+    {
         switch (w->req.kind) {
         case MPC_REQ_PING:
             n = mpc_json_write_pong(out, cap, w->req.value);
@@ -727,6 +799,8 @@ size_t mpc_udp_encode_solve_reply(unsigned char *out, size_t cap, uint32_t id,
     put_u32(b, ngroups);
     put_u32(b + 4, info->constraints_met ? 1u : 0u);
     put_f64(b + 8, info->max_violation);
+    put_f64(b + 16, info->stationarity);
+    put_f64(b + 24, info->complementarity);
     b += MPC_UDP_TRAILER_FIXED;
     for (i = 0; i < ngroups; i++, b += 8) put_f64(b, gv[i]);
     return (size_t)need;
@@ -900,6 +974,8 @@ int mpc_udp_decode_solve_reply(const unsigned char *buf, size_t len, mpc_udp_sol
         r->ngroups = get_u32(buf + t);
         r->constraints_met = get_u32(buf + t + 4);
         r->max_violation = get_f64(buf + t + 8);
+        r->stationarity = get_f64(buf + t + 16);
+        r->complementarity = get_f64(buf + t + 24);
         if (r->ngroups > MPC_UDP_MAX_GROUPS || r->constraints_met > 1 ||
             (uint64_t)len != t + MPC_UDP_TRAILER_FIXED + 8 * (uint64_t)r->ngroups)
             return -1;

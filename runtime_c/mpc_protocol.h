@@ -30,6 +30,8 @@ extern "C" {
 #define MPC_CODE_UNSUPPORTED_VERSION 1001 /* UDP: protocol version not spoken here */
 #define MPC_CODE_STALE 1002               /* the request waited longer than its bound; not solved */
 #define MPC_CODE_AUTH 1003                /* missing, wrong or replayed authentication; not served */
+#define MPC_CODE_EPOCH 1004               /* signed for another server epoch: sign again for the
+                                             epoch of this (signed) reply; not served */
 #define MPC_CODE_INITIAL_GUESS 1600       /* initial guess length != nz (OpEn's code) */
 #define MPC_CODE_MULTIPLIERS 1700         /* multipliers length != ny (OpEn's code) */
 #define MPC_CODE_NOT_FINITE 1800          /* UDP: a NaN or Inf in the request */
@@ -49,7 +51,7 @@ extern "C" {
 #define MPC_UDP_HEADER_SIZE 16            /* bytes of the common header */
 #define MPC_UDP_SOLVE_FIXED 40            /* bytes of a solve request before its arrays */
 #define MPC_UDP_REPLY_FIXED 88            /* bytes of a solve reply before its arrays */
-#define MPC_UDP_TRAILER_FIXED 16          /* bytes of the violation trailer before its array */
+#define MPC_UDP_TRAILER_FIXED 32          /* bytes of the violation trailer before its array */
 #define MPC_UDP_MAX_GROUPS 16             /* constraint groups a reply carries at most */
 #define MPC_UDP_ERROR_FIXED 24            /* bytes of an error reply before its text */
 #define MPC_UDP_PONG_FIXED 36             /* bytes of a pong before the solver name */
@@ -62,6 +64,7 @@ extern "C" {
 #define MPC_UDP_SOLVE_REPLY 0x81          /* reply: solution and statistics */
 #define MPC_UDP_PONG 0x82                 /* reply: pong with the solver's dimensions */
 #define MPC_UDP_ERROR 0x8F                /* reply: error code and text */
+#define MPC_UDP_REPLY_BIT 0x80            /* set in every reply's type: a reply is never answered */
 
 /* Solve request flags (header bytes 6-7). */
 #define MPC_UDP_FLAG_INITIAL_GUESS 0x0001   /* z0 present; clear: warm start from the previous solution */
@@ -71,7 +74,9 @@ extern "C" {
 
 /* Header byte 12: 1 when the datagram ends with an authentication trailer. */
 #define MPC_UDP_AUTH_BYTE 12
-#define MPC_UDP_TRAILER_SIZE 40             /* u64 counter + 32-byte HMAC-SHA256 tag */
+#define MPC_UDP_TRAILER_SIZE 56             /* u64 client, u64 epoch, u64 counter, 32-byte tag */
+/* Authentication counters run from 1 to 2^53 (exact in a double, for JSON clients). */
+#define MPC_AUTH_COUNTER_MAX 9007199254740992ULL
 /* JSON request tags: "tag" holds 64 hex digits. */
 #define MPC_JSON_TAG_DIGITS 64
 
@@ -95,7 +100,9 @@ typedef struct {
     int has_q0;             /* 1 if an initial penalty was given */
     double q0;              /* initial penalty, when has_q0 */
     uint32_t max_age_ms;    /* UDP: the request's own queueing bound in ms (0: the server's) */
-    int has_tag;            /* JSON: 1 if "counter" and "tag" were given */
+    int has_tag;            /* JSON: 1 if "client", "epoch", "counter" and "tag" were given */
+    uint64_t client;        /* JSON: the client id, when has_tag */
+    uint64_t epoch;         /* JSON: the server epoch the request was signed for, when has_tag */
     uint64_t counter;       /* JSON: the request's counter, when has_tag */
     size_t tag_pos;         /* JSON: byte offset of the tag's 64 hex digits, when has_tag */
 } mpc_request;
@@ -128,7 +135,16 @@ typedef struct mpc_proto_work_ {
     int (*before_solve)(struct mpc_proto_work_ *w);
     void (*after_solve)(struct mpc_proto_work_ *w);
     void *hook_ctx;               /* for the hooks */
+    /*
+     * Optional (NULL: none): called every MPC_PROTO_YIELD_VALUES array
+     * values while a JSON request is parsed, so a server can serve other
+     * work during a long parse. It must not use this work memory.
+     */
+    void (*yield)(struct mpc_proto_work_ *w);
 } mpc_proto_work;
+
+/* Array values parsed between two calls of the yield hook. */
+#define MPC_PROTO_YIELD_VALUES 2048
 
 /* Doubles of memory mpc_proto_work_init() needs for this view. */
 size_t mpc_proto_work_doubles(const mpc_solver_view *view);
@@ -181,6 +197,13 @@ size_t mpc_json_write_pong(char *out, size_t cap, long n);
 size_t mpc_json_write_solution(const mpc_proto_work *w, char *out, size_t cap);
 
 /*
+ * Answer the request mpc_json_parse_request() just read into w (0 from it),
+ * as mpc_json_handle() does after its parse.
+ */
+mpc_action mpc_json_respond(mpc_proto_work *w, int allow_kill, char *out, size_t cap,
+                            size_t *out_len);
+
+/*
  * Handle one complete JSON request: parse, check, solve, encode. Writes the
  * reply (success or error) into out and its length into *out_len.
  * allow_kill: 0 answers Kill with error 1000.
@@ -216,6 +239,8 @@ typedef struct {
     uint32_t ngroups;               /* constraint groups carried */
     uint32_t constraints_met;       /* 1: every group within its tolerance */
     double max_violation;           /* largest violation, constraints' own units */
+    double stationarity;            /* KKT stationarity residual (0: not measured) */
+    double complementarity;         /* KKT complementarity residual (0: not measured) */
     double group_violations[MPC_UDP_MAX_GROUPS]; /* per group, in the manifest's order */
 } mpc_udp_solve_reply;
 

@@ -19,6 +19,7 @@
 #include <stdlib.h>
 #include <string.h>
 #include <sys/socket.h>
+#include <sys/stat.h>
 #include <sys/types.h>
 #include <time.h>
 #include <unistd.h>
@@ -37,7 +38,7 @@ enum {
 /* Connections accepted per round (each may shed an older one). */
 #define ACCEPTS_PER_ROUND 32
 /* Room the reply buffers keep for an authentication trailer or tag. */
-#define AUTH_ROOM 128
+#define AUTH_ROOM 256
 
 /* The control-message type of a receive timestamp is its option's value (Linux, BSDs). */
 #if defined(SO_TIMESTAMPNS) && !defined(SCM_TIMESTAMPNS)
@@ -47,8 +48,15 @@ enum {
 #define SCM_TIMESTAMP SO_TIMESTAMP
 #endif
 
-/* Client id bytes: protocol, family, port (2), address (16). */
-enum { ID_UDP = 1, ID_TCP = 2, ID_SIZE = 20 };
+/*
+ * Client table ids (20 bytes). Without a key a client is its source: protocol, family, port (2;
+ * 0 for TCP), address (16). With a key it is the client id it signs (ID_KEYED | protocol, then
+ * the 8 id bytes), bound to the source of its first accepted request.
+ */
+enum { ID_UDP = 1, ID_TCP = 2, ID_KEYED = 0x10, ID_SIZE = 20 };
+
+/* Outcomes of admitting an authenticated request (admit()). */
+enum { ADMIT_OK = 0, ADMIT_EPOCH, ADMIT_REPLAY, ADMIT_SOURCE, ADMIT_RANGE };
 
 static long long now_ms(void)
 {
@@ -192,7 +200,11 @@ static int open_socket(const char *addr, int port, int socktype)
         freeaddrinfo(res);
         return -1;
     }
-    if (setsockopt(fd, SOL_SOCKET, SO_REUSEADDR, &one, sizeof one) != 0 ||
+    /* TCP: a restarted server may bind while old connections linger in TIME_WAIT (a second
+     * listener is still refused). UDP: no SO_REUSEADDR, so no other process can bind the port
+     * beside the server and receive its clients' datagrams. */
+    if ((socktype == SOCK_STREAM &&
+         setsockopt(fd, SOL_SOCKET, SO_REUSEADDR, &one, sizeof one) != 0) ||
         set_nonblock_cloexec(fd) != 0) {
         fprintf(stderr, "mpc_server: %s socket options: %s\n", what, strerror(errno));
         close(fd);
@@ -227,6 +239,52 @@ static int open_socket(const char *addr, int port, int socktype)
     return fd;
 }
 
+/*
+ * A random epoch base for this run (/dev/urandom; without it, a hash of the clocks, the process
+ * and this server's address), so requests signed for an earlier run are refused in this one.
+ */
+static unsigned long long random_epoch(const mpc_server *s)
+{
+    unsigned char b[MPC_SHA256_SIZE];
+    unsigned long long e = 0;
+    size_t got = 0;
+    int i;
+    FILE *f = fopen("/dev/urandom", "rb");
+    if (f) {
+        got = fread(b, 1, 8, f);
+        fclose(f);
+    }
+    if (got != 8) {
+        struct {
+            struct timespec mono, real;
+            long pid;
+            const void *self;
+        } seed;
+        memset(&seed, 0, sizeof seed);
+        clock_gettime(CLOCK_MONOTONIC, &seed.mono);
+        clock_gettime(CLOCK_REALTIME, &seed.real);
+        seed.pid = (long)getpid();
+        seed.self = (const void *)s;
+        mpc_sha256(&seed, sizeof seed, b);
+    }
+    for (i = 0; i < 8; i++)
+        e = (e << 8) | b[i];
+    return e;
+}
+
+/* Remember the UDP socket's own address and port: datagrams from it are never answered. */
+static void self_address(mpc_server *s)
+{
+    struct sockaddr_storage ss;
+    socklen_t sl = sizeof ss;
+    static const unsigned char any[16] = {0};
+    memset(&ss, 0, sizeof ss);
+    if (getsockname(s->udp_fd, (struct sockaddr *)&ss, &sl) != 0)
+        return;
+    make_id(s->self_id, ID_UDP, &ss);
+    s->self_wildcard = memcmp(s->self_id + 4, any, 16) == 0;
+}
+
 /* a * b + c, or SIZE_MAX on overflow */
 static size_t mul_add(size_t a, size_t b, size_t c)
 {
@@ -251,7 +309,7 @@ size_t mpc_server_memory_needed(const mpc_solver_view *view, const mpc_server_op
                     total);
     if (total == SIZE_MAX)
         return 0;
-    total = mul_add(mpc_proto_work_doubles(view), sizeof(double), total);
+    total = mul_add(2 * mpc_proto_work_doubles(view), sizeof(double), total);
     if (total == SIZE_MAX)
         return 0;
     total = mul_add((size_t)opt->max_connections + 2, sizeof(struct pollfd) + sizeof(int), total);
@@ -315,7 +373,15 @@ int mpc_server_open(mpc_server *s, const mpc_solver_view *view, const mpc_server
         fprintf(stderr, "mpc_server: out of memory\n");
         return MPC_ERR_WORKSPACE;
     }
+    s->tcp_work_mem = (double *)calloc(nd ? nd : 1, sizeof(double));
+    if (!s->tcp_work_mem) {
+        fprintf(stderr, "mpc_server: out of memory\n");
+        mpc_server_close(s);
+        return MPC_ERR_WORKSPACE;
+    }
     rc = mpc_proto_work_init(&s->work, view, s->work_mem, nd);
+    if (rc == MPC_OK)
+        rc = mpc_proto_work_init(&s->tcp_work, view, s->tcp_work_mem, nd);
     if (rc != MPC_OK) {
         fprintf(stderr, "mpc_server: solver view rejected: %s\n", mpc_error_message((mpc_error)rc));
         mpc_server_close(s);
@@ -371,7 +437,11 @@ int mpc_server_open(mpc_server *s, const mpc_solver_view *view, const mpc_server
             return MPC_ERR_SETTINGS;
         }
         s->udp_port = opt->udp_port;
+        self_address(s);
     }
+    s->epoch_base = random_epoch(s);
+    s->limit_all_tokens = MPC_SERVER_LIMIT_ALL_BURST;
+    s->limit_all_ms = now_ms_f();
     if (s->tcp_fd >= 0) {
         sock_name(s->tcp_fd, name, sizeof name);
         printf("listening tcp %s\n", name);
@@ -407,6 +477,7 @@ void mpc_server_close(mpc_server *s)
     free(s->udp_in);
     free(s->udp_out);
     free(s->work_mem);
+    free(s->tcp_work_mem);
     free(s->clients);
     free(s->client_z);
     memset(s, 0, sizeof *s);
@@ -440,16 +511,143 @@ static mpc_server_client *client_get(mpc_server *s, const unsigned char *id, int
             victim = i;
     }
     c = &s->clients[victim];
-    if (c->used && c->has_counter && c->counter > s->counter_floor)
-        s->counter_floor = c->counter; /* an evicted client's old datagrams stay replays */
+    /* An authenticated client forgotten: a new epoch, so that its old requests (signed for an
+     * earlier generation) cannot come back as those of a new client. Known clients keep going. */
+    if (c->used && c->has_counter)
+        s->generation++;
     memcpy(c->id, id, ID_SIZE);
     c->used = 1;
     c->serial = ++s->client_serials;
     c->last_use = ++s->client_clock;
     c->has_counter = 0;
     c->counter = 0;
+    c->window = 0;
+    c->admit_gen = 0;
+    memset(c->src, 0, sizeof c->src);
     c->has_z = 0;
     return c;
+}
+
+/* The table entry of id without marking it used, or NULL. */
+static mpc_server_client *client_find(mpc_server *s, const unsigned char *id)
+{
+    int i;
+    for (i = 0; i < s->opt.max_clients; i++)
+        if (s->clients[i].used && memcmp(s->clients[i].id, id, ID_SIZE) == 0)
+            return &s->clients[i];
+    return NULL;
+}
+
+/* This run's current epoch. */
+static unsigned long long server_epoch(const mpc_server *s)
+{
+    return s->epoch_base + s->generation;
+}
+
+/* 1 if counter k was not accepted from c yet and lies inside its window of 64. */
+static int window_fresh(const mpc_server_client *c, unsigned long long k)
+{
+    if (k > c->counter)
+        return 1;
+    if (c->counter - k >= 64)
+        return 0;
+    return !((c->window >> (c->counter - k)) & 1u);
+}
+
+static void window_accept(mpc_server_client *c, unsigned long long k)
+{
+    if (k > c->counter) {
+        unsigned long long shift = k - c->counter;
+        c->window = shift >= 64 ? 0 : c->window << shift;
+        c->window |= 1u;
+        c->counter = k;
+    } else {
+        c->window |= 1ULL << (c->counter - k);
+    }
+}
+
+/*
+ * Admit an authenticated request of client id `client` (protocol proto, from source src)
+ * signed for `epoch` with `counter`. ADMIT_OK sets *out to its table entry, with the counter
+ * recorded. A client id is bound to the source of its first accepted request; a known client
+ * may sign for any epoch of this run since its admission, a new one only for the current one.
+ */
+static int admit(mpc_server *s, int proto, unsigned long long client, unsigned long long epoch,
+                 unsigned long long counter, const unsigned char *src, mpc_server_client **out)
+{
+    unsigned char id[ID_SIZE];
+    mpc_server_client *c;
+    unsigned long long d = epoch - s->epoch_base, gen = s->generation;
+    int i;
+    if (client == 0 || counter < 1 || counter > MPC_AUTH_COUNTER_MAX)
+        return ADMIT_RANGE;
+    memset(id, 0, sizeof id);
+    id[0] = (unsigned char)(ID_KEYED | proto);
+    for (i = 0; i < 8; i++)
+        id[4 + i] = (unsigned char)(client >> (8 * i));
+    c = client_find(s, id);
+    if (c) {
+        if (memcmp(c->src, src, ID_SIZE) != 0)
+            return ADMIT_SOURCE;
+        if (epoch == 0 || d > gen || d < c->admit_gen)
+            return ADMIT_EPOCH;
+        if (!window_fresh(c, counter))
+            return ADMIT_REPLAY;
+        c->last_use = ++s->client_clock;
+    } else {
+        if (epoch == 0 || d != gen)
+            return ADMIT_EPOCH;
+        c = client_get(s, id, 1);
+        memcpy(c->src, src, ID_SIZE);
+        c->admit_gen = (unsigned long)gen;
+        c->has_counter = 1;
+    }
+    window_accept(c, counter);
+    *out = c;
+    return ADMIT_OK;
+}
+
+/*
+ * May an error reply go to the source src now? A token bucket per source address (a small
+ * table, the least recently refilled slot reused) and one for all sources together.
+ */
+static int limit_allow(mpc_server *s, const unsigned char *src)
+{
+    unsigned char addr[17];
+    double now = now_ms_f();
+    mpc_server_limit *l = NULL, *oldest = &s->limits[0];
+    int i;
+    addr[0] = src[1];
+    memcpy(addr + 1, src + 4, 16);
+    s->limit_all_tokens += (now - s->limit_all_ms) * MPC_SERVER_LIMIT_ALL_RATE / 1000.0;
+    if (s->limit_all_tokens > MPC_SERVER_LIMIT_ALL_BURST)
+        s->limit_all_tokens = MPC_SERVER_LIMIT_ALL_BURST;
+    s->limit_all_ms = now;
+    for (i = 0; i < MPC_SERVER_LIMIT_SLOTS; i++) {
+        if (memcmp(s->limits[i].addr, addr, sizeof addr) == 0) {
+            l = &s->limits[i];
+            break;
+        }
+        if (s->limits[i].last_ms < oldest->last_ms)
+            oldest = &s->limits[i];
+    }
+    if (!l) {
+        l = oldest;
+        memcpy(l->addr, addr, sizeof addr);
+        l->tokens = MPC_SERVER_LIMIT_BURST;
+        l->last_ms = now;
+    }
+    l->tokens += (now - l->last_ms) * MPC_SERVER_LIMIT_RATE / 1000.0;
+    if (l->tokens > MPC_SERVER_LIMIT_BURST)
+        l->tokens = MPC_SERVER_LIMIT_BURST;
+    l->last_ms = now;
+    if (l->tokens < 1.0 || s->limit_all_tokens < 1.0) {
+        s->dropped++;
+        return 0;
+    }
+    l->tokens -= 1.0;
+    s->limit_all_tokens -= 1.0;
+    return 1;
 }
 
 /* Hook before every solve: the queueing bound, then the client's own warm start. */
@@ -506,25 +704,24 @@ static void after_solve(mpc_proto_work *w)
  * (monotonic): its age is the time it waited until now, before its own
  * decoding and solve.
  */
-static void begin_request(mpc_server *s, const unsigned char *id, double arrival_ms,
-                          mpc_server_client *known)
+static void begin_request(mpc_server *s, mpc_proto_work *w, const unsigned char *id,
+                          double arrival_ms, mpc_server_client *known)
 {
     double age = now_ms_f() - arrival_ms;
     memcpy(s->cur_id, id, ID_SIZE);
     s->cur = known;
     s->cur_age_ms = age > 0.0 ? age : 0.0;
-    s->work.before_solve = before_solve;
-    s->work.after_solve = after_solve;
-    s->work.hook_ctx = s;
+    w->before_solve = before_solve;
+    w->after_solve = after_solve;
+    w->hook_ctx = s;
 }
 
-/* Is counter new for this client (and above the evicted clients' floor)? */
-static int counter_fresh(const mpc_server *s, const mpc_server_client *c,
-                         unsigned long long counter)
+static void serve_udp(mpc_server *s);
+
+/* Yield hook of TCP parses: datagrams wait for no long request. */
+static void tcp_yield(mpc_proto_work *w)
 {
-    if (c && c->has_counter)
-        return counter > c->counter;
-    return counter > s->counter_floor;
+    serve_udp((mpc_server *)w->hook_ctx);
 }
 
 /* ------------------------------------------------------------ TCP */
@@ -561,90 +758,174 @@ static void conn_error(mpc_server *s, mpc_server_conn *c, const char *message, l
     conn_reply(s, c, n, 0, now);
 }
 
+/* Bytes hashed between two looks at the UDP socket while a long request is hashed. */
+#define HASH_SLICE (64 * 1024)
+
+/* HMAC over n bytes, serving UDP between slices when yield is set. */
+static void hmac_sliced(mpc_server *s, mpc_hmac_ctx *h, const char *p, size_t n, int yield)
+{
+    while (n > 0) {
+        size_t k = n < HASH_SLICE ? n : HASH_SLICE;
+        mpc_hmac_update(h, p, k);
+        p += k;
+        n -= k;
+        if (yield && n > 0)
+            serve_udp(s);
+    }
+}
+
 /* HMAC of a JSON document whose 64 tag digits at tag_pos count as '0'. */
-static void json_tag(const mpc_server *s, const char *text, size_t len, size_t tag_pos,
-                     unsigned char tag[MPC_AUTH_TAG_SIZE])
+static void json_tag(mpc_server *s, const char *text, size_t len, size_t tag_pos,
+                     unsigned char tag[MPC_AUTH_TAG_SIZE], int yield)
 {
     static const char zeros[MPC_JSON_TAG_DIGITS + 1] =
         "0000000000000000000000000000000000000000000000000000000000000000";
     mpc_hmac_ctx h;
     mpc_hmac_init(&h, s->key, sizeof s->key);
-    mpc_hmac_update(&h, text, tag_pos);
+    hmac_sliced(s, &h, text, tag_pos, yield);
     mpc_hmac_update(&h, zeros, MPC_JSON_TAG_DIGITS);
-    mpc_hmac_update(&h, text + tag_pos + MPC_JSON_TAG_DIGITS, len - tag_pos - MPC_JSON_TAG_DIGITS);
+    hmac_sliced(s, &h, text + tag_pos + MPC_JSON_TAG_DIGITS, len - tag_pos - MPC_JSON_TAG_DIGITS,
+                yield);
     mpc_hmac_final(&h, tag);
 }
 
+static int json_space(char ch) { return ch == ' ' || ch == '\t' || ch == '\n' || ch == '\r'; }
+
 /*
- * Check a TCP request's counter and tag. Returns 0 (authenticated, or no
- * key and no tag), or -1 with an error reply of n bytes in c->out.
+ * Where the tag's 64 digits start, when the document ends with its "tag" member:
+ * ..."tag":"<64 lowercase hex digits>"} (JSON whitespace allowed between the tokens).
+ * Returns 0 with *pos set, or -1. Nothing else of the document is read.
  */
-static int conn_auth(mpc_server *s, mpc_server_conn *c, const unsigned char *id, size_t *n,
-                     int *authed, unsigned long long *counter)
+static int json_find_tag(const char *t, size_t n, size_t *pos)
 {
-    mpc_proto_work *w = &s->work;
-    const char *why = NULL;
-    unsigned char tag[MPC_AUTH_TAG_SIZE], got[MPC_AUTH_TAG_SIZE];
-    mpc_server_client *cl;
-    char msg[MPC_MESSAGE_MAX + 1];
-    *authed = 0;
-    if (mpc_json_parse_request(w, c->in, c->in_len) != 0) {
-        size_t k;
-        if (!s->have_key)
-            return 0; /* the handler reports the same error (1000, ...), and solves nothing */
-        /* its tag cannot be checked: refused, with the reason it could not be read */
-        static const char prefix[] = "authentication: request not verified: ";
-        size_t m = strlen(w->err.message);
-        k = sizeof prefix - 1;
-        memcpy(msg, prefix, k);
-        if (m > MPC_MESSAGE_MAX - k) { /* clipped, but not inside a UTF-8 sequence */
-            m = MPC_MESSAGE_MAX - k;
-            while (m > 0 && ((unsigned char)w->err.message[m] & 0xC0) == 0x80)
-                m--;
-        }
-        memcpy(msg + k, w->err.message, m);
-        msg[k + m] = '\0';
-        why = msg;
-    } else if (!s->have_key) {
-        if (!w->req.has_tag)
-            return 0;
-        why = "authentication: this server has no key; send requests without counter and tag";
-    } else if (!w->req.has_tag) {
-        why = "authentication required: this server has a key; add \"counter\" and \"tag\"";
-    } else {
-        json_tag(s, c->in, c->in_len, w->req.tag_pos, tag);
-        (void)mpc_auth_from_hex(c->in + w->req.tag_pos, got, sizeof got);
-        if (!mpc_auth_equal(tag, got, sizeof tag)) {
-            why = "authentication failed: wrong tag";
-        } else {
-            cl = client_get(s, id, 0);
-            if (!counter_fresh(s, cl, w->req.counter)) {
-                why = "authentication failed: replayed counter (use a counter above the last one)";
-            } else {
-                cl = cl ? cl : client_get(s, id, 1);
-                cl->has_counter = 1;
-                cl->counter = w->req.counter;
-                s->cur = cl;
-                *counter = w->req.counter;
-                *authed = 1;
-                return 0;
-            }
-        }
-    }
+    size_t i = n, k;
+    while (i > 0 && json_space(t[i - 1]))
+        i--;
+    if (i == 0 || t[--i] != '}')
+        return -1;
+    while (i > 0 && json_space(t[i - 1]))
+        i--;
+    if (i < MPC_JSON_TAG_DIGITS + 2 || t[--i] != '"')
+        return -1;
+    i -= MPC_JSON_TAG_DIGITS;
+    for (k = 0; k < MPC_JSON_TAG_DIGITS; k++)
+        if (!((t[i + k] >= '0' && t[i + k] <= '9') || (t[i + k] >= 'a' && t[i + k] <= 'f')))
+            return -1;
+    *pos = i;
+    if (i == 0 || t[--i] != '"')
+        return -1;
+    while (i > 0 && json_space(t[i - 1]))
+        i--;
+    if (i == 0 || t[--i] != ':')
+        return -1;
+    while (i > 0 && json_space(t[i - 1]))
+        i--;
+    if (i < 5 || memcmp(t + i - 5, "\"tag\"", 5) != 0)
+        return -1;
+    return 0;
+}
+
+/* A refusal: error 1003 with this message, unauthenticated. */
+static int conn_refuse(mpc_server *s, mpc_server_conn *c, const char *why, size_t *n)
+{
     s->auth_failures++;
     *n = mpc_json_write_error(c->out, s->reply_cap, MPC_CODE_AUTH, why);
     return -1;
 }
 
-/* Add ,"counter":N,"tag":"..." to the JSON reply of n bytes in out (room: AUTH_ROOM). */
-static size_t json_sign_reply(const mpc_server *s, char *out, size_t n, unsigned long long counter)
+/*
+ * Check a TCP request: with a key, its tag first (a hash, no parse), then its parse, then its
+ * client id, epoch and counter; without one, its parse. Returns 0 (parsed into s->tcp_work, and
+ * authenticated with a key), 1 (authenticated, but signed for another epoch: the caller answers
+ * with a signed refusal), or -1 with an error reply of n bytes in c->out.
+ */
+static int conn_auth(mpc_server *s, mpc_server_conn *c, size_t *n)
+{
+    mpc_proto_work *w = &s->tcp_work;
+    unsigned char tag[MPC_AUTH_TAG_SIZE], got[MPC_AUTH_TAG_SIZE], src[ID_SIZE];
+    size_t tag_pos = 0;
+    mpc_server_client *cl = NULL;
+    char msg[MPC_MESSAGE_MAX + 1];
+    int rc;
+    w->hook_ctx = s;
+    w->yield = tcp_yield;
+    if (!s->have_key) {
+        rc = mpc_json_parse_request(w, c->in, c->in_len);
+        w->yield = NULL;
+        if (rc != 0) {
+            *n = mpc_json_write_error(c->out, s->reply_cap, w->err.code, w->err.message);
+            return -1;
+        }
+        if (w->req.has_tag)
+            return conn_refuse(s, c, "authentication: this server has no key; send requests "
+                                     "without client, epoch, counter and tag", n);
+        return 0;
+    }
+    if (json_find_tag(c->in, c->in_len, &tag_pos) != 0) {
+        w->yield = NULL;
+        return conn_refuse(s, c, "authentication required: this server has a key; sign the "
+                                 "request and end it with its \"tag\" member", n);
+    }
+    json_tag(s, c->in, c->in_len, tag_pos, tag, 1);
+    (void)mpc_auth_from_hex(c->in + tag_pos, got, sizeof got);
+    if (!mpc_auth_equal(tag, got, sizeof tag)) {
+        w->yield = NULL;
+        return conn_refuse(s, c, "authentication failed: wrong tag", n);
+    }
+    rc = mpc_json_parse_request(w, c->in, c->in_len);
+    w->yield = NULL;
+    if (rc != 0 || !w->req.has_tag || w->req.tag_pos != tag_pos) {
+        /* signed, but unreadable: refused with the reason */
+        static const char prefix[] = "authentication: request not verified: ";
+        const char *reason = rc != 0 ? w->err.message : "the tag must be the last member";
+        size_t m = strlen(reason), k = sizeof prefix - 1;
+        memcpy(msg, prefix, k);
+        if (m > MPC_MESSAGE_MAX - k) { /* clipped, but not inside a UTF-8 sequence */
+            m = MPC_MESSAGE_MAX - k;
+            while (m > 0 && ((unsigned char)reason[m] & 0xC0) == 0x80)
+                m--;
+        }
+        memcpy(msg + k, reason, m);
+        msg[k + m] = '\0';
+        return conn_refuse(s, c, msg, n);
+    }
+    memset(src, 0, sizeof src);
+    src[0] = ID_TCP;
+    src[1] = c->addr[0];
+    memcpy(src + 4, c->addr + 1, 16);
+    switch (admit(s, ID_TCP, w->req.client, w->req.epoch, w->req.counter, src, &cl)) {
+    case ADMIT_OK:
+        s->cur = cl;
+        return 0;
+    case ADMIT_EPOCH:
+        s->auth_failures++;
+        return 1;
+    case ADMIT_SOURCE:
+        return conn_refuse(s, c, "authentication failed: this client id is in use from another "
+                                 "address", n);
+    case ADMIT_RANGE:
+        return conn_refuse(s, c, "authentication failed: client id 0", n);
+    default:
+        return conn_refuse(s, c, "authentication failed: replayed counter (use a counter above "
+                                 "the last one)", n);
+    }
+}
+
+/*
+ * Add ,"client":"..","epoch":"..","counter":N,"tag":"..." to the JSON reply of n bytes in out
+ * (room: AUTH_ROOM): the request's client id and counter, this run's epoch.
+ */
+static size_t json_sign_reply(mpc_server *s, char *out, size_t n, unsigned long long client,
+                              unsigned long long counter)
 {
     unsigned char tag[MPC_AUTH_TAG_SIZE];
     int k;
     size_t pos;
     if (n < 2 || out[n - 1] != '}')
         return n;
-    k = snprintf(out + n - 1, AUTH_ROOM, ",\"counter\":%llu,\"tag\":\"", counter);
+    k = snprintf(out + n - 1, AUTH_ROOM,
+                 ",\"client\":\"%016llx\",\"epoch\":\"%016llx\",\"counter\":%llu,\"tag\":\"",
+                 client, server_epoch(s), counter);
     if (k <= 0 || k + MPC_JSON_TAG_DIGITS + 3 > AUTH_ROOM)
         return n;
     pos = n - 1 + (size_t)k;
@@ -652,7 +933,7 @@ static size_t json_sign_reply(const mpc_server *s, char *out, size_t n, unsigned
     out[pos + MPC_JSON_TAG_DIGITS] = '"';
     out[pos + MPC_JSON_TAG_DIGITS + 1] = '}';
     n = pos + MPC_JSON_TAG_DIGITS + 2;
-    json_tag(s, out, n, pos, tag);
+    json_tag(s, out, n, pos, tag, 0);
     mpc_auth_to_hex(tag, sizeof tag, out + pos);
     return n;
 }
@@ -662,45 +943,70 @@ static void conn_request(mpc_server *s, mpc_server_conn *c, long long now)
 {
     size_t n = 0;
     unsigned char id[ID_SIZE];
-    int authed = 0;
-    unsigned long long counter = 0;
+    mpc_proto_work *w = &s->tcp_work;
+    double arrival;
+    int rc;
     mpc_action a;
+    /* Datagrams first: between any two TCP parses, UDP is served. */
+    serve_udp(s);
     memset(id, 0, sizeof id);
     id[0] = ID_TCP;
     id[1] = c->addr[0];
     memcpy(id + 4, c->addr + 1, 16);
     /* A request waits from the start of the round that found it complete (or from its accept,
      * when that came later in the round) until it is handled. */
-    begin_request(s, id, c->accepted_ms > s->round_ms ? c->accepted_ms : s->round_ms, NULL);
-    if (conn_auth(s, c, id, &n, &authed, &counter) != 0) {
-        s->work.before_solve = NULL;
-        s->work.after_solve = NULL;
+    arrival = c->accepted_ms > s->round_ms ? c->accepted_ms : s->round_ms;
+    s->cur = NULL;
+    rc = conn_auth(s, c, &n);
+    if (rc == 1) {
+        /* signed for another epoch (an earlier run, or a client not known any more): a signed
+         * refusal that tells the client the epoch to sign for */
+        n = mpc_json_write_error(c->out, s->reply_cap, MPC_CODE_EPOCH,
+                                 "authentication: new epoch; sign again for the epoch of this "
+                                 "reply");
+        n = json_sign_reply(s, c->out, n, w->req.client, w->req.counter);
+    }
+    if (rc != 0) {
         conn_reply(s, c, n, 1, now);
         conn_write(s, c, now);
         return;
     }
-    a = mpc_json_handle(&s->work, c->in, c->in_len, s->opt.allow_kill, c->out, s->reply_cap, &n);
-    s->work.before_solve = NULL;
-    s->work.after_solve = NULL;
+    begin_request(s, w, s->cur ? s->cur->id : id, arrival, s->cur);
+    a = mpc_json_respond(w, s->opt.allow_kill, c->out, s->reply_cap, &n);
+    w->before_solve = NULL;
+    w->after_solve = NULL;
     if (a == MPC_ACTION_KILL) {
         s->killed = 1;
         s->requests++;
         conn_close(c);
         return;
     }
-    if (authed)
-        n = json_sign_reply(s, c->out, n, counter);
+    if (s->have_key)
+        n = json_sign_reply(s, c->out, n, w->req.client, w->req.counter);
     conn_reply(s, c, n, 1, now);
     conn_write(s, c, now); /* usually completes at once: no extra poll round */
+}
+
+/* 1 when this poll round's TCP work is done: its bytes or its time are used up. */
+static int round_spent(const mpc_server *s)
+{
+    return s->round_bytes >= MPC_SERVER_ROUND_BYTES ||
+           now_ms_f() - s->round_ms >= MPC_SERVER_ROUND_MS;
 }
 
 static void conn_read(mpc_server *s, mpc_server_conn *c, long long now)
 {
     int k;
+    size_t got = 0;
     for (k = 0; k < READS_PER_ROUND && c->fd >= 0 && c->state == CONN_READ; k++) {
         ssize_t r;
+        if (got >= MPC_SERVER_ROUND_CONN_BYTES || s->round_bytes >= MPC_SERVER_ROUND_BYTES)
+            return; /* the rest in a later round: the poll finds it again at once */
         if (c->in_len < s->opt.max_request_bytes) {
-            r = recv(c->fd, c->in + c->in_len, s->opt.max_request_bytes - c->in_len, 0);
+            size_t room = s->opt.max_request_bytes - c->in_len;
+            if (room > MPC_SERVER_ROUND_CONN_BYTES - got)
+                room = MPC_SERVER_ROUND_CONN_BYTES - got;
+            r = recv(c->fd, c->in + c->in_len, room, 0);
         } else {
             char probe[1];
             r = recv(c->fd, probe, sizeof probe, 0);
@@ -715,6 +1021,8 @@ static void conn_read(mpc_server *s, mpc_server_conn *c, long long now)
         }
         if (r > 0) {
             c->in_len += (size_t)r;
+            got += (size_t)r;
+            s->round_bytes += (size_t)r;
             continue;
         }
         if (r == 0) {
@@ -791,22 +1099,87 @@ static void udp_tag(const mpc_server *s, const unsigned char *buf, size_t n, uns
     mpc_hmac_sha256(s->key, sizeof s->key, buf, n, tag);
 }
 
+static uint32_t get_id(const unsigned char *in, size_t len)
+{
+    return len >= 12 ? (uint32_t)in[8] | (uint32_t)in[9] << 8 | (uint32_t)in[10] << 16 |
+                           (uint32_t)in[11] << 24 : 0;
+}
+
 /*
- * Refuse an unauthenticated datagram: an error reply, sent only when it is
- * not longer than the datagram (no amplification), else nothing.
+ * Refuse an unauthenticated datagram: error 1003, sent only when it is shorter than the
+ * datagram (no amplification) and the source's rate allows it, else nothing.
  */
 static void udp_refuse(mpc_server *s, const unsigned char *in, size_t len, const char *why,
-                       const struct sockaddr_storage *from, socklen_t fl)
+                       const unsigned char *src, const struct sockaddr_storage *from,
+                       socklen_t fl)
 {
-    uint32_t id = len >= 12 ? (uint32_t)in[8] | (uint32_t)in[9] << 8 | (uint32_t)in[10] << 16 |
-                                  (uint32_t)in[11] << 24 : 0;
     size_t n;
     s->auth_failures++;
-    if (MPC_UDP_ERROR_FIXED + strlen(why) > len)
+    if (MPC_UDP_ERROR_FIXED + strlen(why) >= len) {
+        s->dropped++;
         return;
-    n = mpc_udp_encode_error(s->udp_out, s->udp_out_cap, id, MPC_CODE_AUTH, why);
-    if (n > 0 && n <= len)
+    }
+    if (!limit_allow(s, src))
+        return;
+    n = mpc_udp_encode_error(s->udp_out, s->udp_out_cap, get_id(in, len), MPC_CODE_AUTH, why);
+    if (n > 0 && n < len)
         (void)sendto(s->udp_fd, s->udp_out, n, 0, (const struct sockaddr *)from, fl);
+}
+
+/* Append the reply trailer to the n-byte reply in s->udp_out: client, epoch, counter, tag. */
+static size_t udp_sign_reply(mpc_server *s, size_t n, unsigned long long client,
+                             unsigned long long counter)
+{
+    s->udp_out[MPC_UDP_AUTH_BYTE] = 1;
+    put_u64(s->udp_out + n, client);
+    put_u64(s->udp_out + n + 8, server_epoch(s));
+    put_u64(s->udp_out + n + 16, counter);
+    udp_tag(s, s->udp_out, n + 24, s->udp_out + n + 24);
+    return n + MPC_UDP_TRAILER_SIZE;
+}
+
+/* A signed refusal of an authenticated datagram (rate-limited per source). */
+static void udp_refuse_signed(mpc_server *s, const unsigned char *in, size_t len, int code,
+                              const char *why, unsigned long long client, unsigned long long counter,
+                              const unsigned char *src, const struct sockaddr_storage *from,
+                              socklen_t fl)
+{
+    size_t n;
+    s->auth_failures++;
+    if (!limit_allow(s, src))
+        return;
+    n = mpc_udp_encode_error(s->udp_out, s->udp_out_cap, get_id(in, len), code, why);
+    if (n == 0)
+        return;
+    n = udp_sign_reply(s, n, client, counter);
+    (void)sendto(s->udp_fd, s->udp_out, n, 0, (const struct sockaddr *)from, fl);
+}
+
+/*
+ * 1 if an unauthenticated reply is rate-limited: an error to a datagram that is not a
+ * well-formed request of this protocol (1000, 1001: it may come from another protocol's
+ * server, which could answer it in turn), or a pong longer than its ping. Errors about a
+ * well-formed request (stale, dimensions, ...) and solve replies are not.
+ */
+static int udp_limited(const unsigned char *out, size_t n, size_t len)
+{
+    if (out[5] == MPC_UDP_ERROR) {
+        uint32_t code = (uint32_t)out[16] | (uint32_t)out[17] << 8 | (uint32_t)out[18] << 16 |
+                        (uint32_t)out[19] << 24;
+        if (code == MPC_CODE_INVALID_REQUEST || code == MPC_CODE_UNSUPPORTED_VERSION)
+            return 1;
+    }
+    return out[5] == MPC_UDP_PONG && n > len;
+}
+
+/* 1 if src is the server's own UDP address and port (or its port, bound to any address). */
+static int udp_from_self(const mpc_server *s, const unsigned char *src)
+{
+    if (src[2] == 0 && src[3] == 0)
+        return 1; /* port 0: no one can receive a reply there */
+    if (src[1] != s->self_id[1] || memcmp(src + 2, s->self_id + 2, 2) != 0)
+        return 0;
+    return s->self_wildcard || memcmp(src + 4, s->self_id + 4, 16) == 0;
 }
 
 /* Monotonic arrival time of a datagram from its kernel timestamp (if any). */
@@ -841,6 +1214,8 @@ static double udp_arrival(struct msghdr *mh, double mono_now, double real_now)
 static void serve_udp(mpc_server *s)
 {
     int k;
+    if (s->udp_fd < 0)
+        return;
     for (k = 0; k < MPC_SERVER_UDP_BURST; k++) {
         struct sockaddr_storage from;
         struct iovec iov;
@@ -849,16 +1224,18 @@ static void serve_udp(mpc_server *s)
             struct cmsghdr align;
             unsigned char buf[256];
         } control;
-        unsigned char id[ID_SIZE];
+        unsigned char src[ID_SIZE];
+        unsigned char *in = s->udp_in;
         size_t n, len;
         ssize_t r;
-        int authed = 0;
-        unsigned long long counter = 0;
+        int authed = 0, magic;
+        unsigned long long client = 0, epoch = 0, counter = 0;
         mpc_server_client *cl = NULL;
         socklen_t fl;
 
         memset(&mh, 0, sizeof mh);
-        iov.iov_base = s->udp_in;
+        memset(&from, 0, sizeof from);
+        iov.iov_base = in;
         iov.iov_len = 65536;
         mh.msg_name = &from;
         mh.msg_namelen = sizeof from;
@@ -874,52 +1251,68 @@ static void serve_udp(mpc_server *s)
         }
         fl = mh.msg_namelen;
         len = (size_t)r;
-        make_id(id, ID_UDP, &from);
-        if (len > MPC_UDP_AUTH_BYTE && s->udp_in[MPC_UDP_AUTH_BYTE] == 1 && len >= 4 &&
-            memcmp(s->udp_in, "MPC1", 4) == 0) {
-            unsigned char tag[MPC_AUTH_TAG_SIZE];
-            if (!s->have_key) {
-                udp_refuse(s, s->udp_in, len, "server has no key", &from, fl);
-                continue;
-            }
-            if (len < MPC_UDP_HEADER_SIZE + MPC_UDP_TRAILER_SIZE) {
-                udp_refuse(s, s->udp_in, len, "short trailer", &from, fl);
-                continue;
-            }
-            udp_tag(s, s->udp_in, len - MPC_AUTH_TAG_SIZE, tag);
-            if (!mpc_auth_equal(tag, s->udp_in + len - MPC_AUTH_TAG_SIZE, sizeof tag)) {
-                udp_refuse(s, s->udp_in, len, "wrong tag", &from, fl);
-                continue;
-            }
-            counter = get_u64(s->udp_in + len - MPC_UDP_TRAILER_SIZE);
-            cl = client_get(s, id, 0);
-            if (!counter_fresh(s, cl, counter)) {
-                udp_refuse(s, s->udp_in, len, "replayed counter", &from, fl);
-                continue;
-            }
-            cl = cl ? cl : client_get(s, id, 1);
-            cl->has_counter = 1;
-            cl->counter = counter;
-            s->udp_in[MPC_UDP_AUTH_BYTE] = 0;
-            len -= MPC_UDP_TRAILER_SIZE;
-            authed = 1;
-        } else if (s->have_key) {
-            udp_refuse(s, s->udp_in, len, "tag required", &from, fl);
+        make_id(src, ID_UDP, &from);
+        magic = len >= 6 && memcmp(in, "MPC1", 4) == 0;
+        /* No reflection: never answer our own address, nor a reply of this protocol. */
+        if (udp_from_self(s, src) || (magic && (in[5] & MPC_UDP_REPLY_BIT))) {
+            s->dropped++;
             continue;
         }
-        begin_request(s, id, udp_arrival(&mh, now_ms_f(), real_ms_f()), cl);
-        n = mpc_udp_handle(&s->work, s->udp_in, len, s->udp_out, s->udp_out_cap);
+        if (s->have_key) {
+            unsigned char tag[MPC_AUTH_TAG_SIZE];
+            const unsigned char *t;
+            if (!magic || len < MPC_UDP_HEADER_SIZE + MPC_UDP_TRAILER_SIZE ||
+                in[MPC_UDP_AUTH_BYTE] != 1) {
+                udp_refuse(s, in, len, "tag required", src, &from, fl);
+                continue;
+            }
+            udp_tag(s, in, len - MPC_AUTH_TAG_SIZE, tag);
+            if (!mpc_auth_equal(tag, in + len - MPC_AUTH_TAG_SIZE, sizeof tag)) {
+                udp_refuse(s, in, len, "wrong tag", src, &from, fl);
+                continue;
+            }
+            t = in + len - MPC_UDP_TRAILER_SIZE;
+            client = get_u64(t);
+            epoch = get_u64(t + 8);
+            counter = get_u64(t + 16);
+            switch (admit(s, ID_UDP, client, epoch, counter, src, &cl)) {
+            case ADMIT_OK:
+                break;
+            case ADMIT_EPOCH:
+                udp_refuse_signed(s, in, len, MPC_CODE_EPOCH, "new epoch", client, counter, src, &from, fl);
+                continue;
+            case ADMIT_RANGE:
+                udp_refuse_signed(s, in, len, MPC_CODE_AUTH,
+                                  "counter out of range (1 to 2^53) or client id 0",
+                                  client, counter, src, &from, fl);
+                continue;
+            default:
+                /* a replay, or another source's client id: the client itself never sends
+                 * these, so they get no reply at all */
+                s->auth_failures++;
+                s->dropped++;
+                continue;
+            }
+            in[MPC_UDP_AUTH_BYTE] = 0;
+            len -= MPC_UDP_TRAILER_SIZE;
+            authed = 1;
+        } else if (magic && len > MPC_UDP_AUTH_BYTE && in[MPC_UDP_AUTH_BYTE] == 1) {
+            udp_refuse(s, in, len, "server has no key", src, &from, fl);
+            continue;
+        }
+        begin_request(s, &s->work, cl ? cl->id : src, udp_arrival(&mh, now_ms_f(), real_ms_f()),
+                      cl);
+        n = mpc_udp_handle(&s->work, in, len, s->udp_out, s->udp_out_cap);
         s->work.before_solve = NULL;
         s->work.after_solve = NULL;
         s->requests++;
-        if (n > 0 && authed) {
-            s->udp_out[MPC_UDP_AUTH_BYTE] = 1;
-            put_u64(s->udp_out + n, counter);
-            udp_tag(s, s->udp_out, n + 8, s->udp_out + n + 8);
-            n += MPC_UDP_TRAILER_SIZE;
-        }
-        if (n > 0)
-            (void)sendto(s->udp_fd, s->udp_out, n, 0, (struct sockaddr *)&from, fl);
+        if (n == 0)
+            continue;
+        if (authed)
+            n = udp_sign_reply(s, n, client, counter);
+        else if (udp_limited(s->udp_out, n, len) && !limit_allow(s, src))
+            continue;
+        (void)sendto(s->udp_fd, s->udp_out, n, 0, (struct sockaddr *)&from, fl);
     }
 }
 
@@ -1021,7 +1414,7 @@ static void serve_accept(mpc_server *s, long long now)
         memcpy(c->addr, addr, sizeof c->addr);
         /* A client that sent its request with the connect is served at once. */
         conn_read(s, c, now);
-        if (s->killed)
+        if (s->killed || round_spent(s))
             return;
     }
 }
@@ -1045,7 +1438,7 @@ int mpc_server_run(mpc_server *s)
         return MPC_ERR_NULL_ARGUMENT;
     pf = (struct pollfd *)s->pollfds;
     while (!should_stop(s)) {
-        int nfds = 0, timeout = POLL_SLICE_MS, rc, tcp_idx = -1, udp_idx = -1;
+        int j, first, served = 0, nfds = 0, timeout = POLL_SLICE_MS, rc, tcp_idx = -1, udp_idx = -1;
         long long now = now_ms();
         if (s->tcp_fd >= 0 && now >= s->accept_resume_ms) {
             pf[nfds].fd = s->tcp_fd;
@@ -1083,14 +1476,24 @@ int mpc_server_run(mpc_server *s)
         }
         now = now_ms();
         s->round_ms = now_ms_f();
+        s->round_bytes = 0;
         /* UDP first: a datagram never waits behind a slow TCP client. */
         if (udp_idx >= 0 && (pf[udp_idx].revents & (POLLIN | POLLERR)))
             serve_udp(s);
-        for (i = 0; i < nfds; i++) {
+        /* Connections in turn, starting one further each round, until the round's bytes or
+         * time are used up (the others are found again by the next poll, at once). */
+        first = nfds > 0 ? s->rr % nfds : 0;
+        s->rr++;
+        for (j = 0; j < nfds; j++) {
             mpc_server_conn *c;
-            short ev = pf[i].revents;
+            short ev;
+            i = (first + j) % nfds;
+            ev = pf[i].revents;
             if (i == tcp_idx || i == udp_idx || ev == 0)
                 continue;
+            if (served > 0 && round_spent(s))
+                break;
+            served++;
             c = &s->conns[s->poll_slot[i]];
             if (c->fd != pf[i].fd)
                 continue;
@@ -1103,7 +1506,8 @@ int mpc_server_run(mpc_server *s)
             if (s->killed)
                 break;
         }
-        if (!s->killed && tcp_idx >= 0 && (pf[tcp_idx].revents & POLLIN))
+        if (!s->killed && tcp_idx >= 0 && (pf[tcp_idx].revents & POLLIN) &&
+            (served == 0 || !round_spent(s)))
             serve_accept(s, now);
         /* Deadlines. */
         now = now_ms();
@@ -1125,8 +1529,9 @@ int mpc_server_run(mpc_server *s)
     }
     if (!s->opt.quiet) {
         printf("stopped after %lu requests%s (%lu stale, %lu refused by authentication, %lu "
-               "connections shed)\n", s->requests, s->killed ? " (Kill request)" : "", s->stale,
-               s->auth_failures, s->shed);
+               "connections shed, %lu datagrams not answered)\n", s->requests,
+               s->killed ? " (Kill request)" : "", s->stale, s->auth_failures, s->shed,
+               s->dropped);
         fflush(stdout);
     }
     return MPC_OK;

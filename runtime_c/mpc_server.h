@@ -32,6 +32,14 @@ extern "C" {
 #define MPC_SERVER_DEFAULT_MAX_PER_ADDRESS 8        /* TCP connections per source address */
 #define MPC_SERVER_DEFAULT_MAX_CLIENTS 64           /* clients remembered (warm start, counter) */
 #define MPC_SERVER_DEFAULT_MEMORY_BUDGET (64UL * 1024 * 1024) /* bytes of all request buffers */
+#define MPC_SERVER_LIMIT_SLOTS 16                   /* sources whose error replies are rate-limited */
+#define MPC_SERVER_LIMIT_BURST 32.0                 /* error replies a source may get at once */
+#define MPC_SERVER_LIMIT_RATE 100.0                 /* ... and per second after that */
+#define MPC_SERVER_LIMIT_ALL_BURST 256.0            /* error replies to all sources at once */
+#define MPC_SERVER_LIMIT_ALL_RATE 1000.0            /* ... and per second after that */
+#define MPC_SERVER_ROUND_BYTES (1024 * 1024)        /* TCP bytes read per poll round, at most */
+#define MPC_SERVER_ROUND_CONN_BYTES (256 * 1024)    /* TCP bytes read per connection per round */
+#define MPC_SERVER_ROUND_MS 5.0                     /* TCP work per round before polling again */
 
 /* Server settings; mpc_server_default_options() fills the defaults. */
 typedef struct {
@@ -79,10 +87,20 @@ typedef struct {
     unsigned long serial;       /* unique per client ever seen (0: none) */
     unsigned long last_use;     /* LRU clock */
     int has_counter;            /* 1 once an authenticated request was accepted */
-    unsigned long long counter; /* its counter */
+    unsigned long long counter; /* its largest counter */
+    unsigned long long window;  /* bit i: counter - i was accepted (a window of 64) */
+    unsigned long admit_gen;    /* the epoch generation it was admitted in */
+    unsigned char src[20];      /* with a key: the source its id is bound to */
     int has_z;                  /* 1 once a solve for this client finished */
     double *z;                  /* its last solution (nz) */
 } mpc_server_client;
+
+/* Error replies left for one source (a token bucket). */
+typedef struct {
+    unsigned char addr[17];     /* family byte, then 16 address bytes (0: slot free) */
+    double tokens;              /* replies it may get now */
+    double last_ms;             /* monotonic time of the last refill */
+} mpc_server_limit;
 
 /* A server; fields are internal, use the functions below. */
 typedef struct {
@@ -109,7 +127,18 @@ typedef struct {
     unsigned long client_clock; /* LRU clock */
     unsigned long client_serials; /* serials handed out */
     unsigned long last_solved;  /* serial of the client whose solve the solver holds (0: none) */
-    unsigned long long counter_floor; /* largest counter of an evicted client */
+    unsigned long long epoch_base; /* random at open: this run's epoch is base + generation */
+    unsigned long generation;   /* authenticated clients evicted so far in this run */
+    mpc_proto_work tcp_work;    /* work memory of TCP requests (UDP is served during a parse) */
+    double *tcp_work_mem;       /* its backing store */
+    mpc_server_limit limits[MPC_SERVER_LIMIT_SLOTS]; /* error replies per source */
+    double limit_all_tokens;    /* error replies left for all sources */
+    double limit_all_ms;        /* its last refill */
+    unsigned char self_id[20];  /* the UDP socket's own address and port */
+    int self_wildcard;          /* 1: bound to any address, so the port alone says "self" */
+    size_t round_bytes;         /* TCP bytes read in this poll round */
+    int rr;                     /* connection slot served first in the next round */
+    unsigned long dropped;      /* datagrams not answered (replies, own address, rate limit) */
     mpc_server_client *cur;     /* client of the request being handled (NULL: not yet known) */
     unsigned char cur_id[20];   /* its id */
     double cur_age_ms;          /* how long the request being handled waited before it was read */

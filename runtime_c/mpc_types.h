@@ -31,7 +31,8 @@ typedef enum {
     MPC_NOT_FINITE_COMPUTATION = 4,  /* cost or gradient not finite even at the safe step */
     MPC_GUARD_PREVIOUS_PLAN = 5,     /* safety guard: solve unsafe, previous plan shifted returned */
     MPC_GUARD_FALLBACK = 6,          /* safety guard: no safe plan, the fallback input returned */
-    MPC_NOT_CONVERGED_INFEASIBLE = 7 /* stationary, but a constraint cannot be met from this start */
+    MPC_NOT_CONVERGED_INFEASIBLE = 7,/* stationary, but a constraint cannot be met from this start */
+    MPC_NOT_CONVERGED_DIVERGED = 8   /* the iterates ran off (cost or multipliers without bound) */
 } mpc_status;
 
 /*
@@ -62,6 +63,8 @@ typedef struct {
     double max_violation;           /* largest constraint violation, in the constraints' own units */
     int constraints_met;            /* 1: every group within its tolerance at the solution */
     int error_index;                /* on MPC_ERR_NOT_FINITE / _PARAMETER_RANGE: the offending index of p (-1: none) */
+    double stationarity;            /* KKT stationarity residual at the solution (0: not measured) */
+    double complementarity;         /* KKT complementarity residual at the solution (0: not measured) */
 } mpc_info;
 
 /* Short names of mpc_status, as they appear on the wire ("Converged", ...). */

@@ -400,6 +400,7 @@ static int vectors(void) {
           res.cost == 6.25 && res.penalty == 100 && res.solve_time_ms == 0.25);
     CHECK(z[0] == 1.0 && z[1] == -2.0 && z[2] == 0.5 && z[3] == -1.0 && y[0] == 0.5);
     CHECK(res.ngroups == 1 && res.constraints_met == 1 && res.max_violation == 0.0 && res.group_violations[0] == 0.0);
+    CHECK(res.stationarity == 0.0625 && res.complementarity == 0.125);
     mpcc_result_init(&res, z, 3, y, 1);
     CHECK(mpcc_decode_solve_reply(v_solve_reply, sizeof v_solve_reply, &res, &err) == MPCC_E_BUFFER);
     mpcc_result_init(&res, z, 4, y, 1);
@@ -411,23 +412,25 @@ static int vectors(void) {
     CHECK(err.request_id == 5 && err.code == 1001 &&
           strcmp(err.message, "unsupported protocol version 2 (this server speaks 1)") == 0);
     CHECK(mpcc_decode_pong(v_solve_reply, sizeof v_solve_reply, &pong, &err) == MPCC_E_PROTOCOL);
-    {   /* authentication (section 6): key 00 01 .. 1f, counter 1 */
+    {   /* authentication (section 6): key 00 01 .. 1f, client id 0x0102030405060708,
+           epoch 0x1122334455667788, counter 1 */
         uint8_t key[32], a[128];
-        uint64_t counter = 0;
+        uint64_t counter = 0, client = 0, epoch = 0;
         int i;
         for (i = 0; i < 32; ++i) key[i] = (uint8_t)i;
         n = mpcc_encode_ping(a, sizeof a, 42);
-        n = mpcc_sign_datagram(key, a, (size_t)n, sizeof a, 1);
+        n = mpcc_sign_datagram(key, a, (size_t)n, sizeof a, 0x0102030405060708ull, 0x1122334455667788ull, 1);
         CHECK(n == (long)sizeof v_auth_ping && memcmp(a, v_auth_ping, sizeof v_auth_ping) == 0);
         memcpy(a, v_auth_pong, sizeof v_auth_pong);
-        n = mpcc_verify_datagram(key, a, sizeof v_auth_pong, &counter);
+        n = mpcc_verify_datagram(key, a, sizeof v_auth_pong, &client, &epoch, &counter);
         CHECK(n == (long)sizeof v_pong && counter == 1 && memcmp(a, v_pong, sizeof v_pong) == 0);
+        CHECK(client == 0x0102030405060708ull && epoch == 0x1122334455667788ull);
         memcpy(a, v_auth_pong, sizeof v_auth_pong);
         a[20] ^= 1;
-        CHECK(mpcc_verify_datagram(key, a, sizeof v_auth_pong, &counter) == -1);
+        CHECK(mpcc_verify_datagram(key, a, sizeof v_auth_pong, NULL, NULL, &counter) == -1);
         key[0] = 1;
         memcpy(a, v_auth_pong, sizeof v_auth_pong);
-        CHECK(mpcc_verify_datagram(key, a, sizeof v_auth_pong, &counter) == -1);
+        CHECK(mpcc_verify_datagram(key, a, sizeof v_auth_pong, NULL, NULL, &counter) == -1);
     }
     printf("vectors %%s\n", fails ? "FAILED" : "ok");
     return fails ? 1 : 0;
@@ -663,7 +666,7 @@ def test_all_clients_with_a_key_same_bits(keyed_server, reference, cases, c_exam
         return _parse_example(r.stdout)
     _same_sequence(c_tcp_client, ref)
     r = run([c_probe, "tcp", keyed_server.tcp, 3, 1, 2, 3], timeout=60)  # no key
-    assert r.returncode == 3 and "error 1003: authentication: request not verified" in r.stdout, r.stdout
+    assert r.returncode == 3 and "error 1003: authentication required" in r.stdout, r.stdout
     for proto, addr in (("-udp", f"{HOST}:{keyed_server.udp}"), ("-tcp", f"{HOST}:{keyed_server.tcp}")):
         def go_client():
             r = _go_solve(go_cmd, [proto, addr, "-key", str(keyed_server.key_file), "-timeout", "10s", "-n", "2"],
@@ -682,7 +685,7 @@ def test_all_clients_with_a_key_same_bits(keyed_server, reference, cases, c_exam
         UdpClient(HOST, keyed_server.udp, timeout=2.0).solve(c["p"])
     assert e.value.code == 1003 and e.value.message == "tag required"
     other = keyed_server.key_file.parent / "other.key"
-    other.write_text("ff" * 32)
+    other.write_text(bytes(range(100, 132)).hex())
     r = subprocess.run([str(c_example), "-p", str(keyed_server.udp), "-k", str(other), "-t", "2000",
                         *[repr(v) for v in c["p"]]], capture_output=True, text=True, timeout=30)
     assert r.returncode == 3 and "error 1003: wrong tag" in r.stdout, r.stdout + r.stderr

@@ -34,7 +34,8 @@ SANITIZE = ["-fsanitize=address,undefined", "-fno-sanitize-recover=all"]
 FIELD_ORDER = ["exit_status", "num_outer_iterations", "num_inner_iterations",
                "last_problem_norm_fpr", "delta_y_norm_over_c", "f2_norm", "solve_time_ms",
                "penalty", "solution", "lagrange_multipliers", "cost",
-               "max_violation", "group_violations", "constraints_met"]
+               "max_violation", "group_violations", "constraints_met", "stationarity",
+               "complementarity"]
 READ_TIMEOUT_MS = 1500
 SAN_ENV = {"ASAN_OPTIONS": "detect_leaks=0:abort_on_error=0",
            "UBSAN_OPTIONS": "print_stacktrace=1:halt_on_error=1"}
@@ -235,13 +236,14 @@ def decode_reply(r):
         fpr, dy, f2, cost, penalty, ms = struct.unpack_from("<6d", r, 40)
         t = 88 + 8 * (nz + ny)
         ng, flags = struct.unpack_from("<II", r, t)
-        (vmax,) = struct.unpack_from("<d", r, t + 8)
-        assert len(r) == t + 16 + 8 * ng and flags in (0, 1)
+        vmax, stat, compl = struct.unpack_from("<3d", r, t + 8)
+        assert len(r) == t + 32 + 8 * ng and flags in (0, 1)
         vals = struct.unpack_from("<%dd" % (nz + ny), r, 88)
         return {"kind": "solve", "id": rid, "status": status, "outer": outer, "inner": inner,
                 "nu": nu, "fpr": fpr, "f2": f2, "cost": cost, "penalty": penalty, "ms": ms,
                 "z": list(vals[:nz]), "y": list(vals[nz:]), "constraints_met": bool(flags),
-                "max_violation": vmax, "group_violations": list(struct.unpack_from("<%dd" % ng, r, t + 16))}
+                "max_violation": vmax, "stationarity": stat, "complementarity": compl,
+                "group_violations": list(struct.unpack_from("<%dd" % ng, r, t + 32))}
     if kind == 0x82:
         np_, nz, ny, nu, nlen = struct.unpack_from("<4IH", r, 16)
         return {"kind": "pong", "id": rid, "np": np_, "nz": nz, "ny": ny, "nu": nu,

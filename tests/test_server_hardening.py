@@ -7,6 +7,7 @@ and argument limits. Every test is bounded in count and time and binds loopback 
 import hashlib
 import hmac
 import json
+import os
 import re
 import signal
 import socket
@@ -18,8 +19,9 @@ from pathlib import Path
 
 import pytest
 
-from codegen.client import (CODE_AUTH, AuthenticationError, ServerError, TcpClient, UdpClient,
-                            json_sign, json_verify, udp_sign, udp_verify)
+from codegen.client import (CODE_AUTH, CODE_EPOCH, AuthenticationError, ServerError, TcpClient,
+                            UdpClient, json_sign, json_verify, udp_sign, udp_verify)
+from codegen.errors import CodegenError
 from test_server_fake import (HOST, SERVER_SOURCES, Server, _compile, decode_reply, tcp_json,
                               tcp_raw, udp_header, udp_solve_msg)
 
@@ -368,12 +370,90 @@ def keyed(server_bin, build_dir, key_file):
     _stop_clean(s)
 
 
+class Signer:
+    """A keyed client by hand: a client id, the server epoch learnt from a signed 1004, and
+    counters; sends from one UDP socket (or over TCP from one address)."""
+
+    def __init__(self, server, source="127.0.0.1", client=None, key=KEY):
+        self.server, self.key, self.source = server, key, source
+        self.client = client if client is not None else int.from_bytes(os.urandom(8), "little") | 1
+        self.epoch = 0
+        self.counter = time.time_ns() // 1000
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind((source, 0))
+        self.sock.settimeout(1.0)
+
+    def close(self):
+        self.sock.close()
+
+    def sign(self, msg, counter=None, epoch=None):
+        """msg signed with the next counter (or the one given)."""
+        if counter is None:
+            self.counter += 1
+            counter = self.counter
+        return udp_sign(self.key, msg, self.client, self.epoch if epoch is None else epoch,
+                        counter)
+
+    def call(self, dgram, timeout=1.0):
+        """Send a datagram, return the raw reply or None."""
+        self.sock.settimeout(timeout)
+        self.sock.sendto(dgram, (HOST, self.server.udp_port))
+        try:
+            return self.sock.recv(65536)
+        except socket.timeout:
+            return None
+
+    def learn(self):
+        """Learn the server's epoch from its signed 1004 to a ping signed for epoch 0."""
+        r = self.call(self.sign(udp_header(2, 1), epoch=0))
+        v = udp_verify(self.key, r)
+        assert v is not None and v[0] == self.client, r
+        d = decode_reply(v[3])
+        assert d["code"] == CODE_EPOCH and d["message"] == "new epoch", d
+        self.epoch = v[1]
+        return self.epoch
+
+    def solve(self, p, rid=1, counter=None):
+        """A signed solve: the decoded plain reply, or None without a verified reply."""
+        r = self.call(self.sign(udp_solve_msg(rid, p), counter))
+        v = udp_verify(self.key, r) if r else None
+        if v is None:
+            return None
+        assert v[0] == self.client
+        return decode_reply(v[3])
+
+    def tcp(self, obj_or_text, counter=None, epoch=None):
+        """A signed TCP request from self.source: (parsed reply, verified (client, epoch, counter))."""
+        if counter is None:
+            self.counter += 1
+            counter = self.counter
+        text = obj_or_text if isinstance(obj_or_text, bytes) else \
+            json.dumps(obj_or_text, separators=(",", ":")).encode()
+        data = sign_doc(self.key, text, self.client, self.epoch if epoch is None else epoch,
+                        counter)
+        with socket.create_connection((HOST, self.server.tcp_port),
+                                      source_address=(self.source, 0), timeout=5) as s:
+            s.sendall(data)
+            s.shutdown(socket.SHUT_WR)
+            raw = b"".join(iter(lambda: s.recv(65536), b""))
+        return (json.loads(raw) if raw else None), json_verify(self.key, raw)
+
+
+def sign_doc(key, text, client, epoch, counter):
+    """A JSON document (any bytes ending with '}') with the authentication members, tag last."""
+    head = text[:-1] + b',"client":"%016x","epoch":"%016x","counter":%d,"tag":"' % (
+        client, epoch, counter)
+    tag = hmac.new(key, head + b"0" * 64 + b'"}', hashlib.sha256).hexdigest().encode()
+    return head + tag + b'"}'
+
+
 def test_udp_authenticated_round_trip(keyed):
     """The Python client with the key: ping and solve work; replies carry a valid tag."""
     c = UdpClient(HOST, keyed.udp_port, timeout=2, key=KEY)
     assert c.ping()["name"] == "fake"
     r = c.solve([1, 2, 3], initial_guess=[0, 0, 0, 0])
     assert list(r.solution) == [1, 2, 3, 3] and r.cost == 23.0
+    assert r.stationarity == 0.0625 and r.complementarity == 0.125
     # errors of authenticated requests are authenticated too
     with pytest.raises(ServerError) as e:
         c.solve([1, 2])
@@ -382,56 +462,38 @@ def test_udp_authenticated_round_trip(keyed):
 
 
 def test_udp_without_tag_wrong_tag_and_replay_get_no_solve(keyed):
-    """No tag, a wrong tag or a replayed counter: no solve (error 1003 or silence), and the
-    client's warm start is untouched."""
-    a = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    a.settimeout(1.0)
-    a.bind(("127.0.0.1", 0))
-    counter = [time.time_ns() // 1000]
-
-    def signed(msg):
-        counter[0] += 1
-        return udp_sign(KEY, msg, counter[0])
-
-    def call(dgram):
-        a.sendto(dgram, (HOST, keyed.udp_port))
-        try:
-            return a.recv(65536)
-        except socket.timeout:
-            return None
-
-    r = call(signed(udp_solve_msg(1, [1, 2, 3])))
-    cnt, plain = udp_verify(KEY, r)
-    assert cnt == counter[0] and decode_reply(plain)["cost"] == 23.0
-    # no tag: a solve gets error 1003, a 16-byte ping gets nothing (no amplification)
-    d = decode_reply(call(udp_solve_msg(2, [9, 9, 9])))
+    """No tag, a wrong tag or a replayed counter: no solve (error 1003 shorter than the
+    datagram, or silence), and the client's warm start is untouched."""
+    a = Signer(keyed)
+    a.learn()
+    d = a.solve([1, 2, 3])
+    assert d["cost"] == 23.0
+    # no tag: a solve gets error 1003 (fewer bytes than it sent), a 16-byte ping gets nothing
+    r = a.call(udp_solve_msg(2, [9, 9, 9]))
+    assert len(r) < len(udp_solve_msg(2, [9, 9, 9]))
+    d = decode_reply(r)
     assert d["code"] == CODE_AUTH and d["message"] == "tag required"
-    assert call(udp_header(2, 3)) is None
+    assert a.call(udp_header(2, 3)) is None
     # wrong tag (one bit flipped in the parameter, or another key)
-    good = signed(udp_solve_msg(4, [9, 9, 9]))
-    bad = bytearray(good)
+    bad = bytearray(a.sign(udp_solve_msg(4, [9, 9, 9])))
     bad[45] ^= 1
-    d = decode_reply(call(bytes(bad)))
+    d = decode_reply(a.call(bytes(bad)))
     assert d["code"] == CODE_AUTH and d["message"] == "wrong tag"
-    counter[0] += 1
-    d = decode_reply(call(udp_sign(b"\x01" * 32, udp_solve_msg(5, [9, 9, 9]), counter[0])))
+    d = decode_reply(a.call(udp_sign(b"\x01" * 32, udp_solve_msg(5, [9, 9, 9]), a.client,
+                                     a.epoch, a.counter + 1)))
     assert d["code"] == CODE_AUTH and d["message"] == "wrong tag"
-    # a replay of the first datagram, and an old counter with a valid tag
-    replay = signed(udp_solve_msg(6, [1, 2, 4]))
-    assert udp_verify(KEY, call(replay)) is not None
-    d = decode_reply(call(replay))
-    assert d["code"] == CODE_AUTH and d["message"] == "replayed counter"
-    d = decode_reply(call(udp_sign(KEY, udp_solve_msg(7, [9, 9, 9]), counter[0] - 3)))
-    assert d["message"] == "replayed counter"
+    # a replay of a datagram, and an old counter beyond the window: no reply at all
+    replay = a.sign(udp_solve_msg(6, [1, 2, 4]))
+    assert udp_verify(KEY, a.call(replay)) is not None
+    assert a.call(replay, timeout=0.3) is None
+    assert a.solve([9, 9, 9], counter=a.counter - 100) is None
     # none of the refused datagrams was solved: the warm start is (1, 2, 4, 3), shifted:
     # (4, 3, 4, 3) (after a solve of [9, 9, 9] it would be (9, 10, 9, 10), cost 202)
-    _, plain = udp_verify(KEY, call(signed(udp_solve_msg(8, [1, 2, 4]))))
-    assert decode_reply(plain)["cost"] == 9.0 + 1.0
+    assert a.solve([1, 2, 4])["cost"] == 9.0 + 1.0
     a.close()
-    # the Python client reports a wrong key clearly
-    with pytest.raises(ServerError) as e:
-        UdpClient(HOST, keyed.udp_port, timeout=1, key=b"\x02" * 32).solve([1, 2, 3])
-    assert e.value.code == CODE_AUTH and "wrong tag" in e.value.message
+    # the Python client with a wrong key gets nothing it can trust
+    with pytest.raises(CodegenError):
+        UdpClient(HOST, keyed.udp_port, timeout=1, key=b"\x02" * 31 + b"\x03").solve([1, 2, 3])
 
 
 def test_udp_forged_reply_ignored(keyed):
@@ -459,40 +521,44 @@ def test_tcp_authentication(keyed):
     c = TcpClient(HOST, keyed.tcp_port, key=KEY, source="127.0.0.5")
     assert c.ping(4) == 4
     r = c.solve([1, 2, 3])
-    assert r.cost == 23.0
+    assert r.cost == 23.0 and r.stationarity == 0.0625 and r.complementarity == 0.125
     for text, why in ((b'{"Run": {"parameter": [9, 9, 9]}}', "authentication required"),
                       (b'{"Kill": 1}', "authentication required"),
+                      (b'{"Run": {"parameter": [9, 9, 9]}, "tag": "' + b"0" * 64 + b'", '
+                       b'"counter": 5}', "authentication required"),
                       (b'{"Run": {"parameter": [9, 9, 9]}, "counter": 99999999999999, "tag": "' +
                        b"0" * 64 + b'"}', "wrong tag")):
         d = json.loads(tcp_raw(keyed.tcp_port, text))
         assert d["code"] == CODE_AUTH and why in d["message"], d
     # replay: the same signed bytes twice
-    counter = time.time_ns() // 1000 + 10 ** 9
-    signed = json_sign(KEY, {"Run": {"parameter": [9, 9, 9]}}, counter)
-    with socket.create_connection((HOST, keyed.tcp_port), source_address=("127.0.0.6", 0)) as s:
-        s.sendall(signed)
-        s.shutdown(socket.SHUT_WR)
-        first = b"".join(iter(lambda: s.recv(65536), b""))
-    assert json_verify(KEY, first) == counter and json.loads(first)["cost"] == 81 * 3 + 100
-    with socket.create_connection((HOST, keyed.tcp_port), source_address=("127.0.0.6", 0)) as s:
-        s.sendall(signed)
-        s.shutdown(socket.SHUT_WR)
-        second = json.loads(b"".join(iter(lambda: s.recv(65536), b"")))
+    a = Signer(keyed, source="127.0.0.6")
+    d, v = a.tcp({"Ping": 1}, epoch=0)
+    assert d["code"] == CODE_EPOCH and v[0] == a.client
+    a.epoch = v[1]
+    signed = sign_doc(KEY, b'{"Run":{"parameter":[9,9,9]}}', a.client, a.epoch, a.counter + 5)
+    answers = []
+    for _ in range(2):
+        with socket.create_connection((HOST, keyed.tcp_port), source_address=("127.0.0.6", 0)) as s:
+            s.sendall(signed)
+            s.shutdown(socket.SHUT_WR)
+            answers.append(b"".join(iter(lambda: s.recv(65536), b"")))
+    assert json_verify(KEY, answers[0])[2] == a.counter + 5
+    assert json.loads(answers[0])["cost"] == 81 * 3 + 100
+    second = json.loads(answers[1])
     assert second["code"] == CODE_AUTH and "replayed counter" in second["message"]
     # no solve happened for the refused ones: 127.0.0.5's warm start is (1, 2, 3, 3), shifted
     assert c.solve([1, 2, 3]).cost == 5.0
     assert keyed.proc.poll() is None
-    with pytest.raises(ServerError) as e:
-        TcpClient(HOST, keyed.tcp_port, key=b"\x03" * 32).ping()
-    assert e.value.code == CODE_AUTH
-    # a malformed request is refused, with the reason it could not be read
-    d = json.loads(tcp_raw(keyed.tcp_port, b'{"Run": {"parameter": [1, 2 3]}}'))
+    with pytest.raises(CodegenError):
+        TcpClient(HOST, keyed.tcp_port, key=b"\x03" * 31 + b"\x04").ping()
+    # a signed malformed request is refused, with the reason it could not be read
+    d, _ = a.tcp(b'{"Run": {"parameter": [1, 2 3]}}')
     assert d["code"] == CODE_AUTH and "request not verified" in d["message"] and \
         "expected ',' or ']'" in d["message"], d
-    d = json.loads(tcp_raw(keyed.tcp_port, b'{"Run": {"parameter": [1, 2]}}'))
+    d, _ = a.tcp(b'{"Run": {"parameter": [1, 2]}}')
     assert d["code"] == CODE_AUTH and "wrong number of parameters" in d["message"], d
     # a tampered reply is refused by the client
-    raw = json_sign(KEY, {"Ping": 1}, 5)
+    raw = json_sign(KEY, {"Ping": 1}, 7, 8, 5)
     assert json_verify(KEY, raw.replace(b'"Ping":1', b'"Ping":2')) is None
 
 
@@ -527,28 +593,39 @@ def _hex_block(name):
 
 
 def test_protocol_doc_auth_vectors(keyed):
-    """The tag vectors of docs/PROTOCOL.md are what Python's hmac computes, and the server
-    (the C HMAC) accepts them."""
+    """The tag vectors of docs/PROTOCOL.md are what Python's hmac computes; the server (the C
+    HMAC) takes them as authentic (a signed 1004, their epoch being another run's), and answers
+    the same ping signed for its own epoch with the documented pong, its trailer aside."""
+    client, epoch = 0x0102030405060708, 0x1122334455667788
     ping = udp_header(2, 42)
     vec = _hex_block("auth-ping")
-    assert vec == udp_sign(KEY, ping, 1)
-    tag = hmac.new(KEY, vec[:-32], hashlib.sha256).digest()
-    assert vec[-32:] == tag
+    body = ping[:12] + b"\x01" + ping[13:] + struct.pack("<QQQ", client, epoch, 1)
+    assert vec == body + hmac.new(KEY, body, hashlib.sha256).digest()
+    assert vec == udp_sign(KEY, ping, client, epoch, 1)
+    pong = _hex_block("auth-pong")
+    assert pong[-32:] == hmac.new(KEY, pong[:-32], hashlib.sha256).digest()
     json_vec = _doc_block("auth-json-ping", "json-vector").strip().encode()
-    assert json_vec == json_sign(KEY, {"Ping": 1}, 1)
+    assert json_vec == json_sign(KEY, {"Ping": 1}, client, epoch, 1)
     doc = json_vec.replace(json_vec[-66:-2], b"0" * 64)
     assert json_vec[-66:-2] == hmac.new(KEY, doc, hashlib.sha256).hexdigest().encode()
-    # the server takes the vectors (from addresses that have not used counter 1 yet)
+    json_pong = _doc_block("auth-json-pong", "json-vector").strip().encode()
+    assert json_verify(KEY, json_pong) == (client, epoch, 1)
+    # the server verifies the vector's tag: a signed "new epoch", not "wrong tag"
     r = _udp(keyed.udp_port, vec, source="127.0.0.40")
-    cnt, plain = udp_verify(KEY, r)
-    assert cnt == 1 and decode_reply(plain)["kind"] == "pong"
-    assert _hex_block("auth-pong") == r
+    v = udp_verify(KEY, r)
+    assert v is not None and v[0] == client and v[2] == 1 and v[1] != epoch
+    assert decode_reply(v[3])["code"] == CODE_EPOCH
+    r = _udp(keyed.udp_port, udp_sign(KEY, ping, client, v[1], 2), source="127.0.0.40")
+    got = udp_verify(KEY, r)
+    assert got is not None and got[:3] == (client, v[1], 2)
+    assert r[:-56] == pong[:-56]  # the documented pong, but for the server's epoch
     with socket.create_connection((HOST, keyed.tcp_port), source_address=("127.0.0.41", 0)) as s:
         s.sendall(json_vec)
         s.shutdown(socket.SHUT_WR)
         raw = b"".join(iter(lambda: s.recv(65536), b""))
-    assert json_verify(KEY, raw) == 1 and json.loads(raw)["Pong"] == 1
-    assert raw == _doc_block("auth-json-pong", "json-vector").strip().encode()
+    got = json_verify(KEY, raw)
+    assert got is not None and got[0] == client and got[2] == 1 and \
+        json.loads(raw)["code"] == CODE_EPOCH
 
 
 # ---------------------------------------------------------------- limits and arguments
@@ -593,15 +670,23 @@ def test_cli_ranges(server_bin, args):
     assert r.returncode == 2 and args[0] in r.stderr, (args, r.stderr)
 
 
+_AUTH = b'"client": "0102030405060708", "epoch": "00000000000000ff", '
+_Z64 = b"0" * 64
+
+
 @pytest.mark.parametrize("text, words", [
-    (b'{"Ping": 1, "counter": 0, "tag": "' + b"0" * 64 + b'"}', "counter must be an integer from 1 to 2^53"),
-    (b'{"Ping": 1, "counter": 1.5, "tag": "' + b"0" * 64 + b'"}', "counter must be an integer"),
-    (b'{"Ping": 1, "counter": "1", "tag": "' + b"0" * 64 + b'"}', "counter must be an integer"),
-    (b'{"Ping": 1, "counter": 1, "tag": "' + b"A" * 64 + b'"}', "64 lowercase hex digits"),
-    (b'{"Ping": 1, "counter": 1, "tag": "' + b"0" * 63 + b'"}', "64 lowercase hex digits"),
-    (b'{"Ping": 1, "counter": 1}', '"counter" and "tag" go together'),
-    (b'{"Ping": 1, "tag": "' + b"0" * 64 + b'", "tag": "' + b"0" * 64 + b'"}', "duplicate field 'tag'"),
-    (b'{"counter": 1, "tag": "' + b"0" * 64 + b'"}', "expected Run, Ping or Kill"),
+    (b'{"Ping": 1, ' + _AUTH + b'"counter": 0, "tag": "' + _Z64 + b'"}', "counter must be an integer from 1 to 2^53"),
+    (b'{"Ping": 1, ' + _AUTH + b'"counter": 9007199254740993, "tag": "' + _Z64 + b'"}', "from 1 to 2^53"),
+    (b'{"Ping": 1, ' + _AUTH + b'"counter": 18446744073709551615, "tag": "' + _Z64 + b'"}', "from 1 to 2^53"),
+    (b'{"Ping": 1, ' + _AUTH + b'"counter": 1.5, "tag": "' + _Z64 + b'"}', "counter must be an integer"),
+    (b'{"Ping": 1, ' + _AUTH + b'"counter": "1", "tag": "' + _Z64 + b'"}', "counter must be an integer"),
+    (b'{"Ping": 1, ' + _AUTH + b'"counter": 1, "tag": "' + b"A" * 64 + b'"}', "64 lowercase hex digits"),
+    (b'{"Ping": 1, ' + _AUTH + b'"counter": 1, "tag": "' + b"0" * 63 + b'"}', "64 lowercase hex digits"),
+    (b'{"Ping": 1, "client": "01", "epoch": "00000000000000ff", "counter": 1, "tag": "' + _Z64 + b'"}',
+     "client must be a string of 16 lowercase hex digits"),
+    (b'{"Ping": 1, "counter": 1}', '"client", "epoch", "counter" and "tag" go together'),
+    (b'{"Ping": 1, "tag": "' + _Z64 + b'", "tag": "' + _Z64 + b'"}', "duplicate field 'tag'"),
+    (b'{' + _AUTH + b'"counter": 1, "tag": "' + _Z64 + b'"}', "expected Run, Ping or Kill"),
 ])
 def test_malformed_auth_fields(server_bin, build_dir, text, words):
     """The counter and tag fields are checked like any other (error 1000 naming the problem);

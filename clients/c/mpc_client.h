@@ -71,7 +71,7 @@ extern "C" {
 #define MPCC_HEADER_BYTES 16u        /* common header */
 #define MPCC_SOLVE_FIXED 40u         /* solve request before its arrays */
 #define MPCC_REPLY_FIXED 88u         /* solve reply before its arrays */
-#define MPCC_TRAILER_FIXED 16u       /* violation trailer before its array */
+#define MPCC_TRAILER_FIXED 32u       /* violation trailer before its array */
 #define MPCC_MAX_GROUPS 16u          /* constraint groups a reply carries at most */
 #define MPCC_PONG_FIXED 36u          /* pong before the solver name */
 #define MPCC_ERROR_FIXED 24u         /* error reply before its message */
@@ -94,6 +94,7 @@ extern "C" {
 #define MPCC_CODE_UNSUPPORTED_VERSION 1001u
 #define MPCC_CODE_STALE 1002u           /* waited longer than its bound; not solved */
 #define MPCC_CODE_AUTH 1003u            /* missing, wrong or replayed tag */
+#define MPCC_CODE_EPOCH 1004u           /* signed for another server epoch: sign again for the reply's */
 #define MPCC_CODE_INITIAL_GUESS 1600u
 #define MPCC_CODE_MULTIPLIERS 1700u
 #define MPCC_CODE_NOT_FINITE 1800u
@@ -110,8 +111,10 @@ extern "C" {
                           MPCC_SOLVE_REPLY_BYTES(nz, ny)),                     \
                MPCC_ERROR_FIXED + MPCC_MESSAGE_MAX)
 
-/* Authentication trailer (u64 counter, 32-byte tag) and a buffer for a signed exchange. */
-#define MPCC_TRAILER_BYTES 40u
+/* Authentication trailer (u64 client id, u64 epoch, u64 counter, 32-byte tag) and a buffer
+ * for a signed exchange. */
+#define MPCC_TRAILER_BYTES 56u
+#define MPCC_COUNTER_MAX 9007199254740992ull /* counters run from 1 to 2^53 */
 #define MPCC_KEY_BYTES 32u
 #define MPCC_UDP_AUTH_BUFFER_BYTES(np, nz, ny)                                              \
     (MPCC_SOLVE_REQUEST_BYTES(np, nz, ny) + MPCC_TRAILER_BYTES +                            \
@@ -160,6 +163,8 @@ typedef struct {
     uint32_t ngroups;                   /* constraint groups carried */
     int constraints_met;                /* 1: every group within its tolerance */
     double max_violation;               /* largest violation, constraints' own units */
+    double stationarity;                /* KKT stationarity residual (0: not measured) */
+    double complementarity;             /* KKT complementarity residual (0: not measured) */
     double group_violations[MPCC_MAX_GROUPS]; /* per group, the manifest's order */
     double *solution;                   /* caller array: nz values are written */
     size_t solution_cap;
@@ -190,6 +195,8 @@ typedef struct {
     int has_key;        /* 1 after mpcc_udp_set_key() */
     uint8_t key[32];    /* the server's key */
     uint64_t counter;   /* last counter sent */
+    uint64_t client_id; /* this client's id (random, nonzero), signed in every request */
+    uint64_t epoch;     /* the server's epoch, from its last signed reply (0: not known yet) */
 } mpcc_udp;
 
 /* ------------------------------------------------------------ byte order */
@@ -327,28 +334,60 @@ MPCC_API void mpcc_hmac_sha256(const uint8_t key[32], const uint8_t *msg, size_t
 }
 
 /* Appends the authentication trailer to the datagram buf[0 .. len) (header
- * byte 12 set, counter, tag). Returns the new length or MPCC_E_BUFFER. */
-MPCC_API long mpcc_sign_datagram(const uint8_t key[32], uint8_t *buf, size_t len, size_t cap, uint64_t counter) {
+ * byte 12 set; client id, epoch, counter, tag). Returns the new length or MPCC_E_BUFFER. */
+MPCC_API long mpcc_sign_datagram(const uint8_t key[32], uint8_t *buf, size_t len, size_t cap, uint64_t client,
+                                 uint64_t epoch, uint64_t counter) {
     if (buf == NULL || len < MPCC_HEADER_BYTES || cap < len + MPCC_TRAILER_BYTES) return MPCC_E_BUFFER;
     buf[12] = 1;
-    mpcc_put_u64(buf + len, counter);
-    mpcc_hmac_sha256(key, buf, len + 8, buf + len + 8);
+    mpcc_put_u64(buf + len, client);
+    mpcc_put_u64(buf + len + 8, epoch);
+    mpcc_put_u64(buf + len + 16, counter);
+    mpcc_hmac_sha256(key, buf, len + 24, buf + len + 24);
     return (long)(len + MPCC_TRAILER_BYTES);
 }
 
 /* Checks the trailer of buf[0 .. len): on a valid tag, clears header byte 12,
- * stores the counter and returns the length without the trailer; else -1. */
-MPCC_API long mpcc_verify_datagram(const uint8_t key[32], uint8_t *buf, size_t len, uint64_t *counter) {
+ * stores the client id, epoch and counter (each pointer may be NULL) and returns
+ * the length without the trailer; else -1. */
+MPCC_API long mpcc_verify_datagram(const uint8_t key[32], uint8_t *buf, size_t len, uint64_t *client,
+                                   uint64_t *epoch, uint64_t *counter) {
     uint8_t tag[32];
     unsigned diff = 0;
+    const uint8_t *t;
     int i;
     if (buf == NULL || len < MPCC_HEADER_BYTES + MPCC_TRAILER_BYTES || buf[12] != 1) return -1;
     mpcc_hmac_sha256(key, buf, len - 32, tag);
     for (i = 0; i < 32; ++i) diff |= (unsigned)(tag[i] ^ buf[len - 32 + (size_t)i]);
     if (diff != 0) return -1;
-    if (counter != NULL) *counter = mpcc_get_u64(buf + len - MPCC_TRAILER_BYTES);
+    t = buf + len - MPCC_TRAILER_BYTES;
+    if (client != NULL) *client = mpcc_get_u64(t);
+    if (epoch != NULL) *epoch = mpcc_get_u64(t + 8);
+    if (counter != NULL) *counter = mpcc_get_u64(t + 16);
     buf[12] = 0;
     return (long)(len - MPCC_TRAILER_BYTES);
+}
+
+/* A random nonzero client id (/dev/urandom; without it, the clocks and the process id, hashed). */
+MPCC_API uint64_t mpcc_random_client_id_(void) {
+    uint8_t b[32];
+    uint64_t id = 0;
+    size_t got = 0;
+    int i;
+    FILE *f = fopen("/dev/urandom", "rb");
+    if (f != NULL) {
+        got = fread(b, 1, 8, f);
+        fclose(f);
+    }
+    if (got != 8) {
+        struct { struct timespec a, b; long pid; } seed;
+        memset(&seed, 0, sizeof seed);
+        clock_gettime(CLOCK_MONOTONIC, &seed.a);
+        clock_gettime(CLOCK_REALTIME, &seed.b);
+        seed.pid = (long)getpid();
+        mpcc_hmac_sha256(b, (const uint8_t *)&seed, sizeof seed, b);
+    }
+    for (i = 0; i < 8; ++i) id = (id << 8) | b[i];
+    return id ? id : 1u;
 }
 
 /* ------------------------------------------------------------ encoding */
@@ -463,6 +502,8 @@ MPCC_API int mpcc_decode_solve_reply(const uint8_t *b, size_t len, mpcc_result *
         uint32_t flags = mpcc_get_u32(t + 4);
         res->ngroups = mpcc_get_u32(t);
         res->max_violation = mpcc_get_f64(t + 8);
+        res->stationarity = mpcc_get_f64(t + 16);
+        res->complementarity = mpcc_get_f64(t + 24);
         if (res->ngroups > MPCC_MAX_GROUPS || flags > 1u ||
             len != MPCC_REPLY_FIXED + MPCC_TRAILER_FIXED + 8u * ((size_t)res->nz + res->ny + res->ngroups))
             return MPCC_E_PROTOCOL;
@@ -507,6 +548,7 @@ MPCC_API const char *mpcc_status_name(uint32_t status) {
     case 5: return "GuardPreviousPlan";
     case 6: return "GuardFallback";
     case 7: return "NotConvergedInfeasible";
+    case 8: return "NotConvergedDiverged";
     default: return "Unknown";
     }
 }
@@ -570,6 +612,8 @@ MPCC_API int mpcc_udp_open(mpcc_udp *c, const char *host, uint16_t port, int tim
     c->next_id = 1;
     c->has_key = 0;
     c->counter = 0;
+    c->client_id = 0;
+    c->epoch = 0;
     if (mpcc_addr_(&sa, host, port) != MPCC_OK) return MPCC_E_ARGUMENT;
     c->fd = socket(AF_INET, SOCK_DGRAM, 0);
     if (c->fd < 0) return MPCC_E_SYSTEM;
@@ -583,14 +627,16 @@ MPCC_API int mpcc_udp_open(mpcc_udp *c, const char *host, uint16_t port, int tim
     return MPCC_OK;
 }
 
-/* Authenticate every request with the server's 32-byte key (docs/PROTOCOL.md 5).
- * Counters start at the wall clock in microseconds, so a restarted client
- * continues above its old ones. */
+/* Authenticate every request with the server's 32-byte key (docs/PROTOCOL.md 6).
+ * The client draws a random client id; it learns the server's epoch from the
+ * first signed reply. Counters start at the wall clock in microseconds. */
 MPCC_API void mpcc_udp_set_key(mpcc_udp *c, const uint8_t key[32]) {
     struct timespec ts;
     if (c == NULL || key == NULL) return;
     memcpy(c->key, key, 32);
     c->has_key = 1;
+    c->client_id = mpcc_random_client_id_();
+    c->epoch = 0;
     clock_gettime(CLOCK_REALTIME, &ts);
     c->counter = (uint64_t)ts.tv_sec * 1000000u + (uint64_t)(ts.tv_nsec / 1000);
 }
@@ -674,16 +720,18 @@ MPCC_API int mpcc_udp_exchange(mpcc_udp *c, const uint8_t *req, size_t req_len, 
 }
 
 /* A signed exchange: req[0 .. plain_len) is the plain request (req_cap >=
- * plain_len + 40), signed afresh with a new counter on every attempt; a
- * reply counts only with a valid tag and this counter (its trailer is then
- * stripped), or as the server's unauthenticated error 1003. */
+ * plain_len + 56), signed afresh with a new counter on every attempt; a
+ * reply counts only with a valid tag, this client id and this counter (its
+ * trailer is then stripped, its epoch kept), or as the server's
+ * unauthenticated error 1003. A signed 1004 (a new server epoch) makes the
+ * client sign again for the reply's epoch, once. */
 MPCC_API int mpcc_udp_exchange_signed_(mpcc_udp *c, uint8_t *req, size_t plain_len, size_t req_cap,
                                        uint32_t request_id, uint8_t *reply, size_t reply_cap,
                                        size_t *reply_len) {
-    int attempt;
+    int attempt, resigned = 0;
     for (attempt = 0; attempt <= c->retries; ++attempt) {
-        uint64_t counter = mpcc_udp_next_counter_(c), got = 0;
-        long n = mpcc_sign_datagram(c->key, req, plain_len, req_cap, counter);
+        uint64_t counter = mpcc_udp_next_counter_(c), got = 0, got_client = 0, got_epoch = 0;
+        long n = mpcc_sign_datagram(c->key, req, plain_len, req_cap, c->client_id, c->epoch, counter);
         long deadline = mpcc_now_ms_() + c->timeout_ms;
         ssize_t sent;
         if (n < 0) return (int)n;
@@ -713,8 +761,15 @@ MPCC_API int mpcc_udp_exchange_signed_(mpcc_udp *c, uint8_t *req, size_t plain_l
                 continue; /* not a reply of the server: dropped */
             id = mpcc_get_u32(reply + 8);
             if (id != request_id && id != 0) continue;
-            plain = mpcc_verify_datagram(c->key, reply, (size_t)r, &got);
-            if (plain >= 0 && got == counter) {
+            plain = mpcc_verify_datagram(c->key, reply, (size_t)r, &got_client, &got_epoch, &got);
+            if (plain >= 0 && got == counter && got_client == c->client_id) {
+                c->epoch = got_epoch;
+                if (!resigned && (size_t)plain >= MPCC_ERROR_FIXED && reply[5] == MPCC_T_ERROR &&
+                    mpcc_get_u32(reply + 16) == MPCC_CODE_EPOCH) {
+                    resigned = 1; /* a new server epoch: sign again for it */
+                    --attempt;
+                    break;
+                }
                 *reply_len = (size_t)plain;
                 return MPCC_OK;
             }
@@ -901,34 +956,43 @@ MPCC_API int mpcc_json_error_(const char *json, mpcc_error *err) {
     return MPCC_E_SERVER;
 }
 
-/* A key for TCP requests and its counter (the wall clock in microseconds, then increasing). */
+/* A key for TCP requests: the client id, the server epoch learnt from its last signed
+ * reply, and the counter (the wall clock in microseconds, then increasing). */
 typedef struct {
     uint8_t key[32];
     uint64_t counter;
+    uint64_t client_id;  /* random, nonzero */
+    uint64_t epoch;      /* 0: not known yet */
+    int resign;          /* internal: 1 after a signed 1004 */
 } mpcc_key;
 
 MPCC_API void mpcc_key_init(mpcc_key *k, const uint8_t key[32]) {
     struct timespec ts;
     memcpy(k->key, key, 32);
+    k->client_id = mpcc_random_client_id_();
+    k->epoch = 0;
+    k->resign = 0;
     clock_gettime(CLOCK_REALTIME, &ts);
     k->counter = (uint64_t)ts.tv_sec * 1000000u + (uint64_t)(ts.tv_nsec / 1000);
 }
 
 /* Sends the JSON object buf[0 .. len) signed with k (or plain when k is NULL)
  * and reads the reply into buf (cap bytes, NUL-terminated). With a key, the
- * reply must carry a valid tag for this request's counter; its "counter" and
- * "tag" fields are then removed. A refusal the server could not sign (error
- * 1003) is passed on as it is. */
+ * reply must carry a valid tag for this request's client id and counter; its
+ * epoch is kept, and its "client", "epoch", "counter" and "tag" members are
+ * then removed. A signed 1004 sets k->resign (the caller signs again). A
+ * refusal the server could not sign (error 1003) is passed on as it is. */
 MPCC_API int mpcc_tcp_exchange_key_(const char *host, uint16_t port, int timeout_ms, mpcc_key *k, char *buf,
                                     size_t len, size_t cap, size_t *reply_len) {
     static const char hexd[] = "0123456789abcdef";
     uint8_t tag[32];
     char got[64];
     size_t pos, n = 0, i, c0;
-    uint64_t counter, rc_counter;
+    uint64_t counter, rc_counter, rc_client = 0, rc_epoch = 0;
     unsigned diff = 0;
     int w, rc;
     if (k == NULL) return mpcc_tcp_exchange(host, port, timeout_ms, buf, len, buf, cap, reply_len);
+    k->resign = 0;
     if (len < 2 || buf[len - 1] != '}') return MPCC_E_ARGUMENT;
     {
         struct timespec ts;
@@ -938,7 +1002,9 @@ MPCC_API int mpcc_tcp_exchange_key_(const char *host, uint16_t port, int timeout
         k->counter = now > k->counter ? now : k->counter + 1;
         counter = k->counter;
     }
-    w = snprintf(buf + len - 1, cap - (len - 1), ",\"counter\":%llu,\"tag\":\"", (unsigned long long)counter);
+    w = snprintf(buf + len - 1, cap - (len - 1),
+                 ",\"client\":\"%016llx\",\"epoch\":\"%016llx\",\"counter\":%llu,\"tag\":\"",
+                 (unsigned long long)k->client_id, (unsigned long long)k->epoch, (unsigned long long)counter);
     if (w < 0 || len - 1 + (size_t)w + 67 > cap) return MPCC_E_BUFFER;
     pos = len - 1 + (size_t)w;
     memset(buf + pos, '0', 64);
@@ -954,23 +1020,40 @@ MPCC_API int mpcc_tcp_exchange_key_(const char *host, uint16_t port, int timeout
     rc = mpcc_tcp_exchange(host, port, timeout_ms, buf, len, buf, cap, &n);
     if (rc != MPCC_OK) return rc;
     *reply_len = n;
-    /* the reply ends with ,"counter":N,"tag":"<64 hex digits>"} */
-    if (n < 90 || buf[n - 1] != '}' || buf[n - 2] != '"' || strncmp(buf + n - 73, "\"tag\":\"", 7) != 0 ||
+    /* the reply ends with ,"client":"<16>","epoch":"<16>","counter":N,"tag":"<64 hex digits>"} */
+    if (n < 140 || buf[n - 1] != '}' || buf[n - 2] != '"' || strncmp(buf + n - 73, "\"tag\":\"", 7) != 0 ||
         buf[n - 74] != ',')
         goto unsigned_reply;
     c0 = n - 75;
     while (c0 > 0 && buf[c0] >= '0' && buf[c0] <= '9') --c0;
-    if (c0 < 11 || strncmp(buf + c0 - 10, ",\"counter\":", 11) != 0) goto unsigned_reply;
+    if (c0 < 60 || strncmp(buf + c0 - 10, ",\"counter\":", 11) != 0) goto unsigned_reply;
     rc_counter = strtoull(buf + c0 + 1, NULL, 10);
+    /* ,"client":"<16>","epoch":"<16>" before it: 11 + 16 + 11 + 16 + 1 = 55 bytes */
+    if (strncmp(buf + c0 - 10 - 55, ",\"client\":\"", 11) != 0 ||
+        strncmp(buf + c0 - 10 - 28, "\",\"epoch\":\"", 11) != 0 || buf[c0 - 11] != '"')
+        goto unsigned_reply;
+    {
+        char hex[17];
+        memcpy(hex, buf + c0 - 10 - 44, 16);
+        hex[16] = '\0';
+        rc_client = strtoull(hex, NULL, 16);
+        memcpy(hex, buf + c0 - 10 - 17, 16);
+        rc_epoch = strtoull(hex, NULL, 16);
+    }
     memcpy(got, buf + n - 66, 64);
     memset(buf + n - 66, '0', 64);
     mpcc_hmac_sha256(k->key, (const uint8_t *)buf, n, tag);
     for (i = 0; i < 32; ++i)
         diff |= (unsigned)(got[2 * i] ^ hexd[tag[i] >> 4]) | (unsigned)(got[2 * i + 1] ^ hexd[tag[i] & 15]);
-    if (diff != 0 || rc_counter != counter) goto unsigned_reply;
-    buf[c0 - 10] = '}';
-    buf[c0 - 9] = '\0';
-    *reply_len = c0 - 9;
+    if (diff != 0 || rc_counter != counter || rc_client != k->client_id) goto unsigned_reply;
+    k->epoch = rc_epoch;
+    buf[c0 - 10 - 55] = '}';
+    buf[c0 - 10 - 54] = '\0';
+    *reply_len = c0 - 10 - 54;
+    {
+        mpcc_error e;
+        if (mpcc_json_error_(buf, &e) == MPCC_E_SERVER && e.code == MPCC_CODE_EPOCH) k->resign = 1;
+    }
     return MPCC_OK;
 unsigned_reply:
     {
@@ -987,9 +1070,13 @@ MPCC_API int mpcc_tcp_ping_key(const char *host, uint16_t port, int timeout_ms, 
     size_t n = 0;
     const char *v;
     int rc;
-    snprintf(reply, sizeof reply, "{\"Ping\":%d}", value);
-    rc = mpcc_tcp_exchange_key_(host, port, timeout_ms, k, reply, strlen(reply), sizeof reply, &n);
-    if (rc != MPCC_OK) return rc;
+    int attempt;
+    for (attempt = 0; attempt < 2; ++attempt) {
+        snprintf(reply, sizeof reply, "{\"Ping\":%d}", value);
+        rc = mpcc_tcp_exchange_key_(host, port, timeout_ms, k, reply, strlen(reply), sizeof reply, &n);
+        if (rc != MPCC_OK) return rc;
+        if (k == NULL || !k->resign) break; /* else: signed again for the new epoch */
+    }
     if (mpcc_json_error_(reply, NULL) == MPCC_E_SERVER) return MPCC_E_SERVER;
     v = mpcc_json_field_(reply, "Pong");
     if (v == NULL) return MPCC_E_PROTOCOL;
@@ -1026,42 +1113,44 @@ MPCC_API int mpcc_json_put_array_(char *buf, size_t cap, size_t *off, const char
 MPCC_API int mpcc_tcp_solve_key(const char *host, uint16_t port, int timeout_ms, mpcc_key *key,
                                 const mpcc_request *req, mpcc_result *res, mpcc_error *err, char *buf,
                                 size_t cap) {
-    static const char *const names[] = {"Converged", "NotConvergedIterations", "NotConvergedOutOfTime",
-                                        "NotFiniteInput", "NotConvergedNotFiniteComputation"};
     size_t off, n = 0;
     long cnt;
-    int rc, w;
+    int rc, w, attempt;
     uint32_t i;
     const char *v;
     if (req == NULL || res == NULL || buf == NULL || cap < 16) return MPCC_E_ARGUMENT;
-    off = (size_t)snprintf(buf, cap, "{\"Run\":{");
-    if ((rc = mpcc_json_put_array_(buf, cap, &off, "parameter", req->parameter, req->np)) != MPCC_OK) return rc;
-    if (req->initial_guess != NULL &&
-        (rc = mpcc_json_put_array_(buf, cap, &off, "initial_guess", req->initial_guess, req->nz0)) != MPCC_OK)
-        return rc;
-    if (req->initial_multipliers != NULL &&
-        (rc = mpcc_json_put_array_(buf, cap, &off, "initial_lagrange_multipliers", req->initial_multipliers,
-                                   req->ny0)) != MPCC_OK)
-        return rc;
-    if (req->has_penalty) {
-        w = snprintf(buf + off, cap - off, ",\"initial_penalty\":%.17g", req->initial_penalty);
-        if (w < 0 || (size_t)w >= cap - off) return MPCC_E_BUFFER;
-        off += (size_t)w;
+    for (attempt = 0; attempt < 2; ++attempt) {
+        off = (size_t)snprintf(buf, cap, "{\"Run\":{");
+        if ((rc = mpcc_json_put_array_(buf, cap, &off, "parameter", req->parameter, req->np)) != MPCC_OK) return rc;
+        if (req->initial_guess != NULL &&
+            (rc = mpcc_json_put_array_(buf, cap, &off, "initial_guess", req->initial_guess, req->nz0)) != MPCC_OK)
+            return rc;
+        if (req->initial_multipliers != NULL &&
+            (rc = mpcc_json_put_array_(buf, cap, &off, "initial_lagrange_multipliers", req->initial_multipliers,
+                                       req->ny0)) != MPCC_OK)
+            return rc;
+        if (req->has_penalty) {
+            w = snprintf(buf + off, cap - off, ",\"initial_penalty\":%.17g", req->initial_penalty);
+            if (w < 0 || (size_t)w >= cap - off) return MPCC_E_BUFFER;
+            off += (size_t)w;
+        }
+        if (off + 3 > cap) return MPCC_E_BUFFER;
+        buf[off++] = '}';
+        buf[off++] = '}';
+        buf[off] = '\0';
+        /* the reply may overwrite the request: it is sent before the reply is read */
+        rc = mpcc_tcp_exchange_key_(host, port, timeout_ms, key, buf, off, cap, &n);
+        if (rc != MPCC_OK) return rc;
+        if (key == NULL || !key->resign) break; /* else: built and signed again for the new epoch */
     }
-    if (off + 3 > cap) return MPCC_E_BUFFER;
-    buf[off++] = '}';
-    buf[off++] = '}';
-    buf[off] = '\0';
-    /* the reply may overwrite the request: it is sent before the reply is read */
-    rc = mpcc_tcp_exchange_key_(host, port, timeout_ms, key, buf, off, cap, &n);
-    if (rc != MPCC_OK) return rc;
     if (mpcc_json_error_(buf, err) == MPCC_E_SERVER) return MPCC_E_SERVER;
     v = mpcc_json_field_(buf, "exit_status");
     if (v == NULL || *v != '"') return MPCC_E_PROTOCOL;
     res->status = 99;
-    for (i = 0; i < 5; ++i) {
-        size_t k = strlen(names[i]);
-        if (strncmp(v + 1, names[i], k) == 0 && v[1 + k] == '"') res->status = i;
+    for (i = 0; i < 9; ++i) {
+        const char *name = mpcc_status_name(i);
+        size_t k = strlen(name);
+        if (strncmp(v + 1, name, k) == 0 && v[1 + k] == '"') res->status = i;
     }
 #define MPCC_JSON_NUM_(field, conv)                                  \
     do {                                                             \
@@ -1078,6 +1167,10 @@ MPCC_API int mpcc_tcp_solve_key(const char *host, uint16_t port, int timeout_ms,
     MPCC_JSON_NUM_(penalty, strtod(f_, NULL));
     MPCC_JSON_NUM_(cost, strtod(f_, NULL));
 #undef MPCC_JSON_NUM_
+    v = mpcc_json_field_(buf, "stationarity");
+    res->stationarity = v != NULL ? strtod(v, NULL) : 0.0;
+    v = mpcc_json_field_(buf, "complementarity");
+    res->complementarity = v != NULL ? strtod(v, NULL) : 0.0;
     res->request_id = 0;
     res->nu = 0; /* not carried by the JSON protocol */
     cnt = mpcc_json_array_(mpcc_json_field_(buf, "solution"), res->solution, res->solution_cap);

@@ -3,6 +3,7 @@ package mpcclient
 import (
 	"bytes"
 	"crypto/hmac"
+	"crypto/rand"
 	"crypto/sha256"
 	"encoding/binary"
 	"encoding/hex"
@@ -17,32 +18,64 @@ import (
 )
 
 // Authentication (docs/PROTOCOL.md, section 6): with a key, every request
-// carries a counter and an HMAC-SHA256 tag, and every reply is believed only
-// with a valid tag for the request's counter.
+// carries the client's id, the server's epoch, a counter and an HMAC-SHA256
+// tag, and every reply is believed only with a valid tag for the request's
+// client id and counter. The epoch is learnt from the server's signed replies
+// (a signed 1004 asks the client to sign again for it).
 
 const (
 	KeyBytes     = 32 // bytes of a server key
-	TrailerBytes = 40 // u64 counter + 32-byte tag after a datagram
+	TrailerBytes = 56 // u64 client id, u64 epoch, u64 counter, 32-byte tag after a datagram
 	authByte     = 12 // header byte that is 1 when a trailer follows
 	CodeStale    = 1002
 	CodeAuth     = 1003
+	CodeEpoch    = 1004 // signed for another server epoch: sign again for the reply's
+	// KeyMinDistinct: a key with fewer different byte values is refused as weak.
+	KeyMinDistinct = 8
 )
+
+// Trailer is what a signed datagram or JSON document carries besides its tag.
+type Trailer struct {
+	Client, Epoch, Counter uint64
+}
 
 // ErrAuthentication: a reply did not carry a valid tag for the request.
 var ErrAuthentication = errors.New("mpcclient: reply without a valid tag for this request")
 
-// ReadKeyFile reads a key file: 64 hex digits (whitespace around them allowed).
+// ReadKeyFile reads a key file: 64 hex digits (whitespace around them allowed). As the
+// server, it refuses a file writable by its group or others, and a weak key.
 func ReadKeyFile(path string) ([]byte, error) {
+	st, err := os.Stat(path)
+	if err != nil {
+		return nil, err
+	}
+	if st.Mode().Perm()&0o022 != 0 {
+		return nil, fmt.Errorf("mpcclient: key file %s is writable by its group or others (mode %03o): chmod 600 it",
+			path, st.Mode().Perm())
+	}
 	b, err := os.ReadFile(path)
 	if err != nil {
 		return nil, err
 	}
 	s := strings.TrimSpace(string(b))
 	k, err := hex.DecodeString(s)
-	if err != nil || len(k) != KeyBytes {
+	if err != nil || len(k) != KeyBytes || len(b) > 4096 {
 		return nil, fmt.Errorf("mpcclient: key file %s: expected 64 hex digits (a 32-byte key)", path)
 	}
+	if WeakKey(k) {
+		return nil, fmt.Errorf("mpcclient: key file %s holds a weak key (fewer than %d different byte values)",
+			path, KeyMinDistinct)
+	}
 	return k, nil
+}
+
+// WeakKey is true for a trivially weak key: fewer than KeyMinDistinct different byte values.
+func WeakKey(k []byte) bool {
+	seen := map[byte]bool{}
+	for _, b := range k {
+		seen[b] = true
+	}
+	return len(seen) < KeyMinDistinct
 }
 
 func checkKey(key []byte) error {
@@ -52,10 +85,36 @@ func checkKey(key []byte) error {
 	return nil
 }
 
-// counter hands out strictly increasing counters starting at the wall clock in microseconds.
+// counter is a keyed client's identity: a random client id (drawn on first use), the
+// server epoch from its last signed reply, and strictly increasing counters starting
+// at the wall clock in microseconds.
 type counter struct {
-	mu   sync.Mutex
-	last uint64
+	mu     sync.Mutex
+	last   uint64
+	client uint64
+	epoch  uint64
+}
+
+// ids returns the client id (drawn on first use) and the epoch to sign for.
+func (c *counter) ids() (uint64, uint64) {
+	c.mu.Lock()
+	defer c.mu.Unlock()
+	for c.client == 0 {
+		var b [8]byte
+		if _, err := rand.Read(b[:]); err != nil {
+			c.client = uint64(time.Now().UnixNano()) | 1
+			break
+		}
+		c.client = binary.LittleEndian.Uint64(b[:])
+	}
+	return c.client, c.epoch
+}
+
+// learn keeps the epoch of a verified reply.
+func (c *counter) learn(epoch uint64) {
+	c.mu.Lock()
+	c.epoch = epoch
+	c.mu.Unlock()
 }
 
 func (c *counter) next() uint64 {
@@ -76,59 +135,76 @@ func tag(key, msg []byte) []byte {
 	return m.Sum(nil)
 }
 
-// SignDatagram returns msg with header byte 12 set and the trailer (counter, tag) appended.
-func SignDatagram(key, msg []byte, counter uint64) []byte {
+// SignDatagram returns msg with header byte 12 set and the trailer (client id, epoch,
+// counter, tag) appended.
+func SignDatagram(key, msg []byte, tr Trailer) []byte {
 	out := make([]byte, len(msg), len(msg)+TrailerBytes)
 	copy(out, msg)
 	out[authByte] = 1
-	out = binary.LittleEndian.AppendUint64(out, counter)
+	out = binary.LittleEndian.AppendUint64(out, tr.Client)
+	out = binary.LittleEndian.AppendUint64(out, tr.Epoch)
+	out = binary.LittleEndian.AppendUint64(out, tr.Counter)
 	return append(out, tag(key, out)...)
 }
 
-// VerifyDatagram checks a signed datagram; it returns the counter and the
-// datagram without its trailer (byte 12 cleared), or ok = false.
-func VerifyDatagram(key, d []byte) (uint64, []byte, bool) {
+// VerifyDatagram checks a signed datagram; it returns its trailer and the
+// datagram without it (byte 12 cleared), or ok = false.
+func VerifyDatagram(key, d []byte) (Trailer, []byte, bool) {
 	if len(d) < HeaderBytes+TrailerBytes || d[authByte] != 1 {
-		return 0, nil, false
+		return Trailer{}, nil, false
 	}
 	body, t := d[:len(d)-32], d[len(d)-32:]
 	if !hmac.Equal(tag(key, body), t) {
-		return 0, nil, false
+		return Trailer{}, nil, false
 	}
-	c := binary.LittleEndian.Uint64(body[len(body)-8:])
-	plain := append([]byte(nil), body[:len(body)-8]...)
+	n := len(body) - 24
+	tr := Trailer{binary.LittleEndian.Uint64(body[n:]), binary.LittleEndian.Uint64(body[n+8:]),
+		binary.LittleEndian.Uint64(body[n+16:])}
+	plain := append([]byte(nil), body[:n]...)
 	plain[authByte] = 0
-	return c, plain, true
+	return tr, plain, true
 }
 
 var zeros64 = bytes.Repeat([]byte("0"), 64)
 
-// SignJSON adds "counter" and "tag" to the JSON object doc (the tag over the
-// document with its 64 digits as zeros).
-func SignJSON(key, doc []byte, counter uint64) ([]byte, error) {
+// SignJSON adds "client", "epoch", "counter" and, last, "tag" to the JSON object doc
+// (the tag over the document with its 64 digits as zeros).
+func SignJSON(key, doc []byte, tr Trailer) ([]byte, error) {
 	doc = bytes.TrimSpace(doc)
 	if len(doc) < 2 || doc[len(doc)-1] != '}' {
 		return nil, errors.New("mpcclient: only a JSON object can carry a tag")
 	}
-	head := append(append([]byte(nil), doc[:len(doc)-1]...), []byte(fmt.Sprintf(`,"counter":%d,"tag":"`, counter))...)
+	head := append(append([]byte(nil), doc[:len(doc)-1]...), []byte(fmt.Sprintf(
+		`,"client":"%016x","epoch":"%016x","counter":%d,"tag":"`, tr.Client, tr.Epoch, tr.Counter))...)
 	full := append(append(append([]byte(nil), head...), zeros64...), '"', '}')
 	t := hex.EncodeToString(tag(key, full))
 	return append(append(head, t...), '"', '}'), nil
 }
 
-var replyTag = regexp.MustCompile(`,"counter":([0-9]+),"tag":"([0-9a-f]{64})"}$`)
+var replyTag = regexp.MustCompile(`,"client":"([0-9a-f]{16})","epoch":"([0-9a-f]{16})","counter":([0-9]+),"tag":"([0-9a-f]{64})"}$`)
 
-// VerifyJSON checks a signed JSON reply; it returns its counter, or ok = false.
-func VerifyJSON(key, raw []byte) (uint64, bool) {
+// VerifyJSON checks a signed JSON reply; it returns its trailer, or ok = false.
+func VerifyJSON(key, raw []byte) (Trailer, bool) {
 	m := replyTag.FindSubmatchIndex(raw)
 	if m == nil {
-		return 0, false
+		return Trailer{}, false
 	}
-	doc := append(append(append([]byte(nil), raw[:m[4]]...), zeros64...), raw[m[5]:]...)
+	doc := append(append(append([]byte(nil), raw[:m[8]]...), zeros64...), raw[m[9]:]...)
 	want := hex.EncodeToString(tag(key, doc))
-	if !hmac.Equal([]byte(want), raw[m[4]:m[5]]) {
-		return 0, false
+	if !hmac.Equal([]byte(want), raw[m[8]:m[9]]) {
+		return Trailer{}, false
 	}
-	c, err := strconv.ParseUint(string(raw[m[2]:m[3]]), 10, 64)
-	return c, err == nil
+	cl, err1 := strconv.ParseUint(string(raw[m[2]:m[3]]), 16, 64)
+	ep, err2 := strconv.ParseUint(string(raw[m[4]:m[5]]), 16, 64)
+	c, err3 := strconv.ParseUint(string(raw[m[6]:m[7]]), 10, 64)
+	return Trailer{cl, ep, c}, err1 == nil && err2 == nil && err3 == nil
+}
+
+// stripAuth removes the trailing ,"client":..,"tag":"..." members of a verified reply.
+func stripAuth(raw []byte) []byte {
+	m := replyTag.FindIndex(raw)
+	if m == nil {
+		return raw
+	}
+	return append(append([]byte(nil), raw[:m[0]]...), '}')
 }

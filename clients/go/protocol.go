@@ -27,7 +27,7 @@ const (
 	SolveFixedBytes = 40
 	ReplyFixedBytes = 88
 	// TrailerFixedBytes is the violation trailer's size before its array.
-	TrailerFixedBytes = 16
+	TrailerFixedBytes = 32
 	// MaxGroups bounds the constraint groups a reply carries.
 	MaxGroups       = 16
 	PongFixedBytes  = 36
@@ -64,7 +64,7 @@ var Magic = [4]byte{'M', 'P', 'C', '1'}
 // StatusNames maps the numeric exit status of a UDP reply to its JSON name.
 var StatusNames = []string{"Converged", "NotConvergedIterations", "NotConvergedOutOfTime",
 	"NotFiniteInput", "NotConvergedNotFiniteComputation", "GuardPreviousPlan", "GuardFallback",
-	"NotConvergedInfeasible"}
+	"NotConvergedInfeasible", "NotConvergedDiverged"}
 
 // StatusName is the name of a numeric exit status ("Unknown(N)" when not defined).
 func StatusName(s uint32) string {
@@ -131,6 +131,9 @@ type Result struct {
 	Cost                float64   `json:"cost"`
 	// MaxViolation is the largest constraint violation, in the constraints' own units.
 	MaxViolation float64 `json:"max_violation"`
+	// Stationarity and Complementarity are the KKT residuals the solver measured (0: not measured).
+	Stationarity    float64 `json:"stationarity"`
+	Complementarity float64 `json:"complementarity"`
 	// GroupViolations holds each group's largest violation (TCP: by name; UDP: by index, "0", "1", ...).
 	GroupViolations map[string]float64 `json:"group_violations"`
 	// ConstraintsMet is true when every group is within its tolerance.
@@ -297,6 +300,8 @@ func DecodeSolveReply(b []byte) (*Result, error) {
 		return nil, malformed("solve reply of %d bytes for nz %d, ny %d, %d groups", len(b), nz, ny, ng)
 	}
 	r.MaxViolation = f(int(t) + 8)
+	r.Stationarity = f(int(t) + 16)
+	r.Complementarity = f(int(t) + 24)
 	r.ConstraintsMet = flags == 1
 	r.GroupViolations = make(map[string]float64, ng)
 	for i := uint64(0); i < ng; i++ {

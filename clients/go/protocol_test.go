@@ -161,6 +161,9 @@ func TestDecodeSolveReply(t *testing.T) {
 	if u0 := r.U0(); len(u0) != 2 || u0[0] != 1 || u0[1] != -2 {
 		t.Fatalf("u0 %v", u0)
 	}
+	if r.Stationarity != 0.0625 || r.Complementarity != 0.125 {
+		t.Fatalf("stationarity %v, complementarity %v", r.Stationarity, r.Complementarity)
+	}
 	if !r.ConstraintsMet || r.MaxViolation != 0 || len(r.GroupViolations) != 1 || r.GroupViolations["0"] != 0 {
 		t.Fatalf("violation trailer: met %v max %v groups %v", r.ConstraintsMet, r.MaxViolation, r.GroupViolations)
 	}

@@ -95,7 +95,8 @@ func errorReply(raw []byte) *ServerError {
 }
 
 // signed sends doc, signed when the client has a key, and returns the reply
-// (its tag checked, and "counter" and "tag" still in it).
+// (its tag checked, and its authentication members removed). A signed 1004
+// (a new server epoch) is answered by signing again, once.
 func (c *TCPClient) signed(doc []byte) ([]byte, error) {
 	if c.Key == nil {
 		return c.Request(doc)
@@ -103,8 +104,17 @@ func (c *TCPClient) signed(doc []byte) ([]byte, error) {
 	if err := checkKey(c.Key); err != nil {
 		return nil, err
 	}
+	raw, err := c.signedOnce(doc)
+	if se := errorReply(raw); err == nil && se != nil && se.Code == CodeEpoch {
+		raw, err = c.signedOnce(doc)
+	}
+	return raw, err
+}
+
+func (c *TCPClient) signedOnce(doc []byte) ([]byte, error) {
+	client, epoch := c.counter.ids()
 	cnt := c.counter.next()
-	body, err := SignJSON(c.Key, doc, cnt)
+	body, err := SignJSON(c.Key, doc, Trailer{client, epoch, cnt})
 	if err != nil {
 		return nil, err
 	}
@@ -112,8 +122,9 @@ func (c *TCPClient) signed(doc []byte) ([]byte, error) {
 	if err != nil {
 		return nil, err
 	}
-	if got, ok := VerifyJSON(c.Key, raw); ok && got == cnt {
-		return raw, nil
+	if got, ok := VerifyJSON(c.Key, raw); ok && got.Counter == cnt && got.Client == client {
+		c.counter.learn(got.Epoch)
+		return stripAuth(raw), nil
 	}
 	if se := errorReply(raw); se != nil && se.Code == CodeAuth {
 		se.Message += " (unauthenticated reply)"

@@ -65,11 +65,14 @@ func (c *UDPClient) exchange(msg []byte, id uint32) ([]byte, error) {
 	if err := checkKey(c.Key); err != nil {
 		return nil, err
 	}
+	resigned := false
 	for attempt := 0; attempt <= c.Retries; attempt++ {
-		out, cnt := msg, uint64(0)
+		out, cnt, client := msg, uint64(0), uint64(0)
 		if c.Key != nil {
+			var epoch uint64
+			client, epoch = c.counter.ids()
 			cnt = c.counter.next()
-			out = SignDatagram(c.Key, msg, cnt)
+			out = SignDatagram(c.Key, msg, Trailer{client, epoch, cnt})
 		}
 		if _, err := c.conn.Write(out); err != nil {
 			return nil, err
@@ -98,7 +101,13 @@ func (c *UDPClient) exchange(msg []byte, id uint32) ([]byte, error) {
 				if c.Key == nil {
 					return append([]byte(nil), r...), nil
 				}
-				if got, plain, ok := VerifyDatagram(c.Key, r); ok && got == cnt {
+				if got, plain, ok := VerifyDatagram(c.Key, r); ok && got.Counter == cnt && got.Client == client {
+					c.counter.learn(got.Epoch)
+					if !resigned && plain[5] == TypeError && len(plain) >= 24 && le.Uint32(plain[16:]) == CodeEpoch {
+						resigned = true // a new server epoch: sign again for it
+						attempt--
+						break
+					}
 					return plain, nil
 				}
 				if r[5] == TypeError && r[authByte] == 0 && n >= 24 && le.Uint32(r[16:]) == CodeAuth {

@@ -86,6 +86,8 @@ int fake_solver_solve(void *solver, const double *p, const double *z0, const dou
         if (fabs(p[i]) - 10.0 > s->violation[0]) s->violation[0] = fabs(p[i]) - 10.0;
     info->max_violation = s->violation[0];
     info->constraints_met = s->violation[0] <= 1e-3;
+    info->stationarity = 0.0625;
+    info->complementarity = 0.125;
     y_out[0] = y0 ? y0[0] + 1.0 : 0.5;
     memcpy(z_out, z, sizeof z);
     if (p[0] != 777.0) {

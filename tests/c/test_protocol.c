@@ -14,6 +14,7 @@
 
 #include "fake_solver.h"
 #include "json.h"
+#include "mpc_auth.h"
 #include "mpc_protocol.h"
 
 #include "check.h"
@@ -162,6 +163,73 @@ static char *read_file(const char *path)
     return buf;
 }
 
+/*
+ * The authentication vectors of section 6: the trailer holds the documented client id, epoch
+ * and counter, the plain part of the pong is the encoder's, and every tag is the one
+ * mpc_hmac_sha256 computes (the vectors themselves are computed with Python's hmac).
+ */
+static void test_doc_auth_vectors(const char *doc)
+{
+    static const char *const names[2] = {"auth-ping", "auth-pong"};
+    static const char *const json_names[2] = {"auth-json-ping", "auth-json-pong"};
+    static const unsigned char trailer[24] = {8, 7, 6, 5, 4, 3, 2, 1, 0x88, 0x77, 0x66, 0x55,
+                                              0x44, 0x33, 0x22, 0x11, 1, 0, 0, 0, 0, 0, 0, 0};
+    unsigned char key[32], tag[32];
+    int i;
+    for (i = 0; i < 32; i++)
+        key[i] = (unsigned char)i;
+    for (i = 0; i < 2; i++) {
+        unsigned char b[256], plain[256];
+        size_t n = 0, m;
+        fixture f;
+        CHECK(doc_vector(doc, names[i], b, sizeof b, &n) == 0 && n >= 16 + MPC_UDP_TRAILER_SIZE,
+              "vector %s missing", names[i]);
+        if (n < 16 + MPC_UDP_TRAILER_SIZE)
+            continue;
+        CHECK(b[MPC_UDP_AUTH_BYTE] == 1, "%s: byte 12", names[i]);
+        CHECK(memcmp(b + n - MPC_UDP_TRAILER_SIZE, trailer, sizeof trailer) == 0,
+              "%s: client id, epoch, counter", names[i]);
+        mpc_hmac_sha256(key, sizeof key, b, n - 32, tag);
+        CHECK(memcmp(tag, b + n - 32, 32) == 0, "%s: the tag is HMAC-SHA256 of the rest", names[i]);
+        fixture_init(&f);
+        memcpy(plain, b, n - MPC_UDP_TRAILER_SIZE);
+        plain[MPC_UDP_AUTH_BYTE] = 0;
+        m = i == 0 ? mpc_udp_encode_ping(b, sizeof b, 42)
+                   : mpc_udp_encode_pong(b, sizeof b, 42, &f.view);
+        CHECK(m == n - MPC_UDP_TRAILER_SIZE && memcmp(b, plain, m) == 0, "%s: plain part",
+              names[i]);
+    }
+    for (i = 0; i < 2; i++) {
+        char tagname[64], text[512];
+        const char *s, *e, *t;
+        size_t n;
+        unsigned char got[32];
+        snprintf(tagname, sizeof tagname, "<!-- json-vector: %s -->", json_names[i]);
+        s = strstr(doc, tagname);
+        CHECK(s != NULL, "json vector %s missing", json_names[i]);
+        if (!s || !(s = strstr(s, "```text\n")))
+            continue;
+        s += 8;
+        e = strchr(s, '\n');
+        n = e ? (size_t)(e - s) : 0;
+        CHECK(n > 80 && n < sizeof text, "json vector %s length", json_names[i]);
+        if (n <= 80 || n >= sizeof text)
+            continue;
+        memcpy(text, s, n);
+        text[n] = '\0';
+        t = strstr(text, "\"tag\":\"");
+        CHECK(t != NULL && (size_t)(t - text) + 7 + 64 + 2 == n, "%s: tag last", json_names[i]);
+        if (!t)
+            continue;
+        t += 7;
+        CHECK(mpc_auth_from_hex(t, got, 32) == 0, "%s: tag digits", json_names[i]);
+        memset(text + (t - text), '0', 64);
+        mpc_hmac_sha256(key, sizeof key, text, n, tag);
+        CHECK(memcmp(tag, got, 32) == 0, "%s: the tag is HMAC-SHA256 of the document",
+              json_names[i]);
+    }
+}
+
 static void test_doc_vectors(const char *doc_path)
 {
     vector v[N_VECTORS];
@@ -182,6 +250,7 @@ static void test_doc_vectors(const char *doc_path)
                   v[i].name, n, v[i].len);
         }
     }
+    test_doc_auth_vectors(doc);
     free(doc);
 }
 
@@ -208,6 +277,7 @@ static void test_vectors_decode(void)
     CHECK(r.header.id == 7 && r.status == MPC_CONVERGED && r.num_outer_iterations == 1 &&
               r.num_inner_iterations == 3 && r.nz == 4 && r.ny == 1 && r.nu == 2, "reply ints");
     CHECK(z[0] == 1.0 && z[1] == -2.0 && z[2] == 0.5 && z[3] == -1.0, "reply solution");
+    CHECK(r.stationarity == 0.0625 && r.complementarity == 0.125, "stationarity, complementarity");
     CHECK(r.ngroups == 1 && r.constraints_met == 1 && r.max_violation == 0.0 && r.group_violations[0] == 0.0,
           "reply trailer: %u groups, met %u", r.ngroups, r.constraints_met);
     CHECK(y[0] == 0.5 && r.cost == 6.25 && r.penalty == 100.0 && r.solve_time_ms == 0.25 &&
@@ -390,7 +460,8 @@ static void test_json_requests(void)
                 "\"num_inner_iterations\":2,\"last_problem_norm_fpr\":9.9999999999999995e-07,"
                 "\"delta_y_norm_over_c\":0,\"f2_norm\":0,\"solve_time_ms\":0.25,\"penalty\":10,"
                 "\"solution\":[1,2,3,3],\"lagrange_multipliers\":[0.5],\"cost\":23,"
-                "\"max_violation\":0,\"group_violations\":{\"box\":0},\"constraints_met\":true}");
+                "\"max_violation\":0,\"group_violations\":{\"box\":0},\"constraints_met\":true,"
+                "\"stationarity\":0.0625,\"complementarity\":0.125}");
     json_expect(&f, "{\"Run\": {\"parameter\": [1, 200, 3], \"initial_guess\": [1, 2, 3, 3],"
                     " \"initial_lagrange_multipliers\": [2], \"initial_penalty\": 50}}",
                 0, "\"exit_status\":\"NotConvergedIterations\"");
@@ -472,6 +543,43 @@ static void test_json_requests(void)
     CHECK(mpc_json_reply_capacity(&f.view) >= 1024, "reply capacity");
 }
 
+/* Parse {"Ping":1,...auth members...} with this counter token; 0 or the error code. */
+static int auth_parse(fixture *f, const char *counter, uint64_t *got)
+{
+    char req[256];
+    snprintf(req, sizeof req, "{\"Ping\":1,\"client\":\"0102030405060708\",\"epoch\":"
+             "\"00000000000000ff\",\"counter\":%s,\"tag\":\"%064d\"}", counter, 0);
+    if (mpc_json_parse_request(&f->w, req, strlen(req)) != 0)
+        return f->w.err.code;
+    *got = f->w.req.counter;
+    return 0;
+}
+
+/* JSON counters are integers read from their digits, 1 to 2^53; client id and epoch in hex. */
+static void test_json_auth_fields(void)
+{
+    fixture f;
+    uint64_t c = 0;
+    fixture_init(&f);
+    CHECK(auth_parse(&f, "9007199254740992", &c) == 0 && c == 9007199254740992ULL, "2^53");
+    CHECK(f.w.req.has_tag && f.w.req.client == 0x0102030405060708ULL && f.w.req.epoch == 0xff,
+          "client id and epoch");
+    CHECK(auth_parse(&f, "9007199254740991", &c) == 0 && c == 9007199254740991ULL, "2^53 - 1");
+    CHECK(auth_parse(&f, "9007199254740993", &c) == MPC_CODE_INVALID_REQUEST, "2^53 + 1 refused");
+    CHECK(strstr(f.w.err.message, "from 1 to 2^53") != NULL, "message: %s", f.w.err.message);
+    CHECK(auth_parse(&f, "18446744073709551615", &c) == MPC_CODE_INVALID_REQUEST, "2^64 - 1");
+    CHECK(auth_parse(&f, "0", &c) == MPC_CODE_INVALID_REQUEST, "0 refused");
+    CHECK(auth_parse(&f, "1.0", &c) == MPC_CODE_INVALID_REQUEST, "1.0 refused");
+    CHECK(auth_parse(&f, "1e3", &c) == MPC_CODE_INVALID_REQUEST, "1e3 refused");
+    CHECK(auth_parse(&f, "-1", &c) == MPC_CODE_INVALID_REQUEST, "-1 refused");
+    CHECK(auth_parse(&f, "1", &c) == 0 && c == 1, "1");
+    json_expect(&f, "{\"Ping\":1,\"counter\":1,\"tag\":\"" "0000000000000000000000000000000000"
+                "000000000000000000000000000000\"}", 1000, "go together");
+    json_expect(&f, "{\"Ping\":1,\"client\":\"01\",\"epoch\":\"00000000000000ff\",\"counter\":1,"
+                "\"tag\":\"0000000000000000000000000000000000000000000000000000000000000000\"}", 1000,
+                "client must be a string of 16 lowercase hex digits");
+}
+
 int main(int argc, char **argv)
 {
     if (argc > 1 && strcmp(argv[1], "--print-vectors") == 0) {
@@ -486,6 +594,7 @@ int main(int argc, char **argv)
     test_udp_malformed();
     test_encoders_limits();
     test_json_requests();
+    test_json_auth_fields();
     if (argc > 1)
         test_doc_vectors(argv[1]);
     else

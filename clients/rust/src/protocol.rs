@@ -48,10 +48,12 @@ pub enum ExitStatus {
     GuardFallback,
     /// 7: stationary, but a constraint cannot be met from this start.
     NotConvergedInfeasible,
+    /// 8: the iterates ran off (cost or multipliers without bound).
+    NotConvergedDiverged,
 }
 
 impl ExitStatus {
-    const ALL: [ExitStatus; 8] = [
+    const ALL: [ExitStatus; 9] = [
         ExitStatus::Converged,
         ExitStatus::NotConvergedIterations,
         ExitStatus::NotConvergedOutOfTime,
@@ -60,6 +62,7 @@ impl ExitStatus {
         ExitStatus::GuardPreviousPlan,
         ExitStatus::GuardFallback,
         ExitStatus::NotConvergedInfeasible,
+        ExitStatus::NotConvergedDiverged,
     ];
 
     /// The status of a UDP reply's number, if known.
@@ -88,6 +91,7 @@ impl ExitStatus {
             ExitStatus::GuardPreviousPlan => "GuardPreviousPlan",
             ExitStatus::GuardFallback => "GuardFallback",
             ExitStatus::NotConvergedInfeasible => "NotConvergedInfeasible",
+            ExitStatus::NotConvergedDiverged => "NotConvergedDiverged",
         }
     }
 }
@@ -165,6 +169,10 @@ pub struct SolveResult {
     pub group_violations: Option<Vec<(String, f64)>>,
     /// Whether the constraints are met, when the server reports it.
     pub constraints_met: Option<bool>,
+    /// The KKT stationarity residual, when the server reports it (0: not measured).
+    pub stationarity: Option<f64>,
+    /// The KKT complementarity residual, when the server reports it (0: not measured).
+    pub complementarity: Option<f64>,
 }
 
 impl SolveResult {
@@ -307,9 +315,10 @@ pub fn decode_pong(b: &[u8]) -> Result<Pong> {
 /// A solve-reply datagram (section 3.4); an error reply becomes `Error::Server`.
 ///
 /// A reply that ends right after the multipliers (88 + 8 (nz + ny) bytes) leaves `max_violation`,
-/// `group_violations` and `constraints_met` as `None`. A longer one carries the trailer: u32 ngroups,
-/// u32 flags (bit 0: constraints met), f64 max_violation, f64[ngroups] group violations, in all
-/// 104 + 8 (nz + ny + ngroups) bytes. `groups` names the group violations (the manifest's "groups"
+/// `group_violations`, `constraints_met`, `stationarity` and `complementarity` as `None`. A longer
+/// one carries the trailer: u32 ngroups, u32 flags (bit 0: constraints met), f64 max_violation,
+/// f64 stationarity, f64 complementarity, f64[ngroups] group violations, in all
+/// 120 + 8 (nz + ny + ngroups) bytes. `groups` names the group violations (the manifest's "groups"
 /// order); without names (or with a different count) they are named by their index, "0", "1", ...
 pub fn decode_solve_reply(b: &[u8], groups: Option<&[String]>) -> Result<SolveResult> {
     let request_id = reply_request_id(b)?;
@@ -325,22 +334,25 @@ pub fn decode_solve_reply(b: &[u8], groups: Option<&[String]>) -> Result<SolveRe
         .and_then(|v| v.checked_add(ny.checked_mul(8)?))
         .ok_or_else(|| Error::Protocol("counts out of range".into()))?;
     let (mut max_violation, mut group_violations, mut constraints_met) = (None, None, None);
+    let (mut stationarity, mut complementarity) = (None, None);
     if b.len() != base {
-        if b.len() < base + 16 {
+        if b.len() < base + 32 {
             return Err(Error::Protocol(format!("solve reply of {} bytes, expected {} (or a trailer)", b.len(), base)));
         }
         let ng = u32_at(b, base) as usize;
-        if Some(b.len()) != ng.checked_mul(8).and_then(|v| v.checked_add(base + 16)) {
+        if Some(b.len()) != ng.checked_mul(8).and_then(|v| v.checked_add(base + 32)) {
             return Err(Error::Protocol(format!(
                 "solve reply of {} bytes, expected {} with {} groups",
                 b.len(),
-                base + 16 + 8 * ng,
+                base.saturating_add(32).saturating_add(ng.saturating_mul(8)),
                 ng
             )));
         }
         constraints_met = Some(u32_at(b, base + 4) & TRAILER_CONSTRAINTS_MET != 0);
         max_violation = Some(f64_at(b, base + 8));
-        let values = f64s_at(b, base + 16, ng);
+        stationarity = Some(f64_at(b, base + 16));
+        complementarity = Some(f64_at(b, base + 24));
+        let values = f64s_at(b, base + 32, ng);
         let names: Vec<String> = match groups {
             Some(g) if g.len() == ng => g.to_vec(),
             _ => (0..ng).map(|i| i.to_string()).collect(),
@@ -367,6 +379,8 @@ pub fn decode_solve_reply(b: &[u8], groups: Option<&[String]>) -> Result<SolveRe
         max_violation,
         group_violations,
         constraints_met,
+        stationarity,
+        complementarity,
     })
 }
 
@@ -475,6 +489,14 @@ pub fn decode_run_reply(text: &str, nu: Option<usize>, groups: Option<&[String]>
         }
         Some(_) => return Err(Error::Protocol("\"group_violations\" is not an object".into())),
     };
+    let optional = |name: &str| -> Result<Option<f64>> {
+        match d.get(name) {
+            None | Some(Value::Null) => Ok(None),
+            Some(v) => v.as_f64().map(Some).ok_or_else(|| Error::Protocol(format!("{:?} is not a number", name))),
+        }
+    };
+    let stationarity = optional("stationarity")?;
+    let complementarity = optional("complementarity")?;
     let solution = f64_list(&d, "solution")?;
     if let Some(n) = nu {
         if n > solution.len() {
@@ -498,5 +520,7 @@ pub fn decode_run_reply(text: &str, nu: Option<usize>, groups: Option<&[String]>
         max_violation,
         group_violations,
         constraints_met,
+        stationarity,
+        complementarity,
     })
 }

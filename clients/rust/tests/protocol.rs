@@ -71,7 +71,8 @@ fn decoders_read_the_documents_replies() {
         (Some(0.0), Some(vec![("0".to_string(), 0.0)]), Some(true))
     );
     // a reply without the trailer (ending after the multipliers) still decodes, without the fields
-    let bare = &v["solve-reply"][..v["solve-reply"].len() - 24];
+    assert_eq!((r.stationarity, r.complementarity), (Some(0.0625), Some(0.125)));
+    let bare = &v["solve-reply"][..v["solve-reply"].len() - 40];
     let r = decode_solve_reply(bare, None).unwrap();
     assert_eq!((r.max_violation, r.group_violations, r.constraints_met), (None, None, None));
     match decode_solve_reply(&v["error-reply"], None) {
@@ -104,6 +105,8 @@ fn malformed_replies_are_protocol_errors() {
     let mut status = reply.clone();
     status[16] = 9;
     assert!(matches!(decode_solve_reply(&status, None), Err(Error::Protocol(m)) if m.contains("unknown status 9")));
+    status[16] = 8;
+    assert_eq!(decode_solve_reply(&status, None).unwrap().exit_status, ExitStatus::NotConvergedDiverged);
     assert!(matches!(decode_pong(reply), Err(Error::Protocol(_))));
     assert!(matches!(decode_solve_reply(&v["pong"], None), Err(Error::Protocol(_))));
     // a trailer that is too short, or whose group count does not match the length
@@ -115,13 +118,16 @@ fn malformed_replies_are_protocol_errors() {
     assert!(matches!(decode_solve_reply(&wrong, None), Err(Error::Protocol(_))));
 }
 
-/// The solve reply with the trailer: u32 ngroups, u32 flags, f64 max_violation, f64[ngroups].
+/// The solve reply with the trailer: u32 ngroups, u32 flags, f64 max_violation, f64
+/// stationarity (1e-7), f64 complementarity (2e-7), f64[ngroups].
 fn with_trailer(reply: &[u8], flags: u32, groups: &[f64]) -> Vec<u8> {
     let mut b = reply.to_vec();
     b.extend_from_slice(&(groups.len() as u32).to_le_bytes());
     b.extend_from_slice(&flags.to_le_bytes());
     let max = groups.iter().cloned().fold(0.0, f64::max);
     b.extend_from_slice(&max.to_le_bytes());
+    b.extend_from_slice(&1e-7f64.to_le_bytes());
+    b.extend_from_slice(&2e-7f64.to_le_bytes());
     for g in groups {
         b.extend_from_slice(&g.to_le_bytes());
     }
@@ -132,14 +138,15 @@ fn with_trailer(reply: &[u8], flags: u32, groups: &[f64]) -> Vec<u8> {
 fn solve_reply_trailer_is_decoded_when_present() {
     let v = vectors();
     let full = &v["solve-reply"];
-    let reply = &full[..full.len() - 24]; // the reply up to its multipliers
+    let reply = &full[..full.len() - 40]; // the reply up to its multipliers
     let b = with_trailer(reply, 0, &[0.5, 0.25]);
-    assert_eq!(b.len(), 104 + 8 * (4 + 1 + 2));
+    assert_eq!(b.len(), 120 + 8 * (4 + 1 + 2));
     let names = vec!["obstacles".to_string(), "rate".to_string()];
     let r = decode_solve_reply(&b, Some(&names)).unwrap();
     assert_eq!(r.solution, vec![1.0, -2.0, 0.5, -1.0]);
     assert_eq!(r.lagrange_multipliers, vec![0.5]);
     assert_eq!((r.max_violation, r.constraints_met), (Some(0.5), Some(false)));
+    assert_eq!((r.stationarity, r.complementarity), (Some(1e-7), Some(2e-7)));
     assert_eq!(r.group_violations, Some(vec![("obstacles".to_string(), 0.5), ("rate".to_string(), 0.25)]));
     // without names (or with another count) the groups are named by index
     let r = decode_solve_reply(&with_trailer(reply, 1, &[0.0]), Some(&names)).unwrap();
@@ -196,13 +203,14 @@ fn error_codes_round_trip() {
     }
     assert_eq!(ErrorCode::from_u32(4242), ErrorCode::Other(4242));
     assert_eq!(ErrorCode::from_u32(1600), ErrorCode::InitialGuessDimensions);
-    for s in 0..8 {
+    for s in 0..9 {
         let st = ExitStatus::from_code(s).unwrap();
         assert_eq!((st.code(), ExitStatus::from_name(st.name())), (s, Some(st)));
     }
     assert_eq!(ExitStatus::from_code(6), Some(ExitStatus::GuardFallback)); // the safety guard's statuses
     assert_eq!(ExitStatus::from_code(7), Some(ExitStatus::NotConvergedInfeasible));
-    assert_eq!(ExitStatus::from_code(8), None);
+    assert_eq!(ExitStatus::from_code(8), Some(ExitStatus::NotConvergedDiverged));
+    assert_eq!(ExitStatus::from_code(9), None);
     assert_eq!(ExitStatus::from_name("Done"), None);
 }
 
