@@ -70,8 +70,10 @@ class AuthenticationError(CodegenError):
 
 
 def weak_key(key: bytes) -> bool:
-    """True for a trivially weak key: fewer than 8 different byte values (all zeros, ...)."""
-    return len(set(key)) < KEY_MIN_DISTINCT
+    """True for a trivially weak key: fewer than 8 different byte values (all zeros, ...), or
+    its second half equal to its first (a short pattern repeated)."""
+    half = len(key) // 2
+    return len(set(key)) < KEY_MIN_DISTINCT or key[:half] == key[half:]
 
 
 def read_key_file(path: Union[str, Path]) -> bytes:
@@ -95,7 +97,8 @@ def read_key_file(path: Union[str, Path]) -> bytes:
     key = bytes.fromhex(text)
     if weak_key(key):
         raise CodegenError(f"key file {path} holds a weak key (fewer than {KEY_MIN_DISTINCT} "
-                           f"different byte values, such as all zeros): make one from random bytes")
+                           f"different byte values, such as all zeros, or one half repeated): make one "
+                           f"from random bytes")
     return key
 
 

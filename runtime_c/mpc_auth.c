@@ -216,7 +216,9 @@ int mpc_auth_weak_key(const unsigned char key[MPC_AUTH_KEY_SIZE])
             distinct++;
         seen[key[i]] = 1;
     }
-    return distinct < MPC_AUTH_MIN_DISTINCT;
+    /* or a pattern repeated: its two halves equal */
+    return distinct < MPC_AUTH_MIN_DISTINCT ||
+           memcmp(key, key + MPC_AUTH_KEY_SIZE / 2, MPC_AUTH_KEY_SIZE / 2) == 0;
 }
 
 int mpc_auth_read_key_file(const char *path, unsigned char key[MPC_AUTH_KEY_SIZE], char *why,
@@ -275,7 +277,7 @@ int mpc_auth_read_key_file(const char *path, unsigned char key[MPC_AUTH_KEY_SIZE
     memset(text, 0, sizeof text);
     if (mpc_auth_weak_key(k)) {
         snprintf(why, cap, "key file '%s' holds a weak key (fewer than %d different byte values, "
-                 "such as all zeros): make one from random bytes, e.g. head -c 32 /dev/urandom | "
+                 "such as all zeros, or one half repeated): make one from random bytes, e.g. head -c 32 /dev/urandom | "
                  "od -An -tx1 | tr -d ' \\n'", path, MPC_AUTH_MIN_DISTINCT);
         memset(k, 0, sizeof k);
         return -1;

@@ -65,7 +65,8 @@ void mpc_auth_to_hex(const unsigned char *in, size_t n, char *hex);
 /* Longest key file read (64 digits and any whitespace around them). */
 #define MPC_AUTH_KEY_FILE_MAX 4096
 
-/* 1 if the key is trivially weak: fewer than MPC_AUTH_MIN_DISTINCT different byte values. */
+/* 1 if the key is trivially weak: fewer than MPC_AUTH_MIN_DISTINCT different byte values, or
+ * its second half equal to its first (a short pattern repeated). */
 int mpc_auth_weak_key(const unsigned char key[MPC_AUTH_KEY_SIZE]);
 
 /*

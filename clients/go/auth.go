@@ -69,13 +69,14 @@ func ReadKeyFile(path string) ([]byte, error) {
 	return k, nil
 }
 
-// WeakKey is true for a trivially weak key: fewer than KeyMinDistinct different byte values.
+// WeakKey is true for a trivially weak key: fewer than KeyMinDistinct different byte values,
+// or its second half equal to its first (a short pattern repeated).
 func WeakKey(k []byte) bool {
 	seen := map[byte]bool{}
 	for _, b := range k {
 		seen[b] = true
 	}
-	return len(seen) < KeyMinDistinct
+	return len(seen) < KeyMinDistinct || bytes.Equal(k[:len(k)/2], k[len(k)/2:])
 }
 
 func checkKey(key []byte) error {
