@@ -34,6 +34,7 @@ from typing import Any, Dict, List, Literal, Optional, Sequence, Union
 
 import numpy as np
 
+from .describe import manifest_mismatches
 from .errors import SolverError
 
 STATUS_NAMES = {0: "Converged", 1: "NotConvergedIterations", 2: "NotConvergedOutOfTime",
@@ -231,6 +232,22 @@ def _check_real_block(name: str, val: Any) -> None:
                 raise SolverError(f"{name}: expected real numbers, got {x!r}")
 
 
+def _ndim(val: Any) -> Optional[int]:
+    """np.ndim, or None for items of different lengths."""
+    try:
+        return int(np.ndim(val))
+    except ValueError:
+        return None
+
+
+def _shape_words(val: Any) -> str:
+    try:
+        shape = np.shape(val)
+    except ValueError:
+        return "items of different shapes"
+    return "a scalar" if shape == () else f"an array of shape {shape}"
+
+
 def pack_parameters(manifest: Dict[str, Any], blocks: Dict[str, Any]) -> np.ndarray:
     """p from named blocks by a solver's manifest; obstacle blocks padded, defaults filled in.
 
@@ -245,9 +262,12 @@ def pack_parameters(manifest: Dict[str, Any], blocks: Dict[str, Any]) -> np.ndar
         off, size = b["offset"], b["size"]
         if name in blocks:
             val = blocks[name]
-            flat_given = np.ndim(val) == 1 and len(val) == size and b["kind"] in ("circles", "segments")
             _check_real_block(name, val)
+            flat_given = _ndim(val) == 1 and len(val) == size and b["kind"] in ("circles", "segments")
             if b.get("per_stage"):
+                if _ndim(val) is None:
+                    raise SolverError(f"{name}: expected an array with one row per stage, got rows of "
+                                      f"different lengths")
                 a = np.asarray(val, dtype=float)
                 N, n = b["size"] // b["stage_size"], b["stage_size"]
                 if not (a.shape == (N, n) or (n == 1 and a.shape == (N,))):
@@ -255,6 +275,10 @@ def pack_parameters(manifest: Dict[str, Any], blocks: Dict[str, Any]) -> np.ndar
                                       f"stage), got shape {a.shape}")
                 flat = list(a.reshape(-1))
             elif b["kind"] in ("circles", "segments") and not flat_given:
+                if _ndim(val) == 0 or any(_ndim(it) != 1 for it in val):
+                    raise SolverError(f"{name}: expected a list of items of {b['item']} numbers each "
+                                      f"(or one flat sequence of {size}), got "
+                                      f"{_shape_words(val)}")
                 items = [list(map(float, it)) for it in val]
                 if len(items) > b["count"]:
                     raise SolverError(f"{name}: {len(items)} items but only {b['count']} slots")
@@ -263,6 +287,9 @@ def pack_parameters(manifest: Dict[str, Any], blocks: Dict[str, Any]) -> np.ndar
                         raise SolverError(f"{name}[{i}]: expected {b['item']} numbers, got {len(it)}")
                 flat = [v for it in items for v in it] + b["pad"] * (b["count"] - len(items))
             else:
+                if _ndim(val) != 0 and _ndim(val) != 1:
+                    raise SolverError(f"{name}: expected a flat sequence of {size} numbers, got "
+                                      f"{_shape_words(val)}; nothing is reshaped")
                 flat = list(np.asarray(val, dtype=float).reshape(-1))
             if len(flat) != size:
                 raise SolverError(f"{name}: wrong length: provided {len(flat)}, expected {size}")
@@ -276,6 +303,77 @@ def pack_parameters(manifest: Dict[str, Any], blocks: Dict[str, Any]) -> np.ndar
     return p
 
 
+def _is_count(v: Any) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool) and v >= 0
+
+
+#: manifest keys the binding reads, and what each must be
+_MANIFEST_KEYS = {
+    "name": (lambda v: isinstance(v, str) and v.isidentifier(), "a C identifier"),
+    "library": (lambda v: isinstance(v, str) and v != "" and "/" not in v and "\\" not in v
+                and v not in (".", ".."), "a file name in the folder"),
+    **{k: (_is_count, "an integer >= 0") for k in ("nx", "nu", "N", "nz", "np", "nh", "nh_stage", "ny")},
+    "groups": (lambda v: isinstance(v, list) and all(isinstance(g, str) for g in v), "a list of names"),
+    "parameters": (lambda v: isinstance(v, list) and all(
+        isinstance(b, dict) and isinstance(b.get("name"), str) and _is_count(b.get("offset"))
+        and _is_count(b.get("size")) and isinstance(b.get("kind"), str) for b in v),
+        "a list of blocks with name, offset, size and kind"),
+    "constraints_per_stage": (lambda v: isinstance(v, list) and all(
+        isinstance(c, dict) and c.get("kind") in ("eq", "ineq") and _is_count(c.get("offset"))
+        and _is_count(c.get("count")) and isinstance(c.get("group"), str) for c in v),
+        "a list of constraint sets with group, kind, offset and count"),
+}
+
+
+def read_manifest(path: Union[str, Path]) -> Dict[str, Any]:
+    """A solver folder's manifest.json, read and checked: :class:`SolverError` naming the file
+    when it is not JSON, is not an object, or lacks or mistypes a key the binding reads."""
+    path = Path(path)
+    try:
+        m = json.loads(path.read_text())
+    except OSError as e:
+        raise SolverError(f"{path}: cannot read it ({e.strerror or e})") from None
+    except UnicodeDecodeError:
+        raise SolverError(f"{path}: not a manifest (not UTF-8 text); rebuild the folder") from None
+    except ValueError as e:
+        raise SolverError(f"{path}: not a manifest (not valid JSON: {e}); rebuild the folder") from None
+    if not isinstance(m, dict):
+        raise SolverError(f"{path}: not a manifest (a JSON {type(m).__name__}, not an object); "
+                          f"rebuild the folder")
+    missing = [k for k in _MANIFEST_KEYS if k not in m]
+    if missing:
+        raise SolverError(f"{path}: missing key{'s' if len(missing) > 1 else ''} {', '.join(missing)}; "
+                          f"rebuild the folder")
+    for k, (ok, what) in _MANIFEST_KEYS.items():
+        if not ok(m[k]):
+            raise SolverError(f"{path}: key {k!r} must be {what}, got {m[k]!r:.80}; rebuild the folder")
+    return m
+
+
+def _check_description(lib: C.CDLL, m: Dict[str, Any], path: Path, mpath: Path) -> str:
+    """The manifest checked against the library's own description (codegen/describe.py):
+    :class:`SolverError` naming every difference; returns the build fingerprint."""
+    n = m["name"]
+    try:
+        fn = getattr(lib, f"{n}_description")
+    except AttributeError:
+        raise SolverError(f"{path}: has no function {n}_description: not the library of solver {n!r} "
+                          f"named by {mpath}, or built by an older generator; rebuild the folder") from None
+    fn.restype = C.c_char_p
+    fn.argtypes = []
+    try:
+        desc = json.loads(fn().decode())
+        if not isinstance(desc, dict):
+            raise ValueError("not an object")
+    except (ValueError, UnicodeDecodeError, AttributeError) as e:
+        raise SolverError(f"{path}: its description is unreadable ({e}); rebuild the folder") from None
+    diff = manifest_mismatches(m, desc)
+    if diff:
+        raise SolverError(f"{mpath} does not match the library {path}: " + "; ".join(diff)
+                          + "; rebuild the folder (the manifest and the library must come from one build)")
+    return str(desc["fingerprint"])
+
+
 class Solver:
     """A generated solver loaded in-process. Use :func:`load`."""
 
@@ -286,7 +384,7 @@ class Solver:
             raise SolverError(f"{folder}: no manifest.json; build the solver first "
                               f"(python -m codegen build ...)")
         self.folder = folder
-        self.manifest: Dict[str, Any] = json.loads(mpath.read_text())
+        self.manifest: Dict[str, Any] = read_manifest(mpath)
         m = self.manifest
         self.name: str = m["name"]
         self.nz, self.np, self.nu, self.nx, self.N = m["nz"], m["np"], m["nu"], m["nx"], m["N"]
@@ -303,24 +401,34 @@ class Solver:
         if not lib.exists():
             raise SolverError(f"{lib}: missing; compile the folder (make -C {folder})")
         self._lib, self.fingerprint = _library or _load_library(lib)
+        #: the build's fingerprint, the same in manifest.json and in the library
+        self.build_fingerprint: str = _check_description(self._lib, m, lib, mpath)
         self._lock = threading.RLock()
         self._groups_on = False
         self._guard_state: Optional[tuple] = None
         n = self.name
         L = self._lib
-        self._size = getattr(L, f"{n}_solver_size")
+
+        def sym(name: str):
+            try:
+                return getattr(L, f"{n}_{name}")
+            except AttributeError:
+                raise SolverError(f"{lib}: has no function {n}_{name}; it is not a complete library of "
+                                  f"solver {n!r}; rebuild the folder") from None
+
+        self._size = sym("solver_size")
         self._size.restype = C.c_size_t
-        self._init = getattr(L, f"{n}_init")
-        self._reset = getattr(L, f"{n}_reset")
-        self._solve = getattr(L, f"{n}_solve")
-        self._evaluate = getattr(L, f"{n}_evaluate")
-        self._evaluate_grad = getattr(L, f"{n}_evaluate_grad")
-        self._settings = getattr(L, f"{n}_settings")
+        self._init = sym("init")
+        self._reset = sym("reset")
+        self._solve = sym("solve")
+        self._evaluate = sym("evaluate")
+        self._evaluate_grad = sym("evaluate_grad")
+        self._settings = sym("settings")
         self._settings.restype = C.POINTER(_Settings)
-        self._group_array = getattr(L, f"{n}_group_array")
+        self._group_array = sym("group_array")
         self._group_array.restype = C.POINTER(C.c_double)
-        self._use_groups = getattr(L, f"{n}_use_group_settings")
-        self._set_guard = getattr(L, f"{n}_set_guard")
+        self._use_groups = sym("use_group_settings")
+        self._set_guard = sym("set_guard")
         self._set_guard.argtypes = [C.c_void_p, C.c_int, C.c_double]
         self._set_warm_start = getattr(L, f"{n}_set_warm_start", None)
         if self._set_warm_start is not None:

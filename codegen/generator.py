@@ -9,11 +9,13 @@ pass, and the whole folder compiles in well under a second.
 """
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import re
 import shutil
 import subprocess
+import tempfile
 import time
 from pathlib import Path
 from typing import TYPE_CHECKING, Dict, List, Optional, Sequence, Union
@@ -22,6 +24,9 @@ import casadi as ca
 import jinja2
 
 from . import __version__
+from .buildcache import (ObjectCache, ObjectReport, cache_dir, compile_commands, compiled_by, folder_lock,
+                         prefill, store_after)
+from .describe import build_fingerprint, library_description
 from .errors import BuildError, ProblemError
 from .problem import FinalProblem, Problem
 from .sets import c_double
@@ -214,14 +219,28 @@ def generate(problem: Union[Problem, "Nlp", FinalProblem], out_dir: Union[str, P
             raise ProblemError(f"instances[{i}]: expected {fp.np} parameters, got {len(p)}")
 
     folder = Path(out_dir) / fp.name
+    with folder_lock(folder):
+        _write_folder(fp, folder, funcs, instances, log)
+    return folder
+
+
+def _write_folder(fp: FinalProblem, folder: Path, funcs: Dict, instances: Sequence[Sequence[float]],
+                  log: Log) -> None:
+    """generate()'s writing steps, under the folder's build lock."""
+    s = fp.settings
     folder.mkdir(parents=True, exist_ok=True)
     t = time.perf_counter()
     cg = ca.CodeGenerator(f"{fp.name}_kernels.c", {"with_header": True, "casadi_real": "double",
                                                     "casadi_int": "int", "prefix": f"{fp.name}_"})
     for f in funcs.values():
         cg.add(f)
-    cg.generate(str(folder) + os.sep)
-    _strip_null_checks(folder / f"{fp.name}_kernels.c")
+    with tempfile.TemporaryDirectory(prefix="codegen-kernels-") as tmp:
+        # generated aside, then written only where it changed: make recompiles only that
+        cg.generate(tmp + os.sep)
+        _strip_null_checks(Path(tmp) / f"{fp.name}_kernels.c")
+        kernel_texts = {n: (Path(tmp) / n).read_text() for n in (f"{fp.name}_kernels.c", f"{fp.name}_kernels.h")}
+    for n, text in kernel_texts.items():
+        write_if_changed(folder / n, text)
     casadi_w = max(f.sz_w() for f in funcs.values())
     casadi_iw = max(f.sz_iw() for f in funcs.values())
     for f in funcs.values():
@@ -237,9 +256,9 @@ def generate(problem: Union[Problem, "Nlp", FinalProblem], out_dir: Union[str, P
     rt = folder / "runtime"
     rt.mkdir(exist_ok=True)
     for src in sorted(RUNTIME.glob("*.[ch]")):
-        shutil.copy2(src, rt / src.name)
+        write_if_changed(rt / src.name, src.read_bytes())
     # this copy's external symbols carry the solver's name (runtime_c/mpc_namespace.h)
-    (rt / "mpc_prefix.h").write_text(runtime_prefix_header(fp.name))
+    write_if_changed(rt / "mpc_prefix.h", runtime_prefix_header(fp.name))
     server_sources = [f"runtime/{n}" for n in SERVER_RUNTIME if (RUNTIME / n).exists()]
     if len(server_sources) != len(SERVER_RUNTIME) or not (TEMPLATES / "server.c.j2").exists():
         server_sources = []
@@ -290,12 +309,37 @@ def generate(problem: Union[Problem, "Nlp", FinalProblem], out_dir: Union[str, P
                "selftest.c.j2": f"{fp.name}_selftest.c", "Makefile.j2": "Makefile"}
     if server_sources:
         outputs["server.c.j2"] = f"{fp.name}_server.c"
-    for tpl, out in outputs.items():
-        (folder / out).write_text(env.get_template(tpl).render(**ctx))
+    texts = {out: env.get_template(tpl).render(**ctx) for tpl, out in outputs.items()}
     manifest = _manifest(fp, s, work, {"instances": [list(map(float, p)) for p in instances]})
-    (folder / "manifest.json").write_text(json.dumps(manifest, indent=2) + "\n")
+    # the build's fingerprint, in the manifest and in the library (codegen.load checks both)
+    sources = [kernel_texts[f"{fp.name}_kernels.c"], kernel_texts[f"{fp.name}_kernels.h"],
+               texts[f"{fp.name}_solver.c"], texts[f"{fp.name}_solver.h"]]
+    manifest["build_fingerprint"] = build_fingerprint(manifest, sources)
+    desc = json.dumps(library_description(manifest), separators=(",", ":")).encode()
+    texts[f"{fp.name}_describe.c"] = env.get_template("describe.c.j2").render(
+        name=fp.name, fingerprint=manifest["build_fingerprint"], description=list(desc))
+    for out, text in texts.items():
+        write_if_changed(folder / out, text)
+    write_if_changed(folder / "manifest.json", json.dumps(manifest, indent=2) + "\n")
     log.step("rendered glue, Makefile and manifest", t)
-    return folder
+
+
+def write_if_changed(path: Path, data: Union[str, bytes]) -> bool:
+    """Write ``data`` to ``path`` unless the file already holds it; True when written.
+
+    An unchanged file keeps its modification time, so make recompiles only
+    the sources a regeneration changed.
+    """
+    raw = data.encode() if isinstance(data, str) else data
+    try:
+        if path.read_bytes() == raw:
+            return False
+    except OSError:
+        pass
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    tmp.write_bytes(raw)
+    os.replace(tmp, path)
+    return True
 
 
 class _CSettings:
@@ -320,35 +364,64 @@ def default_parameter(fp: FinalProblem) -> List[float]:
 
 
 def compile_folder(folder: Union[str, Path], verbose: bool = False, log: Optional[Log] = None,
-                   jobs: int = 2, make_args: Sequence[str] = ()) -> None:
-    """Run make in a generated folder (native build) and copy the products to its top."""
+                   jobs: int = 2, make_args: Sequence[str] = ()) -> ObjectReport:
+    """Run make in a generated folder (native build) and copy the products to its top.
+
+    The library is built first, then the server and the self-test. Objects come from the
+    object cache when it has them (codegen/buildcache.py) and go into it when make compiled
+    them; the report says which (also written to ``build/native/build-report.json``).
+    """
     log = log or Log(verbose)
     folder = Path(folder)
     t = time.perf_counter()
-    cmd = ["make", "-s", f"-j{jobs}", "BUILD=build/native", *make_args]
-    r = subprocess.run(cmd, cwd=folder, capture_output=True, text=True)
-    if r.returncode != 0:
-        raise BuildError(f"compiling {folder} failed ({' '.join(cmd)}):\n{r.stdout}{r.stderr}")
-    name = folder.name
-    for prod in (f"lib{name}.so", f"{name}_server", f"{name}_selftest"):
-        src = folder / "build" / "native" / prod
-        if src.exists():
-            # copy then rename: a running server or a loaded library keeps its old file
-            tmp = folder / f".{prod}.tmp"
-            shutil.copy2(src, tmp)
-            os.replace(tmp, folder / prod)
-    log.step("compiled with the C compiler (make -j2)", t)
+    build_dir = "build/native"
+    for a in make_args:
+        if a.startswith("BUILD="):
+            build_dir = a[len("BUILD="):]
+    make_vars = ["BUILD=build/native", *make_args]
+    report = ObjectReport()
+    with folder_lock(folder):
+        root = cache_dir()
+        cache = ObjectCache(root) if root is not None else None
+        pending = prefill(folder, build_dir, compile_commands(folder, make_vars, ["all"]), cache, report)
+        make_log = ""
+        for targets in (["lib"], ["all"]):  # the library first: it is what load() needs
+            cmd = ["make", "--no-print-directory", f"-j{jobs}", *make_vars, *targets]
+            r = subprocess.run(cmd, cwd=folder, capture_output=True, text=True)
+            make_log += r.stdout
+            if r.returncode != 0:
+                raise BuildError(f"compiling {folder} failed ({' '.join(cmd)}):\n{r.stdout}{r.stderr}")
+        report.compiled = compiled_by(make_log)
+        store_after(folder, build_dir, {o: k for o, k in pending.items() if o in report.compiled}, cache, report)
+        write_if_changed(folder / build_dir / "build-report.json",
+                         json.dumps({"cache": str(root) if root else None, **report.__dict__}, indent=1))
+        name = folder.name
+        for prod in (f"lib{name}.so", f"{name}_server", f"{name}_selftest"):
+            src = folder / build_dir / prod
+            if src.exists():
+                # copy then rename: a running server or a loaded library keeps its old file
+                tmp = folder / f".{prod}.tmp"
+                shutil.copy2(src, tmp)
+                os.replace(tmp, folder / prod)
+    log.step(f"compiled with the C compiler (make -j{jobs}): {len(report.compiled)} objects, "
+             f"{len(report.cached)} from the cache", t)
+    return report
 
 
 def build(problem: Union[Problem, "Nlp", FinalProblem], out_dir: Union[str, Path] = "generated",
           instances: Optional[Sequence[Sequence[float]]] = None, verbose: bool = False,
           compile: bool = True) -> Path:
-    """Generate and compile a solver; returns its folder (``out_dir/<name>``)."""
+    """Generate and compile a solver; returns its folder (``out_dir/<name>``).
+
+    Two builds of one folder never run at once: the second waits for the first
+    (codegen/buildcache.py: folder_lock).
+    """
     log = Log(verbose)
     t0 = time.perf_counter()
-    folder = generate(problem, out_dir, instances=instances, verbose=verbose, log=log)
-    if compile:
-        compile_folder(folder, verbose=verbose, log=log)
+    with folder_lock(Path(out_dir) / problem.name):
+        folder = generate(problem, out_dir, instances=instances, verbose=verbose, log=log)
+        if compile:
+            compile_folder(folder, verbose=verbose, log=log)
     if verbose:
         print(f"  {'total':<44s} {(time.perf_counter() - t0) * 1000:8.1f} ms", flush=True)
     return folder

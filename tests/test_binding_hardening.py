@@ -259,7 +259,8 @@ def test_rebuilt_folder_reloaded_in_the_same_process(tmp_path):
     assert res["nz20"] == 20 and len(res["u20"]) == 20
     assert len(res["u10_again"]) == 10  # the old object keeps its own code
     assert len(set(res["fingerprints"])) == 3
-    assert "does not match" in res["mismatch"] and "'nz': 10" in res["mismatch"], res["mismatch"]
+    assert "does not match" in res["mismatch"] and "nz: the library has 10, the manifest 20" in res["mismatch"], \
+        res["mismatch"]
     # the weight-changed code is what a fresh process computes from that build
     sub = tmp_path / "w"
     r2 = subprocess.run([sys.executable, "-c", RELOAD.split("out = sys.argv[1]")[0] +
