@@ -9,6 +9,7 @@ pass, and the whole folder compiles in well under a second.
 """
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 import os
@@ -71,9 +72,24 @@ def _strip_null_checks(path: Path) -> None:
 
 
 def _env() -> jinja2.Environment:
+    return _env_for(cache_dir())
+
+
+@functools.lru_cache(maxsize=4)
+def _env_for(cache: Optional[Path]) -> jinja2.Environment:
+    """One environment per process (templates compiled once, reloaded when they change), with
+    the compiled templates also kept in the object cache's folder, for the next process."""
+    bcc = None
+    if cache is not None:
+        try:
+            (cache / "jinja").mkdir(parents=True, exist_ok=True)
+            bcc = jinja2.FileSystemBytecodeCache(str(cache / "jinja"))
+        except OSError:
+            bcc = None
     env = jinja2.Environment(loader=jinja2.FileSystemLoader(str(TEMPLATES)),
                              undefined=jinja2.StrictUndefined, autoescape=False,
-                             keep_trailing_newline=True, trim_blocks=True, lstrip_blocks=True)
+                             keep_trailing_newline=True, trim_blocks=True, lstrip_blocks=True,
+                             bytecode_cache=bcc)
     env.globals["max1"] = lambda n: max(1, int(n))
     return env
 
@@ -230,15 +246,27 @@ def _write_folder(fp: FinalProblem, folder: Path, funcs: Dict, instances: Sequen
     s = fp.settings
     folder.mkdir(parents=True, exist_ok=True)
     t = time.perf_counter()
-    cg = ca.CodeGenerator(f"{fp.name}_kernels.c", {"with_header": True, "casadi_real": "double",
-                                                    "casadi_int": "int", "prefix": f"{fp.name}_"})
-    for f in funcs.values():
-        cg.add(f)
+    # two files: the cost and dynamics kernels (what a change of weights touches), and the
+    # kernels of the constraint sets with a bounding box (cset<j>_*), compiled apart
+    units = {f"{fp.name}_kernels": [f for k, f in funcs.items() if not k.startswith("cset")],
+             f"{fp.name}_cset_kernels": [f for k, f in funcs.items() if k.startswith("cset")]}
+    kernel_texts: Dict[str, str] = {}
     with tempfile.TemporaryDirectory(prefix="codegen-kernels-") as tmp:
         # generated aside, then written only where it changed: make recompiles only that
-        cg.generate(tmp + os.sep)
-        _strip_null_checks(Path(tmp) / f"{fp.name}_kernels.c")
-        kernel_texts = {n: (Path(tmp) / n).read_text() for n in (f"{fp.name}_kernels.c", f"{fp.name}_kernels.h")}
+        for unit, fs in units.items():
+            if not fs:
+                continue
+            # the prefix names CasADi's own helpers (unit_casadi_version, ...): one per file
+            cg = ca.CodeGenerator(f"{unit}.c", {"with_header": True, "casadi_real": "double",
+                                                "casadi_int": "int", "prefix": f"{unit}_"})
+            for f in fs:
+                cg.add(f)
+            cg.generate(tmp + os.sep)
+            _strip_null_checks(Path(tmp) / f"{unit}.c")
+            kernel_texts.update({n: (Path(tmp) / n).read_text() for n in (f"{unit}.c", f"{unit}.h")})
+    cset_units = [u for u, fs in units.items() if fs and u != f"{fp.name}_kernels"]
+    for u in cset_units:
+        kernel_texts[f"{fp.name}_kernels.h"] += f'#include "{u}.h"\n'
     for n, text in kernel_texts.items():
         write_if_changed(folder / n, text)
     casadi_w = max(f.sz_w() for f in funcs.values())
@@ -286,6 +314,7 @@ def _write_folder(fp: FinalProblem, folder: Path, funcs: Dict, instances: Sequen
         has_p_bounds=fp.has_p_bounds,
         p_lower=[c_float(v) for v in fp.p_lower] or ["0"], p_upper=[c_float(v) for v in fp.p_upper] or ["0"],
         param_names=parameter_names(fp),
+        kernel_units=[f"{fp.name}_kernels", *cset_units],
     )
     # per kernel family, the C that calls stage k's kernel: the kernel itself, or its entry in a
     # per-stage table when stages differ
@@ -312,8 +341,8 @@ def _write_folder(fp: FinalProblem, folder: Path, funcs: Dict, instances: Sequen
     texts = {out: env.get_template(tpl).render(**ctx) for tpl, out in outputs.items()}
     manifest = _manifest(fp, s, work, {"instances": [list(map(float, p)) for p in instances]})
     # the build's fingerprint, in the manifest and in the library (codegen.load checks both)
-    sources = [kernel_texts[f"{fp.name}_kernels.c"], kernel_texts[f"{fp.name}_kernels.h"],
-               texts[f"{fp.name}_solver.c"], texts[f"{fp.name}_solver.h"]]
+    sources = [kernel_texts[n] for n in sorted(kernel_texts)] + [texts[f"{fp.name}_solver.c"],
+                                                                 texts[f"{fp.name}_solver.h"]]
     manifest["build_fingerprint"] = build_fingerprint(manifest, sources)
     desc = json.dumps(library_description(manifest), separators=(",", ":")).encode()
     texts[f"{fp.name}_describe.c"] = env.get_template("describe.c.j2").render(

@@ -220,7 +220,7 @@ def test_guard_falls_back_only_when_unconverged_and_unsafe(variants, uav):
 
 
 def test_parameter_geometry_is_computed_once_per_solve(flagship_folder):
-    src = (flagship_folder / "uav_nav_kernels.c").read_text()
+    src = "".join((flagship_folder / f).read_text() for f in ("uav_nav_kernels.c", "uav_nav_cset_kernels.c"))
     for kernel in ("uav_nav_stage_val:", "uav_nav_cset1_adj:"):
         body = src[src.index(kernel):]
         body = body[:body.index("CASADI_SYMBOL_EXPORT")]

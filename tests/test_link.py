@@ -139,6 +139,7 @@ def _objects(folder: Path) -> list:
     b = folder / "build" / "native"
     name = folder.name
     objs = [b / f"{name}_kernels.o", b / f"{name}_solver.o"]
+    objs += [o for o in [b / f"{name}_cset_kernels.o"] if (folder / f"{name}_cset_kernels.c").exists()]
     objs += [b / f"rt_{Path(s).stem}.o" for s in CORE_RUNTIME + SERVER_RUNTIME]
     for o in objs:
         assert o.exists(), o

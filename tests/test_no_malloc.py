@@ -20,7 +20,7 @@ import pytest
 
 from conftest import cc_compile, run
 
-CORE_OBJECTS = ["uav_nav_kernels.o", "uav_nav_solver.o", "rt_panoc.o", "rt_mpc_sets.o", "rt_mpc_status.o"]
+CORE_OBJECTS = ["uav_nav_kernels.o", "uav_nav_cset_kernels.o", "uav_nav_solver.o", "uav_nav_describe.o", "rt_panoc.o", "rt_mpc_sets.o", "rt_mpc_status.o"]
 FORBIDDEN = {"malloc", "calloc", "realloc", "free", "aligned_alloc", "posix_memalign", "memalign",
              "valloc", "strdup", "strndup", "alloca", "printf", "fprintf", "puts", "fwrite", "fopen",
              "sprintf", "snprintf", "exit", "abort"}
