@@ -284,7 +284,8 @@ def _write_folder(fp: FinalProblem, folder: Path, funcs: Dict, instances: Sequen
     rt = folder / "runtime"
     rt.mkdir(exist_ok=True)
     for src in sorted(RUNTIME.glob("*.[ch]")):
-        write_if_changed(rt / src.name, src.read_bytes())
+        if src.name != "mpc_prefix.h":
+            write_if_changed(rt / src.name, src.read_bytes())
     # this copy's external symbols carry the solver's name (runtime_c/mpc_namespace.h)
     write_if_changed(rt / "mpc_prefix.h", runtime_prefix_header(fp.name))
     server_sources = [f"runtime/{n}" for n in SERVER_RUNTIME if (RUNTIME / n).exists()]
