@@ -16,7 +16,6 @@ import json
 import statistics
 import subprocess
 import sys
-import tempfile
 import time
 from pathlib import Path
 
@@ -75,15 +74,36 @@ def time_eval(folder: Path, p) -> dict:
     return json.loads(r.stdout)
 
 
-def rebuild_time() -> dict:
-    """Regenerate and rebuild the flagship after changing one weight (fresh folder)."""
-    w = {k: list(v) for k, v in uav_nav.WEIGHTS.items()}
-    w["Qx"][2] = 41.0
-    with tempfile.TemporaryDirectory() as tmp:
-        t0 = time.perf_counter()
-        codegen.build(uav_nav.make_problem(tuning=w), tmp)
-        total = time.perf_counter() - t0
-    return {"regenerate_and_build_s": round(total, 3)}
+def rebuild_time(runs: int = 3) -> dict:
+    """Regenerate and rebuild the flagship after changing one weight, ``runs`` times (median).
+
+    Each run gives Qx[2] a value never built before (so its kernels miss the object cache,
+    as a user's new weight does) and rebuilds generated/uav_nav, the folder main() just
+    built; the runtime comes from the cache. Wall time and the CPU time of this process
+    and its children (the C compiler) are both reported: on a loaded machine the wall time
+    grows, the CPU time does not.
+    """
+    import resource
+
+    def cpu() -> float:
+        a, b = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+        return a.ru_utime + a.ru_stime + b.ru_utime + b.ru_stime
+
+    walls, cpus, compiled = [], [], []
+    for i in range(runs):
+        w = {k: list(v) for k, v in uav_nav.WEIGHTS.items()}
+        w["Qx"][2] = 41.0 + (time.time_ns() % 10 ** 9) / 1e10 + i * 1e-3
+        t0, c0 = time.perf_counter(), cpu()
+        folder = codegen.build(uav_nav.make_problem(tuning=w), ROOT / "generated")
+        walls.append(time.perf_counter() - t0)
+        cpus.append(cpu() - c0)
+        rep = json.loads((folder / "build" / "native" / "build-report.json").read_text())
+        compiled.append(len(rep["compiled"]))
+    codegen.build(uav_nav.problem, ROOT / "generated")  # the flagship as it was
+    return {"regenerate_and_build_s": round(statistics.median(walls), 3),
+            "regenerate_and_build_cpu_s": round(statistics.median(cpus), 3),
+            "regenerate_and_build_runs_s": [round(t, 3) for t in walls],
+            "regenerate_and_build_objects_compiled": compiled}
 
 
 def main() -> int:
@@ -91,7 +111,13 @@ def main() -> int:
     ap.add_argument("--instances", type=int, default=200)
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--out", default=str(ROOT / "bench" / "results"))
+    ap.add_argument("--rebuild-only", action="store_true",
+                    help="only the regenerate + rebuild figure (printed, no files written)")
     args = ap.parse_args()
+    if args.rebuild_only:
+        codegen.build(uav_nav.problem, ROOT / "generated")
+        print(json.dumps(rebuild_time()))
+        return 0
 
     folder = codegen.build(uav_nav.problem, ROOT / "generated")
     solver = codegen.load(folder)
@@ -144,7 +170,10 @@ def main() -> int:
     md += ["", f"One penalised cost+gradient evaluation: {ev['psi_grad_us_median']} us (median); one cost "
            f"evaluation: {ev['cost_us_median']} us. Evaluations take {res['evaluation_share_of_solve_time']:.0%} "
            f"of the solve time; the rest is the runtime.", "",
-           f"Regenerate and rebuild after changing one weight: {res['regenerate_and_build_s']} s.", ""]
+           f"Regenerate + rebuild after one weight change: {res['regenerate_and_build_s']} s (median of "
+           f"{len(res['regenerate_and_build_runs_s'])}: {res['regenerate_and_build_runs_s']} s; CPU "
+           f"{res['regenerate_and_build_cpu_s']} s; objects compiled per run: "
+           f"{res['regenerate_and_build_objects_compiled']}, the rest from the object cache).", ""]
     (out / "solver.md").write_text("\n".join(md))
     print("\n".join(md))
     print(json.dumps(res))
