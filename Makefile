@@ -11,7 +11,7 @@ TARGET ?= native
 # Debian packages the tests use (installed when missing, as root)
 DEB_PACKAGES ?= valgrind clang llvm libclang-rt-14-dev qemu-user gcc-aarch64-linux-gnu libc6-dev-arm64-cross
 
-.PHONY: venv deps demo test test-fast build bench clean fuzz cross bundle bench-open test-open
+.PHONY: venv deps demo test test-fast build bench clean fuzz cross bundle bench-open test-open bench-problems
 
 venv: $(STAMP)
 $(STAMP): requirements.txt
@@ -44,6 +44,15 @@ test: venv deps
 bench: venv
 	$(PY) bench/bench_solver.py
 	$(PY) bench/bench_quality.py
+
+# Problems beyond the flagship (OCPs from other tools' examples, Hock-Schittkowski) against IPOPT
+# and alpaqa: bench/results/problems.md. alpaqa goes beside the benchmark (bench/.alpaqa), never
+# into the environment; without it the benchmark runs without alpaqa. BENCH_ARGS="--cold 10" etc.
+ALPAQA_DIR := bench/.alpaqa
+bench-problems: venv
+	@test -d $(ALPAQA_DIR)/alpaqa || $(PY) -m pip install -q --no-deps --target $(ALPAQA_DIR) \
+	  -r bench/problems/requirements-alpaqa.txt || echo "alpaqa did not install: the benchmark runs without it"
+	PYTHONPATH=$(ALPAQA_DIR) ALPAQA_CACHE_DIR=$(CURDIR)/$(ALPAQA_DIR)/cache $(PY) bench/bench_problems.py $(BENCH_ARGS)
 
 # The flagship is regenerated first so that fuzz_flagship fuzzes the current code.
 fuzz: venv deps
