@@ -197,16 +197,25 @@ def bench_case(case: ocp.OcpCase, n_cold: int, seed: int, out: Path, loop: bool,
     return res
 
 
-def hs_section() -> Optional[Dict[str, Any]]:
-    """The Hock-Schittkowski table from bench/problems/hs.py, when that module exists."""
+def hs_section(out: Path) -> Optional[Dict[str, Any]]:
+    """The Hock-Schittkowski set (bench/problems/hs.py) with the build's defaults and the accuracy
+    settings: rows per problem and the plain-text tables; None when the module does not exist."""
     try:
         from problems import hs  # type: ignore[attr-defined]
     except ImportError:
         return None
-    table = getattr(hs, "benchmark_table", None)
-    if table is None:
-        return None
-    return table()
+    t = time.perf_counter()
+    folders = hs.build_all(out / "hs", hs.PROBLEMS)
+    print(f"hs: built {len(folders)} problems in {time.perf_counter() - t:.0f} s", flush=True)
+    oracles = {p.name: hs.ipopt(p, p.x0) for p in hs.PROBLEMS}
+    res: Dict[str, Any] = {"settings": {}, "rows": {}, "tables": {}}
+    for label, st in (("build defaults", hs.DEFAULT_SETTINGS), ("accuracy settings", hs.ACCURACY_SETTINGS)):
+        rows = hs.run_hs(st, hs.PROBLEMS, folders=folders, oracles=oracles)
+        res["settings"][label] = st
+        res["rows"][label] = rows
+        res["tables"][label] = hs.format_table(rows, title=f"{label} {st or ''}".strip())
+        print(res["tables"][label].splitlines()[-1], flush=True)
+    return res
 
 
 def _f(v: float, fmt: str = "{:.3g}") -> str:
@@ -251,7 +260,21 @@ def markdown(results: List[Dict[str, Any]], meta: Dict[str, Any], hs: Optional[D
     for r in results:
         L.append(f"- {r['problem']}: {r['source']}; {r['notes']} (build {r['build_s']:.1f} s).")
     if hs is not None:
-        L += ["", "## Hock-Schittkowski", "", hs.get("markdown", "")]
+        L += ["", "## Hock-Schittkowski (bench/problems/hs.py)", "",
+              "Each problem from the book's start; solved = within 1e-6 of f* or of IPOPT's local minimum "
+              "and feasible to 1e-6; false Converged = Converged where IPOPT started at the returned point "
+              "lowers the cost by more than 1e-4 relative.", "",
+              "| settings | solved | false Converged | Converged | median inner iterations | "
+              "per-instance median time ratio to IPOPT |", "|---|---|---|---|---|---|"]
+        for label, rows in hs["rows"].items():
+            n = len(rows)
+            fc = [r["problem"] for r in rows if r["false_converged"]]
+            ratio = _median([r["solve_time_ms"] / r["ipopt_time_ms"] for r in rows if r["ipopt_time_ms"] > 0])
+            L.append(f"| {label} | {sum(r['solved'] for r in rows)}/{n} | {len(fc)} ({', '.join(fc) or 'none'}) | "
+                     f"{sum(r['status'] == 'Converged' for r in rows)}/{n} | "
+                     f"{_f(_median([r['inner_iterations'] for r in rows]), '{:.0f}')} | {_f(ratio)} |")
+        for label, table in hs["tables"].items():
+            L += ["", "```", table, "```"]
     return "\n".join(L) + "\n"
 
 
@@ -262,10 +285,11 @@ def main() -> None:
     ap.add_argument("--problems", default=",".join(ocp.cases()), help="comma-separated names")
     ap.add_argument("--no-loop", action="store_true", help="skip the closed loops")
     ap.add_argument("--no-alpaqa", action="store_true", help="skip alpaqa even when it imports")
+    ap.add_argument("--no-hs", action="store_true", help="skip the Hock-Schittkowski section")
     ap.add_argument("--out", default=str(RESULTS))
     args = ap.parse_args()
     cases = ocp.cases()
-    names = [n for n in args.problems.split(",") if n]
+    names = [n for n in args.problems.split(",") if n and n != "none"]
     unknown = [n for n in names if n not in cases]
     if unknown:
         ap.error(f"unknown problems {unknown}; known: {', '.join(cases)}")
@@ -287,7 +311,7 @@ def main() -> None:
                       f"{lp['trajectory_violation']:.2e}, within {lp['within']}/{lp['judged']}, dishonest "
                       f"{lp['dishonest']}, ratio {_f(lp['ratio'])}", flush=True)
             results.append(r)
-    hs = hs_section()
+        hs = None if args.no_hs else hs_section(Path(tmp))
     meta = {"date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()), "cpu": cpu_model(),
             "load": " ".join(f"{x:.1f}" for x in os.getloadavg()), "cold": args.cold, "seed": args.seed,
             "alpaqa": getattr(alpaqa, "__version__", None) if alpaqa else None}
