@@ -26,7 +26,7 @@ import pytest
 from codegen.binding import pack_parameters
 from conftest import ROOT, run
 from test_clients import (HOST, STATUS, _free_port, _ref_sequence, _same_sequence, budget_lifted, cases,  # noqa: F401
-                          reference, server)
+                          keyed_server, reference, server)
 
 CLIENTS_RUST = ROOT / "clients" / "rust"
 
@@ -123,6 +123,32 @@ def test_rust_named_parameters_same_bits_as_in_process(server, reference, cases,
     assert r.returncode == 2 and "circles: 6 items but only 5 slots" in r.stderr, r.stderr
     r = _solve(rust_cmd, ["--udp", f"{HOST}:{server.udp}"], {"blocks": {"x0": [0.0] * 8}})
     assert r.returncode == 2 and "named blocks need --manifest FILE" in r.stderr, r.stderr
+
+
+def test_rust_command_with_a_key_same_bits(keyed_server, reference, cases, rust_cmd, tmp_path, flagship_folder):
+    """mpcsolve --key against a keyed server: the in-process bits over both protocols (it
+    learns the server's epoch from a signed refusal); without the key, or with another one,
+    nothing is solved and it fails."""
+    c = cases[0]
+    req = {"parameter": c["p"], "initial_guess": c["z0"]}
+    for proto, addr in (("--udp", f"{HOST}:{keyed_server.udp}"), ("--tcp", f"{HOST}:{keyed_server.tcp}")):
+        def client():
+            r = _solve(rust_cmd, [proto, addr, "--timeout-ms", "10000", "-n", "2", "--key", str(keyed_server.key_file),
+                                  "--manifest", str(flagship_folder / "manifest.json")], req)
+            assert r.returncode == 0, r.stdout + r.stderr
+            return _results([json.loads(x) for x in r.stdout.splitlines()])
+        _same_sequence(client, lambda: [reference.solve(c["p"], initial_guess=c["z0"]), reference.solve(c["p"])])
+    other = tmp_path / "other.key"
+    other.write_text(bytes(range(100, 132)).hex())
+    other.chmod(0o600)
+    for proto, addr, code in (("--udp", f"{HOST}:{keyed_server.udp}", 1), ("--tcp", f"{HOST}:{keyed_server.tcp}", 1)):
+        r = _solve(rust_cmd, [proto, addr, "--timeout-ms", "1000", "--key", str(other)], req)
+        assert r.returncode == code, r.stdout + r.stderr
+    weak = tmp_path / "weak.key"
+    weak.write_text("00" * 32)
+    weak.chmod(0o600)
+    r = _solve(rust_cmd, ["--udp", f"{HOST}:{keyed_server.udp}", "--key", str(weak)], req)
+    assert r.returncode == 2 and "weak key" in r.stderr, r.stderr
 
 
 def test_rust_command_error_replies(server, cases, rust_cmd):

@@ -5,6 +5,8 @@
 //! Both return a [`SolveResult`] with OpEn's field names; an error reply becomes
 //! [`Error::Server`] with the protocol's [`ErrorCode`]; no reply in time becomes
 //! [`Error::Timeout`]. A solver's `manifest.json` ([`Manifest`]) packs named parameter blocks.
+//! Against a server started with `--key FILE`, give both clients the key (`with_key`, from
+//! [`read_key_file`]): requests are signed and replies verified (docs/PROTOCOL.md section 6).
 //!
 //! ```no_run
 //! use mpc_client::{Manifest, Request, UdpClient, Values};
@@ -25,12 +27,14 @@
 #![forbid(unsafe_code)]
 #![warn(missing_docs)]
 
+pub mod auth;
 mod error;
 mod manifest;
 pub mod protocol;
 mod tcp;
 mod udp;
 
+pub use auth::read_key_file;
 pub use error::{Error, ErrorCode, Result};
 pub use manifest::{Block, BlockKind, Manifest, Values};
 pub use protocol::{ExitStatus, Pong, Request, SolveResult};

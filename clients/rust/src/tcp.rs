@@ -1,11 +1,13 @@
 //! The OpEn-compatible JSON protocol over TCP (docs/PROTOCOL.md section 2): one request per connection.
 
+use crate::auth::{self, Session, KEY_BYTES};
 use crate::error::{Error, Result};
 use crate::manifest::{Manifest, Values};
 use crate::protocol::{self, Request, SolveResult};
 use serde_json::Value;
 use std::io::{ErrorKind, Read, Write};
 use std::net::{Shutdown, SocketAddr, TcpStream, ToSocketAddrs};
+use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 /// A client of a solver server's TCP port.
@@ -17,6 +19,7 @@ pub struct TcpClient {
     server: SocketAddr,
     timeout: Duration,
     manifest: Option<Manifest>,
+    session: Option<Arc<Mutex<Session>>>,
 }
 
 fn is_timeout(e: &std::io::Error) -> bool {
@@ -33,7 +36,49 @@ impl TcpClient {
             .to_socket_addrs()?
             .next()
             .ok_or_else(|| Error::Input("the address resolves to nothing".into()))?;
-        Ok(TcpClient { server, timeout, manifest: None })
+        Ok(TcpClient { server, timeout, manifest: None, session: None })
+    }
+
+    /// The same client signing every request with the server's key (its `--key` file, read with
+    /// [`crate::read_key_file`]); a reply without a valid tag for the request is refused.
+    pub fn with_key(mut self, key: [u8; KEY_BYTES]) -> TcpClient {
+        self.session = Some(Arc::new(Mutex::new(Session::new(key))));
+        self
+    }
+
+    /// Send one request document, signed with a key, and return the reply's text (with a key:
+    /// verified, its authentication members removed; a signed 1004 for a new server epoch is
+    /// answered by signing again, once).
+    fn call(&self, json: &str) -> Result<String> {
+        let Some(session) = &self.session else {
+            return self.request(json);
+        };
+        let mut text = self.call_once(session, json)?;
+        if auth::is_json_epoch_refusal(&text) {
+            text = self.call_once(session, json)?;
+        }
+        Ok(text)
+    }
+
+    fn call_once(&self, session: &Mutex<Session>, json: &str) -> Result<String> {
+        let (key, t) = {
+            let mut s = session.lock().unwrap_or_else(|e| e.into_inner());
+            (s.key, s.next())
+        };
+        let raw = self.request(&auth::sign_json(&key, json, t)?)?;
+        if raw.is_empty() {
+            return Ok(raw); // Kill: no reply
+        }
+        match auth::verify_json(&key, &raw) {
+            Some((got, plain)) if got.client == t.client && got.counter == t.counter => {
+                session.lock().unwrap_or_else(|e| e.into_inner()).epoch = got.epoch;
+                Ok(plain)
+            }
+            _ => Err(Error::Protocol(format!(
+                "reply without a valid tag for this request: {}",
+                raw.chars().take(200).collect::<String>()
+            ))),
+        }
     }
 
     /// The same client with a solver's manifest: named parameters, `nu` for `u0()`, group order.
@@ -80,7 +125,7 @@ impl TcpClient {
 
     /// Ping: the server echoes `n`.
     pub fn ping(&self, n: i32) -> Result<i32> {
-        let text = self.request(&format!("{{\"Ping\":{}}}", n))?;
+        let text = self.call(&format!("{{\"Ping\":{}}}", n))?;
         let d: Value = serde_json::from_str(&text).map_err(|e| Error::Protocol(format!("reply is not JSON: {}", e)))?;
         protocol::check_json_error(&d)?;
         d.get("Pong")
@@ -91,7 +136,7 @@ impl TcpClient {
 
     /// Ask the server to exit (refused by a server started with --no-kill).
     pub fn kill(&self) -> Result<()> {
-        let text = self.request("{\"Kill\":1}")?;
+        let text = self.call("{\"Kill\":1}")?;
         if text.is_empty() {
             return Ok(());
         }
@@ -102,7 +147,7 @@ impl TcpClient {
 
     /// Solve; without an initial guess the server warm-starts from its previous solution.
     pub fn solve(&self, req: &Request) -> Result<SolveResult> {
-        let text = self.request(&protocol::encode_run(req)?)?;
+        let text = self.call(&protocol::encode_run(req)?)?;
         if text.is_empty() {
             return Err(Error::Protocol("the server closed the connection without a reply".into()));
         }

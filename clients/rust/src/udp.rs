@@ -1,5 +1,6 @@
 //! The UDP binary protocol (docs/PROTOCOL.md section 3): one datagram per request and per reply.
 
+use crate::auth::{self, Session, KEY_BYTES};
 use crate::error::{Error, Result};
 use crate::manifest::{Manifest, Values};
 use crate::protocol::{self, Pong, Request, SolveResult};
@@ -19,6 +20,7 @@ pub struct UdpClient {
     timeout: Duration,
     next_id: u32,
     manifest: Option<Manifest>,
+    session: Option<Session>,
 }
 
 fn is_timeout(e: &std::io::Error) -> bool {
@@ -38,7 +40,14 @@ impl UdpClient {
         let local: SocketAddr = if server.is_ipv4() { "0.0.0.0:0".parse().unwrap() } else { "[::]:0".parse().unwrap() };
         let socket = UdpSocket::bind(local)?;
         socket.connect(server)?;
-        Ok(UdpClient { socket, server, timeout, next_id: 1, manifest: None })
+        Ok(UdpClient { socket, server, timeout, next_id: 1, manifest: None, session: None })
+    }
+
+    /// The same client signing every request with the server's key (its `--key` file, read with
+    /// [`crate::read_key_file`]); a reply without a valid tag for the request is not believed.
+    pub fn with_key(mut self, key: [u8; KEY_BYTES]) -> UdpClient {
+        self.session = Some(Session::new(key));
+        self
     }
 
     /// The same client with a solver's manifest: named parameters, group names.
@@ -72,9 +81,35 @@ impl UdpClient {
         id
     }
 
-    /// Send one datagram and wait for the reply with the same request id.
+    /// Send one datagram (signed, with a key) and wait for the reply with the same request id
+    /// (with a key: a valid tag for this request, its trailer dropped). A signed 1004 (a new
+    /// server epoch) is answered by signing again for it, once.
     fn exchange(&mut self, msg: &[u8], id: u32) -> Result<Vec<u8>> {
-        self.socket.send(msg)?;
+        let Some(mut session) = self.session.take() else {
+            return self.exchange_once(msg, id, None);
+        };
+        let mut r = self.exchange_once(msg, id, Some(&mut session));
+        if let Ok(plain) = &r {
+            if auth::is_epoch_refusal(plain) {
+                r = self.exchange_once(msg, id, Some(&mut session));
+            }
+        }
+        self.session = Some(session);
+        r
+    }
+
+    fn exchange_once(&mut self, msg: &[u8], id: u32, mut session: Option<&mut Session>) -> Result<Vec<u8>> {
+        let sent = match session.as_deref_mut() {
+            Some(s) => {
+                let t = s.next();
+                self.socket.send(&auth::sign_datagram(&s.key, msg, t))?;
+                Some(t)
+            }
+            None => {
+                self.socket.send(msg)?;
+                None
+            }
+        };
         let deadline = Instant::now() + self.timeout;
         let mut buf = vec![0u8; 65536];
         loop {
@@ -90,8 +125,18 @@ impl UdpClient {
                 Err(e) => return Err(Error::Io(e)),
             };
             match protocol::reply_request_id(&buf[..n]) {
-                Ok(rid) if rid == id => return Ok(buf[..n].to_vec()),
+                Ok(rid) if rid == id => {}
                 _ => continue, // a late reply to an earlier request, or not ours
+            }
+            match (session.as_deref_mut(), sent) {
+                (Some(s), Some(t)) => match auth::verify_datagram(&s.key, &buf[..n]) {
+                    Some((got, plain)) if got.client == t.client && got.counter == t.counter => {
+                        s.epoch = got.epoch;
+                        return Ok(plain);
+                    }
+                    _ => continue, // without a valid tag for this request: not believed
+                },
+                _ => return Ok(buf[..n].to_vec()),
             }
         }
     }

@@ -1,21 +1,23 @@
 //! mpcsolve: solve through a solver server from the command line, one JSON line per result.
 //!
-//!     mpcsolve (--udp ADDR | --tcp ADDR) [--timeout-ms MS] [-n N] [--ping] [--manifest FILE] [P...]
+//!     mpcsolve (--udp ADDR | --tcp ADDR) [--timeout-ms MS] [-n N] [--ping] [--manifest FILE] [--key FILE] [P...]
 //!
 //! The request is the numbers P... (the parameter vector, warm start) or, without them, a JSON
 //! object on stdin: {"parameter": [...], "initial_guess": [...], "initial_lagrange_multipliers":
 //! [...], "initial_penalty": q}, or with --manifest {"blocks": {"x0": [...], "circles": [[cx, cy,
 //! r], ...]}, ...} for named parameters. -n N solves N times: the later solves send the same
-//! parameter only (the server warm-starts). --ping pings first. Exit codes: 0 done, 1 no reply or
+//! parameter only (the server warm-starts). --ping pings first. --key FILE signs every request
+//! with the server's key file and verifies the replies. Exit codes: 0 done, 1 no reply or
 //! a socket error, 2 bad usage or request, 3 an error reply (printed as the protocol's JSON error).
 
-use mpc_client::{Error, Manifest, Pong, Request, SolveResult, TcpClient, UdpClient, Values};
+use mpc_client::{read_key_file, Error, Manifest, Pong, Request, SolveResult, TcpClient, UdpClient, Values};
 use serde_json::Value;
 use std::io::Read;
 use std::process::ExitCode;
 use std::time::Duration;
 
-const USAGE: &str = "usage: mpcsolve (--udp ADDR | --tcp ADDR) [--timeout-ms MS] [-n N] [--ping] [--manifest FILE] [P...]";
+const USAGE: &str =
+    "usage: mpcsolve (--udp ADDR | --tcp ADDR) [--timeout-ms MS] [-n N] [--ping] [--manifest FILE] [--key FILE] [P...]";
 
 struct Args {
     udp: Option<String>,
@@ -24,11 +26,12 @@ struct Args {
     solves: usize,
     ping: bool,
     manifest: Option<String>,
+    key: Option<String>,
     values: Vec<f64>,
 }
 
 fn parse_args() -> Result<Args, String> {
-    let mut a = Args { udp: None, tcp: None, timeout: Duration::from_millis(1000), solves: 1, ping: false, manifest: None, values: Vec::new() };
+    let mut a = Args { udp: None, tcp: None, timeout: Duration::from_millis(1000), solves: 1, ping: false, manifest: None, key: None, values: Vec::new() };
     let mut it = std::env::args().skip(1);
     while let Some(arg) = it.next() {
         let mut value = |name: &str| it.next().ok_or_else(|| format!("{} needs a value", name));
@@ -49,6 +52,7 @@ fn parse_args() -> Result<Args, String> {
             }
             "--ping" => a.ping = true,
             "--manifest" => a.manifest = Some(value("--manifest")?),
+            "--key" => a.key = Some(value("--key")?),
             "-h" | "--help" => return Err(String::new()),
             s => a.values.push(s.parse().map_err(|_| format!("not an option or a number: {}", s))?),
         }
@@ -205,10 +209,20 @@ fn main() -> ExitCode {
             return ExitCode::from(2);
         }
     };
+    let key = match args.key.as_deref().map(read_key_file).transpose() {
+        Ok(k) => k,
+        Err(e) => {
+            eprintln!("mpcsolve: {}", e);
+            return ExitCode::from(2);
+        }
+    };
     let warm = Request::new(req.parameter.clone());
     let run = || -> Result<(), Error> {
         if let Some(addr) = &args.udp {
             let mut c = UdpClient::connect(addr.as_str(), args.timeout)?;
+            if let Some(k) = key {
+                c = c.with_key(k);
+            }
             if let Some(m) = manifest.clone() {
                 c = c.with_manifest(m);
             }
@@ -220,6 +234,9 @@ fn main() -> ExitCode {
             }
         } else if let Some(addr) = &args.tcp {
             let mut c = TcpClient::new(addr.as_str(), args.timeout)?;
+            if let Some(k) = key {
+                c = c.with_key(k);
+            }
             if let Some(m) = manifest.clone() {
                 c = c.with_manifest(m);
             }
