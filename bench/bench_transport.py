@@ -14,7 +14,7 @@ solve time is taken from the reply, so the transport overhead (round trip
 minus solve time) is a number per request; the table gives medians and p99.
 An empty ping shows the bare round trip. Each mode gets a warm-up pass.
 With --key the server runs with a fresh random key and every client signs its
-requests and checks the replies' tags (docs/PROTOCOL.md section 5), so the
+requests and checks the replies' tags (docs/PROTOCOL.md section 6), so the
 cost of authentication is the difference to a run without it.
 
 Writes bench/results/transport.json and transport.md (transport_key.* with
@@ -56,8 +56,8 @@ C_LOOP = r"""
 /* c_loop PORT FILE OUT WARMUP [KEYHEX]: FILE = u32 count, u32 np, u32 nz, then count x (np + nz) f64 (native
    order, written by the benchmark on this host); OUT gets count lines "rtt_ms solve_time_ms status"
    (a ping line first: "ping rtt_ms" x count). */
-static double vals[16384], sol[4096];
-static uint8_t buf[MPCC_UDP_AUTH_BUFFER_BYTES(4096, 4096, 0)];
+static double vals[16384], sol[4096], mult[4096];
+static uint8_t buf[MPCC_UDP_AUTH_BUFFER_BYTES(4096, 4096, 4096)];
 static double now_ms(void) {
     struct timespec ts;
     clock_gettime(CLOCK_MONOTONIC, &ts);
@@ -104,7 +104,7 @@ int main(int argc, char **argv) {
             double t0, t1;
             if (fread(vals, sizeof vals[0], hdr[1] + hdr[2], f) != hdr[1] + hdr[2]) return 2;
             if (k == 0 && (int)i >= warm) break;
-            mpcc_result_init(&res, sol, 4096, NULL, 0);
+            mpcc_result_init(&res, sol, 4096, mult, 4096);
             t0 = now_ms();
             rc = mpcc_udp_solve(&c, &req, &res, &err, buf, sizeof buf);
             t1 = now_ms();

@@ -116,8 +116,8 @@ def _check_key(key: Any) -> Optional[bytes]:
 
 class _Auth:
     """A keyed client's identity: its random client id, the server epoch it learnt from the
-    last signed reply (0 before the first), and its counters (microseconds of the wall clock,
-    strictly increasing)."""
+    last signed reply (0 before the first), and its counters 1, 2, 3, ... (consecutive, so that
+    the server's window of 64 takes requests of several threads that overtake each other)."""
 
     def __init__(self, key: bytes) -> None:
         self.key = key
@@ -131,7 +131,7 @@ class _Auth:
     def next(self) -> int:
         """A fresh counter."""
         with self._lock:
-            self._last = max(self._last + 1, time.time_ns() // 1000)
+            self._last += 1
             return self._last
 
 

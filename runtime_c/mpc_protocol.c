@@ -597,28 +597,26 @@ mpc_action mpc_json_respond(mpc_proto_work *w, int allow_kill, char *out, size_t
                             size_t *out_len)
 {
     size_t n = 0;
-    {
-        switch (w->req.kind) {
-        case MPC_REQ_PING:
-            n = mpc_json_write_pong(out, cap, w->req.value);
-            break;
-        case MPC_REQ_KILL:
-            if (allow_kill) {
-                *out_len = 0;
-                return MPC_ACTION_KILL;
-            }
-            set_error(w, MPC_CODE_INVALID_REQUEST, "invalid request: Kill is disabled on this server");
-            break;
-        case MPC_REQ_RUN:
-            if (mpc_proto_solve(w) == 0)
-                n = mpc_json_write_solution(w, out, cap);
-            if (n == 0 && w->err.code == 0)
-                set_error(w, MPC_CODE_SOLVE_FAILED, "problem solution failed: reply too large");
-            break;
-        default:
-            set_error(w, MPC_CODE_INVALID_REQUEST, "invalid request");
-            break;
+    switch (w->req.kind) {
+    case MPC_REQ_PING:
+        n = mpc_json_write_pong(out, cap, w->req.value);
+        break;
+    case MPC_REQ_KILL:
+        if (allow_kill) {
+            *out_len = 0;
+            return MPC_ACTION_KILL;
         }
+        set_error(w, MPC_CODE_INVALID_REQUEST, "invalid request: Kill is disabled on this server");
+        break;
+    case MPC_REQ_RUN:
+        if (mpc_proto_solve(w) == 0)
+            n = mpc_json_write_solution(w, out, cap);
+        if (n == 0 && w->err.code == 0)
+            set_error(w, MPC_CODE_SOLVE_FAILED, "problem solution failed: reply too large");
+        break;
+    default:
+        set_error(w, MPC_CODE_INVALID_REQUEST, "invalid request");
+        break;
     }
     if (n == 0)
         n = mpc_json_write_error(out, cap, w->err.code, w->err.message);

@@ -1158,18 +1158,17 @@ static void udp_refuse_signed(mpc_server *s, const unsigned char *in, size_t len
 /*
  * 1 if an unauthenticated reply is rate-limited: an error to a datagram that is not a
  * well-formed request of this protocol (1000, 1001: it may come from another protocol's
- * server, which could answer it in turn), or a pong longer than its ping. Errors about a
- * well-formed request (stale, dimensions, ...) and solve replies are not.
+ * server, which could answer it in turn). Replies about a well-formed request (a solution, a
+ * pong, a stale request, a wrong dimension) are not: only a client of this protocol sends one.
  */
-static int udp_limited(const unsigned char *out, size_t n, size_t len)
+static int udp_limited(const unsigned char *out)
 {
-    if (out[5] == MPC_UDP_ERROR) {
-        uint32_t code = (uint32_t)out[16] | (uint32_t)out[17] << 8 | (uint32_t)out[18] << 16 |
-                        (uint32_t)out[19] << 24;
-        if (code == MPC_CODE_INVALID_REQUEST || code == MPC_CODE_UNSUPPORTED_VERSION)
-            return 1;
-    }
-    return out[5] == MPC_UDP_PONG && n > len;
+    uint32_t code;
+    if (out[5] != MPC_UDP_ERROR)
+        return 0;
+    code = (uint32_t)out[16] | (uint32_t)out[17] << 8 | (uint32_t)out[18] << 16 |
+           (uint32_t)out[19] << 24;
+    return code == MPC_CODE_INVALID_REQUEST || code == MPC_CODE_UNSUPPORTED_VERSION;
 }
 
 /* 1 if src is the server's own UDP address and port (or its port, bound to any address). */
@@ -1310,7 +1309,7 @@ static void serve_udp(mpc_server *s)
             continue;
         if (authed)
             n = udp_sign_reply(s, n, client, counter);
-        else if (udp_limited(s->udp_out, n, len) && !limit_allow(s, src))
+        else if (udp_limited(s->udp_out) && !limit_allow(s, src))
             continue;
         (void)sendto(s->udp_fd, s->udp_out, n, 0, (struct sockaddr *)&from, fl);
     }

@@ -178,8 +178,9 @@ def _can_spoof():
 @pytest.mark.parametrize("keyed", [False, True], ids=["no key", "key"])
 def test_spoofed_source_starts_no_loop(server_bin, build_dir, key_file, keyed):
     """Datagrams whose source is the server's own port, or a second server's port, start no
-    exchange: each server spends almost no CPU in the next 2 s (on the previous main: 2.9 s of
-    3 s for the self-loop, 1.4-1.5 s each for two servers), and both still serve."""
+    exchange: each server spends almost no CPU in the next 2 s (under 0.05 s; the previous main,
+    on this loaded machine, spent 0.35-0.64 s and 0.11-0.28 s in the same test, bouncing error
+    replies for as long as it ran), and both still serve."""
     args = ["--key", str(key_file)] if keyed else []
     a = Server(server_bin, build_dir, args)
     b = Server(server_bin, build_dir, args)
@@ -194,7 +195,7 @@ def test_spoofed_source_starts_no_loop(server_bin, build_dir, key_file, keyed):
         time.sleep(2.0)
         used = (_cpu_seconds(a.pid) - cpu0[0], _cpu_seconds(b.pid) - cpu0[1])
         print(f"CPU in the 2 s after 100 spoofed datagrams: {used[0]:.2f} s and {used[1]:.2f} s")
-        assert used[0] < 0.5 and used[1] < 0.5, used
+        assert used[0] < 0.05 and used[1] < 0.05, used
         for srv in (a, b):
             c = UdpClient(HOST, srv.udp_port, timeout=2.0, key=KEY if keyed else None)
             assert list(c.solve([1, 2, 3], initial_guess=[0, 0, 0, 0]).solution) == [1, 2, 3, 3]

@@ -30,10 +30,11 @@
  * error, see mpcc_error), or a negative client-side failure (MPCC_E_*).
  *
  * Against a server started with --key FILE: mpcc_udp_set_key(&c, key32)
- * after mpcc_udp_open(); every datagram then carries a counter and an
+ * after mpcc_udp_open(); every datagram then carries a random client id,
+ * the server's epoch (learnt from its first signed reply), a counter and an
  * HMAC-SHA256 tag, replies without a valid tag for this request are
  * dropped, and the buffer must be MPCC_UDP_AUTH_BUFFER_BYTES(np, nz, ny)
- * (docs/PROTOCOL.md, section 5). Over TCP: mpcc_key_init(&k, key32), then
+ * (docs/PROTOCOL.md, section 6). Over TCP: mpcc_key_init(&k, key32), then
  * mpcc_tcp_ping_key() / mpcc_tcp_solve_key() with &k.
  */
 #ifndef MPC_CLIENT_H
@@ -194,7 +195,7 @@ typedef struct {
     uint32_t next_id;   /* request ids, from 1, wrapping (0 is never used) */
     int has_key;        /* 1 after mpcc_udp_set_key() */
     uint8_t key[32];    /* the server's key */
-    uint64_t counter;   /* last counter sent */
+    uint64_t counter;   /* last counter sent (1, 2, 3, ...) */
     uint64_t client_id; /* this client's id (random, nonzero), signed in every request */
     uint64_t epoch;     /* the server's epoch, from its last signed reply (0: not known yet) */
 } mpcc_udp;
@@ -628,26 +629,19 @@ MPCC_API int mpcc_udp_open(mpcc_udp *c, const char *host, uint16_t port, int tim
 }
 
 /* Authenticate every request with the server's 32-byte key (docs/PROTOCOL.md 6).
- * The client draws a random client id; it learns the server's epoch from the
- * first signed reply. Counters start at the wall clock in microseconds. */
+ * The client draws a random client id and numbers its requests 1, 2, 3, ...;
+ * it learns the server's epoch from the first signed reply. */
 MPCC_API void mpcc_udp_set_key(mpcc_udp *c, const uint8_t key[32]) {
-    struct timespec ts;
     if (c == NULL || key == NULL) return;
     memcpy(c->key, key, 32);
     c->has_key = 1;
     c->client_id = mpcc_random_client_id_();
     c->epoch = 0;
-    clock_gettime(CLOCK_REALTIME, &ts);
-    c->counter = (uint64_t)ts.tv_sec * 1000000u + (uint64_t)(ts.tv_nsec / 1000);
+    c->counter = 0;
 }
 
 MPCC_API uint64_t mpcc_udp_next_counter_(mpcc_udp *c) {
-    struct timespec ts;
-    uint64_t now;
-    clock_gettime(CLOCK_REALTIME, &ts);
-    now = (uint64_t)ts.tv_sec * 1000000u + (uint64_t)(ts.tv_nsec / 1000);
-    c->counter = now > c->counter ? now : c->counter + 1;
-    return c->counter;
+    return ++c->counter;
 }
 
 MPCC_API void mpcc_udp_close(mpcc_udp *c) {
@@ -957,7 +951,7 @@ MPCC_API int mpcc_json_error_(const char *json, mpcc_error *err) {
 }
 
 /* A key for TCP requests: the client id, the server epoch learnt from its last signed
- * reply, and the counter (the wall clock in microseconds, then increasing). */
+ * reply, and the counter of the last request (1, 2, 3, ...). */
 typedef struct {
     uint8_t key[32];
     uint64_t counter;
@@ -967,13 +961,11 @@ typedef struct {
 } mpcc_key;
 
 MPCC_API void mpcc_key_init(mpcc_key *k, const uint8_t key[32]) {
-    struct timespec ts;
     memcpy(k->key, key, 32);
     k->client_id = mpcc_random_client_id_();
     k->epoch = 0;
     k->resign = 0;
-    clock_gettime(CLOCK_REALTIME, &ts);
-    k->counter = (uint64_t)ts.tv_sec * 1000000u + (uint64_t)(ts.tv_nsec / 1000);
+    k->counter = 0;
 }
 
 /* Sends the JSON object buf[0 .. len) signed with k (or plain when k is NULL)
@@ -994,14 +986,7 @@ MPCC_API int mpcc_tcp_exchange_key_(const char *host, uint16_t port, int timeout
     if (k == NULL) return mpcc_tcp_exchange(host, port, timeout_ms, buf, len, buf, cap, reply_len);
     k->resign = 0;
     if (len < 2 || buf[len - 1] != '}') return MPCC_E_ARGUMENT;
-    {
-        struct timespec ts;
-        uint64_t now;
-        clock_gettime(CLOCK_REALTIME, &ts);
-        now = (uint64_t)ts.tv_sec * 1000000u + (uint64_t)(ts.tv_nsec / 1000);
-        k->counter = now > k->counter ? now : k->counter + 1;
-        counter = k->counter;
-    }
+    counter = ++k->counter;
     w = snprintf(buf + len - 1, cap - (len - 1),
                  ",\"client\":\"%016llx\",\"epoch\":\"%016llx\",\"counter\":%llu,\"tag\":\"",
                  (unsigned long long)k->client_id, (unsigned long long)k->epoch, (unsigned long long)counter);

@@ -87,8 +87,8 @@ func checkKey(key []byte) error {
 }
 
 // counter is a keyed client's identity: a random client id (drawn on first use), the
-// server epoch from its last signed reply, and strictly increasing counters starting
-// at the wall clock in microseconds.
+// server epoch from its last signed reply, and its counters 1, 2, 3, ... (consecutive, so
+// that the server's window of 64 takes requests that overtake each other).
 type counter struct {
 	mu     sync.Mutex
 	last   uint64
@@ -121,12 +121,7 @@ func (c *counter) learn(epoch uint64) {
 func (c *counter) next() uint64 {
 	c.mu.Lock()
 	defer c.mu.Unlock()
-	now := uint64(time.Now().UnixMicro())
-	if now > c.last {
-		c.last = now
-	} else {
-		c.last++
-	}
+	c.last++
 	return c.last
 }
 

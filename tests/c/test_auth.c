@@ -8,6 +8,7 @@
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
+#include <sys/stat.h>
 #include <time.h>
 
 #include "mpc_auth.h"
@@ -137,8 +138,50 @@ int main(void)
         fclose(f);
         CHECK(mpc_auth_read_key_file(path, key, why, sizeof why) == -1 &&
                   strstr(why, "not a hex digit") != NULL, "bad key file: %s", why);
+        /* whitespace around the digits, however much, is ignored */
+        f = fopen(path, "w");
+        for (i = 0; i < 200; i++)
+            fputc(i % 2 ? ' ' : '\t', f);
+        fputs("000102030405060708090a0b0c0d0e0f101112131415161718191a1b1c1d1e1f", f);
+        for (i = 0; i < 200; i++)
+            fputs(" \n", f);
+        fclose(f);
+        chmod(path, 0600);
+        CHECK(mpc_auth_read_key_file(path, key, why, sizeof why) == 0, "padded key file: %s", why);
+        /* writable by others or the group: refused, naming the file */
+        chmod(path, 0666);
+        CHECK(mpc_auth_read_key_file(path, key, why, sizeof why) == -1 &&
+                  strstr(why, "writable by others") != NULL && strstr(why, path) != NULL,
+              "mode 0666: %s", why);
+        chmod(path, 0660);
+        CHECK(mpc_auth_read_key_file(path, key, why, sizeof why) == -1 &&
+                  strstr(why, "writable by its group") != NULL, "mode 0660: %s", why);
+        chmod(path, 0600);
+        /* weak keys: all zeros, one byte repeated, a pattern repeated */
+        {
+            static const char *const weak[3] = {
+                "0000000000000000000000000000000000000000000000000000000000000000",
+                "abababababababababababababababababababababababababababababababab",
+                "0123456789abcdeffedcba98765432100123456789abcdeffedcba9876543210"};
+            int w;
+            for (w = 0; w < 3; w++) {
+                f = fopen(path, "w");
+                fputs(weak[w], f);
+                fclose(f);
+                CHECK(mpc_auth_read_key_file(path, key, why, sizeof why) == -1 &&
+                          strstr(why, "weak key") != NULL && strstr(why, path) != NULL,
+                      "weak key %d: %s", w, why);
+            }
+        }
         remove(path);
     }
+    memset(d1, 0, 32);
+    CHECK(mpc_auth_weak_key(d1) == 1, "all-zero key is weak");
+    for (i = 0; i < 32; i++)
+        d1[i] = (unsigned char)(i * 37 + 11);
+    CHECK(mpc_auth_weak_key(d1) == 0, "a key of 32 different bytes is not weak");
+    memcpy(d1 + 16, d1, 16);
+    CHECK(mpc_auth_weak_key(d1) == 1, "a key whose halves repeat is weak");
     CHECK(mpc_auth_read_key_file("/nonexistent/key", key, why, sizeof why) == -1 &&
               strstr(why, "cannot open") != NULL, "missing key file: %s", why);
 

@@ -348,8 +348,8 @@ fn random_client_id() -> u64 {
 }
 
 /// A keyed client's identity: the key, a random client id, the epoch of the server's last
-/// signed reply (0 before the first), and counters (microseconds of the wall clock, strictly
-/// increasing).
+/// signed reply (0 before the first), and its counters 1, 2, 3, ... (consecutive, so that the
+/// server's window of 64 takes requests that overtake each other).
 #[derive(Clone)]
 pub(crate) struct Session {
     pub key: [u8; KEY_BYTES],
@@ -380,11 +380,7 @@ impl Session {
 
     /// The trailer of the next request.
     pub fn next(&mut self) -> Trailer {
-        let now = SystemTime::now()
-            .duration_since(UNIX_EPOCH)
-            .map(|d| d.as_micros() as u64)
-            .unwrap_or(0);
-        self.last = now.max(self.last + 1);
+        self.last += 1;
         Trailer {
             client: self.client,
             epoch: self.epoch,
