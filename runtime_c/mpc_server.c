@@ -1060,14 +1060,16 @@ static void conn_write(mpc_server *s, mpc_server_conn *c, long long now)
     c->deadline_ms = now + s->opt.read_timeout_ms;
 }
 
-static void conn_drain(mpc_server_conn *c)
+static void conn_drain(mpc_server *s, mpc_server_conn *c)
 {
     char tmp[4096];
     int k;
     for (k = 0; k < READS_PER_ROUND * 16; k++) {
         ssize_t r = recv(c->fd, tmp, sizeof tmp, 0);
-        if (r > 0)
+        if (r > 0) {
+            s->round_bytes += (size_t)r;
             continue;
+        }
         if (r < 0 && (errno == EAGAIN || errno == EWOULDBLOCK || errno == EINTR))
             return;
         conn_close(c);
@@ -1501,7 +1503,7 @@ int mpc_server_run(mpc_server *s)
             else if (c->state == CONN_WRITE)
                 conn_write(s, c, now);
             else
-                conn_drain(c);
+                conn_drain(s, c);
             if (s->killed)
                 break;
         }
