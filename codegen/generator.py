@@ -226,7 +226,6 @@ def generate(problem: Union[Problem, "Nlp", FinalProblem], out_dir: Union[str, P
     fp = problem if isinstance(problem, FinalProblem) else problem.finalize()
     funcs = fp.functions()
     log.step("checked the problem, built CasADi functions", t)
-    s = fp.settings
     if instances is None:
         # the blocks' defaults, obstacle slots unused, zeros elsewhere: the self-test always has one
         instances = [default_parameter(fp)]
@@ -255,6 +254,8 @@ def _write_folder(fp: FinalProblem, folder: Path, funcs: Dict, instances: Sequen
         # generated aside, then written only where it changed: make recompiles only that
         for unit, fs in units.items():
             if not fs:
+                for stale in (folder / f"{unit}.c", folder / f"{unit}.h"):
+                    stale.unlink(missing_ok=True)
                 continue
             # the prefix names CasADi's own helpers (unit_casadi_version, ...): one per file
             cg = ca.CodeGenerator(f"{unit}.c", {"with_header": True, "casadi_real": "double",

@@ -33,7 +33,7 @@ if [ -f "$FLAGSHIP_DIR/uav_nav_solver.h" ] && [ -f "$FLAGSHIP_DIR/manifest.json"
     if ! "$CLANG" -std=c99 -g -O1 -fsanitize=fuzzer,address,undefined \
             -fno-sanitize-recover=undefined -Wall -Wextra -Werror -Wno-unused-parameter \
             -I"$FLAGSHIP_DIR" -I"$FLAGSHIP_DIR/runtime" "-DFUZZ_U_MIN=$UMIN" "-DFUZZ_U_MAX=$UMAX" \
-            "$HERE/fuzz_flagship.c" "$FLAGSHIP_DIR/uav_nav_solver.c" "$FLAGSHIP_DIR/uav_nav_kernels.c" \
+            "$HERE/fuzz_flagship.c" "$FLAGSHIP_DIR/uav_nav_solver.c" "$FLAGSHIP_DIR"/uav_nav_*kernels.c \
             "$FLAGSHIP_DIR/runtime/panoc.c" "$FLAGSHIP_DIR/runtime/mpc_sets.c" "$FLAGSHIP_DIR/runtime/mpc_status.c" \
             "$FLAGSHIP_DIR/runtime/json.c" "$FLAGSHIP_DIR/runtime/mpc_protocol.c" \
             -lm -o "$OUT/fuzz_flagship" 2>"$OUT/fuzz_flagship.build.log"; then
