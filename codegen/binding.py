@@ -39,7 +39,8 @@ from .errors import SolverError
 
 STATUS_NAMES = {0: "Converged", 1: "NotConvergedIterations", 2: "NotConvergedOutOfTime",
                 3: "NotFiniteInput", 4: "NotConvergedNotFiniteComputation",
-                5: "GuardPreviousPlan", 6: "GuardFallback", 7: "NotConvergedInfeasible"}
+                5: "GuardPreviousPlan", 6: "GuardFallback", 7: "NotConvergedInfeasible",
+                8: "NotConvergedDiverged"}
 
 #: warm_start= of Solver.solve: the C API's mpc_warm_start values
 WARM_STARTS = {"shift": 0, "previous": 1, "none": 2}
@@ -57,7 +58,8 @@ class _Info(C.Structure):
                 ("cost", C.c_double), ("psi", C.c_double), ("penalty", C.c_double),
                 ("solve_time_ms", C.c_double), ("num_gradient_evaluations", C.c_int),
                 ("num_cost_evaluations", C.c_int), ("max_violation", C.c_double),
-                ("constraints_met", C.c_int), ("error_index", C.c_int)]
+                ("constraints_met", C.c_int), ("error_index", C.c_int),
+                ("stationarity", C.c_double), ("complementarity", C.c_double)]
 
 
 class _Settings(C.Structure):
@@ -610,6 +612,9 @@ class Solver:
               **blocks: Any) -> SolverResult:
         """Solve for parameter vector ``p`` (or named blocks); returns a :class:`SolverResult`.
 
+        Blocks left out take their defaults, so ``solve()`` with no arguments solves a problem
+        whose blocks all have defaults (or that has none, as an NLP without parameters).
+
         Without ``initial_guess``, ``warm_start`` says where the solve starts once a
         previous solution exists: ``"shift"`` (the default) from that solution shifted by
         one stage, z = (u_1, ..., u_{N-1}, u_{N-1}), as a receding horizon moves on;
@@ -627,9 +632,12 @@ class Solver:
                               f"older generator, it starts from the previous solution only); rebuild the "
                               f"folder, or pass warm_start='previous'")
         if p is None:
-            if not blocks:
-                raise SolverError("solve: give the parameter vector p or named blocks")
-            p = self.parameter_vector(**blocks)
+            try:
+                p = self.parameter_vector(**blocks)  # blocks left out take their defaults
+            except SolverError as e:
+                if blocks:
+                    raise
+                raise SolverError(f"solve: give the parameter vector p or named blocks ({e})") from None
         elif blocks:
             raise SolverError("solve: give either p or named blocks, not both")
         pa = self._vector(p, self.np, "parameter")
