@@ -522,7 +522,11 @@ def solve_one(problem: HsProblem, folder: Any, settings: Optional[Dict[str, Any]
         "solve_time_ms": r.solve_time_ms, "stationarity": getattr(r, "stationarity", None),
         "ipopt_status": oracle["status"], "ipopt_iterations": oracle["iterations"],
         "ipopt_time_ms": oracle["time_ms"], "ipopt_violation": oracle["violation"],
+        "settings": dict(solver.settings),
     }
+
+
+_BUILT: Dict[str, Path] = {}
 
 
 def run_hs(settings: Optional[Dict[str, Any]] = None, problems: Optional[Sequence[HsProblem]] = None,
@@ -532,13 +536,19 @@ def run_hs(settings: Optional[Dict[str, Any]] = None, problems: Optional[Sequenc
     None: the defaults), checked against f* and IPOPT from the same start; one dict per problem.
 
     ``folders`` ({name: folder}, from :func:`build_all`) reuses built solvers; otherwise they are
-    built into ``out_dir`` (default: a temporary folder). ``oracles`` ({name: :func:`ipopt` result})
+    built into ``out_dir`` (default: a temporary folder, once per process). ``oracles`` ({name: :func:`ipopt` result})
     reuses IPOPT's runs from the start.
     """
     probs = list(problems or PROBLEMS)
     if folders is None:
-        import tempfile
-        folders = build_all(out_dir or tempfile.mkdtemp(prefix="hs_"), probs)
+        if out_dir is not None:
+            folders = build_all(out_dir, probs)
+        else:  # built once per process into a temporary folder
+            import tempfile
+            missing = [p for p in probs if p.name not in _BUILT]
+            if missing:
+                _BUILT.update(build_all(tempfile.mkdtemp(prefix="hs_"), missing))
+            folders = _BUILT
     rows = []
     for p in probs:
         o = (oracles or {}).get(p.name) or ipopt(p, p.x0)

@@ -1,0 +1,155 @@
+"""The Hock-Schittkowski test set (bench/problems/hs.py): every problem built as a codegen.Nlp and
+solved from the book's start, against the published optimum and IPOPT from the same start.
+
+Every answer is checked outside the solver from the returned z alone (bench/problems/hs.py):
+solved = feasible to 1e-6 in the problem's units and f within 1e-6 relative of f* or of the local
+minimum IPOPT reaches; false ``Converged`` = status ``Converged`` while IPOPT started at z lowers
+the cost by more than 1e-4 relative (staying feasible). Three runs of the same builds:
+
+* ``default``: the build's defaults as they are (only the false-Converged check: a run that ends
+  out of time is not Converged, so the verdict does not depend on the machine's load);
+* ``default_no_budget``: the same without the time budget (the solved floor);
+* ``accuracy``: ``hs.ACCURACY_SETTINGS`` (tolerances 1e-6, no budget, 20000 x 60 iterations).
+
+The issue's targets are asserted per problem: every problem solved with the accuracy settings, no
+false Converged under any setting. What today's solver does not reach is marked ``xfail`` (not
+strict) with the problems named in ``TODAY``: when the solver reaches them they XPASS, and the
+names are to be removed. The whole set's solved counts are also asserted as floors.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from bench.problems import hs
+
+SETTINGS = {
+    "default": hs.DEFAULT_SETTINGS,
+    "default_no_budget": {"time_budget_ms": 0.0},
+    "accuracy": hs.ACCURACY_SETTINGS,
+}
+
+#: where the solver at main a401291 falls short of the issue's targets (measured; see the module doc)
+TODAY = {
+    # status Converged at a point from which IPOPT lowers the cost by more than 1e-4
+    "false_converged:default": {"hs003", "hs005", "hs038", "hs044", "hs095"},
+    "false_converged:default_no_budget": {"hs003", "hs005", "hs038", "hs044", "hs095"},
+    "false_converged:accuracy": {"hs044", "hs106"},
+    # not solved with the accuracy settings: run-offs (hs026, hs100, hs113), "infeasible" verdicts
+    # (hs066, hs071, hs116), the badly scaled (hs095, hs106), other KKT points than IPOPT's (hs015,
+    # hs016, hs023), 1.5e-6 short (hs037), z = 0 (hs044)
+    "solved:accuracy": {"hs015", "hs016", "hs023", "hs026", "hs037", "hs044", "hs066", "hs071", "hs095",
+                        "hs100", "hs106", "hs113", "hs116"},
+}
+#: solved counts the solver reaches today: floors that a regression breaks
+FLOOR_ACCURACY = 49
+FLOOR_DEFAULT_NO_BUDGET = 17
+
+#: IPOPT from the published start stops at another local minimum than f* (checked below)
+IPOPT_LOCAL = {"hs002": 4.941229, "hs044": -13.0, "hs108": -0.6749814}
+#: the book's f* is printed from a rounded x*: IPOPT's feasible minimum is this much lower (relative)
+ROUNDED_F_STAR = {"hs095": 2e-6, "hs116": 1e-5}
+
+NAMES = [p.name for p in hs.PROBLEMS]
+
+
+@pytest.fixture(scope="module")
+def folders(tmp_path_factory):
+    """Every problem's solver library, built once into one temporary folder."""
+    return hs.build_all(tmp_path_factory.mktemp("hs"))
+
+
+@pytest.fixture(scope="module")
+def oracles():
+    """IPOPT from each published start."""
+    return {p.name: hs.ipopt(p, p.x0) for p in hs.PROBLEMS}
+
+
+@pytest.fixture(scope="module")
+def rows(folders, oracles):
+    """{setting: {problem: row}}, every table printed (pytest -s shows them)."""
+    out = {}
+    for label, s in SETTINGS.items():
+        r = hs.run_hs(s, folders=folders, oracles=oracles)
+        print("\n" + hs.format_table(r, title=f"{label}: {s}"))
+        out[label] = {row["problem"]: row for row in r}
+    return out
+
+
+def _mark(key: str, name: str):
+    if name in TODAY[key]:
+        return pytest.param(name, marks=pytest.mark.xfail(
+            strict=False, reason=f"{key}: not reached by the solver at main a401291 ({', '.join(sorted(TODAY[key]))})"))
+    return name
+
+
+def test_the_set_is_the_book_s():
+    """At least 40 problems from 2 to 15 variables, the named failures among them, of every kind."""
+    assert len(hs.PROBLEMS) >= 40 and len(set(NAMES)) == len(NAMES)
+    assert {"hs005", "hs044", "hs071", "hs100", "hs106", "hs108", "hs113"} <= set(NAMES)
+    kinds = {p.kind for p in hs.PROBLEMS}
+    assert kinds == {"bounds", "equality", "inequality", "mixed"}
+    assert min(p.n for p in hs.PROBLEMS) == 2 and max(p.n for p in hs.PROBLEMS) >= 15
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_ipopt_from_the_start_reaches_the_published_optimum(name, oracles):
+    """The formulation is the book's: IPOPT from the published start ends feasible at f* (or at the
+    local minimum the set documents, above f*)."""
+    p, o = hs.BY_NAME[name], oracles[name]
+    assert o["violation"] <= hs.FEAS_TOL, o
+    err = abs(o["f"] - p.f_star) / max(1.0, abs(p.f_star))
+    if name in IPOPT_LOCAL:
+        assert o["f"] > p.f_star + 1e-3 and abs(o["f"] - IPOPT_LOCAL[name]) <= 1e-5 * max(1, abs(o["f"]))
+    else:
+        assert err <= ROUNDED_F_STAR.get(name, hs.F_REL), (o["f"], p.f_star)
+
+
+def test_the_kkt_check_tells_a_minimum_from_a_non_stationary_point(oracles):
+    """The false-Converged check can fail: HS044's z = 0 (the false Converged point) is lowered by
+    IPOPT by far more than 1e-4, HS071's and HS106's minima are not."""
+    assert hs.kkt_drop(hs.BY_NAME["hs044"], np.zeros(4)) > 0.5
+    assert hs.kkt_drop(hs.BY_NAME["hs005"], [4.0, 3.0]) > 0.5
+    for name in ("hs071", "hs106"):
+        assert hs.kkt_drop(hs.BY_NAME[name], oracles[name]["x"]) <= 1e-6
+
+
+@pytest.mark.parametrize("name", [_mark("false_converged:default", n) for n in NAMES])
+def test_no_false_converged_with_the_defaults(name, rows):
+    r = rows["default"][name]
+    assert not r["false_converged"], r
+
+
+@pytest.mark.parametrize("name", [_mark("false_converged:default_no_budget", n) for n in NAMES])
+def test_no_false_converged_with_the_defaults_without_budget(name, rows):
+    r = rows["default_no_budget"][name]
+    assert not r["false_converged"], r
+
+
+@pytest.mark.parametrize("name", [_mark("false_converged:accuracy", n) for n in NAMES])
+def test_no_false_converged_with_the_accuracy_settings(name, rows):
+    r = rows["accuracy"][name]
+    assert not r["false_converged"], r
+
+
+@pytest.mark.parametrize("name", [_mark("solved:accuracy", n) for n in NAMES])
+def test_solved_with_the_accuracy_settings(name, rows):
+    """Feasible to 1e-6 and within 1e-6 of f* or of IPOPT's local minimum."""
+    r = rows["accuracy"][name]
+    assert r["solved"], r
+
+
+def test_solved_floors(rows):
+    """Whole-set floors: no fewer problems solved than today, and Converged only within the
+    constraint tolerance the run asked for (feasibility measured here)."""
+    n_acc = sum(r["solved"] for r in rows["accuracy"].values())
+    n_def = sum(r["solved"] for r in rows["default_no_budget"].values())
+    assert n_acc >= FLOOR_ACCURACY, n_acc
+    assert n_def >= FLOOR_DEFAULT_NO_BUDGET, n_def
+    for label, table in rows.items():
+        for r in table.values():
+            tol = r["settings"]["constraint_tolerance"]
+            if r["status"] == "Converged":
+                assert r["violation"] <= tol * (1 + 1e-6) + 1e-12 and math.isfinite(r["f"]), (label, r)
