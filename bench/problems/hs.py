@@ -520,6 +520,7 @@ def solve_one(problem: HsProblem, folder: Any, settings: Optional[Dict[str, Any]
         "kkt_drop": drop, "false_converged": bool(r.exit_status == "Converged" and drop > KKT_REL),
         "inner_iterations": r.num_inner_iterations, "outer_iterations": r.num_outer_iterations,
         "solve_time_ms": r.solve_time_ms, "stationarity": getattr(r, "stationarity", None),
+        "complementarity": getattr(r, "complementarity", None),
         "ipopt_status": oracle["status"], "ipopt_iterations": oracle["iterations"],
         "ipopt_time_ms": oracle["time_ms"], "ipopt_violation": oracle["violation"],
         "settings": dict(solver.settings),
@@ -561,6 +562,9 @@ def format_table(rows: Sequence[Dict[str, Any]], title: str = "") -> str:
     head = (f"{'problem':<8} {'n':>2} {'m':>2} {'kind':<10} {'status':<26} {'f':>14} {'f*':>14} "
             f"{'rel err':>8} {'viol':>8} {'inner':>7} {'outer':>5} {'ms':>8} {'ok':>3} {'KKT drop':>8}"
             f" {'ipopt f':>14} {'it':>4}")
+    with_stat = any(r.get("stationarity") is not None for r in rows)
+    if with_stat:
+        head += f" {'station.':>9}"
     lines = [title] if title else []
     lines += [head, "-" * len(head)]
     for r in rows:
@@ -572,7 +576,7 @@ def format_table(rows: Sequence[Dict[str, Any]], title: str = "") -> str:
             f"{r['problem']:<8} {r['n']:>2} {r['m']:>2} {r['kind']:<10} {r['status']:<26} {r['f']:>14.7g} "
             f"{r['f_star']:>14.7g} {r['rel_err']:>8.1e} {r['violation']:>8.1e} {r['inner_iterations']:>7} "
             f"{r['outer_iterations']:>5} {r['solve_time_ms']:>8.2f} {mark:>3} {drop:>8} {r['f_ipopt']:>14.7g} "
-            f"{r['ipopt_iterations']:>4}")
+            f"{r['ipopt_iterations']:>4}" + (f" {r['stationarity']:>9.1e}" if with_stat else ""))
     n = len(rows)
     lines.append(f"solved {sum(r['solved'] for r in rows)}/{n}, false Converged "
                  f"{sum(r['false_converged'] for r in rows)} "
@@ -580,6 +584,14 @@ def format_table(rows: Sequence[Dict[str, Any]], title: str = "") -> str:
                  f"Converged {sum(r['status'] == 'Converged' for r in rows)}/{n}; IPOPT at f* "
                  f"{sum(r['ipopt_violation'] <= FEAS_TOL and _rel(r['f_ipopt'], r['f_star']) <= F_REL for r in rows)}/{n}")
     return "\n".join(lines)
+
+
+def summarize(rows: Sequence[Dict[str, Any]]) -> Dict[str, Any]:
+    """Counts over :func:`run_hs` rows: problems, solved, Converged, and the false Converged by name."""
+    return {"problems": len(rows), "solved": sum(r["solved"] for r in rows),
+            "converged": sum(r["status"] == "Converged" for r in rows),
+            "false_converged": [r["problem"] for r in rows if r["false_converged"]],
+            "not_solved": [r["problem"] for r in rows if not r["solved"]]}
 
 
 def main(argv: Optional[Sequence[str]] = None) -> int:
