@@ -115,7 +115,7 @@ def main(argv=None) -> int:
     a = ap.parse_args(argv)
 
     tmp = Path(tempfile.mkdtemp(prefix="bench_quality_"))
-    folders = {f: codegen.build(uav_nav.make_problem(name=f"uav_{f}", formulation=f), out_dir=tmp)
+    folders = {f: codegen.build(uav_nav.make_problem(name=f"uav_{f}", formulation=f), out=tmp)
                for f in ("default", "paper")}
     d = np.load(ROOT / "bench" / "data" / "instances.npz")
     sets = {"bench": [(p, z, str(k)) for p, z, k in zip(d["p"], d["z0"], d["kind"])],

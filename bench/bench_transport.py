@@ -222,7 +222,7 @@ def main() -> int:
         if args.folder is None:
             sys.path.insert(0, str(ROOT / "examples"))
             import uav_nav  # noqa: E402
-            folder = codegen.build(uav_nav.make_problem(), out_dir=tmp, instances=uav_nav.instances())
+            folder = codegen.build(uav_nav.make_problem(), out=tmp, instances=uav_nav.instances())
         else:
             folder = args.folder
         solver = codegen.load(folder)

@@ -399,7 +399,13 @@ class Solver:
         checked = {}
         for k, v in kwargs.items():
             if k not in RUNTIME_SETTINGS:
-                raise SolverError(f"setting {k!r} cannot be changed at run time; "
+                from .settings import did_you_mean, setting_names
+                if k not in setting_names():  # a misspelt name: the closest valid one first
+                    raise SolverError(f"set_settings: unknown setting {k!r}; "
+                                      f"{did_you_mean(k, RUNTIME_SETTINGS + tuple(setting_names()))}"
+                                      f"these can change at run time: {', '.join(RUNTIME_SETTINGS)}")
+                raise SolverError(f"set_settings: setting {k!r} cannot be changed at run time (it is fixed "
+                                  f"when the solver is built: settings({k}=...) of the problem); "
                                   f"these can: {', '.join(RUNTIME_SETTINGS)}")
             checked[k] = _check_setting(k, v)
         s = self._settings(self._ptr).contents

@@ -340,13 +340,30 @@ def compile_folder(folder: Union[str, Path], verbose: bool = False, log: Optiona
     log.step("compiled with the C compiler (make -j2)", t)
 
 
-def build(problem: Union[Problem, "Nlp", FinalProblem], out_dir: Union[str, Path] = "generated",
-          instances: Optional[Sequence[Sequence[float]]] = None, verbose: bool = False,
-          compile: bool = True) -> Path:
-    """Generate and compile a solver; returns its folder (``out_dir/<name>``)."""
+def build(problem: Union[Problem, "Nlp", FinalProblem], out: Union[str, Path] = "generated",
+          instances: Optional[Sequence[Sequence[float]]] = None, verbose: Optional[bool] = None,
+          compile: bool = True, *, out_dir: Union[str, Path, None] = None) -> Path:
+    """Generate and compile a solver; returns its folder (``out/<name>``).
+
+    The keywords are the command line's options (``python -m codegen build FILE``): ``out``
+    is ``--out`` (the folder the solver's folder goes into), ``compile=False`` is
+    ``--no-compile``, ``verbose=False`` is ``--quiet``. ``verbose=None`` (the default) prints a
+    line per step with its time, as the command line does, when standard output is a terminal,
+    and nothing otherwise. ``out_dir=`` is the former spelling of ``out`` (deprecated).
+    """
+    if out_dir is not None:
+        import warnings
+        warnings.warn("codegen.build(out_dir=...) is deprecated; the keyword is out= (the command "
+                      "line's --out)", DeprecationWarning, stacklevel=2)
+        if out != "generated" and Path(out) != Path(out_dir):
+            raise TypeError("codegen.build: out= and out_dir= are the same option; give one")
+        out = out_dir
+    if verbose is None:
+        import sys
+        verbose = bool(getattr(sys.stdout, "isatty", lambda: False)())
     log = Log(verbose)
     t0 = time.perf_counter()
-    folder = generate(problem, out_dir, instances=instances, verbose=verbose, log=log)
+    folder = generate(problem, out, instances=instances, verbose=verbose, log=log)
     if compile:
         compile_folder(folder, verbose=verbose, log=log)
     if verbose:

@@ -25,6 +25,30 @@ from .symbols import Number, Params
 ZFn = Callable[[ca.SX, Params], Any]
 
 
+def _checked(fn: ZFn, what: str, scalar: bool) -> Callable[[Any], Any]:
+    """The stage callback of a user's fn(z, p): its failures and wrong shapes named by the Nlp method
+    the user called (``Nlp.cost: expected a scalar ...``), not by the lowered stage's field."""
+    from .symbols import _as_column
+
+    def call(s):
+        try:
+            e = fn(s.u, s.p)
+        except ProblemError:
+            raise
+        except Exception as exc:
+            raise ProblemError(f"{what}: evaluating the function failed: {exc}") from exc
+        if not scalar:
+            return _as_column(e, what)
+        if isinstance(e, ca.DM):
+            e = ca.SX(e)
+        if isinstance(e, ca.SX) and e.shape != (1, 1):
+            raise ProblemError(f"{what}: expected a scalar, got shape {e.shape}")
+        if not isinstance(e, (ca.SX, int, float)):
+            raise ProblemError(f"{what}: expected a scalar CasADi SX expression, got {type(e).__name__}")
+        return e
+    return call
+
+
 class Nlp:
     """A parametric NLP in ``nz`` decision variables (names as opengen's builder)."""
 
@@ -56,8 +80,8 @@ class Nlp:
     def cost(self, fn: ZFn) -> "Nlp":
         """f(z, p), a scalar."""
         if not callable(fn):
-            raise ProblemError(f"cost: expected a function fn(z, p), got {type(fn).__name__}")
-        self._prob.stage_cost(lambda s: fn(s.u, s.p))
+            raise ProblemError(f"Nlp.cost: expected a function fn(z, p), got {type(fn).__name__}")
+        self._prob.stage_cost(_checked(fn, "Nlp.cost", scalar=True))
         self._has_cost = True
         return self
 
@@ -74,15 +98,15 @@ class Nlp:
     def inequalities(self, fn: ZFn, group: str = "inequalities") -> "Nlp":
         """h(z, p) <= 0 (a column), by the outer loop (augmented Lagrangian or penalty)."""
         if not callable(fn):
-            raise ProblemError(f"inequalities: expected a function fn(z, p), got {type(fn).__name__}")
-        self._prob.inequality_constraints(lambda s: fn(s.u, s.p), group=group)
+            raise ProblemError(f"Nlp.inequalities: expected a function fn(z, p), got {type(fn).__name__}")
+        self._prob.inequality_constraints(_checked(fn, "Nlp.inequalities", scalar=False), group=group)
         return self
 
     def equalities(self, fn: ZFn, group: str = "equalities") -> "Nlp":
         """c(z, p) = 0 (a column), within the constraint tolerance."""
         if not callable(fn):
-            raise ProblemError(f"equalities: expected a function fn(z, p), got {type(fn).__name__}")
-        self._prob.equality_constraints(lambda s: fn(s.u, s.p), group=group)
+            raise ProblemError(f"Nlp.equalities: expected a function fn(z, p), got {type(fn).__name__}")
+        self._prob.equality_constraints(_checked(fn, "Nlp.equalities", scalar=False), group=group)
         return self
 
     def initial_guess(self, z: Sequence[Number]) -> "Nlp":
@@ -98,5 +122,5 @@ class Nlp:
     def finalize(self):
         """Check every field; the lowered one-stage problem."""
         if not self._has_cost:
-            raise ProblemError("cost: missing; call cost(fn) with fn(z, p) a scalar")
+            raise ProblemError("Nlp.cost: missing; call cost(fn) with fn(z, p) a scalar")
         return self._prob.finalize()

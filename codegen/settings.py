@@ -7,9 +7,22 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, fields, asdict
-from typing import Any, Dict
+from typing import Any, Dict, Iterable, List
 
 from .errors import ProblemError
+
+
+def did_you_mean(name: str, names: Iterable[str]) -> str:
+    """``"did you mean 'x'? "`` for the name closest to a misspelt one, or ``""`` when none is close."""
+    import difflib
+
+    close = difflib.get_close_matches(str(name), list(names), n=1, cutoff=0.6)
+    return f"did you mean {close[0]!r}? " if close else ""
+
+
+def setting_names() -> List[str]:
+    """Every setting's name (the fields of :class:`SolverSettings`)."""
+    return [f.name for f in fields(SolverSettings)]
 
 
 @dataclass
@@ -111,7 +124,8 @@ class SolverSettings:
         names = {f.name for f in fields(self)}
         for k, v in kwargs.items():
             if k not in names:
-                raise ProblemError(f"settings: unknown setting {k!r}; known: {', '.join(sorted(names))}")
+                raise ProblemError(f"settings: unknown setting {k!r}; {did_you_mean(k, names)}"
+                                   f"known: {', '.join(sorted(names))}")
             setattr(self, k, v)
 
     def as_dict(self) -> Dict[str, Any]:

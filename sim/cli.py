@@ -10,15 +10,41 @@ from typing import Sequence
 from .lidar import LidarConfig
 from .loop import CONTROLLERS, PERCEPTIONS, RunConfig, run_scenario
 from .model import NOMINAL, NoiseModel
-from .scene import ScenarioError, load_scenario
+from .scene import ScenarioError, load_scenario, scenario_file, scenario_names
 from .solvers import SolverUnavailable
 
 
+#: what a command that needs an extra says when its packages are missing
+EXTRAS = {"sim": ("matplotlib", "the figures need matplotlib"),
+          "tune": ("optuna distributed matplotlib", "automatic tuning needs Optuna, Dask distributed and matplotlib")}
+
+
+class MissingExtra(Exception):
+    """A feature's packages are not installed; the message names the extra to install."""
+
+
+def need_extra(extra: str, what: str, skip: Sequence[str] = ()) -> None:
+    """Raise MissingExtra naming ``pip install 'mpc-codegen[extra]'`` when a module it carries
+    (other than those in ``skip``) is missing."""
+    import importlib.util
+
+    modules, needs = EXTRAS[extra]
+    missing = [m for m in modules.split() if m not in skip and importlib.util.find_spec(m) is None]
+    if missing:
+        raise MissingExtra(f"{what}: {needs} ({', '.join(missing)} not installed): "
+                           f"pip install 'mpc-codegen[{extra}]'")
+
+
 def _parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="python -m sim", description="Closed-loop UAV navigation simulator.")
+    names = ", ".join(scenario_names())
+    ap = argparse.ArgumentParser(
+        prog="python -m sim", description="Closed-loop UAV navigation simulator.",
+        epilog=f"A SCENARIO is a scenario JSON file or the name of a packaged one: {names}.")
     sub = ap.add_subparsers(dest="command", required=True)
-    run = sub.add_parser("run", help="fly one scenario; prints a JSON summary as the last line of stdout")
-    run.add_argument("scenario", type=Path, help="scenario JSON file")
+    run = sub.add_parser("run", help="fly one scenario; prints a JSON summary as the last line of stdout",
+                         epilog=f"packaged scenarios: {names}")
+    run.add_argument("scenario", metavar="SCENARIO",
+                     help=f"scenario JSON file, or the name of a packaged scenario ({names})")
     run.add_argument("--controller", choices=CONTROLLERS, default="nmpc")
     run.add_argument("--perception", choices=PERCEPTIONS, default="ideal")
     run.add_argument("--out", type=Path, default=None, help="folder for log.csv and the figures")
@@ -40,7 +66,12 @@ def _parser() -> argparse.ArgumentParser:
                      help="stall detection and escape supervisor around the NMPC (sim/supervisor.py)")
     run.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
     demo = sub.add_parser("demo", help="the paper's three scenarios with the NMPC and both APFs, then the "
-                                       "moving obstacles with nmpc, nmpc-static and the enhanced APF")
+                                       "moving obstacles with nmpc, nmpc-static and the enhanced APF",
+                          epilog=f"packaged scenarios: {names}")
+    demo.add_argument("scenarios", nargs="*", metavar="SCENARIO",
+                      help="files or names of packaged scenarios to fly instead (default: cylinder two_walls "
+                           "opening, then crossing head_on overtaking crossers_wall); those with moving circles "
+                           "are flown with the moving-obstacle controllers")
     demo.add_argument("--out", type=Path, default=Path("generated/report"))
     demo.add_argument("--perception", choices=PERCEPTIONS, default="lidar")
     demo.add_argument("--seed", type=int, default=0)
@@ -49,7 +80,8 @@ def _parser() -> argparse.ArgumentParser:
     sw = sub.add_parser("sweep", help="closed loop over a grid of weights (tunable build, no rebuild)")
     sw.add_argument("--grid", action="append", required=True, metavar="BLOCK.INDEX=V1,V2,...",
                     help="a grid axis, e.g. qx.2=20,40,80 (0-based index; qx.0:2=... sets entries 0 and 1)")
-    sw.add_argument("--scenarios", default="cylinder,two_walls,opening", help="comma-separated scenario names")
+    sw.add_argument("--scenarios", default="cylinder,two_walls,opening",
+                    help=f"comma-separated scenario files or names ({names})")
     sw.add_argument("--perception", choices=PERCEPTIONS, default="ideal")
     sw.add_argument("--workers", type=int, default=None, help="worker processes (default: 2, both cores)")
     sw.add_argument("--seed", type=int, default=0)
@@ -57,9 +89,11 @@ def _parser() -> argparse.ArgumentParser:
                     help="TOML of default weights (default: examples/uav_nav.tuning.toml)")
     sw.add_argument("--out", type=Path, default=Path("generated/report/sweep"))
     sw.add_argument("--generated", type=Path, default=None)
-    tu = sub.add_parser("tune", help="search weights and solver settings (Optuna), trials on Dask")
+    tu = sub.add_parser("tune", help="search weights and solver settings (Optuna), trials on Dask "
+                                     "(needs pip install 'mpc-codegen[tune]')",
+                        epilog=f"packaged scenarios: {names}")
     tu.add_argument("scenarios", nargs="*", metavar="SCENARIO",
-                    help="scenario files or names of the battery (default: cylinder two_walls opening)")
+                    help=f"scenario files or names of the battery (default: cylinder two_walls opening; {names})")
     tu.add_argument("--trials", type=int, default=30, help="trials to run (more on a resumed study)")
     tu.add_argument("--out", type=Path, default=Path("generated/tune"), help="study folder (study.db, report)")
     tu.add_argument("--scheduler", default=None, metavar="ADDRESS",
@@ -97,7 +131,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     try:
         if args.command == "run":
-            scenario = load_scenario(args.scenario)
+            if args.out is not None:
+                need_extra("sim", "python -m sim run --out")
+            scenario = load_scenario(scenario_file(args.scenario))
             cfg = RunConfig(
                 controller=args.controller, perception=args.perception, seed=args.seed,
                 max_time_s=args.max_time, substeps=args.substeps,
@@ -114,6 +150,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             print(json.dumps(result.summary))
             return 0
         if args.command == "sweep":
+            need_extra("sim", "python -m sim sweep")
             from .sweep import parse_axis, run_sweep, sweep_table
             from .variants import load_tuning
             axes = [parse_axis(g) for g in args.grid]
@@ -127,6 +164,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.command == "tune":
             from .tune import DEFAULT_MIN_CLEARANCE, TuneError, main_tune
             from .tune import DEFAULT_MAX_VIOLATION
+            need_extra("tune", "python -m sim tune", skip=("matplotlib",) if args.no_report else ())
             if args.min_clearance is None:
                 args.min_clearance = DEFAULT_MIN_CLEARANCE
             if args.max_violation is None:
@@ -137,24 +175,33 @@ def main(argv: Sequence[str] | None = None) -> int:
                 print(f"error: {exc}", file=sys.stderr)
                 return 2
         if args.command == "beyond":
+            need_extra("sim", "python -m sim beyond")
             from .beyond import run_beyond
             items = [int(x) for x in args.items.split(",") if x.strip()]
             path = run_beyond(args.out, perception=args.perception, workers=args.workers, items=items,
                               generated_dir=args.generated)
             print(f"report: {path}")
             return 0
-        from .report import MOVING_COLUMNS, MOVING_SCENARIOS, comparison_table, run_demo
-        summaries = run_demo(args.out, perception=args.perception, seed=args.seed,
-                             progress=not args.no_progress, generated_dir=args.generated)
-        paper = [s for s in summaries if s["scenario"] not in MOVING_SCENARIOS]
-        moving = [s for s in summaries if s["scenario"] in MOVING_SCENARIOS]
+        need_extra("sim", "python -m sim demo")
+        from .report import MOVING_COLUMNS, MOVING_SCENARIOS, PAPER_SCENARIOS, comparison_table, run_demo
+        still, moving_names = list(PAPER_SCENARIOS), list(MOVING_SCENARIOS)
+        if args.scenarios:
+            chosen = [(n, load_scenario(scenario_file(n))) for n in args.scenarios]
+            still = [n for n, sc in chosen if not sc.scene.moving]
+            moving_names = [n for n, sc in chosen if sc.scene.moving]
+        summaries = run_demo(args.out, perception=args.perception, seed=args.seed, scenarios=still,
+                             moving_scenarios=moving_names, progress=not args.no_progress,
+                             generated_dir=args.generated)
+        moving_labels = {load_scenario(scenario_file(n)).name for n in moving_names}
+        paper = [s for s in summaries if s["scenario"] not in moving_labels]
+        moving = [s for s in summaries if s["scenario"] in moving_labels]
         print(comparison_table(paper))
         if moving:
             print("\nMoving obstacles:")
             print(comparison_table(moving, columns=MOVING_COLUMNS))
         print(f"report: {Path(args.out) / 'report.md'}")
         return 0
-    except ScenarioError as exc:
+    except (ScenarioError, MissingExtra) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     except (SolverUnavailable, ValueError) as exc:

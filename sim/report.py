@@ -9,7 +9,7 @@ from typing import Any, Sequence
 
 from .loop import PAPER_CONTROLLERS, RunConfig, RunResult, run_scenario
 from .plots import figures, plot_inputs, write_csv
-from .scene import load_scenario
+from .scene import load_scenario, scenario_file
 from .solvers import DATA_ROOT
 
 PAPER_SCENARIOS = ("cylinder", "two_walls", "opening")
@@ -67,7 +67,8 @@ def _fly(out: Path, scenarios: Sequence[str], controllers: Sequence[str], percep
          summaries: list[dict[str, Any]], sections: list[str]) -> None:
     """Fly every scenario with every controller; logs, figures and one report section per scenario."""
     for name in scenarios:
-        sc = load_scenario(SCENARIO_DIR / f"{name}.json")
+        sc = load_scenario(scenario_file(name))
+        name = sc.name  # a scenario given by its file: its own name labels the folders and figures
         results: list[RunResult] = []
         for ctrl in controllers:
             cfg = RunConfig(controller=ctrl, perception=perception, seed=seed, progress=progress,

@@ -28,6 +28,10 @@ import numpy as np
 UAV_RADIUS = 0.3
 SAFETY_DISTANCE = 0.4
 
+_HERE = Path(__file__).resolve().parent
+#: the packaged scenarios: the wheel's sim/scenarios, or the checkout's scenarios/
+SCENARIO_DIR = _HERE / "scenarios" if (_HERE / "scenarios").is_dir() else _HERE.parent / "scenarios"
+
 
 class ScenarioError(ValueError):
     """A scenario file or dictionary is invalid; the message names the offending field."""
@@ -314,6 +318,30 @@ def scenario_from_dict(data: Any, clearance_required: float = UAV_RADIUS) -> Sce
     if np.linalg.norm(goal - start) < 1e-9:
         raise ScenarioError("goal: the goal equals the start")
     return Scenario(name=name, start=start, goal=goal, scene=scene, max_time_s=max_time)
+
+
+def scenario_names() -> list[str]:
+    """The names of the packaged scenarios (``cylinder``, ``two_walls``, ...)."""
+    return sorted(p.stem for p in SCENARIO_DIR.glob("*.json"))
+
+
+def scenario_file(name: str | Path) -> Path:
+    """The scenario file ``name`` stands for: the file itself when it exists, or else the packaged
+    scenario of that name (``cylinder``, ``cylinder.json`` or ``scenarios/cylinder.json``).
+    Raises ScenarioError listing the packaged names when it is neither."""
+    p = Path(name)
+    if p.is_file():
+        return p
+    if p.suffix in ("", ".json") and (len(p.parts) == 1 or p.parent.name == "scenarios"):
+        packaged = SCENARIO_DIR / f"{p.stem}.json"
+        if packaged.is_file():
+            return packaged
+    import difflib
+
+    close = difflib.get_close_matches(p.stem, scenario_names(), n=1)
+    hint = f"did you mean {close[0]!r}? " if close else ""
+    raise ScenarioError(f"{name}: no such scenario file, and no packaged scenario of that name "
+                        f"({hint}packaged: {', '.join(scenario_names())})")
 
 
 def load_scenario(path: str | Path) -> Scenario:

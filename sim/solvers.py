@@ -91,7 +91,7 @@ def ensure_solver(kind: str, generated_dir: str | Path | None = None) -> Path:
             return folder
     problem = _example().make_problem(name=name, n_circles=n_circles, n_segments=n_segments, **options)
     try:
-        built = codegen.build(problem, out_dir=str(out_dir))
+        built = codegen.build(problem, out=str(out_dir))
     except Exception as exc:  # the generator's own error, reported with context
         raise SolverUnavailable(f"building solver '{name}' into {out_dir} failed: {exc}") from exc
     folder = Path(built)

@@ -58,9 +58,11 @@ class RunSpec:
 
 
 def scenario_path(name: str) -> Path:
-    """scenarios/<name>.json, or `name` itself when it is a path to a file."""
-    p = Path(name)
-    return p if p.suffix == ".json" and p.exists() else SCENARIO_DIR / f"{name}.json"
+    """`name` itself when it is a file, or else the packaged scenario of that name (ScenarioError
+    when it is neither)."""
+    from .scene import scenario_file
+
+    return scenario_file(name)
 
 
 def make_solver(folder: str | Path, spec: RunSpec) -> Any:

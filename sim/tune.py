@@ -400,8 +400,8 @@ def read_battery(names: Sequence[str], perceptions: Sequence[str] = ("ideal",), 
 
     out = []
     for n in names:
-        p = scenario_path(n)
         try:
+            p = scenario_path(n)
             sc = load_scenario(p)
             data = json.loads(Path(p).read_text())
         except ScenarioError as exc:

@@ -137,7 +137,7 @@ def ensure_variant(key: str, generated_dir: str | Path | None = None,
             return folder
     codegen = _codegen()
     try:
-        built = Path(codegen.build(_example().make_problem(**opts), out_dir=str(out_dir)))
+        built = Path(codegen.build(_example().make_problem(**opts), out=str(out_dir)))
     except Exception as exc:
         raise SolverUnavailable(f"building solver variant {key!r} ({opts['name']}) into {out_dir} failed: {exc}") from exc
     if not (built / "manifest.json").exists():

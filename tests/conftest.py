@@ -115,7 +115,7 @@ def uav():
 def flagship_folder(tmp_path_factory, uav) -> Path:
     """The flagship generated and compiled once, in a temporary folder."""
     out = tmp_path_factory.mktemp("flagship")
-    return codegen.build(uav.make_problem(), out_dir=out, instances=uav.instances())
+    return codegen.build(uav.make_problem(), out=out, instances=uav.instances())
 
 
 @pytest.fixture(scope="session")
@@ -135,7 +135,7 @@ def flagship_paper_folder(tmp_path_factory, uav) -> Path:
     """The flagship in the paper's formulation (quadratic penalty, q = 1e3 x 4^i, four outer
     iterations, rate limits penalised), generated and compiled once."""
     out = tmp_path_factory.mktemp("flagship_paper")
-    return codegen.build(uav.make_problem(formulation="paper"), out_dir=out, instances=uav.instances())
+    return codegen.build(uav.make_problem(formulation="paper"), out=out, instances=uav.instances())
 
 
 @pytest.fixture(scope="session")

@@ -215,21 +215,21 @@ RELOAD = textwrap.dedent('''
 
     out = sys.argv[1]
     res = {}
-    folder = codegen.build(cart(10, 0.01), out_dir=out)
+    folder = codegen.build(cart(10, 0.01), out=out)
     s10 = codegen.load(folder)
     res["nz10"] = s10.nz
     res["u10"] = s10.solve([1.0, 0.0]).solution.tolist()
-    codegen.build(cart(20, 0.01), out_dir=out)          # another horizon, same folder, same process
+    codegen.build(cart(20, 0.01), out=out)          # another horizon, same folder, same process
     s20 = codegen.load(folder)
     res["nz20"] = s20.nz
     res["u20"] = s20.solve([1.0, 0.0]).solution.tolist()
     res["u10_again"] = s10.solve([1.0, 0.0], initial_guess=[0.0] * 10).solution.tolist()
     shutil.copy(folder / "manifest.json", out + "/manifest20.json")
-    codegen.build(cart(20, 1.0), out_dir=out)           # only a weight changed
+    codegen.build(cart(20, 1.0), out=out)           # only a weight changed
     sw = codegen.load(folder)
     res["uw"] = sw.solve([1.0, 0.0]).solution.tolist()
     res["fingerprints"] = [s10.fingerprint, s20.fingerprint, sw.fingerprint]
-    codegen.build(cart(10, 1.0), out_dir=out)           # a library for 10 stages, a manifest for 20
+    codegen.build(cart(10, 1.0), out=out)           # a library for 10 stages, a manifest for 20
     shutil.copy(out + "/manifest20.json", folder / "manifest.json")
     try:
         codegen.load(folder)
@@ -263,7 +263,7 @@ def test_rebuilt_folder_reloaded_in_the_same_process(tmp_path):
     # the weight-changed code is what a fresh process computes from that build
     sub = tmp_path / "w"
     r2 = subprocess.run([sys.executable, "-c", RELOAD.split("out = sys.argv[1]")[0] +
-                         "f = codegen.build(cart(20, 1.0), out_dir=sys.argv[1])\n"
+                         "f = codegen.build(cart(20, 1.0), out=sys.argv[1])\n"
                          "print(json.dumps(codegen.load(f).solve([1.0, 0.0]).solution.tolist()))\n",
                          str(sub)], capture_output=True, text=True, timeout=600, cwd=ROOT)
     assert r2.returncode == 0, r2.stderr[-3000:]

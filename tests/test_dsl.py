@@ -99,19 +99,19 @@ def test_problem_error_names_the_field_and_writes_nothing(tmp_path, field, mutat
         return
     mutate(prob)
     with pytest.raises(codegen.ProblemError, match=field):
-        codegen.build(prob, out_dir=out)
+        codegen.build(prob, out=out)
     assert list(out.iterdir()) == [], "files were written for a wrong problem"
 
 
 def test_missing_stage_cost(tmp_path):
     with pytest.raises(codegen.ProblemError, match="stage_cost"):
-        codegen.build(base(cost=False), out_dir=tmp_path)
+        codegen.build(base(cost=False), out=tmp_path)
     assert list(tmp_path.iterdir()) == []
 
 
 def test_missing_input_bounds(tmp_path):
     with pytest.raises(codegen.ProblemError, match="input_bounds"):
-        codegen.build(base(bounds=False), out_dir=tmp_path)
+        codegen.build(base(bounds=False), out=tmp_path)
     assert list(tmp_path.iterdir()) == []
 
 
@@ -136,14 +136,14 @@ def test_rate_limit_errors():
 
 def test_wrong_instance_length(tmp_path):
     with pytest.raises(codegen.ProblemError, match="instances"):
-        codegen.build(base(), out_dir=tmp_path, instances=[[0.0, 0.0]])
+        codegen.build(base(), out=tmp_path, instances=[[0.0, 0.0]])
     assert list(tmp_path.iterdir()) == []
 
 
 @pytest.fixture(scope="module")
 def dint(tmp_path_factory):
     prob = base(tolerance=1e-8, max_inner_iterations=5000, time_budget_ms=0.0)
-    folder = codegen.build(prob, out_dir=tmp_path_factory.mktemp("dint"))
+    folder = codegen.build(prob, out=tmp_path_factory.mktemp("dint"))
     return prob.finalize(), codegen.load(folder)
 
 

@@ -23,7 +23,7 @@ def moving_final(uav):
 @pytest.fixture(scope="module")
 def moving_folder(tmp_path_factory, uav):
     return codegen.build(uav.make_problem(name="uav_nav_moving", moving_circles=True),
-                         out_dir=tmp_path_factory.mktemp("moving"))
+                         out=tmp_path_factory.mktemp("moving"))
 
 
 def random_moving_instance(rng, uav, k_circles=3):

@@ -91,7 +91,7 @@ TIGHT = dict(outer_method="alm", tolerance=1e-8, constraint_tolerance=1e-8, init
 
 @pytest.fixture(scope="module")
 def lin_solver(model, tmp_path_factory) -> codegen.Solver:
-    return codegen.load(codegen.build(dsl_problem(model, **TIGHT), out_dir=tmp_path_factory.mktemp("lin_uav")))
+    return codegen.load(codegen.build(dsl_problem(model, **TIGHT), out=tmp_path_factory.mktemp("lin_uav")))
 
 
 @pytest.fixture(scope="module")
@@ -99,7 +99,7 @@ def lin_solver_projected(model, tmp_path_factory) -> codegen.Solver:
     """The same QP with the rate limits exact: z projected onto each input's box-and-rate chain."""
     tight = dict(TIGHT, rate_limits="projected")
     return codegen.load(codegen.build(dsl_problem(model, name="lin_uav_proj", **tight),
-                                      out_dir=tmp_path_factory.mktemp("lin_uav_proj")))
+                                      out=tmp_path_factory.mktemp("lin_uav_proj")))
 
 
 @dataclass
@@ -239,7 +239,7 @@ def test_pure_penalty_does_not_diverge_at_huge_penalties(model, tmp_path):
                                                constraint_tolerance=1e-12, initial_penalty=1e3,
                                                penalty_factor=10.0, max_outer_iterations=7,
                                                max_inner_iterations=300, time_budget_ms=0.0),
-                                   out_dir=tmp_path))
+                                   out=tmp_path))
     case = CASES["x+1m"]
     qs = solve_qp(model, *case)
     r7 = s.solve(_p(case), initial_guess=np.tile(U_HOVER, N))
