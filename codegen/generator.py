@@ -352,11 +352,11 @@ def build(problem: Union[Problem, "Nlp", FinalProblem], out: Union[str, Path] = 
     and nothing otherwise. ``out_dir=`` is the former spelling of ``out`` (deprecated).
     """
     if out_dir is not None:
+        if out != "generated" and Path(out) != Path(out_dir):
+            raise TypeError("codegen.build: out= and out_dir= are the same option; give one")
         import warnings
         warnings.warn("codegen.build(out_dir=...) is deprecated; the keyword is out= (the command "
                       "line's --out)", DeprecationWarning, stacklevel=2)
-        if out != "generated" and Path(out) != Path(out_dir):
-            raise TypeError("codegen.build: out= and out_dir= are the same option; give one")
         out = out_dir
     if verbose is None:
         import sys

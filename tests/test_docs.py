@@ -216,8 +216,9 @@ def check_make(cmd: Command, ctx: Context) -> str:
 def check_pip(cmd: Command, ctx: Context) -> str:
     args = shlex.split(cmd.text)
     src = copy_sources(ctx.fresh("src"))
-    if args[:2] == ["pip", "install"] and args[2].startswith("."):
-        target = str(src) + args[2][1:]
+    if args[:2] == ["pip", "install"] and args[2].startswith((".", "mpc-codegen[")):
+        # the package with an extra, as the messages of a feature without it name it: from these sources
+        target = str(src) + args[2][1 if args[2].startswith(".") else len("mpc-codegen"):]
         r = _run([sys.executable, "-m", "pip", "install", "--dry-run", "--no-index", "--no-build-isolation", target],
                  cwd=src, timeout=300)
         _ok(r, cmd.text)
@@ -270,6 +271,16 @@ def check_python(cmd: Command, ctx: Context) -> str:
         _ok(r, cmd.text)
         assert re.search(r"^\w+ \[[^\]]*\] \S+ \S+ \S+$", r.stdout, re.M), r.stdout
         assert (d / "generated" / "cart" / "manifest.json").exists()
+        return "run"
+    if text.startswith("python -m codegen examples"):
+        d = ctx.fresh("examples")  # run where the user would: a folder of their own
+        r = _run([sys.executable, *shlex.split(text)[1:]], cwd=d, env=_python_env())
+        _ok(r, cmd.text)
+        if "--copy" in text:
+            name = shlex.split(text)[shlex.split(text).index("--copy") + 1]
+            assert (d / f"{name}.py").read_text() == (ROOT / "examples" / f"{name}.py").read_text()
+        else:
+            assert re.search(r"^uav_nav\s+The flagship", r.stdout, re.M), r.stdout
         return "run"
     if text.startswith("python -m codegen build"):
         if text.endswith(" ..."):
