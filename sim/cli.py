@@ -195,9 +195,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         moving_labels = {load_scenario(scenario_file(n)).name for n in moving_names}
         paper = [s for s in summaries if s["scenario"] not in moving_labels]
         moving = [s for s in summaries if s["scenario"] in moving_labels]
-        print(comparison_table(paper))
+        if paper or not moving:
+            print(comparison_table(paper))
         if moving:
-            print("\nMoving obstacles:")
+            print("\nMoving obstacles:" if paper else "Moving obstacles:")
             print(comparison_table(moving, columns=MOVING_COLUMNS))
         print(f"report: {Path(args.out) / 'report.md'}")
         return 0
