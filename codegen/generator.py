@@ -439,18 +439,34 @@ def compile_folder(folder: Union[str, Path], verbose: bool = False, log: Optiona
     return report
 
 
-def build(problem: Union[Problem, "Nlp", FinalProblem], out_dir: Union[str, Path] = "generated",
-          instances: Optional[Sequence[Sequence[float]]] = None, verbose: bool = False,
-          compile: bool = True) -> Path:
-    """Generate and compile a solver; returns its folder (``out_dir/<name>``).
+def build(problem: Union[Problem, "Nlp", FinalProblem], out: Union[str, Path] = "generated",
+          instances: Optional[Sequence[Sequence[float]]] = None, verbose: Optional[bool] = None,
+          compile: bool = True, *, out_dir: Union[str, Path, None] = None) -> Path:
+    """Generate and compile a solver; returns its folder (``out/<name>``).
+
+    The keywords are the command line's options (``python -m codegen build FILE``): ``out``
+    is ``--out`` (the folder the solver's folder goes into), ``compile=False`` is
+    ``--no-compile``, ``verbose=False`` is ``--quiet``. ``verbose=None`` (the default) prints a
+    line per step with its time, as the command line does, when standard output is a terminal,
+    and nothing otherwise. ``out_dir=`` is the former spelling of ``out`` (deprecated).
 
     Two builds of one folder never run at once: the second waits for the first
     (codegen/buildcache.py: folder_lock).
     """
+    if out_dir is not None:
+        if out != "generated" and Path(out) != Path(out_dir):
+            raise TypeError("codegen.build: out= and out_dir= are the same option; give one")
+        import warnings
+        warnings.warn("codegen.build(out_dir=...) is deprecated; the keyword is out= (the command "
+                      "line's --out)", DeprecationWarning, stacklevel=2)
+        out = out_dir
+    if verbose is None:
+        import sys
+        verbose = bool(getattr(sys.stdout, "isatty", lambda: False)())
     log = Log(verbose)
     t0 = time.perf_counter()
-    with folder_lock(Path(out_dir) / problem.name):
-        folder = generate(problem, out_dir, instances=instances, verbose=verbose, log=log)
+    with folder_lock(Path(out) / problem.name):
+        folder = generate(problem, out, instances=instances, verbose=verbose, log=log)
         if compile:
             compile_folder(folder, verbose=verbose, log=log)
     if verbose:
