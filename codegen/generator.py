@@ -229,14 +229,19 @@ def generate(problem: Union[Problem, "Nlp", FinalProblem], out_dir: Union[str, P
     if instances is None:
         # the blocks' defaults, obstacle slots unused, zeros elsewhere: the self-test always has one
         instances = [default_parameter(fp)]
-    for i, p in enumerate(instances):
-        if len(p) != fp.np:
-            raise ProblemError(f"instances[{i}]: expected {fp.np} parameters, got {len(p)}")
+    _check_instances(fp, instances)
 
     folder = Path(out_dir) / fp.name
     with folder_lock(folder):
         _write_folder(fp, folder, funcs, instances, log)
     return folder
+
+
+def _check_instances(fp: FinalProblem, instances: Optional[Sequence[Sequence[float]]]) -> None:
+    """Each self-test instance has the problem's number of parameters."""
+    for i, p in enumerate(instances or []):
+        if len(p) != fp.np:
+            raise ProblemError(f"instances[{i}]: expected {fp.np} parameters, got {len(p)}")
 
 
 def _write_folder(fp: FinalProblem, folder: Path, funcs: Dict, instances: Sequence[Sequence[float]],
@@ -466,6 +471,12 @@ def build(problem: Union[Problem, "Nlp", FinalProblem], out: Union[str, Path] = 
         verbose = bool(getattr(sys.stdout, "isatty", lambda: False)())
     log = Log(verbose)
     t0 = time.perf_counter()
+    if not isinstance(problem, FinalProblem):
+        # every ProblemError before anything, the lock file included, is written
+        t = time.perf_counter()
+        problem = problem.finalize()
+        log.step("checked the problem", t)
+    _check_instances(problem, instances)
     with folder_lock(Path(out) / problem.name):
         folder = generate(problem, out, instances=instances, verbose=verbose, log=log)
         if compile:
