@@ -222,6 +222,16 @@ def generate(problem: Union[Problem, "Nlp", FinalProblem], out_dir: Union[str, P
     when the problem is wrong.
     """
     log = log or Log(verbose)
+    fp, funcs, instances = _checked(problem, instances, log)
+    folder = Path(out_dir) / fp.name
+    with folder_lock(folder):
+        _write_folder(fp, folder, funcs, instances, log)
+    return folder
+
+
+def _checked(problem: Union[Problem, "Nlp", FinalProblem], instances: Optional[Sequence[Sequence[float]]],
+             log: Log) -> "tuple[FinalProblem, Dict, Sequence[Sequence[float]]]":
+    """generate()'s checks, before anything is written (the folder's lock file included)."""
     t = time.perf_counter()
     fp = problem if isinstance(problem, FinalProblem) else problem.finalize()
     funcs = fp.functions()
@@ -232,11 +242,7 @@ def generate(problem: Union[Problem, "Nlp", FinalProblem], out_dir: Union[str, P
     for i, p in enumerate(instances):
         if len(p) != fp.np:
             raise ProblemError(f"instances[{i}]: expected {fp.np} parameters, got {len(p)}")
-
-    folder = Path(out_dir) / fp.name
-    with folder_lock(folder):
-        _write_folder(fp, folder, funcs, instances, log)
-    return folder
+    return fp, funcs, instances
 
 
 def _write_folder(fp: FinalProblem, folder: Path, funcs: Dict, instances: Sequence[Sequence[float]],
@@ -449,8 +455,10 @@ def build(problem: Union[Problem, "Nlp", FinalProblem], out_dir: Union[str, Path
     """
     log = Log(verbose)
     t0 = time.perf_counter()
-    with folder_lock(Path(out_dir) / problem.name):
-        folder = generate(problem, out_dir, instances=instances, verbose=verbose, log=log)
+    fp, funcs, instances = _checked(problem, instances, log)  # every ProblemError before any write
+    folder = Path(out_dir) / fp.name
+    with folder_lock(folder):
+        _write_folder(fp, folder, funcs, instances, log)
         if compile:
             compile_folder(folder, verbose=verbose, log=log)
     if verbose:
