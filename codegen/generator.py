@@ -440,8 +440,8 @@ def compile_folder(folder: Union[str, Path], verbose: bool = False, log: Optiona
                 tmp = folder / f".{prod}.tmp"
                 shutil.copy2(src, tmp)
                 os.replace(tmp, folder / prod)
-    log.step(f"compiled with the C compiler (make -j{jobs}): {len(report.compiled)} objects, "
-             f"{len(report.cached)} from the cache", t)
+    log.step(f"compiled with the C compiler (make -j{jobs}): objects compiled {len(report.compiled)}, "
+             f"from the cache {len(report.cached)}", t)
     return report
 
 
