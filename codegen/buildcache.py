@@ -11,7 +11,8 @@ however it exits.
 **The object cache.** Before ``make`` runs, each object the folder's Makefile would compile
 is looked up by a key: SHA-256 over the exact compile command (compiler, flags, source
 path), the compiler's identity (resolved path, size, modification time, ``--version``),
-the source's bytes and the bytes of every header it may include (the runtime's sources:
+the host's name when a flag says ``=native``, the source's bytes and the bytes of every
+header it may include (the runtime's sources:
 ``runtime/*.h``, which carries the solver's symbol prefix; the generated sources: the
 folder's ``*.h`` too). A hit is copied into the build folder, newer than its sources, so make
 leaves it; a miss is compiled by make and stored afterwards. The runtime is so compiled
@@ -210,6 +211,8 @@ def object_key(folder: Path, c: Compile) -> Optional[str]:
     h = hashlib.sha256(_KEY_VERSION)
     h.update(ident)
     h.update(json.dumps(c.argv[:i] + c.argv[i + 2:]).encode())
+    if any("=native" in a for a in c.argv):  # -march=native: this machine's code, not another's
+        h.update(socket.gethostname().encode())
     try:
         for p in [folder / c.source, *_headers(folder, c.source)]:
             h.update(b"\0" + str(p.relative_to(folder)).encode() + b"\0" + p.read_bytes())
