@@ -564,7 +564,7 @@ def cases() -> Dict[str, OcpCase]:
 # ------------------------------------------------------------------ running the project's solver
 def build(case: OcpCase, out_dir) -> "codegen.Solver":
     """Generate, compile and load the case's solver in ``out_dir``."""
-    folder = codegen.build(case.make_problem(f"ocp_{case.name}"), out_dir=out_dir)
+    folder = codegen.build(case.make_problem(f"ocp_{case.name}"), out=out_dir)
     return codegen.load(folder)
 
 
