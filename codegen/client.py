@@ -9,10 +9,22 @@ Both return :class:`codegen.SolverResult` with OpEn's field names; server
 errors raise :class:`ServerError` with the server's code and message;
 timeouts raise :class:`ServerTimeout`.
 
+Replies are not trusted: the UDP socket is connected (the kernel drops
+datagrams from any other address), a reply must carry this request's id and
+the type that answers it, every number in it must be finite, a TCP reply is
+read within one deadline and up to ``max_reply_bytes``. A reply that breaks
+docs/PROTOCOL.md raises :class:`ReplyError`; a socket failure
+:class:`ServerUnreachable`. Every failure of a call is a
+:class:`codegen.CodegenError`.
+
 Against a server started with ``--key FILE``, give both clients the same
 32-byte secret: ``UdpClient(..., key=secret)``, ``TcpClient(..., key=secret)``.
 Every request then carries a counter and an HMAC-SHA256 tag, and every reply
-is checked against the key before it is believed (docs/PROTOCOL.md, section 6).
+is checked against the key before it is believed (docs/PROTOCOL.md, section 6):
+an unauthenticated error reply (anyone can send one) is not raised as the
+server's answer. Over UDP it is ignored while the client waits for the
+server's signed reply; when none comes, :class:`AuthenticationError` says
+what the unauthenticated reply claimed (``wrong tag``: check the key).
 """
 from __future__ import annotations
 
@@ -44,6 +56,8 @@ KEY_SIZE = 32           #: bytes of a key
 CODE_STALE = 1002       #: the request waited longer than its bound and was not solved
 CODE_AUTH = 1003        #: missing, wrong or replayed authentication
 _REPLY_TAG = re.compile(rb',"counter":([0-9]+),"tag":"([0-9a-f]{64})"}$')
+MAX_DATAGRAM = 65507    #: largest UDP payload over IPv4
+MAX_REPLY_BYTES = 16 << 20  #: default cap of a TCP reply (the flagship's is about 20 kB)
 
 
 class ServerError(CodegenError):
@@ -59,8 +73,58 @@ class ServerTimeout(CodegenError):
     """No reply within the timeout."""
 
 
+class ServerUnreachable(CodegenError):
+    """A socket call failed: nothing listens there, the connection was refused or reset, no route."""
+
+
+class ReplyError(CodegenError):
+    """A reply that breaks docs/PROTOCOL.md: malformed, of the wrong type or size, not JSON,
+    a missing or mistyped field, a NaN or an Inf, dimensions other than the solver's."""
+
+
 class AuthenticationError(CodegenError):
-    """A reply that should carry a valid tag did not."""
+    """With a key: no reply with a valid tag for this request.
+
+    ``code`` and ``message`` are what an unauthenticated error reply claimed (None when there
+    was none); it was not believed, since anyone can send one."""
+
+    def __init__(self, text: str, code: Optional[int] = None, message: Optional[str] = None):
+        super().__init__(text)
+        self.code = code  #: the code of the unauthenticated error reply, if one came
+        self.message = message  #: its message (e.g. "wrong tag": check the key)
+
+
+def _refuse_non_finite(values: Sequence[tuple]) -> None:
+    """ReplyError naming the first NaN or Inf among (name, number or sequence) pairs."""
+    for name, v in values:
+        arr = np.asarray(v, dtype=float).reshape(-1)
+        bad = np.flatnonzero(~np.isfinite(arr))
+        if bad.size:
+            i = int(bad[0])
+            where = name if np.ndim(v) == 0 else f"{name}[{i}]"
+            raise ReplyError(f"refused a reply with a non-finite {where} ({float(arr[i])!r}); a server's "
+                             f"reply carries finite numbers only")
+
+
+def _check_dimensions(manifest: Optional[Dict[str, Any]], nz: int, ny: int) -> None:
+    """ReplyError when a reply's solution or multipliers disagree with the solver's manifest."""
+    if not manifest:
+        return
+    for name, got, key in (("solution", nz, "nz"), ("lagrange_multipliers", ny, "ny")):
+        want = manifest.get(key)
+        if isinstance(want, int) and got != want:
+            raise ReplyError(f"refused a reply with {got} {name} values; the solver's manifest "
+                             f"says {key} = {want}")
+
+
+def _error_text(r: bytes) -> Optional[tuple]:
+    """(code, message) of a UDP error reply, or None when it is not a well-formed one."""
+    if len(r) < 24 or r[5] != T_ERROR:
+        return None
+    code, n = struct.unpack_from("<IH", r, 16)
+    if n > 200 or len(r) != 24 + n:
+        return None
+    return code, r[24:24 + n].decode("utf-8", "replace")
 
 
 def read_key_file(path: Union[str, Path]) -> bytes:
@@ -175,9 +239,12 @@ class UdpClient(_Named):
                  source: Optional[str] = None):
         """Client of the server at host:port.
 
-        key: the server's 32-byte secret (requests signed, replies verified). max_age_ms: the
-        longest a request may wait in the server before its solve (0: the server's bound).
-        source: local address to send from (e.g. another loopback address).
+        timeout: seconds to wait for the reply to one attempt, however many datagrams arrive
+        meanwhile (``retries`` more attempts after a timeout). key: the server's 32-byte secret
+        (requests signed, replies verified). max_age_ms: the longest a request may wait in the
+        server before its solve (0: the server's bound). source: local address to send from
+        (e.g. another loopback address). The socket is connected to host:port, so datagrams
+        from any other address never reach the client.
         """
         if not isinstance(max_age_ms, int) or isinstance(max_age_ms, bool) or \
                 not 0 <= max_age_ms <= 0xFFFFFFFF:
@@ -190,9 +257,13 @@ class UdpClient(_Named):
         self._counter = _Counter()
         self.sock = socket.socket(socket.AF_INET6 if ":" in host else socket.AF_INET,
                                   socket.SOCK_DGRAM)
-        if source is not None:
-            self.sock.bind((source, 0))
-        self.sock.settimeout(timeout)
+        try:
+            if source is not None:
+                self.sock.bind((source, 0))
+            self.sock.connect(self.addr)
+        except OSError as e:
+            self.sock.close()
+            raise ServerUnreachable(f"UDP socket to {host}:{port}: {e.strerror or e}") from None
         self._ids = itertools.count(1)
         self._load_manifest(manifest)
 
@@ -211,47 +282,96 @@ class UdpClient(_Named):
         """The 16-byte common header."""
         return MAGIC + struct.pack("<BBHII", VERSION, kind, flags, request_id, 0)
 
-    def _exchange(self, msg: bytes, rid: int) -> bytes:
+    def _exchange(self, msg: bytes, rid: int, answers: tuple) -> bytes:
+        """Send ``msg`` and return the reply that answers it: request id ``rid``, a message
+        type in ``answers`` (or an error reply) and, with a key, a valid tag over this attempt's
+        counter. Anything else is dropped; each attempt waits ``timeout`` in all."""
+        refusal = None      # an unauthenticated error reply seen (with a key), not believed
+        refused = False     # an ICMP port unreachable came back
+        where = f"{self.addr[0]}:{self.addr[1]}"
         for attempt in range(self.retries + 1):
             counter = 0
             out = msg
             if self.key is not None:
                 counter = self._counter.next()
                 out = udp_sign(self.key, msg, counter)
-            self.sock.sendto(out, self.addr)
+            deadline = time.monotonic() + self.timeout
             try:
-                while True:
+                self.sock.send(out)
+            except ConnectionRefusedError:
+                refused = True  # reported by an earlier datagram: try this one anyway
+                try:
+                    self.sock.send(out)
+                except ConnectionRefusedError:
+                    continue
+            except OSError as e:
+                raise ServerUnreachable(f"UDP send to {where}: {e.strerror or e}") from None
+            while True:
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    break
+                self.sock.settimeout(left)
+                try:
                     r = self.sock.recv(65536)
-                    if not (len(r) >= 16 and r[:4] == MAGIC and struct.unpack_from("<I", r, 8)[0] in (rid, 0)):
-                        continue
-                    if self.key is None:
-                        return r
+                except socket.timeout:
+                    break
+                except ConnectionRefusedError:
+                    refused = True
+                    continue
+                except OSError as e:
+                    raise ServerUnreachable(f"UDP receive from {where}: {e.strerror or e}") from None
+                if len(r) < 16 or r[:4] != MAGIC or struct.unpack_from("<I", r, 8)[0] != rid:
+                    continue  # not an answer to this request (id 0, another id, not ours)
+                if self.key is not None:
                     v = udp_verify(self.key, r)
-                    if v is not None and v[0] == counter:
-                        return v[1]
-                    if v is None and r[5] == T_ERROR and len(r) >= 24 and \
-                            struct.unpack_from("<I", r, 16)[0] == CODE_AUTH:
-                        n = struct.unpack_from("<H", r, 20)[0]
-                        raise ServerError(CODE_AUTH, r[24:24 + n].decode("utf-8", "replace") +
-                                          " (unauthenticated reply)")
-                    # anything else without a valid tag is not from the server: ignore it
-            except socket.timeout:
-                continue
-        raise ServerTimeout(f"no UDP reply from {self.addr[0]}:{self.addr[1]} within {self.timeout} s")
+                    if v is None or v[0] != counter:
+                        if v is None and r[AUTH_BYTE] == 0:
+                            refusal = _error_text(r) or refusal
+                        continue  # not the server's answer to this attempt: not believed
+                    r = v[1]
+                if r[4] != VERSION or r[5] not in answers + (T_ERROR,):
+                    raise ReplyError(f"refused a UDP reply of type 0x{r[5]:02x}, version {r[4]} "
+                                     f"({len(r)} bytes) to a request of type 0x{msg[5]:02x}")
+                return r
+        text = f"no UDP reply from {where} within {self.timeout} s"
+        if self.retries:
+            text += f" ({self.retries + 1} attempts)"
+        if refusal is not None:
+            raise AuthenticationError(f"{text} with a valid tag; an unauthenticated error reply "
+                                      f"came instead, not believed: {refusal[0]} {refusal[1]} "
+                                      f"(is the key the server's?)", *refusal)
+        if refused:
+            text += " (the port refused the datagram: is the server running?)"
+        raise ServerTimeout(text)
 
     @staticmethod
     def _check_error(r: bytes) -> None:
         if r[5] == T_ERROR:
-            code, n = struct.unpack_from("<IH", r, 16)
-            raise ServerError(code, r[24:24 + n].decode("utf-8", "replace"))
+            e = _error_text(r)
+            if e is None:
+                raise ReplyError(f"malformed UDP error reply ({len(r)} bytes)")
+            raise ServerError(*e)
 
     def ping(self) -> Dict[str, Any]:
         """Ping; returns the solver's name and dimensions."""
-        rid = next(self._ids)
-        r = self._exchange(self.header(T_PING, 0, rid), rid)
-        self._check_error(r)
+        rid = next(self._ids) & 0xFFFFFFFF or next(self._ids)
+        r = self._exchange(self.header(T_PING, 0, rid), rid, (T_PONG,))
+        return self.decode_pong(r)
+
+    @staticmethod
+    def decode_pong(r: bytes) -> Dict[str, Any]:
+        """A pong datagram as {name, np, nz, ny, nu} (raises ServerError for an error reply)."""
+        UdpClient._check_error(r)
+        if len(r) < 36 or r[5] != T_PONG:
+            raise ReplyError(f"malformed pong ({len(r)} bytes, type 0x{r[5]:02x})")
         np_, nz, ny, nu, nlen = struct.unpack_from("<IIIIH", r, 16)
-        return {"name": r[36:36 + nlen].decode(), "np": np_, "nz": nz, "ny": ny, "nu": nu}
+        if nlen > 64 or len(r) != 36 + nlen:
+            raise ReplyError(f"malformed pong: {len(r)} bytes for a name of {nlen}")
+        try:
+            name = r[36:36 + nlen].decode()
+        except UnicodeDecodeError:
+            raise ReplyError("malformed pong: the solver's name is not UTF-8") from None
+        return {"name": name, "np": np_, "nz": nz, "ny": ny, "nu": nu}
 
     def encode_solve(self, p: Sequence[float], initial_guess=None, initial_lagrange_multipliers=None,
                      initial_penalty: Optional[float] = None, request_id: int = 1,
@@ -276,21 +396,28 @@ class UdpClient(_Named):
         ``groups``: the constraint groups' names (the manifest's "groups"), for
         ``group_violations``; without them the groups are named by index.
         """
+        if len(r) < 16 or r[:4] != MAGIC:
+            raise ReplyError(f"not a reply of this protocol ({len(r)} bytes)")
         UdpClient._check_error(r)
         if r[5] != T_SOLVE_REPLY or len(r) < 88:
-            raise CodegenError(f"unexpected reply type 0x{r[5]:02x} ({len(r)} bytes)")
+            raise ReplyError(f"unexpected reply type 0x{r[5]:02x} ({len(r)} bytes)")
         status, outer, inner, nz, ny, nu = struct.unpack_from("<6I", r, 16)
         fpr, dy, f2, cost, penalty, ms = struct.unpack_from("<6d", r, 40)
         t = 88 + 8 * (nz + ny)
         if len(r) < t + 16:
-            raise CodegenError(f"reply of {len(r)} bytes, expected at least {t + 16}")
+            raise ReplyError(f"reply of {len(r)} bytes, expected at least {t + 16}")
         ng, flags = struct.unpack_from("<II", r, t)
         (max_violation,) = struct.unpack_from("<d", r, t + 8)
-        if len(r) != t + 16 + 8 * ng:
-            raise CodegenError(f"reply of {len(r)} bytes, expected {t + 16 + 8 * ng}")
+        if len(r) != t + 16 + 8 * ng or ng > 16 or flags > 1 or nu > nz:
+            raise ReplyError(f"malformed solve reply: {len(r)} bytes for nz {nz}, ny {ny}, nu {nu}, "
+                             f"{ng} groups, flags {flags}")
         z = np.array(struct.unpack_from(f"<{nz}d", r, 88))
         y = list(struct.unpack_from(f"<{ny}d", r, 88 + 8 * nz))
         gv = struct.unpack_from(f"<{ng}d", r, t + 16)
+        _refuse_non_finite([("last_problem_norm_fpr", fpr), ("delta_y_norm_over_c", dy), ("f2_norm", f2),
+                            ("cost", cost), ("penalty", penalty), ("solve_time_ms", ms), ("solution", z),
+                            ("lagrange_multipliers", y), ("max_violation", max_violation),
+                            ("group_violations", gv)])
         names = list(groups) if groups is not None and len(groups) == ng else [str(i) for i in range(ng)]
         res = SolverResult(exit_status=STATUS_NAMES.get(status, str(status)), num_outer_iterations=outer,
                            num_inner_iterations=inner, last_problem_norm_fpr=fpr, delta_y_norm_over_c=dy,
@@ -307,10 +434,13 @@ class UdpClient(_Named):
               **blocks: Any) -> SolverResult:
         """Solve; without ``initial_guess`` the server warm-starts from its last solution."""
         pv = self._params(p, blocks)
-        rid = next(self._ids) & 0xFFFFFFFF
+        rid = next(self._ids) & 0xFFFFFFFF or next(self._ids)
         msg = self.encode_solve(pv, initial_guess, initial_lagrange_multipliers, initial_penalty, rid)
         man = getattr(self, "manifest", None)
-        return self.decode_reply(self._exchange(msg, rid), groups=man.get("groups") if man else None)
+        res = self.decode_reply(self._exchange(msg, rid, (T_SOLVE_REPLY,)),
+                                groups=man.get("groups") if man else None)
+        _check_dimensions(man, len(res.solution), len(res.lagrange_multipliers))
+        return res
 
 
 class TcpClient(_Named):
@@ -318,13 +448,19 @@ class TcpClient(_Named):
 
     def __init__(self, host: str = "127.0.0.1", port: int = 8333, timeout: float = 5.0,
                  manifest: Union[None, str, Path, Dict[str, Any]] = None, nu: Optional[int] = None,
-                 key: Optional[bytes] = None, source: Optional[str] = None):
+                 key: Optional[bytes] = None, source: Optional[str] = None,
+                 max_reply_bytes: int = MAX_REPLY_BYTES):
         """Client of the server at host:port.
 
-        nu: inputs per stage, for ``result.u0`` (default: the manifest's; JSON replies do not
-        carry it). key: the server's 32-byte secret (requests signed, replies verified).
-        source: local address to connect from.
+        timeout: seconds for a whole exchange (connect, send, the reply read to its end), however
+        the server paces its bytes. nu: inputs per stage, for ``result.u0`` (default: the
+        manifest's; JSON replies do not carry it). key: the server's 32-byte secret (requests
+        signed, replies verified). source: local address to connect from. max_reply_bytes: a
+        longer reply is refused (:class:`ReplyError`) without being read to its end.
         """
+        if not isinstance(max_reply_bytes, int) or isinstance(max_reply_bytes, bool) or max_reply_bytes < 1:
+            raise CodegenError(f"max_reply_bytes must be a positive integer, got {max_reply_bytes!r}")
+        self.max_reply_bytes = max_reply_bytes
         self.addr = (host, port)
         self.timeout = timeout
         self.key = _check_key(key)
@@ -346,41 +482,75 @@ class TcpClient(_Named):
             data = json_sign(self.key, obj, counter)
         else:
             data = json.dumps(obj).encode()
-        try:
-            src = (self.source, 0) if self.source is not None else None
-            with socket.create_connection(self.addr, timeout=self.timeout, source_address=src) as s:
-                s.sendall(data)
-                s.shutdown(socket.SHUT_WR)
-                chunks = []
-                while True:
-                    c = s.recv(65536)
-                    if not c:
-                        break
-                    chunks.append(c)
-        except socket.timeout:
-            raise ServerTimeout(f"no TCP reply from {self.addr[0]}:{self.addr[1]} within {self.timeout} s") from None
-        raw = b"".join(chunks)
+        raw = self._transfer(data)
         if not raw:
             return None
-        d = json.loads(raw)
         if self.key is not None and counter:
             got = json_verify(self.key, raw)
             if got is None or got != counter:
-                if isinstance(d, dict) and d.get("type") == "Error" and d.get("code") == CODE_AUTH:
-                    raise ServerError(CODE_AUTH, str(d.get("message")) + " (unauthenticated reply)")
-                raise AuthenticationError("TCP reply without a valid tag for this request: "
-                                          + raw[:200].decode("utf-8", "replace"))
-            d.pop("counter", None)
-            d.pop("tag", None)
-        return d
+                claim = _unverified_error(raw)
+                text = "TCP reply without a valid tag for this request, not believed"
+                if claim is not None:
+                    text += f": an error reply {claim[0]} {claim[1]} (is the key the server's?)"
+                raise AuthenticationError(text, *(claim or (None, None)))
+            d = _parse_json(raw)
+            if isinstance(d, dict):
+                d.pop("counter", None)
+                d.pop("tag", None)
+            return d
+        return _parse_json(raw)
+
+    def _transfer(self, data: bytes) -> bytes:
+        """Connect, send ``data``, half-close, read the reply until the server closes: all within
+        one deadline, and at most max_reply_bytes."""
+        where = f"{self.addr[0]}:{self.addr[1]}"
+        deadline = time.monotonic() + self.timeout
+
+        def left() -> float:
+            t = deadline - time.monotonic()
+            if t <= 0:
+                raise socket.timeout()
+            return t
+        cap = self.max_reply_bytes
+        chunks, total = [], 0
+        try:
+            src = (self.source, 0) if self.source is not None else None
+            with socket.create_connection(self.addr, timeout=left(), source_address=src) as s:
+                s.settimeout(left())
+                s.sendall(data)
+                try:
+                    s.shutdown(socket.SHUT_WR)
+                except OSError:
+                    pass  # the server closed first: its reply may be waiting
+                while True:
+                    s.settimeout(left())
+                    c = s.recv(min(65536, cap + 1 - total))
+                    if not c:
+                        break
+                    chunks.append(c)
+                    total += len(c)
+                    if total > cap:
+                        raise ReplyError(f"TCP reply from {where} longer than {cap} bytes "
+                                         f"(max_reply_bytes), refused")
+        except socket.timeout:
+            raise ServerTimeout(f"no complete TCP reply from {where} within {self.timeout} s") from None
+        except OSError as e:
+            raise ServerUnreachable(f"TCP exchange with {where}: {e.strerror or e}") from None
+        return b"".join(chunks)
 
     def ping(self, n: int = 1) -> int:
         """Ping; returns the echoed number."""
-        return self.request({"Ping": n})["Pong"]
+        d = _raise_error_reply(self.request({"Ping": n}))
+        if not isinstance(d, dict) or not _is_int(d.get("Pong")):
+            raise ReplyError(f"expected {{\"Pong\": n}} in reply to a ping, got {_show(d)}")
+        return d["Pong"]
 
     def kill(self) -> None:
         """Ask the server to exit (if it allows Kill)."""
-        self.request({"Kill": 1})
+        d = self.request({"Kill": 1})
+        if d is not None:
+            _raise_error_reply(d)
+            raise ReplyError(f"unexpected reply to Kill: {_show(d)}")
 
     def solve(self, p: Optional[Sequence[float]] = None, initial_guess=None,
               initial_lagrange_multipliers=None, initial_penalty: Optional[float] = None,
@@ -392,18 +562,116 @@ class TcpClient(_Named):
                "initial_lagrange_multipliers": None if initial_lagrange_multipliers is None
                else [float(v) for v in initial_lagrange_multipliers],
                "initial_penalty": None if initial_penalty is None else float(initial_penalty)}
-        d = self.request({"Run": run})
-        if isinstance(d, dict) and d.get("type") == "Error":
-            raise ServerError(int(d["code"]), str(d["message"]))
-        res = SolverResult(exit_status=d["exit_status"], num_outer_iterations=d["num_outer_iterations"],
-                           num_inner_iterations=d["num_inner_iterations"],
-                           last_problem_norm_fpr=d["last_problem_norm_fpr"],
-                           delta_y_norm_over_c=d["delta_y_norm_over_c"], f2_norm=d["f2_norm"],
-                           solve_time_ms=d["solve_time_ms"], penalty=d["penalty"],
-                           solution=np.array(d["solution"]), lagrange_multipliers=d["lagrange_multipliers"],
-                           cost=d["cost"], psi=math.nan, num_gradient_evaluations=-1,
-                           num_cost_evaluations=-1, max_violation=d.get("max_violation", math.nan),
-                           group_violations=dict(d.get("group_violations", {})),
-                           constraints_met=bool(d.get("constraints_met", False)))
+        d = _raise_error_reply(self.request({"Run": run}))
+        if not isinstance(d, dict):
+            raise ReplyError(f"expected a JSON object in reply to a solve, got {_show(d)}")
+        solution, mult = _vector(d, "solution"), _vector(d, "lagrange_multipliers")
+        gv = d.get("group_violations", {})
+        if not isinstance(gv, dict) or not all(_is_num(v) for v in gv.values()):
+            raise ReplyError(f"group_violations must map groups to numbers, got {_show(gv)}")
+        met = d.get("constraints_met", False)
+        if not isinstance(met, bool):
+            raise ReplyError(f"constraints_met must be true or false, got {_show(met)}")
+        _check_dimensions(self.manifest, len(solution), len(mult))
+        res = SolverResult(exit_status=_field(d, "exit_status", str),
+                           num_outer_iterations=_field(d, "num_outer_iterations", int),
+                           num_inner_iterations=_field(d, "num_inner_iterations", int),
+                           last_problem_norm_fpr=_field(d, "last_problem_norm_fpr", float),
+                           delta_y_norm_over_c=_field(d, "delta_y_norm_over_c", float),
+                           f2_norm=_field(d, "f2_norm", float),
+                           solve_time_ms=_field(d, "solve_time_ms", float), penalty=_field(d, "penalty", float),
+                           solution=np.array(solution, dtype=float), lagrange_multipliers=mult,
+                           cost=_field(d, "cost", float), psi=math.nan, num_gradient_evaluations=-1,
+                           num_cost_evaluations=-1,
+                           max_violation=_field(d, "max_violation", float) if "max_violation" in d else math.nan,
+                           group_violations={str(k): float(v) for k, v in gv.items()},
+                           constraints_met=met)
         res._nu = self.nu
         return res
+
+
+# ---------------------------------------------------------------- reading JSON replies
+
+def _refuse_constant(name: str) -> float:
+    raise ReplyError(f"refused a TCP reply holding {name}; a server's reply carries finite numbers only")
+
+
+def _finite_float(text: str) -> float:
+    v = float(text)
+    if not math.isfinite(v):
+        raise ReplyError(f"refused a TCP reply holding the number {text[:40]}, out of the double range")
+    return v
+
+
+def _parse_json(raw: bytes) -> Any:
+    """A reply's JSON (strict: no NaN/Infinity tokens, no number out of the double range)."""
+    try:
+        return json.loads(raw.decode("utf-8"), parse_constant=_refuse_constant, parse_float=_finite_float)
+    except RecursionError:
+        raise ReplyError("TCP reply nested too deeply to be a reply of this protocol") from None
+    except UnicodeDecodeError:
+        raise ReplyError("TCP reply is not UTF-8") from None
+    except ValueError as e:
+        raise ReplyError(f"TCP reply is not JSON ({e}): {_show(raw)}") from None
+
+
+def _unverified_error(raw: bytes) -> Optional[tuple]:
+    """(code, message) when an unverified reply reads as an error reply, else None."""
+    try:
+        d = _parse_json(raw)
+    except ReplyError:
+        return None
+    if isinstance(d, dict) and d.get("type") == "Error" and _is_int(d.get("code")):
+        return d["code"], str(d.get("message"))[:200]
+    return None
+
+
+def _show(v: Any) -> str:
+    text = v.decode("utf-8", "replace") if isinstance(v, (bytes, bytearray)) else repr(v)
+    return text if len(text) <= 120 else text[:120] + "..."
+
+
+def _is_int(v: Any) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool)
+
+
+def _is_num(v: Any) -> bool:
+    """A finite JSON number (an integer within the double range, or a finite float)."""
+    if isinstance(v, bool):
+        return False
+    if isinstance(v, int):
+        return abs(v) < 2 ** 1023
+    return isinstance(v, float) and math.isfinite(v)
+
+
+def _field(d: Dict[str, Any], name: str, kind: type) -> Any:
+    """d[name] as kind (str, int >= 0, or a finite float), or ReplyError naming the field."""
+    if name not in d:
+        raise ReplyError(f"reply without {name!r}")
+    v = d[name]
+    if kind is str and isinstance(v, str):
+        return v
+    if kind is int and _is_int(v) and 0 <= v < 2 ** 64:
+        return v
+    if kind is float and _is_num(v):
+        return float(v)
+    raise ReplyError(f"reply field {name!r} must be {'a string' if kind is str else 'a number'}, "
+                     f"got {_show(v)}")
+
+
+def _vector(d: Dict[str, Any], name: str) -> list:
+    v = d.get(name)
+    if not isinstance(v, list) or not all(_is_num(x) for x in v):
+        raise ReplyError(f"reply field {name!r} must be a list of numbers, got {_show(v)}")
+    return [float(x) for x in v]
+
+
+def _raise_error_reply(d: Any) -> Any:
+    """ServerError for an error reply {"type": "Error", "code": n, "message": text}; else d."""
+    if d is None:
+        raise ReplyError("the server closed the connection without a reply")
+    if isinstance(d, dict) and d.get("type") == "Error":
+        if not _is_int(d.get("code")) or not isinstance(d.get("message"), str):
+            raise ReplyError(f"malformed error reply: {_show(d)}")
+        raise ServerError(d["code"], d["message"])
+    return d

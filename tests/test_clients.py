@@ -104,7 +104,9 @@ def budget_lifted(flagship_folder) -> bool:
 @pytest.fixture(scope="module")
 def server(flagship_folder, tmp_path_factory, budget_lifted):
     exe = flagship_folder / "uav_nav_server"
-    srv = Server(exe, tmp_path_factory.mktemp("server"), ["--time-budget-ms", "0"] if budget_lifted else [])
+    # no stale bound: on a loaded machine a request may wait in the queue longer than 50 ms
+    srv = Server(exe, tmp_path_factory.mktemp("server"),
+                 (["--time-budget-ms", "0"] if budget_lifted else []) + ["--max-queue-ms", "0"])
     yield srv
     srv.stop()
     assert srv.proc.returncode == 0, srv.log.read_text()
@@ -625,7 +627,7 @@ def keyed_server(flagship_folder, tmp_path_factory, budget_lifted):
     key_file = d / "uav.key"
     key_file.write_text(KEY.hex() + "\n")
     srv = Server(flagship_folder / "uav_nav_server", d,
-                 ["--key", str(key_file)] + (["--time-budget-ms", "0"] if budget_lifted else []))
+                 ["--key", str(key_file)] + (["--time-budget-ms", "0"] if budget_lifted else []) + ["--max-queue-ms", "0"])
     srv.key_file = key_file
     yield srv
     srv.stop()
@@ -685,6 +687,7 @@ def test_all_clients_with_a_key_same_bits(keyed_server, reference, cases, c_exam
     other.write_text("ff" * 32)
     r = subprocess.run([str(c_example), "-p", str(keyed_server.udp), "-k", str(other), "-t", "2000",
                         *[repr(v) for v in c["p"]]], capture_output=True, text=True, timeout=30)
-    assert r.returncode == 3 and "error 1003: wrong tag" in r.stdout, r.stdout + r.stderr
+    # the server's refusal cannot be signed with the client's key: reported, not believed
+    assert r.returncode == 1 and "not believed: 1003 wrong tag" in r.stderr, r.stdout + r.stderr
     r = _go_solve(go_cmd, ["-tcp", f"{HOST}:{keyed_server.tcp}", "-key", str(other)], {"parameter": c["p"]})
-    assert r.returncode == 3 and '"code":1003' in r.stdout, r.stdout + r.stderr
+    assert r.returncode == 1 and "not believed: 1003" in r.stderr, r.stdout + r.stderr

@@ -428,20 +428,21 @@ def test_udp_without_tag_wrong_tag_and_replay_get_no_solve(keyed):
     _, plain = udp_verify(KEY, call(signed(udp_solve_msg(8, [1, 2, 4]))))
     assert decode_reply(plain)["cost"] == 9.0 + 1.0
     a.close()
-    # the Python client reports a wrong key clearly
-    with pytest.raises(ServerError) as e:
+    # the Python client reports a wrong key clearly (the unauthenticated refusal is not believed
+    # as the server's answer, but said at the deadline)
+    with pytest.raises(AuthenticationError) as e:
         UdpClient(HOST, keyed.udp_port, timeout=1, key=b"\x02" * 32).solve([1, 2, 3])
     assert e.value.code == CODE_AUTH and "wrong tag" in e.value.message
 
 
 def test_udp_forged_reply_ignored(keyed):
     """A reply without a valid tag (from anyone but the server) is not believed."""
-    c = UdpClient(HOST, keyed.udp_port, timeout=0.5, key=KEY)
     forged = bytes(udp_header(0x82, 1)) + struct.pack("<IIIIHH", 3, 4, 1, 2, 4, 0) + b"evil"
     assert udp_verify(KEY, forged) is None
     fake = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     fake.bind((HOST, 0))
-    c.addr = fake.getsockname()  # the "server" is a forger that answers without the key
+    # the "server" is a forger that answers without the key
+    c = UdpClient(HOST, fake.getsockname()[1], timeout=0.5, key=KEY)
     t = threading.Thread(target=lambda: (fake.settimeout(2), fake.sendto(
         forged, fake.recvfrom(65536)[1])))
     t.start()
@@ -482,7 +483,7 @@ def test_tcp_authentication(keyed):
     # no solve happened for the refused ones: 127.0.0.5's warm start is (1, 2, 3, 3), shifted
     assert c.solve([1, 2, 3]).cost == 5.0
     assert keyed.proc.poll() is None
-    with pytest.raises(ServerError) as e:
+    with pytest.raises(AuthenticationError) as e:
         TcpClient(HOST, keyed.tcp_port, key=b"\x03" * 32).ping()
     assert e.value.code == CODE_AUTH
     # a malformed request is refused, with the reason it could not be read
@@ -501,10 +502,10 @@ def test_tag_without_key_is_refused(server_bin, build_dir):
     and answers OpEn's plain requests as before."""
     s = Server(server_bin, build_dir)
     try:
-        with pytest.raises(ServerError) as e:
+        with pytest.raises(AuthenticationError) as e:
             TcpClient(HOST, s.tcp_port, key=KEY).ping()
         assert e.value.code == CODE_AUTH and "no key" in e.value.message
-        with pytest.raises(ServerError) as e:
+        with pytest.raises(AuthenticationError) as e:
             UdpClient(HOST, s.udp_port, key=KEY, timeout=1).ping()
         assert e.value.code == CODE_AUTH
         assert TcpClient(HOST, s.tcp_port).ping(8) == 8

@@ -14,7 +14,9 @@
  * parse back to the same doubles.
  *
  * Exit code: 0 solved, 3 the server replied with an error (printed as
- * "error CODE: MESSAGE"), 1 no reply or another failure, 2 bad usage.
+ * "error CODE: MESSAGE"), 1 no reply or another failure (a refused reply,
+ * or with -k no reply with a valid tag: an unauthenticated refusal such as
+ * "1003 wrong tag" is printed as not believed), 2 bad usage.
  */
 #include "mpc_client.h"
 
@@ -70,6 +72,14 @@ static int read_values(FILE *in, double *out, size_t cap, size_t *count) {
     }
     *count = n;
     return 0;
+}
+
+static void print_failure(const char *what, int rc, const mpcc_udp *c) {
+    fprintf(stderr, "%s: %s", what, mpcc_strerror(rc));
+    if (rc == MPCC_E_AUTH)
+        fprintf(stderr, "; an unauthenticated error reply came, not believed: %u %s (is the key the server's?)",
+                (unsigned)c->refusal.code, c->refusal.message);
+    fprintf(stderr, "\n");
 }
 
 static void print_result(const mpcc_result *r, int all) {
@@ -146,7 +156,7 @@ int main(int argc, char **argv) {
     rc = mpcc_udp_ping(&c, &pong, &err);
     if (rc != MPCC_OK) {
         if (rc == MPCC_E_SERVER) printf("error %u: %s\n", (unsigned)err.code, err.message);
-        else fprintf(stderr, "ping: %s\n", mpcc_strerror(rc));
+        else print_failure("ping", rc, &c);
         mpcc_udp_close(&c);
         return rc == MPCC_E_SERVER ? 3 : 1;
     }
@@ -174,7 +184,7 @@ int main(int argc, char **argv) {
             return 3;
         }
         if (rc != MPCC_OK) {
-            fprintf(stderr, "solve: %s\n", mpcc_strerror(rc));
+            print_failure("solve", rc, &c);
             mpcc_udp_close(&c);
             return 1;
         }

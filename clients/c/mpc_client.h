@@ -29,12 +29,25 @@
  * Return codes: MPCC_OK (0), MPCC_E_SERVER (1: the server replied with an
  * error, see mpcc_error), or a negative client-side failure (MPCC_E_*).
  *
+ * Replies are not trusted: the UDP socket is connected (the kernel drops
+ * datagrams from any other address), a reply counts only with this
+ * request's id (never 0), each attempt has one deadline however many
+ * datagrams arrive, a reply is read into the caller's buffer and no
+ * further (MPCC_E_BUFFER beyond it), and a reply holding a NaN or an Inf
+ * (a NaN or Infinity token, or a number beyond the double range, in JSON)
+ * is refused with MPCC_E_NOT_FINITE before any caller array is written.
+ *
  * Against a server started with --key FILE: mpcc_udp_set_key(&c, key32)
  * after mpcc_udp_open(); every datagram then carries a counter and an
  * HMAC-SHA256 tag, replies without a valid tag for this request are
  * dropped, and the buffer must be MPCC_UDP_AUTH_BUFFER_BYTES(np, nz, ny)
- * (docs/PROTOCOL.md, section 5). Over TCP: mpcc_key_init(&k, key32), then
- * mpcc_tcp_ping_key() / mpcc_tcp_solve_key() with &k.
+ * (docs/PROTOCOL.md, section 6). Over TCP: mpcc_key_init(&k, key32), then
+ * mpcc_tcp_ping_key() / mpcc_tcp_solve_key() with &k. An unauthenticated
+ * error reply (anyone can send one) is not the server's answer: over UDP
+ * it is dropped while the client waits; with no signed reply by the
+ * deadline the call returns MPCC_E_AUTH and c.refusal holds what the
+ * unauthenticated reply claimed (e.g. 1003 "wrong tag": check the key).
+ * Over TCP an unsigned reply gives MPCC_E_AUTH, err holding its claim.
  */
 #ifndef MPC_CLIENT_H
 #define MPC_CLIENT_H
@@ -126,6 +139,8 @@ extern "C" {
 #define MPCC_E_BUFFER (-3)     /* a caller buffer or array is too small */
 #define MPCC_E_PROTOCOL (-4)   /* the reply is malformed or of an unexpected type */
 #define MPCC_E_ARGUMENT (-5)   /* bad argument (address, lengths, NULL) */
+#define MPCC_E_AUTH (-6)       /* with a key: no reply with a valid tag (an unauthenticated refusal, if any, kept) */
+#define MPCC_E_NOT_FINITE (-7) /* the reply holds a NaN or an Inf: refused */
 
 /* ------------------------------------------------------------ types */
 
@@ -190,6 +205,7 @@ typedef struct {
     int has_key;        /* 1 after mpcc_udp_set_key() */
     uint8_t key[32];    /* the server's key */
     uint64_t counter;   /* last counter sent */
+    mpcc_error refusal; /* last unauthenticated error reply of a keyed exchange (code 0: none); not believed */
 } mpcc_udp;
 
 /* ------------------------------------------------------------ byte order */
@@ -227,6 +243,13 @@ MPCC_API double mpcc_get_f64(const uint8_t *b) {
     double x;
     memcpy(&x, &v, sizeof x);
     return x;
+}
+/* 1 when the n f64 at b are all finite (the exponent bits not all ones), else 0. */
+MPCC_API int mpcc_all_finite_(const uint8_t *b, size_t n) {
+    size_t i;
+    for (i = 0; i < n; ++i)
+        if (((mpcc_get_u64(b + 8u * i) >> 52) & 0x7FFu) == 0x7FFu) return 0;
+    return 1;
 }
 
 /* ------------------------------------------------------------ SHA-256, HMAC */
@@ -466,6 +489,10 @@ MPCC_API int mpcc_decode_solve_reply(const uint8_t *b, size_t len, mpcc_result *
         if (res->ngroups > MPCC_MAX_GROUPS || flags > 1u ||
             len != MPCC_REPLY_FIXED + MPCC_TRAILER_FIXED + 8u * ((size_t)res->nz + res->ny + res->ngroups))
             return MPCC_E_PROTOCOL;
+        /* every real of the reply finite, or nothing is written to the caller's arrays */
+        if (!mpcc_all_finite_(b + 40, 6) || !mpcc_all_finite_(b + MPCC_REPLY_FIXED, (size_t)res->nz + res->ny) ||
+            !mpcc_all_finite_(t + 8, 1u + (size_t)res->ngroups))
+            return MPCC_E_NOT_FINITE;
         res->constraints_met = (int)flags;
         for (i = 0; i < res->ngroups; ++i) res->group_violations[i] = mpcc_get_f64(t + MPCC_TRAILER_FIXED + 8u * i);
     }
@@ -521,6 +548,8 @@ MPCC_API const char *mpcc_strerror(int rc) {
     case MPCC_E_BUFFER: return "buffer too small";
     case MPCC_E_PROTOCOL: return "malformed reply";
     case MPCC_E_ARGUMENT: return "bad argument";
+    case MPCC_E_AUTH: return "no reply with a valid tag for this request";
+    case MPCC_E_NOT_FINITE: return "reply holds a NaN or an Inf (refused)";
     default: return "unknown";
     }
 }
@@ -570,6 +599,7 @@ MPCC_API int mpcc_udp_open(mpcc_udp *c, const char *host, uint16_t port, int tim
     c->next_id = 1;
     c->has_key = 0;
     c->counter = 0;
+    memset(&c->refusal, 0, sizeof c->refusal);
     if (mpcc_addr_(&sa, host, port) != MPCC_OK) return MPCC_E_ARGUMENT;
     c->fd = socket(AF_INET, SOCK_DGRAM, 0);
     if (c->fd < 0) return MPCC_E_SYSTEM;
@@ -618,8 +648,8 @@ MPCC_API uint32_t mpcc_udp_next_id_(mpcc_udp *c) {
 }
 
 /* Sends the datagram req[0 .. req_len) and waits for the reply carrying
- * request_id (or an error reply with id 0); stale replies are dropped
- * unread. Retries c->retries times after a timeout. reply may be the same
+ * request_id; any other datagram (another id, id 0, not this protocol)
+ * is dropped unread. Each attempt waits timeout_ms in all. Retries c->retries times after a timeout. reply may be the same
  * buffer as req. Returns MPCC_OK with *reply_len set, MPCC_E_TIMEOUT,
  * MPCC_E_SYSTEM or MPCC_E_BUFFER. */
 MPCC_API int mpcc_udp_exchange(mpcc_udp *c, const uint8_t *req, size_t req_len, uint32_t request_id,
@@ -651,7 +681,7 @@ MPCC_API int mpcc_udp_exchange(mpcc_udp *c, const uint8_t *req, size_t req_len, 
             }
             id = (size_t)n == sizeof head ? mpcc_get_u32(head + 8) : 0u;
             if ((size_t)n < sizeof head || head[0] != 0x4D || head[1] != 0x50 || head[2] != 0x43 ||
-                head[3] != 0x31 || !(id == request_id || (id == 0 && head[5] == MPCC_T_ERROR))) {
+                head[3] != 0x31 || id != request_id || id == 0) {
                 if (recv(c->fd, junk, sizeof junk, 0) < 0 && errno != EINTR && errno != EAGAIN) return MPCC_E_SYSTEM;
                 continue; /* not ours: dropped */
             }
@@ -675,12 +705,15 @@ MPCC_API int mpcc_udp_exchange(mpcc_udp *c, const uint8_t *req, size_t req_len, 
 
 /* A signed exchange: req[0 .. plain_len) is the plain request (req_cap >=
  * plain_len + 40), signed afresh with a new counter on every attempt; a
- * reply counts only with a valid tag and this counter (its trailer is then
- * stripped), or as the server's unauthenticated error 1003. */
+ * reply counts only with this request id and a valid tag over this counter
+ * (its trailer is then stripped). An unauthenticated error reply is kept in
+ * c->refusal and dropped: at the deadline the result is MPCC_E_AUTH when
+ * one came, else MPCC_E_TIMEOUT. */
 MPCC_API int mpcc_udp_exchange_signed_(mpcc_udp *c, uint8_t *req, size_t plain_len, size_t req_cap,
                                        uint32_t request_id, uint8_t *reply, size_t reply_cap,
                                        size_t *reply_len) {
     int attempt;
+    memset(&c->refusal, 0, sizeof c->refusal);
     for (attempt = 0; attempt <= c->retries; ++attempt) {
         uint64_t counter = mpcc_udp_next_counter_(c), got = 0;
         long n = mpcc_sign_datagram(c->key, req, plain_len, req_cap, counter);
@@ -712,21 +745,21 @@ MPCC_API int mpcc_udp_exchange_signed_(mpcc_udp *c, uint8_t *req, size_t plain_l
                 reply[1] != 0x50 || reply[2] != 0x43 || reply[3] != 0x31)
                 continue; /* not a reply of the server: dropped */
             id = mpcc_get_u32(reply + 8);
-            if (id != request_id && id != 0) continue;
+            if (id != request_id || id == 0) continue;
+            if (reply[12] == 0 && reply[5] == MPCC_T_ERROR) {
+                mpcc_error e;
+                if (mpcc_decode_error(reply, (size_t)r, &e) == MPCC_E_SERVER) c->refusal = e; /* not believed */
+                continue;
+            }
             plain = mpcc_verify_datagram(c->key, reply, (size_t)r, &got);
             if (plain >= 0 && got == counter) {
                 *reply_len = (size_t)plain;
                 return MPCC_OK;
             }
-            if (plain < 0 && (size_t)r >= MPCC_ERROR_FIXED && reply[5] == MPCC_T_ERROR && reply[12] == 0 &&
-                mpcc_get_u32(reply + 16) == MPCC_CODE_AUTH) {
-                *reply_len = (size_t)r; /* the server's (unauthenticated) refusal */
-                return MPCC_OK;
-            }
             /* a reply without a valid tag for this request: not believed */
         }
     }
-    return MPCC_E_TIMEOUT;
+    return c->refusal.code != 0 ? MPCC_E_AUTH : MPCC_E_TIMEOUT;
 }
 
 /* Solves over UDP. buf: work memory for the request and the reply, at least
@@ -856,39 +889,62 @@ MPCC_API const char *mpcc_json_field_(const char *json, const char *key) {
     return NULL;
 }
 
-/* Parses a JSON array of numbers at s into out (at most cap). Returns the count or -1. */
+/* A JSON number at s into *out (end: after it, may be NULL). Returns MPCC_OK,
+ * MPCC_E_NOT_FINITE for a NaN or Infinity token or a number beyond the
+ * double range, or MPCC_E_PROTOCOL when s holds no number. */
+MPCC_API int mpcc_json_number_(const char *s, double *out, const char **end) {
+    const char *d = s;
+    char *e;
+    uint64_t bits;
+    if (s == NULL) return MPCC_E_PROTOCOL;
+    if (*d == '-') ++d;
+    if (strncmp(d, "Infinity", 8) == 0 || strncmp(d, "NaN", 3) == 0) return MPCC_E_NOT_FINITE;
+    if (*d < '0' || *d > '9') return MPCC_E_PROTOCOL;
+    *out = strtod(s, &e);
+    if (e == s) return MPCC_E_PROTOCOL;
+    memcpy(&bits, out, sizeof bits);
+    if (((bits >> 52) & 0x7FFu) == 0x7FFu) return MPCC_E_NOT_FINITE; /* overflow: HUGE_VAL */
+    if (end != NULL) *end = e;
+    return MPCC_OK;
+}
+
+/* Parses a JSON array of numbers at s into out (at most cap). Returns the
+ * count, or MPCC_E_PROTOCOL / MPCC_E_NOT_FINITE (see mpcc_json_number_). */
 MPCC_API long mpcc_json_array_(const char *s, double *out, size_t cap) {
     size_t n = 0;
-    if (s == NULL || *s != '[') return -1;
+    if (s == NULL || *s != '[') return MPCC_E_PROTOCOL;
     ++s;
     while (*s == ' ') ++s;
     if (*s == ']') return 0;
     for (;;) {
-        char *end;
-        double v = strtod(s, &end);
-        if (end == s) return -1;
+        const char *end;
+        double v;
+        int rc = mpcc_json_number_(s, &v, &end);
+        if (rc != MPCC_OK) return rc;
         if (n < cap && out != NULL) out[n] = v;
         ++n;
         s = end;
         while (*s == ' ') ++s;
         if (*s == ']') break;
-        if (*s != ',') return -1;
+        if (*s != ',') return MPCC_E_PROTOCOL;
         ++s;
     }
     return (long)n;
 }
 
 /* An error reply {"type":"Error","code":N,"message":"..."} into err (message
- * unescaped for \" and \\ only). Returns MPCC_E_SERVER, or 0 if not an error. */
+ * unescaped for \" and \\ only). Returns MPCC_E_SERVER, 0 if not an error,
+ * MPCC_E_PROTOCOL for an error reply without a numeric code. */
 MPCC_API int mpcc_json_error_(const char *json, mpcc_error *err) {
     const char *t = mpcc_json_field_(json, "type");
     const char *c, *m;
     size_t n = 0;
     if (t == NULL || strncmp(t, "\"Error\"", 7) != 0) return 0;
+    c = mpcc_json_field_(json, "code");
+    if (c == NULL || *c < '0' || *c > '9') return MPCC_E_PROTOCOL; /* not a well-formed error reply */
     if (err == NULL) return MPCC_E_SERVER;
     err->request_id = 0;
-    c = mpcc_json_field_(json, "code");
-    err->code = c != NULL ? (uint32_t)strtoul(c, NULL, 10) : 0u;
+    err->code = (uint32_t)strtoul(c, NULL, 10);
     err->message[0] = '\0';
     m = mpcc_json_field_(json, "message");
     if (m != NULL && *m == '"') {
@@ -917,8 +973,8 @@ MPCC_API void mpcc_key_init(mpcc_key *k, const uint8_t key[32]) {
 /* Sends the JSON object buf[0 .. len) signed with k (or plain when k is NULL)
  * and reads the reply into buf (cap bytes, NUL-terminated). With a key, the
  * reply must carry a valid tag for this request's counter; its "counter" and
- * "tag" fields are then removed. A refusal the server could not sign (error
- * 1003) is passed on as it is. */
+ * "tag" fields are then removed. Any other reply (an unauthenticated error
+ * 1003 included: anyone can send one) gives MPCC_E_AUTH, its text left in buf. */
 MPCC_API int mpcc_tcp_exchange_key_(const char *host, uint16_t port, int timeout_ms, mpcc_key *k, char *buf,
                                     size_t len, size_t cap, size_t *reply_len) {
     static const char hexd[] = "0123456789abcdef";
@@ -973,11 +1029,7 @@ MPCC_API int mpcc_tcp_exchange_key_(const char *host, uint16_t port, int timeout
     *reply_len = c0 - 9;
     return MPCC_OK;
 unsigned_reply:
-    {
-        mpcc_error e;
-        if (mpcc_json_error_(buf, &e) == MPCC_E_SERVER && e.code == MPCC_CODE_AUTH) return MPCC_OK;
-    }
-    return MPCC_E_PROTOCOL; /* not a reply of the server for this request */
+    return MPCC_E_AUTH; /* not a reply of the server for this request: not believed */
 }
 
 /* TCP ping {"Ping": value} signed with k (NULL: none); *pong receives the echoed value. */
@@ -992,7 +1044,7 @@ MPCC_API int mpcc_tcp_ping_key(const char *host, uint16_t port, int timeout_ms, 
     if (rc != MPCC_OK) return rc;
     if (mpcc_json_error_(reply, NULL) == MPCC_E_SERVER) return MPCC_E_SERVER;
     v = mpcc_json_field_(reply, "Pong");
-    if (v == NULL) return MPCC_E_PROTOCOL;
+    if (v == NULL || !((*v >= '0' && *v <= '9') || *v == '-')) return MPCC_E_PROTOCOL;
     if (pong != NULL) *pong = (int)strtol(v, NULL, 10);
     return MPCC_OK;
 }
@@ -1029,7 +1081,7 @@ MPCC_API int mpcc_tcp_solve_key(const char *host, uint16_t port, int timeout_ms,
     static const char *const names[] = {"Converged", "NotConvergedIterations", "NotConvergedOutOfTime",
                                         "NotFiniteInput", "NotConvergedNotFiniteComputation"};
     size_t off, n = 0;
-    long cnt;
+    long cnt, cnt2;
     int rc, w;
     uint32_t i;
     const char *v;
@@ -1054,6 +1106,8 @@ MPCC_API int mpcc_tcp_solve_key(const char *host, uint16_t port, int timeout_ms,
     buf[off] = '\0';
     /* the reply may overwrite the request: it is sent before the reply is read */
     rc = mpcc_tcp_exchange_key_(host, port, timeout_ms, key, buf, off, cap, &n);
+    if (rc == MPCC_E_AUTH && err != NULL && mpcc_json_error_(buf, err) != MPCC_E_SERVER)
+        memset(err, 0, sizeof *err); /* err: what an unauthenticated error reply claimed (code 0: none) */
     if (rc != MPCC_OK) return rc;
     if (mpcc_json_error_(buf, err) == MPCC_E_SERVER) return MPCC_E_SERVER;
     v = mpcc_json_field_(buf, "exit_status");
@@ -1063,31 +1117,38 @@ MPCC_API int mpcc_tcp_solve_key(const char *host, uint16_t port, int timeout_ms,
         size_t k = strlen(names[i]);
         if (strncmp(v + 1, names[i], k) == 0 && v[1 + k] == '"') res->status = i;
     }
-#define MPCC_JSON_NUM_(field, conv)                                  \
-    do {                                                             \
-        const char *f_ = mpcc_json_field_(buf, #field);              \
-        if (f_ == NULL) return MPCC_E_PROTOCOL;                      \
-        res->field = conv;                                           \
+#define MPCC_JSON_COUNT_(field)                                                 \
+    do {                                                                        \
+        const char *f_ = mpcc_json_field_(buf, #field);                         \
+        if (f_ == NULL || *f_ < '0' || *f_ > '9') return MPCC_E_PROTOCOL;       \
+        res->field = (uint32_t)strtoul(f_, NULL, 10);                           \
     } while (0)
-    MPCC_JSON_NUM_(num_outer_iterations, (uint32_t)strtoul(f_, NULL, 10));
-    MPCC_JSON_NUM_(num_inner_iterations, (uint32_t)strtoul(f_, NULL, 10));
-    MPCC_JSON_NUM_(last_problem_norm_fpr, strtod(f_, NULL));
-    MPCC_JSON_NUM_(delta_y_norm_over_c, strtod(f_, NULL));
-    MPCC_JSON_NUM_(f2_norm, strtod(f_, NULL));
-    MPCC_JSON_NUM_(solve_time_ms, strtod(f_, NULL));
-    MPCC_JSON_NUM_(penalty, strtod(f_, NULL));
-    MPCC_JSON_NUM_(cost, strtod(f_, NULL));
-#undef MPCC_JSON_NUM_
+#define MPCC_JSON_REAL_(field)                                                  \
+    do {                                                                        \
+        int e_ = mpcc_json_number_(mpcc_json_field_(buf, #field), &res->field, NULL); \
+        if (e_ != MPCC_OK) return e_;                                           \
+    } while (0)
+    MPCC_JSON_COUNT_(num_outer_iterations);
+    MPCC_JSON_COUNT_(num_inner_iterations);
+    MPCC_JSON_REAL_(last_problem_norm_fpr);
+    MPCC_JSON_REAL_(delta_y_norm_over_c);
+    MPCC_JSON_REAL_(f2_norm);
+    MPCC_JSON_REAL_(solve_time_ms);
+    MPCC_JSON_REAL_(penalty);
+    MPCC_JSON_REAL_(cost);
+#undef MPCC_JSON_COUNT_
+#undef MPCC_JSON_REAL_
     res->request_id = 0;
     res->nu = 0; /* not carried by the JSON protocol */
-    cnt = mpcc_json_array_(mpcc_json_field_(buf, "solution"), res->solution, res->solution_cap);
-    if (cnt < 0) return MPCC_E_PROTOCOL;
+    /* both arrays checked (all numbers, all finite) before either is written */
+    cnt = mpcc_json_array_(mpcc_json_field_(buf, "solution"), NULL, 0);
+    cnt2 = mpcc_json_array_(mpcc_json_field_(buf, "lagrange_multipliers"), NULL, 0);
+    if (cnt < 0 || cnt2 < 0) return (int)(cnt < 0 ? cnt : cnt2);
     res->nz = (uint32_t)cnt;
-    if ((size_t)cnt > res->solution_cap) return MPCC_E_BUFFER;
-    cnt = mpcc_json_array_(mpcc_json_field_(buf, "lagrange_multipliers"), res->multipliers, res->multipliers_cap);
-    if (cnt < 0) return MPCC_E_PROTOCOL;
-    res->ny = (uint32_t)cnt;
-    if ((size_t)cnt > res->multipliers_cap) return MPCC_E_BUFFER;
+    res->ny = (uint32_t)cnt2;
+    if ((size_t)cnt > res->solution_cap || (size_t)cnt2 > res->multipliers_cap) return MPCC_E_BUFFER;
+    mpcc_json_array_(mpcc_json_field_(buf, "solution"), res->solution, res->solution_cap);
+    mpcc_json_array_(mpcc_json_field_(buf, "lagrange_multipliers"), res->multipliers, res->multipliers_cap);
     return MPCC_OK;
 }
 

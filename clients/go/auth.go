@@ -31,6 +31,23 @@ const (
 // ErrAuthentication: a reply did not carry a valid tag for the request.
 var ErrAuthentication = errors.New("mpcclient: reply without a valid tag for this request")
 
+// RefusalError: with a key, no reply with a valid tag came, but an
+// unauthenticated error reply did (anyone can send one, so it is not
+// believed as the server's answer). Code 1003 "wrong tag" usually means the
+// key is not the server's. errors.Is(err, ErrAuthentication) holds.
+type RefusalError struct {
+	Code    int
+	Message string
+}
+
+func (e *RefusalError) Error() string {
+	return fmt.Sprintf("%v; an unauthenticated error reply came, not believed: %d %s (is the key the server's?)",
+		ErrAuthentication, e.Code, e.Message)
+}
+
+// Unwrap makes errors.Is(err, ErrAuthentication) true.
+func (e *RefusalError) Unwrap() error { return ErrAuthentication }
+
 // ReadKeyFile reads a key file: 64 hex digits (whitespace around them allowed).
 func ReadKeyFile(path string) ([]byte, error) {
 	b, err := os.ReadFile(path)

@@ -99,6 +99,30 @@ var ErrTimeout = errors.New("mpcclient: no reply within the timeout")
 // ErrMalformed wraps every decoding failure of a reply.
 var ErrMalformed = errors.New("mpcclient: malformed reply")
 
+// ErrNotFinite wraps the refusal of a reply that holds a NaN or an Inf (a
+// server's replies carry finite numbers only).
+var ErrNotFinite = errors.New("mpcclient: reply holds a non-finite number, refused")
+
+// finite returns an ErrNotFinite naming the first NaN or Inf among the named values.
+func finite(named ...any) error {
+	for i := 0; i+1 < len(named); i += 2 {
+		name := named[i].(string)
+		switch v := named[i+1].(type) {
+		case float64:
+			if math.IsNaN(v) || math.IsInf(v, 0) {
+				return fmt.Errorf("%w: %s = %v", ErrNotFinite, name, v)
+			}
+		case []float64:
+			for j, x := range v {
+				if math.IsNaN(x) || math.IsInf(x, 0) {
+					return fmt.Errorf("%w: %s[%d] = %v", ErrNotFinite, name, j, x)
+				}
+			}
+		}
+	}
+	return nil
+}
+
 func malformed(format string, a ...any) error {
 	return fmt.Errorf("%w: %s", ErrMalformed, fmt.Sprintf(format, a...))
 }
@@ -313,6 +337,16 @@ func DecodeSolveReply(b []byte) (*Result, error) {
 	r.LagrangeMultipliers = make([]float64, ny)
 	for i := range r.LagrangeMultipliers {
 		r.LagrangeMultipliers[i] = f(ReplyFixedBytes + 8*(int(nz)+i))
+	}
+	gv := make([]float64, ng)
+	for i := range gv {
+		gv[i] = f(int(t + TrailerFixedBytes + 8*uint64(i)))
+	}
+	if err := finite("last_problem_norm_fpr", r.LastProblemNormFpr, "delta_y_norm_over_c", r.DeltaYNormOverC,
+		"f2_norm", r.F2Norm, "cost", r.Cost, "penalty", r.Penalty, "solve_time_ms", r.SolveTimeMs,
+		"solution", r.Solution, "lagrange_multipliers", r.LagrangeMultipliers, "max_violation", r.MaxViolation,
+		"group_violations", gv); err != nil {
+		return nil, err
 	}
 	return r, nil
 }

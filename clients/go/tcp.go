@@ -9,6 +9,8 @@ import (
 	"math"
 	"net"
 	"os"
+	"reflect"
+	"strings"
 	"time"
 )
 
@@ -115,9 +117,8 @@ func (c *TCPClient) signed(doc []byte) ([]byte, error) {
 	if got, ok := VerifyJSON(c.Key, raw); ok && got == cnt {
 		return raw, nil
 	}
-	if se := errorReply(raw); se != nil && se.Code == CodeAuth {
-		se.Message += " (unauthenticated reply)"
-		return nil, se
+	if se := errorReply(raw); se != nil {
+		return nil, &RefusalError{Code: se.Code, Message: se.Message} // anyone can send one
 	}
 	return nil, ErrAuthentication
 }
@@ -164,13 +165,23 @@ func (c *TCPClient) Run(req RunRequest) (*Result, error) {
 	if se := errorReply(raw); se != nil {
 		return nil, se
 	}
+	// encoding/json refuses NaN and Infinity tokens and numbers beyond the double range
+	var fields map[string]json.RawMessage
+	if err := json.Unmarshal(raw, &fields); err != nil {
+		return nil, jsonError(raw, err)
+	}
+	for _, k := range requiredRunFields {
+		if v, ok := fields[k]; !ok || string(v) == "null" {
+			return nil, malformed("reply without %q", k)
+		}
+	}
 	var r Result
 	dec := json.NewDecoder(bytes.NewReader(raw))
 	if err := dec.Decode(&r); err != nil {
-		return nil, malformed("%v", err)
+		return nil, jsonError(raw, err)
 	}
-	if r.ExitStatus == "" || r.Solution == nil {
-		return nil, malformed("reply without exit_status or solution")
+	if r.ExitStatus == "" {
+		return nil, malformed("reply without exit_status")
 	}
 	if s := StatusCode(r.ExitStatus); s >= 0 {
 		r.Status = uint32(s)
@@ -180,6 +191,29 @@ func (c *TCPClient) Run(req RunRequest) (*Result, error) {
 	}
 	return &r, nil
 }
+
+// jsonError is the error of a reply encoding/json could not read: ErrNotFinite
+// for a NaN or Infinity token or a number beyond the double range, else ErrMalformed.
+func jsonError(raw []byte, err error) error {
+	var se *json.SyntaxError
+	if errors.As(err, &se) && se.Offset >= 1 && se.Offset <= int64(len(raw)) {
+		rest := bytes.TrimPrefix(raw[se.Offset-1:], []byte("-"))
+		for _, tok := range []string{"NaN", "Infinity"} {
+			if bytes.HasPrefix(rest, []byte(tok)) {
+				return fmt.Errorf("%w: a %s token at byte %d", ErrNotFinite, tok, se.Offset)
+			}
+		}
+	}
+	var te *json.UnmarshalTypeError
+	if errors.As(err, &te) && strings.HasPrefix(te.Value, "number") && te.Type.Kind() == reflect.Float64 {
+		return fmt.Errorf("%w: %s, beyond the double range, for %s", ErrNotFinite, te.Value, te.Field)
+	}
+	return malformed("%v", err)
+}
+
+var requiredRunFields = []string{"exit_status", "num_outer_iterations", "num_inner_iterations",
+	"last_problem_norm_fpr", "delta_y_norm_over_c", "f2_norm", "solve_time_ms", "penalty", "solution",
+	"lagrange_multipliers", "cost"}
 
 // Solve is Run with a Request (the same fields as the UDP client).
 func (c *TCPClient) Solve(req Request) (*Result, error) {

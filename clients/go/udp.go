@@ -53,8 +53,12 @@ func (c *UDPClient) id() uint32 {
 	return c.nextID
 }
 
-// Exchange sends one datagram and returns the reply carrying id (or an
-// error reply with id 0); stale replies to earlier requests are dropped.
+// Exchange sends one datagram and returns the reply carrying id; any other
+// datagram (another id, id 0, not this protocol; with a key, one without a
+// valid tag for this attempt's counter) is dropped. Each attempt waits
+// Timeout in all, however many datagrams arrive. With a key, an
+// unauthenticated error reply is not the server's answer: when no signed
+// reply comes, the error is a *RefusalError saying what it claimed.
 func (c *UDPClient) Exchange(msg []byte, id uint32) ([]byte, error) {
 	c.mu.Lock()
 	defer c.mu.Unlock()
@@ -65,6 +69,7 @@ func (c *UDPClient) exchange(msg []byte, id uint32) ([]byte, error) {
 	if err := checkKey(c.Key); err != nil {
 		return nil, err
 	}
+	var refusal *RefusalError
 	for attempt := 0; attempt <= c.Retries; attempt++ {
 		out, cnt := msg, uint64(0)
 		if c.Key != nil {
@@ -90,23 +95,25 @@ func (c *UDPClient) exchange(msg []byte, id uint32) ([]byte, error) {
 			if n > MaxDatagram {
 				return nil, malformed("reply larger than a datagram")
 			}
-			if n >= HeaderBytes && [4]byte(r[0:4]) == Magic {
-				rid := RequestID(r)
-				if !(rid == id || (rid == 0 && r[5] == TypeError)) {
-					continue
-				}
-				if c.Key == nil {
-					return append([]byte(nil), r...), nil
-				}
-				if got, plain, ok := VerifyDatagram(c.Key, r); ok && got == cnt {
-					return plain, nil
-				}
-				if r[5] == TypeError && r[authByte] == 0 && n >= 24 && le.Uint32(r[16:]) == CodeAuth {
-					return append([]byte(nil), r...), nil // the server's unauthenticated refusal
-				}
-				// not from the server, or not for this request: ignored
+			if n < HeaderBytes || [4]byte(r[0:4]) != Magic || id == 0 || RequestID(r) != id {
+				continue // not an answer to this request
 			}
+			if c.Key == nil {
+				return append([]byte(nil), r...), nil
+			}
+			if got, plain, ok := VerifyDatagram(c.Key, r); ok && got == cnt {
+				return plain, nil
+			}
+			if r[5] == TypeError && r[authByte] == 0 {
+				if se, err := DecodeError(r); err == nil {
+					refusal = &RefusalError{Code: se.Code, Message: se.Message} // not believed
+				}
+			}
+			// not from the server, or not for this request: ignored
 		}
+	}
+	if refusal != nil {
+		return nil, refusal
 	}
 	return nil, ErrTimeout
 }

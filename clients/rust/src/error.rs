@@ -78,8 +78,11 @@ pub enum Error {
     Timeout(Duration),
     /// A socket call failed (connection refused, unreachable, ...).
     Io(std::io::Error),
-    /// A reply that does not follow docs/PROTOCOL.md (wrong length, wrong type, bad JSON, ...).
+    /// A reply that does not follow docs/PROTOCOL.md (wrong length, wrong type, bad JSON, too large, ...).
     Protocol(String),
+    /// A reply holding a NaN or an Inf (a NaN or Infinity token, or a number beyond the double
+    /// range, in JSON): refused, since a server's replies carry finite numbers only.
+    NotFinite(String),
     /// A request the client cannot send (an unknown named block, a wrong length, a NaN for JSON, ...).
     Input(String),
 }
@@ -91,6 +94,7 @@ impl fmt::Display for Error {
             Error::Timeout(t) => write!(f, "no reply within {} ms", t.as_millis()),
             Error::Io(e) => write!(f, "socket error: {}", e),
             Error::Protocol(m) => write!(f, "malformed reply: {}", m),
+            Error::NotFinite(m) => write!(f, "refused a reply holding a non-finite number: {}", m),
             Error::Input(m) => write!(f, "invalid request: {}", m),
         }
     }

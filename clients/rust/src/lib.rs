@@ -34,7 +34,7 @@ mod udp;
 pub use error::{Error, ErrorCode, Result};
 pub use manifest::{Block, BlockKind, Manifest, Values};
 pub use protocol::{ExitStatus, Pong, Request, SolveResult};
-pub use tcp::TcpClient;
+pub use tcp::{TcpClient, MAX_REPLY_BYTES};
 pub use udp::UdpClient;
 
 /// The example of README.md, compiled by `cargo test`.

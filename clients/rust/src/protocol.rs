@@ -324,7 +324,8 @@ pub fn decode_solve_reply(b: &[u8], groups: Option<&[String]>) -> Result<SolveRe
         .checked_add(nz.checked_mul(8).unwrap_or(usize::MAX))
         .and_then(|v| v.checked_add(ny.checked_mul(8)?))
         .ok_or_else(|| Error::Protocol("counts out of range".into()))?;
-    let (mut max_violation, mut group_violations, mut constraints_met) = (None, None, None);
+    let (mut max_violation, mut constraints_met) = (None, None);
+    let mut group_violations: Option<Vec<(String, f64)>> = None;
     if b.len() != base {
         if b.len() < base + 16 {
             return Err(Error::Protocol(format!("solve reply of {} bytes, expected {} (or a trailer)", b.len(), base)));
@@ -350,6 +351,27 @@ pub fn decode_solve_reply(b: &[u8], groups: Option<&[String]>) -> Result<SolveRe
     if nu > nz {
         return Err(Error::Protocol(format!("nu {} larger than nz {}", nu, nz)));
     }
+    let reals = [
+        ("last_problem_norm_fpr", 40),
+        ("delta_y_norm_over_c", 48),
+        ("f2_norm", 56),
+        ("cost", 64),
+        ("penalty", 72),
+        ("solve_time_ms", 80),
+    ];
+    for (name, off) in reals {
+        finite(name, f64_at(b, off))?;
+    }
+    all_finite("solution", &f64s_at(b, 88, nz))?;
+    all_finite("lagrange_multipliers", &f64s_at(b, 88 + 8 * nz, ny))?;
+    if let Some(v) = max_violation {
+        finite("max_violation", v)?;
+    }
+    if let Some(g) = &group_violations {
+        for (k, v) in g {
+            finite(&format!("group_violations[{:?}]", k), *v)?;
+        }
+    }
     Ok(SolveResult {
         request_id: Some(request_id),
         exit_status,
@@ -367,6 +389,40 @@ pub fn decode_solve_reply(b: &[u8], groups: Option<&[String]>) -> Result<SolveRe
         max_violation,
         group_violations,
         constraints_met,
+    })
+}
+
+/// `Error::NotFinite` naming `name` when `x` is a NaN or an Inf.
+fn finite(name: &str, x: f64) -> Result<()> {
+    if x.is_finite() {
+        Ok(())
+    } else {
+        Err(Error::NotFinite(format!("{} = {}", name, x)))
+    }
+}
+
+/// `Error::NotFinite` naming the first NaN or Inf of `v` as `name[i]`.
+fn all_finite(name: &str, v: &[f64]) -> Result<()> {
+    match v.iter().position(|x| !x.is_finite()) {
+        None => Ok(()),
+        Some(i) => Err(Error::NotFinite(format!("{}[{}] = {}", name, i, v[i]))),
+    }
+}
+
+/// A reply's text as JSON: a NaN or Infinity token, or a number beyond the double range, is
+/// `Error::NotFinite`; anything else that is not JSON `Error::Protocol`.
+pub fn parse_json_reply(text: &str) -> Result<Value> {
+    serde_json::from_str(text).map_err(|e| {
+        // serde_json reports a NaN or Infinity token at its first letter (column is 1-based)
+        let at = if e.line() == 1 { text.as_bytes().get(e.column().saturating_sub(1)..) } else { None };
+        let token = at.map_or(false, |r| r.starts_with(b"NaN") || r.starts_with(b"Infinity"));
+        if e.to_string().starts_with("number out of range") {
+            Error::NotFinite(format!("a number beyond the double range ({})", e))
+        } else if token {
+            Error::NotFinite(format!("a NaN or Infinity token ({})", e))
+        } else {
+            Error::Protocol(format!("reply is not JSON: {}", e))
+        }
     })
 }
 
@@ -448,7 +504,7 @@ pub fn check_json_error(d: &Value) -> Result<()> {
 /// `max_violation`, `group_violations` and `constraints_met` are read when present. `groups`
 /// (the manifest's order) orders the group violations; otherwise they are in name order.
 pub fn decode_run_reply(text: &str, nu: Option<usize>, groups: Option<&[String]>) -> Result<SolveResult> {
-    let d: Value = serde_json::from_str(text).map_err(|e| Error::Protocol(format!("reply is not JSON: {}", e)))?;
+    let d: Value = parse_json_reply(text)?;
     check_json_error(&d)?;
     let name = field(&d, "exit_status")?.as_str().ok_or_else(|| Error::Protocol("\"exit_status\" is not a string".into()))?;
     let exit_status = ExitStatus::from_name(name).ok_or_else(|| Error::Protocol(format!("unknown exit_status {:?}", name)))?;
@@ -500,3 +556,4 @@ pub fn decode_run_reply(text: &str, nu: Option<usize>, groups: Option<&[String]>
         constraints_met,
     })
 }
+

@@ -16,8 +16,12 @@ use std::time::{Duration, Instant};
 pub struct TcpClient {
     server: SocketAddr,
     timeout: Duration,
+    max_reply: usize,
     manifest: Option<Manifest>,
 }
+
+/// The default bound on a reply's size (the flagship's replies are about 20 kB).
+pub const MAX_REPLY_BYTES: usize = 16 << 20;
 
 fn is_timeout(e: &std::io::Error) -> bool {
     matches!(e.kind(), ErrorKind::WouldBlock | ErrorKind::TimedOut)
@@ -33,7 +37,14 @@ impl TcpClient {
             .to_socket_addrs()?
             .next()
             .ok_or_else(|| Error::Input("the address resolves to nothing".into()))?;
-        Ok(TcpClient { server, timeout, manifest: None })
+        Ok(TcpClient { server, timeout, max_reply: MAX_REPLY_BYTES, manifest: None })
+    }
+
+    /// The same client refusing replies longer than `n` bytes (default `MAX_REPLY_BYTES`), which
+    /// it stops reading there.
+    pub fn with_max_reply_bytes(mut self, n: usize) -> TcpClient {
+        self.max_reply = n.max(1);
+        self
     }
 
     /// The same client with a solver's manifest: named parameters, `nu` for `u0()`, group order.
@@ -70,7 +81,12 @@ impl TcpClient {
             s.set_read_timeout(Some(left()?))?;
             match s.read(&mut buf) {
                 Ok(0) => break,
-                Ok(n) => out.extend_from_slice(&buf[..n]),
+                Ok(n) => {
+                    out.extend_from_slice(&buf[..n]);
+                    if out.len() > self.max_reply {
+                        return Err(Error::Protocol(format!("reply longer than {} bytes, refused", self.max_reply)));
+                    }
+                }
                 Err(e) if e.kind() == ErrorKind::Interrupted => continue,
                 Err(e) => return Err(wrap(e)),
             }
@@ -81,7 +97,7 @@ impl TcpClient {
     /// Ping: the server echoes `n`.
     pub fn ping(&self, n: i32) -> Result<i32> {
         let text = self.request(&format!("{{\"Ping\":{}}}", n))?;
-        let d: Value = serde_json::from_str(&text).map_err(|e| Error::Protocol(format!("reply is not JSON: {}", e)))?;
+        let d: Value = protocol::parse_json_reply(&text)?;
         protocol::check_json_error(&d)?;
         d.get("Pong")
             .and_then(Value::as_i64)
@@ -95,7 +111,7 @@ impl TcpClient {
         if text.is_empty() {
             return Ok(());
         }
-        let d: Value = serde_json::from_str(&text).map_err(|e| Error::Protocol(format!("reply is not JSON: {}", e)))?;
+        let d: Value = protocol::parse_json_reply(&text)?;
         protocol::check_json_error(&d)?;
         Err(Error::Protocol(format!("unexpected reply to Kill: {}", text)))
     }
