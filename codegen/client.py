@@ -44,7 +44,7 @@ from typing import Any, Dict, Optional, Sequence, Union
 import numpy as np
 
 from .binding import STATUS_NAMES, SolverResult, pack_parameters
-from .errors import CodegenError
+from .errors import CodegenError, ProblemError
 
 MAGIC = b"MPC1"
 VERSION = 1
@@ -227,7 +227,10 @@ class _Named:
             return self.parameter_vector(**blocks)
         if blocks:
             raise CodegenError("solve: give either p or named blocks, not both")
-        return np.asarray(p, dtype=float).reshape(-1)
+        try:
+            return np.asarray(p, dtype=float).reshape(-1)
+        except (TypeError, ValueError):
+            raise ProblemError(f"solve: the parameter vector must be numbers, got {_show(p)}") from None
 
 
 class UdpClient(_Named):
@@ -377,9 +380,13 @@ class UdpClient(_Named):
                      initial_penalty: Optional[float] = None, request_id: int = 1,
                      max_age_ms: Optional[int] = None) -> bytes:
         """The solve-request datagram without its authentication trailer (for tests and tools)."""
-        p = list(map(float, p))
-        z0 = [] if initial_guess is None else list(map(float, initial_guess))
-        y0 = [] if initial_lagrange_multipliers is None else list(map(float, initial_lagrange_multipliers))
+        try:
+            p = list(map(float, p))
+            z0 = [] if initial_guess is None else list(map(float, initial_guess))
+            y0 = [] if initial_lagrange_multipliers is None else list(map(float, initial_lagrange_multipliers))
+        except (TypeError, ValueError):
+            raise ProblemError("solve: parameter, initial_guess and initial_lagrange_multipliers must be "
+                               "numbers") from None
         flags = (F_GUESS if initial_guess is not None else 0) | \
                 (F_MULT if initial_lagrange_multipliers is not None else 0) | \
                 (F_PENALTY if initial_penalty is not None else 0)
@@ -387,6 +394,9 @@ class UdpClient(_Named):
         body = struct.pack("<IIIId", len(p), len(z0), len(y0), age,
                            float(initial_penalty) if initial_penalty is not None else 0.0)
         vals = p + z0 + y0
+        if 40 + 8 * len(vals) > MAX_DATAGRAM:
+            raise ProblemError(f"a solve request of {len(vals)} values does not fit one datagram "
+                               f"({40 + 8 * len(vals)} bytes, at most {MAX_DATAGRAM})")
         return self.header(T_SOLVE, flags, request_id) + body + struct.pack(f"<{len(vals)}d", *vals)
 
     @staticmethod
@@ -557,11 +567,20 @@ class TcpClient(_Named):
               **blocks: Any) -> SolverResult:
         """Solve; without ``initial_guess`` the server warm-starts from its last solution."""
         pv = self._params(p, blocks)
-        run = {"parameter": [float(v) for v in pv],
-               "initial_guess": None if initial_guess is None else [float(v) for v in initial_guess],
-               "initial_lagrange_multipliers": None if initial_lagrange_multipliers is None
-               else [float(v) for v in initial_lagrange_multipliers],
-               "initial_penalty": None if initial_penalty is None else float(initial_penalty)}
+        try:
+            run = {"parameter": [float(v) for v in pv],
+                   "initial_guess": None if initial_guess is None else [float(v) for v in initial_guess],
+                   "initial_lagrange_multipliers": None if initial_lagrange_multipliers is None
+                   else [float(v) for v in initial_lagrange_multipliers],
+                   "initial_penalty": None if initial_penalty is None else float(initial_penalty)}
+        except (TypeError, ValueError):
+            raise ProblemError("solve: parameter, initial_guess and initial_lagrange_multipliers must be "
+                               "numbers") from None
+        for name, v in run.items():
+            bad = [i for i, x in enumerate(v if isinstance(v, list) else [v]) if x is not None and not math.isfinite(x)]
+            if bad:
+                raise ProblemError(f"solve: JSON cannot carry the non-finite {name}"
+                                   f"{'' if not isinstance(v, list) else f'[{bad[0]}]'}")
         d = _raise_error_reply(self.request({"Run": run}))
         if not isinstance(d, dict):
             raise ReplyError(f"expected a JSON object in reply to a solve, got {_show(d)}")

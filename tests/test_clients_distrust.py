@@ -21,7 +21,7 @@ import subprocess
 import tempfile
 import time
 from pathlib import Path
-from typing import Dict, List, Optional
+from typing import List, Optional
 
 import numpy as np
 import pytest
@@ -30,7 +30,7 @@ from codegen import CodegenError
 from codegen.client import (AuthenticationError, ReplyError, ServerError, ServerTimeout, TcpClient,
                             UdpClient)
 from conftest import ROOT, SANITIZE, cc_compile, run
-from hostile_server import FORGED, HOST, HUGE_BYTES, TRUE, TRUE_COST, HostileServer
+from hostile_server import HOST, HUGE_BYTES, TRUE, TRUE_COST, HostileServer
 
 KEY = bytes(range(32))
 P = [1.0, -2.0, 0.5]
@@ -70,12 +70,12 @@ def _true(r) -> None:
 def test_python_udp_takes_only_the_true_reply(hostile):
     """A forged reply from another port and replies with another id or id 0 (a solve reply and
     an error reply) arrive first; the client returns the true reply that follows."""
-    for key, srv in ((None, hostile),):
-        for mode in ("honest", "forged_source", "other_id"):
-            srv.mode = mode
-            with UdpClient(HOST, srv.udp_port, timeout=5.0, key=key) as c:
-                assert c.ping()["name"] == "fake"
-                _true(c.solve(P))
+    for mode in ("honest", "forged_source", "other_id"):
+        hostile.mode = mode
+        with UdpClient(HOST, hostile.udp_port, timeout=5.0) as c:
+            assert c.ping()["name"] == "fake"
+            _true(c.solve(P))
+    hostile.mode = "honest"
 
 
 def test_python_udp_refuses_non_finite_and_malformed_replies(hostile):
@@ -146,7 +146,8 @@ def test_python_tcp_refuses_non_finite_numbers(hostile):
         hostile.mode = mode
         with pytest.raises(ReplyError) as e:
             c.solve(P)
-        assert token in str(e.value) and "finite" in str(e.value) or "double range" in str(e.value), str(e.value)
+        msg = str(e.value)
+        assert token in msg and ("finite numbers only" in msg or "double range" in msg), msg
     hostile.mode = "honest"
     _true(c.solve(P))
 
@@ -457,3 +458,20 @@ def test_rust_client_tcp(rust_cmd, hostile):
     t0 = time.monotonic()
     _cmd_refused(_cmd(_rust(rust_cmd, "tcp", hostile, 1000), hostile, "trickle"), "no reply within 1000 ms")
     assert time.monotonic() - t0 < 1.0 + GRACE_S
+
+
+def test_python_bad_requests_are_codegen_errors(hostile):
+    """The request side too: junk values, a NaN for JSON, a datagram too large, no server."""
+    with UdpClient(HOST, hostile.udp_port, timeout=2.0) as c:
+        for bad in (["a", 1, 2], [object()]):
+            with pytest.raises(CodegenError):
+                c.solve(bad)
+        with pytest.raises(CodegenError, match="does not fit one datagram"):
+            c.solve(np.zeros(9000))
+    t = TcpClient(HOST, hostile.tcp_port, timeout=2.0)
+    with pytest.raises(CodegenError, match=r"non-finite initial_guess\[1\]"):
+        t.solve(P, initial_guess=[0.0, float("nan"), 0.0, 0.0])
+    with pytest.raises(CodegenError, match="non-finite initial_penalty"):
+        t.solve(P, initial_penalty=float("inf"))
+    with pytest.raises(CodegenError):
+        t.solve(["x"])
