@@ -421,13 +421,15 @@ class UdpClient(_Named):
         if len(r) != t + 16 + 8 * ng or ng > 16 or flags > 1 or nu > nz:
             raise ReplyError(f"malformed solve reply: {len(r)} bytes for nz {nz}, ny {ny}, nu {nu}, "
                              f"{ng} groups, flags {flags}")
-        z = np.array(struct.unpack_from(f"<{nz}d", r, 88))
-        y = list(struct.unpack_from(f"<{ny}d", r, 88 + 8 * nz))
+        vals = np.frombuffer(r, "<f8", 6 + nz + ny, 40).astype(float)  # statistics, z, y: contiguous
+        z = vals[6:6 + nz]
+        y = vals[6 + nz:].tolist()
         gv = struct.unpack_from(f"<{ng}d", r, t + 16)
-        _refuse_non_finite([("last_problem_norm_fpr", fpr), ("delta_y_norm_over_c", dy), ("f2_norm", f2),
-                            ("cost", cost), ("penalty", penalty), ("solve_time_ms", ms), ("solution", z),
-                            ("lagrange_multipliers", y), ("max_violation", max_violation),
-                            ("group_violations", gv)])
+        if not np.isfinite(vals).all() or not all(map(math.isfinite, (max_violation, *gv))):
+            _refuse_non_finite([("last_problem_norm_fpr", fpr), ("delta_y_norm_over_c", dy), ("f2_norm", f2),
+                                ("cost", cost), ("penalty", penalty), ("solve_time_ms", ms), ("solution", z),
+                                ("lagrange_multipliers", y), ("max_violation", max_violation),
+                                ("group_violations", gv)])
         names = list(groups) if groups is not None and len(groups) == ng else [str(i) for i in range(ng)]
         res = SolverResult(exit_status=STATUS_NAMES.get(status, str(status)), num_outer_iterations=outer,
                            num_inner_iterations=inner, last_problem_norm_fpr=fpr, delta_y_norm_over_c=dy,
