@@ -35,7 +35,7 @@ TRICKLE_S = 10.0                     #: longest a trickle goes on
 HUGE_BYTES = 60 * 1000 * 1000        #: size of the huge TCP reply
 
 UDP_MODES = ("honest", "forged_source", "other_id", "nan_solution", "inf_cost", "nan_multiplier",
-             "inf_violation", "trickle", "short", "wrong_length", "wrong_type", "bad_error",
+             "inf_violation", "nan_stationarity", "other_client", "trickle", "short", "wrong_length", "wrong_type", "bad_error",
              "unauth_then_signed", "unauth_only", "unsigned", "replayed_counter")
 TCP_MODES = ("honest", "nan_token", "inf_token", "minus_inf_token", "big_number", "huge", "trickle",
              "truncated", "not_object", "missing_key", "wrong_type", "deep", "not_utf8", "bad_error",
@@ -52,10 +52,11 @@ def pong(rid: int) -> bytes:
     return header(0x82, rid) + struct.pack("<IIIIHH", NP, NZ, NY, NU, len(NAME), 0) + NAME
 
 
-def solve_reply(rid: int, z=TRUE, cost: float = TRUE_COST, y: float = 0.5, violation: float = 0.0) -> bytes:
+def solve_reply(rid: int, z=TRUE, cost: float = TRUE_COST, y: float = 0.5, violation: float = 0.0,
+                stationarity: float = 0.0625) -> bytes:
     fixed = struct.pack("<6I6d", 0, 1, 3, len(z), NY, NU, 1e-6, 0.0, 0.0, cost, 100.0, 0.25)
     return header(0x81, rid) + fixed + struct.pack(f"<{len(z)}d", *z) + struct.pack("<d", y) + \
-        struct.pack("<IIdd", 1, 1, violation, violation)
+        struct.pack("<IIdddd", 1, 1, violation, stationarity, 0.125, violation)
 
 
 def error_reply(rid: int, code: int, message: str) -> bytes:
@@ -63,9 +64,13 @@ def error_reply(rid: int, code: int, message: str) -> bytes:
     return header(0x8F, rid) + struct.pack("<IHH", code, len(m), 0) + m
 
 
-def udp_sign(key: bytes, plain: bytes, counter: int) -> bytes:
-    """A reply as a keyed server sends it: byte 12 set, the request's counter, the tag."""
-    msg = plain[:12] + b"\x01" + plain[13:] + struct.pack("<Q", counter)
+EPOCH = 0x5EED5EED5EED5EED  #: this server run's epoch, signed in every keyed reply
+
+
+def udp_sign(key: bytes, plain: bytes, client: int, counter: int) -> bytes:
+    """A reply as a keyed server sends it: byte 12 set; the request's client id, the epoch,
+    the request's counter; the tag."""
+    msg = plain[:12] + b"\x01" + plain[13:] + struct.pack("<QQQ", client, EPOCH, counter)
     return msg + hmac.new(key, msg, hashlib.sha256).digest()
 
 
@@ -74,12 +79,15 @@ def udp_sign(key: bytes, plain: bytes, counter: int) -> bytes:
 TRUE_JSON = ('{"exit_status":"Converged","num_outer_iterations":1,"num_inner_iterations":3,'
              '"last_problem_norm_fpr":9.9999999999999995e-07,"delta_y_norm_over_c":0,"f2_norm":0,'
              '"solve_time_ms":0.25,"penalty":100,"solution":[1,-2,0.5,-1],"lagrange_multipliers":[0.5],'
-             '"cost":6.25,"max_violation":0,"group_violations":{"box":0},"constraints_met":true}')
+             '"cost":6.25,"max_violation":0,"group_violations":{"box":0},"constraints_met":true,'
+             '"stationarity":0.0625,"complementarity":0.125}')
 
 
-def json_sign(key: bytes, text: str, counter: int) -> bytes:
-    """A JSON reply as a keyed server sends it: counter and tag before the final brace."""
-    head = text.encode()[:-1] + b',"counter":%d,"tag":"' % counter
+def json_sign(key: bytes, text: str, client: int, counter: int) -> bytes:
+    """A JSON reply as a keyed server sends it: client id, epoch, counter and tag before the
+    final brace."""
+    head = text.encode()[:-1] + b',"client":"%016x","epoch":"%016x","counter":%d,"tag":"' % (
+        client, EPOCH, counter)
     tag = hmac.new(key, head + b"0" * 64 + b'"}', hashlib.sha256).hexdigest().encode()
     return head + tag + b'"}'
 
@@ -169,10 +177,11 @@ class HostileServer:
         if len(d) < 16 or d[:4] != b"MPC1":
             return
         rid = struct.unpack_from("<I", d, 8)[0]
-        counter = struct.unpack_from("<Q", d, len(d) - 40)[0] if d[12] == 1 and len(d) >= 56 else 0
+        client, _, counter = struct.unpack_from("<QQQ", d, len(d) - 56) if d[12] == 1 and len(d) >= 72 \
+            else (0, 0, 0)
 
         def signed(plain: bytes) -> bytes:
-            return udp_sign(self.key, plain, counter) if self.key is not None else plain
+            return udp_sign(self.key, plain, client, counter) if self.key is not None else plain
 
         def send(msg: bytes, sock=None) -> None:
             (sock or self.udp).sendto(msg, peer)
@@ -201,6 +210,10 @@ class HostileServer:
             send(signed(solve_reply(rid, y=float("nan"))))
         elif mode == "inf_violation":
             send(signed(solve_reply(rid, violation=float("-inf"))))
+        elif mode == "nan_stationarity":
+            send(signed(solve_reply(rid, stationarity=float("nan"))))
+        elif mode == "other_client":  # signed with the key, but for another client id
+            send(udp_sign(self.key, solve_reply(rid, FORGED, 0.0), client ^ 1, counter))
         elif mode == "trickle":  # datagrams all the time, none of them the answer, until the mode changes
             end = time.monotonic() + TRICKLE_S
             while time.monotonic() < end and not self._stop.is_set() and self.mode == "trickle":
@@ -222,7 +235,7 @@ class HostileServer:
         elif mode == "unsigned":
             send(solve_reply(rid, FORGED, 0.0))
         elif mode == "replayed_counter":  # a true reply, but signed over another counter
-            send(udp_sign(self.key, solve_reply(rid, FORGED, 0.0), counter - 1))
+            send(udp_sign(self.key, solve_reply(rid, FORGED, 0.0), client, counter - 1))
         else:
             raise ValueError(f"unknown UDP mode {mode}")
 
@@ -249,8 +262,8 @@ class HostileServer:
             if not c:
                 break
             req += c
-        m = re.search(rb'"counter":([0-9]+)', req)
-        counter = int(m.group(1)) if m else 0
+        m = re.search(rb'"client":"([0-9a-f]{16})","epoch":"[0-9a-f]{16}","counter":([0-9]+)', req)
+        client, counter = (int(m.group(1), 16), int(m.group(2))) if m else (0, 0)
         self.tcp_sent = 0
         mode = self.mode
         if b'"Ping"' in req:
@@ -266,7 +279,7 @@ class HostileServer:
             text = b'{"type":"Error","code":1000,"message":"invalid request"}'
         if self.key is not None and text and mode not in ("unauth_error", "unsigned", "deep", "truncated",
                                                           "not_object", "not_utf8", "empty"):
-            text = json_sign(self.key, text.decode(), counter)
+            text = json_sign(self.key, text.decode(), client, counter)
         if mode == "trickle":
             end = time.monotonic() + TRICKLE_S
             for i in range(len(text)):

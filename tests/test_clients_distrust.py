@@ -39,7 +39,8 @@ P = [1.0, -2.0, 0.5]
 GRACE_S = 3.0
 
 NON_FINITE_UDP = {"nan_solution": "solution[1] (nan)", "inf_cost": "cost (inf)",
-                  "nan_multiplier": "lagrange_multipliers[0] (nan)", "inf_violation": "max_violation (-inf)"}
+                  "nan_multiplier": "lagrange_multipliers[0] (nan)", "inf_violation": "max_violation (-inf)",
+                  "nan_stationarity": "stationarity (nan)"}
 MALFORMED_UDP = ("short", "wrong_length", "wrong_type", "bad_error")
 NON_FINITE_TCP = {"nan_token": "NaN", "inf_token": "Infinity", "minus_inf_token": "-Infinity",
                   "big_number": "1e999"}
@@ -124,7 +125,7 @@ def test_python_udp_with_a_key(hostile_keyed):
         with pytest.raises(ReplyError, match=r"non-finite solution\[1\]"):
             c.solve(P)
         c.timeout = 0.5
-        for mode in ("unsigned", "replayed_counter"):
+        for mode in ("unsigned", "replayed_counter", "other_client"):
             srv.mode = mode
             with pytest.raises(ServerTimeout):
                 c.solve(P)
@@ -296,7 +297,7 @@ def test_c_client_udp_with_a_key(c_driver, hostile_keyed):
     for mode in ("honest", "forged_source", "other_id", "unauth_then_signed"):
         _c_true(_c(c_driver, "udp", srv, mode, key=True))
     _c_refused(_c(c_driver, "udp", srv, "nan_solution", key=True), -7)
-    for mode in ("unsigned", "replayed_counter"):
+    for mode in ("unsigned", "replayed_counter", "other_client"):
         _c_refused(_c(c_driver, "udp", srv, mode, timeout_ms=500, key=True), -1)
     r = _c(c_driver, "udp", srv, "unauth_only", timeout_ms=500, key=True)
     _c_refused(r, -6)
@@ -392,7 +393,7 @@ def test_go_client_udp(go_cmd, hostile, hostile_keyed, key_file):
     for mode in ("honest", "forged_source", "other_id", "unauth_then_signed"):
         _cmd_true(_cmd(_go(go_cmd, "udp", srv, key=key_file), srv, mode))
     _cmd_refused(_cmd(_go(go_cmd, "udp", srv, key=key_file), srv, "nan_solution"), "non-finite", "solution[1]")
-    for mode in ("unsigned", "replayed_counter"):
+    for mode in ("unsigned", "replayed_counter", "other_client"):
         _cmd_refused(_cmd(_go(go_cmd, "udp", srv, "500ms", key_file), srv, mode), "no reply within the timeout")
     _cmd_refused(_cmd(_go(go_cmd, "udp", srv, "500ms", key_file), srv, "unauth_only"),
                  "not believed: 1003 wrong tag")
