@@ -4,6 +4,7 @@ import (
 	"bufio"
 	"bytes"
 	"encoding/hex"
+	"encoding/json"
 	"errors"
 	"math"
 	"os"
@@ -217,5 +218,50 @@ func TestDecodeRejectsMalformed(t *testing.T) {
 	}
 	if _, err := DecodePong(reply); !errors.Is(err, ErrMalformed) {
 		t.Fatalf("solve reply as pong: %v", err)
+	}
+}
+
+// A reply with a NaN or an Inf anywhere is refused with ErrNotFinite naming the field.
+func TestDecodeRefusesNonFinite(t *testing.T) {
+	reply := vector(t, loadVectors(t), "solve-reply")
+	nz, ny := int(le.Uint32(reply[28:])), int(le.Uint32(reply[32:]))
+	tr := ReplyFixedBytes + 8*(nz+ny)
+	for _, c := range []struct {
+		off  int
+		v    float64
+		name string
+	}{{64, math.Inf(1), "cost"}, {ReplyFixedBytes + 8, math.NaN(), "solution[1]"},
+		{ReplyFixedBytes + 8*nz, math.Inf(-1), "lagrange_multipliers[0]"}, {tr + 8, math.NaN(), "max_violation"},
+		{tr + 16, math.NaN(), "stationarity"}, {tr + TrailerFixedBytes, math.Inf(1), "group_violations[0]"}} {
+		b := append([]byte{}, reply...)
+		le.PutUint64(b[c.off:], math.Float64bits(c.v))
+		_, err := DecodeSolveReply(b)
+		if !errors.Is(err, ErrNotFinite) || !strings.Contains(err.Error(), c.name) {
+			t.Fatalf("%s: expected ErrNotFinite naming it, got %v", c.name, err)
+		}
+	}
+	if _, err := DecodeSolveReply(reply); err != nil {
+		t.Fatal(err)
+	}
+}
+
+// NaN and Infinity tokens and numbers beyond the double range in a JSON reply are ErrNotFinite.
+func TestJSONNonFiniteTokens(t *testing.T) {
+	for _, text := range []string{`{"cost":NaN}`, `{"cost":Infinity}`, `{"cost":-Infinity}`, `{"solution":[1,NaN]}`} {
+		var m map[string]any
+		err := json.Unmarshal([]byte(text), &m)
+		if !errors.Is(jsonError([]byte(text), err), ErrNotFinite) {
+			t.Fatalf("%s: %v", text, jsonError([]byte(text), err))
+		}
+	}
+	var r Result
+	err := json.Unmarshal([]byte(`{"cost":1e999}`), &r)
+	if !errors.Is(jsonError(nil, err), ErrNotFinite) {
+		t.Fatalf("1e999: %v", jsonError(nil, err))
+	}
+	var m map[string]any
+	err = json.Unmarshal([]byte(`{"cost":Nope}`), &m)
+	if e := jsonError([]byte(`{"cost":Nope}`), err); !errors.Is(e, ErrMalformed) {
+		t.Fatalf("Nope: %v", e)
 	}
 }

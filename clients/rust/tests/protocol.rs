@@ -360,3 +360,37 @@ fn manifest_packs_named_parameters() {
     assert!(matches!(Manifest::from_json("{}"), Err(Error::Input(_))));
     assert!(matches!(UdpClient::connect("127.0.0.1:9", Duration::from_millis(10)).unwrap().parameter_vector(&[]), Err(Error::Input(_))));
 }
+
+/// A reply with a NaN or an Inf anywhere is refused with `Error::NotFinite` naming the field; so
+/// are NaN and Infinity tokens and numbers beyond the double range in a JSON reply.
+#[test]
+fn non_finite_replies_are_refused() {
+    let v = vectors();
+    let reply = &v["solve-reply"];
+    let nz = u32::from_le_bytes([reply[28], reply[29], reply[30], reply[31]]) as usize;
+    let ny = u32::from_le_bytes([reply[32], reply[33], reply[34], reply[35]]) as usize;
+    let t = 88 + 8 * (nz + ny);
+    for (off, x, name) in [
+        (64, f64::INFINITY, "cost"),
+        (96, f64::NAN, "solution[1]"),
+        (88 + 8 * nz, f64::NEG_INFINITY, "lagrange_multipliers[0]"),
+        (t + 8, f64::NAN, "max_violation"),
+        (t + 24, f64::NAN, "complementarity"),
+        (t + 32, f64::INFINITY, "group_violations"),
+    ] {
+        let mut b = reply.clone();
+        b[off..off + 8].copy_from_slice(&x.to_le_bytes());
+        match decode_solve_reply(&b, None) {
+            Err(Error::NotFinite(m)) => assert!(m.contains(name), "{}: {}", name, m),
+            other => panic!("{}: expected NotFinite, got {:?}", name, other.map(|r| r.cost)),
+        }
+    }
+    assert!(decode_solve_reply(reply, None).is_ok());
+    let good = r#"{"exit_status":"Converged","num_outer_iterations":1,"num_inner_iterations":3,"last_problem_norm_fpr":1e-6,"delta_y_norm_over_c":0,"f2_norm":0,"solve_time_ms":0.25,"penalty":100,"solution":[1,-2,0.5,-1],"lagrange_multipliers":[0.5],"cost":6.25}"#;
+    assert!(decode_run_reply(good, None, None).is_ok());
+    for (from, to) in [("[1,-2", "[NaN,-2"), ("6.25", "Infinity"), ("\"f2_norm\":0", "\"f2_norm\":-Infinity"), ("6.25", "1e999")] {
+        let bad = good.replacen(from, to, 1);
+        assert!(matches!(decode_run_reply(&bad, None, None), Err(Error::NotFinite(_))), "{}", bad);
+    }
+    assert!(matches!(decode_run_reply(&good.replacen("6.25", "Nope", 1), None, None), Err(Error::Protocol(_))));
+}
