@@ -476,3 +476,24 @@ def test_python_bad_requests_are_codegen_errors(hostile):
         t.solve(P, initial_penalty=float("inf"))
     with pytest.raises(CodegenError):
         t.solve(["x"])
+
+
+def test_rust_client_with_a_key(rust_cmd, hostile_keyed, key_file):
+    """With a key: forged, unsigned, other-client and replayed-counter replies are dropped, an
+    unauthenticated 1003 before the signed reply is not taken for the answer, a signed NaN is
+    refused; over TCP an unsigned reply or an unauthenticated error is not believed."""
+    srv = hostile_keyed
+
+    def rust(proto, timeout_ms=3000):
+        return _rust(rust_cmd, proto, srv, timeout_ms)[:-len(P)] + ["--key", key_file, *P]
+    for mode in ("honest", "forged_source", "other_id", "unauth_then_signed"):
+        _cmd_true(_cmd(rust("udp"), srv, mode))
+    _cmd_refused(_cmd(rust("udp"), srv, "nan_solution"), "non-finite number", "solution[1]")
+    for mode in ("unsigned", "replayed_counter", "other_client", "unauth_only"):
+        _cmd_refused(_cmd(rust("udp", 500), srv, mode), "no reply within 500 ms")
+    _cmd_true(_cmd(rust("tcp"), srv, "honest"))
+    _cmd_refused(_cmd(rust("tcp"), srv, "nan_token"), "non-finite number")
+    for mode in ("unauth_error", "unsigned"):
+        r = _cmd(rust("tcp"), srv, mode)
+        _cmd_refused(r, "without a valid tag for this request, not believed")
+        assert '"type":"Error"' not in r.stdout
