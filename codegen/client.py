@@ -252,8 +252,13 @@ class _Named:
     def _load_manifest(self, manifest: Union[None, str, Path, Dict[str, Any]]) -> None:
         if manifest is None or isinstance(manifest, dict):
             self.manifest = manifest
-        else:
+            return
+        try:
             self.manifest = json.loads(Path(manifest).read_text())
+        except (OSError, UnicodeDecodeError, ValueError, RecursionError) as e:
+            raise CodegenError(f"manifest {manifest}: cannot be read as JSON ({e})") from None
+        if not isinstance(self.manifest, dict):
+            raise CodegenError(f"manifest {manifest}: expected a JSON object")
 
     def parameter_vector(self, **blocks: Any) -> np.ndarray:
         """Build p from named blocks using the manifest (obstacle blocks padded)."""
@@ -299,6 +304,7 @@ class UdpClient(_Named):
         self.key = _check_key(key)
         self.max_age_ms = max_age_ms
         self._auth = _Auth(self.key) if self.key is not None else None
+        self._load_manifest(manifest)
         self.sock = socket.socket(socket.AF_INET6 if ":" in host else socket.AF_INET,
                                   socket.SOCK_DGRAM)
         try:
@@ -309,7 +315,6 @@ class UdpClient(_Named):
             self.sock.close()
             raise ServerUnreachable(f"UDP socket to {host}:{port}: {e.strerror or e}") from None
         self._ids = itertools.count(1)
-        self._load_manifest(manifest)
 
     def close(self) -> None:
         """Close the socket."""

@@ -497,3 +497,13 @@ def test_rust_client_with_a_key(rust_cmd, hostile_keyed, key_file):
         r = _cmd(rust("tcp"), srv, mode)
         _cmd_refused(r, "without a valid tag for this request, not believed")
         assert '"type":"Error"' not in r.stdout
+
+
+def test_python_bad_manifest_is_a_codegen_error(tmp_path):
+    for text in ("{not json", "[1, 2]", "\xff"):
+        f = tmp_path / "manifest.json"
+        f.write_bytes(text.encode("latin-1"))
+        with pytest.raises(CodegenError, match="manifest"):
+            TcpClient(HOST, 1, manifest=f)
+    with pytest.raises(CodegenError, match="manifest"):
+        UdpClient(HOST, 1, manifest=tmp_path / "missing.json")
