@@ -624,8 +624,8 @@ class TcpClient(_Named):
     def ping(self, n: int = 1) -> int:
         """Ping; returns the echoed number."""
         d = _raise_error_reply(self.request({"Ping": n}))
-        if not isinstance(d, dict) or not _is_int(d.get("Pong")):
-            raise ReplyError(f"expected {{\"Pong\": n}} in reply to a ping, got {_show(d)}")
+        if not isinstance(d, dict) or not _is_int(d.get("Pong")) or d["Pong"] != n:
+            raise ReplyError(f"expected {{\"Pong\": {n}}} in reply to a ping, got {_show(d)}")
         return d["Pong"]
 
     def kill(self) -> None:

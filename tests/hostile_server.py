@@ -39,7 +39,7 @@ UDP_MODES = ("honest", "forged_source", "other_id", "nan_solution", "inf_cost", 
              "unauth_then_signed", "unauth_only", "unsigned", "replayed_counter")
 TCP_MODES = ("honest", "nan_token", "inf_token", "minus_inf_token", "big_number", "huge", "trickle",
              "truncated", "not_object", "missing_key", "wrong_type", "deep", "not_utf8", "bad_error",
-             "empty", "unauth_error", "unsigned", "nan_string_solution", "bool_iterations")
+             "empty", "unauth_error", "unsigned", "nan_string_solution", "bool_iterations", "pong_other")
 
 
 # ---------------------------------------------------------------- UDP messages
@@ -268,7 +268,8 @@ class HostileServer:
         mode = self.mode
         if b'"Ping"' in req:
             n = int(re.search(rb'"Ping":\s*(-?[0-9]+)', req).group(1))
-            text, mode = b'{"Pong":%d}' % n, "honest"
+            text = b'{"Pong":%d}' % (n + 1 if mode == "pong_other" else n)
+            mode = "honest"
         elif b'"Run"' in req:
             self.solves += 1
             if mode == "huge":

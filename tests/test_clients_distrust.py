@@ -193,6 +193,16 @@ def test_python_tcp_one_deadline_per_request(hostile):
         hostile.mode = "honest"
 
 
+def test_python_tcp_ping_echo_checked(hostile):
+    hostile.mode = "pong_other"
+    try:
+        with pytest.raises(ReplyError, match=r'expected \{"Pong": 7\}'):
+            TcpClient(HOST, hostile.tcp_port, timeout=5.0).ping(7)
+    finally:
+        hostile.mode = "honest"
+    assert TcpClient(HOST, hostile.tcp_port, timeout=5.0).ping(7) == 7
+
+
 def test_python_tcp_without_a_server():
     with pytest.raises(CodegenError):
         TcpClient(HOST, _closed_tcp_port(), timeout=1.0).ping()
@@ -312,6 +322,7 @@ def test_c_client_tcp(c_driver, hostile):
         r = _c(c_driver, "tcp", hostile, mode)
         _c_refused(r, -3 if mode == "deep" else -4)  # the deep one is larger than the driver's buffer
     _c_refused(_c(c_driver, "tcp", hostile, "huge"), -3)  # larger than the caller's buffer
+    _c_refused(_c(c_driver, "tcp", hostile, "pong_other"), -4)  # the ping's number not echoed
     t0 = time.monotonic()
     _c_refused(_c(c_driver, "tcp", hostile, "trickle", timeout_ms=1000), -1)
     assert time.monotonic() - t0 < 1.0 + GRACE_S
@@ -406,6 +417,8 @@ def test_go_client_tcp(go_cmd, hostile, hostile_keyed, key_file):
     for mode in MALFORMED_TCP:
         _cmd_refused(_cmd(_go(go_cmd, "tcp", hostile), hostile, mode), "malformed reply")
     _cmd_refused(_cmd(_go(go_cmd, "tcp", hostile, "30s"), hostile, "huge"), "reply larger than")
+    _cmd_refused(_cmd(_go(go_cmd, "tcp", hostile)[:3] + ["-ping", *_go(go_cmd, "tcp", hostile)[3:]], hostile,
+                      "pong_other"), "malformed reply", "to a ping of 1")
     t0 = time.monotonic()
     _cmd_refused(_cmd(_go(go_cmd, "tcp", hostile, "1s"), hostile, "trickle"), "no reply within the timeout")
     assert time.monotonic() - t0 < 1.0 + GRACE_S
@@ -456,6 +469,8 @@ def test_rust_client_tcp(rust_cmd, hostile):
     for mode in MALFORMED_TCP:
         _cmd_refused(_cmd(_rust(rust_cmd, "tcp", hostile), hostile, mode), "malformed reply")
     _cmd_refused(_cmd(_rust(rust_cmd, "tcp", hostile, 30000), hostile, "huge"), "reply longer than 16777216 bytes")
+    _cmd_refused(_cmd(_rust(rust_cmd, "tcp", hostile)[:3] + ["--ping", *_rust(rust_cmd, "tcp", hostile)[3:]],
+                      hostile, "pong_other"), "malformed reply", "expected {\"Pong\": 1}")
     t0 = time.monotonic()
     _cmd_refused(_cmd(_rust(rust_cmd, "tcp", hostile, 1000), hostile, "trickle"), "no reply within 1000 ms")
     assert time.monotonic() - t0 < 1.0 + GRACE_S

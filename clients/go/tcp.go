@@ -146,8 +146,8 @@ func (c *TCPClient) Ping(n int32) (int32, error) {
 	var p struct {
 		Pong *int32 `json:"Pong"`
 	}
-	if err := json.Unmarshal(raw, &p); err != nil || p.Pong == nil {
-		return 0, malformed("ping reply %q", raw)
+	if err := json.Unmarshal(raw, &p); err != nil || p.Pong == nil || *p.Pong != n {
+		return 0, malformed("ping reply %q to a ping of %d", raw, n)
 	}
 	return *p.Pong, nil
 }

@@ -147,7 +147,8 @@ impl TcpClient {
         d.get("Pong")
             .and_then(Value::as_i64)
             .and_then(|v| i32::try_from(v).ok())
-            .ok_or_else(|| Error::Protocol(format!("expected {{\"Pong\": n}}, got {}", text)))
+            .filter(|&v| v == n)
+            .ok_or_else(|| Error::Protocol(format!("expected {{\"Pong\": {}}}, got {}", n, text)))
     }
 
     /// Ask the server to exit (refused by a server started with --no-kill).
