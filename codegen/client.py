@@ -112,6 +112,21 @@ def _refuse_non_finite(values: Sequence[tuple]) -> None:
                              f"reply carries finite numbers only")
 
 
+def _all_finite(a: np.ndarray) -> bool:
+    """True when every value of ``a`` is finite (a Python loop for a short array: cheaper than a ufunc)."""
+    if a.size <= 64:
+        return all(map(math.isfinite, a.tolist()))
+    return bool(np.isfinite(a).all())
+
+
+def _wait_at_most(sock: socket.socket, left: float) -> None:
+    """Make the next blocking call on ``sock`` wait at most ``left`` seconds (give or take 1 ms:
+    the timeout is only changed when it differs by more, which spares a system call or two)."""
+    cur = sock.gettimeout()
+    if cur is None or abs(cur - left) > 1e-3:
+        sock.settimeout(left)
+
+
 def _check_dimensions(manifest: Optional[Dict[str, Any]], nz: int, ny: int) -> None:
     """ReplyError when a reply's solution or multipliers disagree with the solver's manifest."""
     if not manifest:
@@ -364,7 +379,7 @@ class UdpClient(_Named):
                 left = deadline - time.monotonic()
                 if left <= 0:
                     break
-                self.sock.settimeout(left)
+                _wait_at_most(self.sock, left)
                 try:
                     r = self.sock.recv(65536)
                 except socket.timeout:
@@ -482,7 +497,7 @@ class UdpClient(_Named):
         z = vals[6:6 + nz]
         y = vals[6 + nz:].tolist()
         gv = struct.unpack_from(f"<{ng}d", r, t + 32)
-        if not np.isfinite(vals).all() or \
+        if not _all_finite(vals) or \
                 not all(map(math.isfinite, (max_violation, stationarity, complementarity, *gv))):
             _refuse_non_finite([("last_problem_norm_fpr", fpr), ("delta_y_norm_over_c", dy), ("f2_norm", f2),
                                 ("cost", cost), ("penalty", penalty), ("solve_time_ms", ms), ("solution", z),
@@ -599,14 +614,14 @@ class TcpClient(_Named):
         try:
             src = (self.source, 0) if self.source is not None else None
             with socket.create_connection(self.addr, timeout=left(), source_address=src) as s:
-                s.settimeout(left())
+                _wait_at_most(s, left())
                 s.sendall(data)
                 try:
                     s.shutdown(socket.SHUT_WR)
                 except OSError:
                     pass  # the server closed first: its reply may be waiting
                 while True:
-                    s.settimeout(left())
+                    _wait_at_most(s, left())
                     c = s.recv(min(65536, cap + 1 - total))
                     if not c:
                         break
@@ -650,14 +665,15 @@ class TcpClient(_Named):
             raise ProblemError("solve: parameter, initial_guess and initial_lagrange_multipliers must be "
                                "numbers") from None
         for name, v in run.items():
-            bad = [i for i, x in enumerate(v if isinstance(v, list) else [v]) if x is not None and not math.isfinite(x)]
-            if bad:
+            vs = v if isinstance(v, list) else [] if v is None else [v]
+            if not all(map(math.isfinite, vs)):
+                i = next(i for i, x in enumerate(vs) if not math.isfinite(x))
                 raise ProblemError(f"solve: JSON cannot carry the non-finite {name}"
-                                   f"{'' if not isinstance(v, list) else f'[{bad[0]}]'}")
+                                   f"{f'[{i}]' if isinstance(v, list) else ''}")
         d = _raise_error_reply(self.request({"Run": run}))
         if not isinstance(d, dict):
             raise ReplyError(f"expected a JSON object in reply to a solve, got {_show(d)}")
-        solution, mult = _vector(d, "solution"), _vector(d, "lagrange_multipliers")
+        solution, mult = np.array(_vector(d, "solution")), _vector(d, "lagrange_multipliers")
         gv = d.get("group_violations", {})
         if not isinstance(gv, dict) or not all(_is_num(v) for v in gv.values()):
             raise ReplyError(f"group_violations must map groups to numbers, got {_show(gv)}")
@@ -672,7 +688,7 @@ class TcpClient(_Named):
                            delta_y_norm_over_c=_field(d, "delta_y_norm_over_c", float),
                            f2_norm=_field(d, "f2_norm", float),
                            solve_time_ms=_field(d, "solve_time_ms", float), penalty=_field(d, "penalty", float),
-                           solution=np.array(solution, dtype=float), lagrange_multipliers=mult,
+                           solution=solution, lagrange_multipliers=mult,
                            cost=_field(d, "cost", float), psi=math.nan, num_gradient_evaluations=-1,
                            num_cost_evaluations=-1,
                            max_violation=_field(d, "max_violation", float) if "max_violation" in d else math.nan,
@@ -690,17 +706,14 @@ def _refuse_constant(name: str) -> float:
     raise ReplyError(f"refused a TCP reply holding {name}; a server's reply carries finite numbers only")
 
 
-def _finite_float(text: str) -> float:
-    v = float(text)
-    if not math.isfinite(v):
-        raise ReplyError(f"refused a TCP reply holding the number {text[:40]}, out of the double range")
-    return v
+_DECODER = json.JSONDecoder(parse_constant=_refuse_constant)  #: made once (json.loads with options makes one per call)
 
 
 def _parse_json(raw: bytes) -> Any:
-    """A reply's JSON (strict: no NaN/Infinity tokens, no number out of the double range)."""
+    """A reply's JSON, without NaN/Infinity tokens (a number beyond the double range parses as
+    an infinity: the fields read from the reply are checked to be finite)."""
     try:
-        return json.loads(raw.decode("utf-8"), parse_constant=_refuse_constant, parse_float=_finite_float)
+        return _DECODER.decode(raw.decode("utf-8"))
     except RecursionError:
         raise ReplyError("TCP reply nested too deeply to be a reply of this protocol") from None
     except UnicodeDecodeError:
@@ -731,33 +744,52 @@ def _is_int(v: Any) -> bool:
 
 def _is_num(v: Any) -> bool:
     """A finite JSON number (an integer within the double range, or a finite float)."""
-    if isinstance(v, bool):
-        return False
-    if isinstance(v, int):
-        return abs(v) < 2 ** 1023
-    return isinstance(v, float) and math.isfinite(v)
+    t = type(v)
+    if t is float:
+        return v - v == 0.0  # False for NaN and the infinities
+    return t is int and -_BIG < v < _BIG
+
+
+_MISSING = object()
+_BIG = 2 ** 1023   #: integers beyond it do not fit a double
+_U64 = 2 ** 64
 
 
 def _field(d: Dict[str, Any], name: str, kind: type) -> Any:
     """d[name] as kind (str, int >= 0, or a finite float), or ReplyError naming the field."""
-    if name not in d:
+    v = d.get(name, _MISSING)
+    t = type(v)
+    if kind is float:
+        if t is float and v - v == 0.0:
+            return v
+        if t is int and -_BIG < v < _BIG:
+            return float(v)
+    elif kind is int:
+        if t is int and 0 <= v < _U64:
+            return v
+    elif t is kind:
+        return v
+    if v is _MISSING:
         raise ReplyError(f"reply without {name!r}")
-    v = d[name]
-    if kind is str and isinstance(v, str):
-        return v
-    if kind is int and _is_int(v) and 0 <= v < 2 ** 64:
-        return v
-    if kind is float and _is_num(v):
-        return float(v)
+    if t in (int, float):
+        raise ReplyError(f"refused a TCP reply whose {name!r} is beyond the double range ({_show(v)})")
     raise ReplyError(f"reply field {name!r} must be {'a string' if kind is str else 'a number'}, "
                      f"got {_show(v)}")
 
 
 def _vector(d: Dict[str, Any], name: str) -> list:
+    """d[name] as a list of floats: a list of finite numbers, or ReplyError naming the field."""
     v = d.get(name)
-    if not isinstance(v, list) or not all(_is_num(x) for x in v):
+    kinds = set(map(type, v)) if isinstance(v, list) else None
+    if kinds is None or not kinds <= {float, int}:
         raise ReplyError(f"reply field {name!r} must be a list of numbers, got {_show(v)}")
-    return [float(x) for x in v]
+    try:
+        if all(map(math.isfinite, v)):
+            return v if int not in kinds else [float(x) for x in v]
+    except OverflowError:  # an integer beyond the double range
+        pass
+    i = next(i for i, x in enumerate(v) if not _is_num(x))
+    raise ReplyError(f"refused a TCP reply whose {name}[{i}] is beyond the double range")
 
 
 def _raise_error_reply(d: Any) -> Any:

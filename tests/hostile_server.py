@@ -39,7 +39,8 @@ UDP_MODES = ("honest", "forged_source", "other_id", "nan_solution", "inf_cost", 
              "unauth_then_signed", "unauth_only", "unsigned", "replayed_counter")
 TCP_MODES = ("honest", "nan_token", "inf_token", "minus_inf_token", "big_number", "huge", "trickle",
              "truncated", "not_object", "missing_key", "wrong_type", "deep", "not_utf8", "bad_error",
-             "empty", "unauth_error", "unsigned", "nan_string_solution", "bool_iterations", "pong_other")
+             "empty", "unauth_error", "unsigned", "nan_string_solution", "bool_iterations", "pong_other",
+             "big_in_solution", "huge_int_solution")
 
 
 # ---------------------------------------------------------------- UDP messages
@@ -101,6 +102,8 @@ def tcp_reply(mode: str) -> bytes:
         "inf_token": t.replace('"cost":6.25', '"cost":Infinity'),
         "minus_inf_token": t.replace('"f2_norm":0', '"f2_norm":-Infinity'),
         "big_number": t.replace('"cost":6.25', '"cost":1e999'),
+        "big_in_solution": t.replace("[1,-2,0.5,-1]", "[1,-1e999,0.5,-1]"),
+        "huge_int_solution": t.replace("[1,-2,0.5,-1]", "[1," + "9" * 400 + ",0.5,-1]"),
         "truncated": t[:57],
         "not_object": "[1,-2,0.5,-1]",
         "missing_key": t.replace('"cost":6.25,', ""),

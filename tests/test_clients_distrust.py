@@ -43,7 +43,12 @@ NON_FINITE_UDP = {"nan_solution": "solution[1] (nan)", "inf_cost": "cost (inf)",
                   "nan_stationarity": "stationarity (nan)"}
 MALFORMED_UDP = ("short", "wrong_length", "wrong_type", "bad_error")
 NON_FINITE_TCP = {"nan_token": "NaN", "inf_token": "Infinity", "minus_inf_token": "-Infinity",
-                  "big_number": "1e999"}
+                  "big_number": "1e999", "big_in_solution": "-1e999", "huge_int_solution": "10^400"}
+#: what the Python client says of each (a number beyond the double range parses as an infinity)
+NON_FINITE_TCP_PY = {"nan_token": "holding NaN", "inf_token": "holding Infinity",
+                     "minus_inf_token": "holding -Infinity", "big_number": "'cost' is beyond the double range",
+                     "big_in_solution": "solution[1] is beyond the double range",
+                     "huge_int_solution": "solution[1] is beyond the double range"}
 MALFORMED_TCP = {"truncated": "not JSON", "not_object": "JSON object", "missing_key": "'cost'",
                  "wrong_type": "'solution'", "deep": "nested too deeply", "not_utf8": "UTF-8",
                  "bad_error": "malformed error reply", "empty": "without a reply",
@@ -143,12 +148,11 @@ def test_python_udp_with_a_key(hostile_keyed):
 
 def test_python_tcp_refuses_non_finite_numbers(hostile):
     c = TcpClient(HOST, hostile.tcp_port, timeout=5.0)
-    for mode, token in NON_FINITE_TCP.items():
+    for mode, words in NON_FINITE_TCP_PY.items():
         hostile.mode = mode
         with pytest.raises(ReplyError) as e:
             c.solve(P)
-        msg = str(e.value)
-        assert token in msg and ("finite numbers only" in msg or "double range" in msg), msg
+        assert words in str(e.value), str(e.value)
     hostile.mode = "honest"
     _true(c.solve(P))
 
