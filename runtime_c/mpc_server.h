@@ -82,7 +82,8 @@ typedef struct {
 
 /* A client remembered by the server: its warm start and its last counter. */
 typedef struct {
-    unsigned char id[20];       /* protocol, family, port (UDP; 0 for TCP), 16 address bytes */
+    unsigned char id[20];       /* without a key: protocol, family, port (UDP; 0 for TCP), 16
+                                   address bytes; with one: keyed protocol, the client id */
     int used;                   /* 1 when the slot holds a client */
     unsigned long serial;       /* unique per client ever seen (0: none) */
     unsigned long last_use;     /* LRU clock */

@@ -555,6 +555,33 @@ static int auth_parse(fixture *f, const char *counter, uint64_t *got)
     return 0;
 }
 
+static int yields;
+static void count_yield(mpc_proto_work *w)
+{
+    (void)w;
+    yields++;
+}
+
+/* A long request hands the loop back every MPC_PROTO_YIELD_VALUES numbers while it is parsed. */
+static void test_json_yield(void)
+{
+    static char req[32768];
+    fixture f;
+    size_t n = 0;
+    int i;
+    fixture_init(&f);
+    n += (size_t)snprintf(req + n, sizeof req - n, "{\"Run\":{\"parameter\":[");
+    for (i = 0; i < 5000; i++)
+        n += (size_t)snprintf(req + n, sizeof req - n, "%s1", i ? "," : "");
+    n += (size_t)snprintf(req + n, sizeof req - n, "]}}");
+    f.w.yield = count_yield;
+    yields = 0;
+    CHECK(mpc_json_parse_request(&f.w, req, n) == -1 && f.w.err.code == MPC_CODE_PARAMETERS,
+          "5000 parameters: %s", f.w.err.message);
+    CHECK(yields == 5000 / MPC_PROTO_YIELD_VALUES, "%d yields for 5000 numbers", yields);
+    f.w.yield = NULL;
+}
+
 /* JSON counters are integers read from their digits, 1 to 2^53; client id and epoch in hex. */
 static void test_json_auth_fields(void)
 {
@@ -595,6 +622,7 @@ int main(int argc, char **argv)
     test_encoders_limits();
     test_json_requests();
     test_json_auth_fields();
+    test_json_yield();
     if (argc > 1)
         test_doc_vectors(argv[1]);
     else
