@@ -93,7 +93,8 @@ def test_flood_of_1mib_tcp_requests_does_not_delay_udp(fast_bin, build_dir, key_
     solves keep their quiet latency (the median within a margin of the quiet median; on the
     previous main they waited 860-910 ms, and with a key were refused as stale), none is stale,
     and the flood is served meanwhile."""
-    args = ["--key", str(key_file)] if keyed else []
+    # a generous queueing bound: the verdict is about the flood, not the machine's scheduler
+    args = (["--key", str(key_file)] if keyed else []) + ["--max-queue-ms", "1000"]
     s = Server(fast_bin, build_dir, args)
     flood_served = [0]
     stop = threading.Event()
@@ -227,23 +228,27 @@ def test_replies_are_never_answered(server_bin, build_dir):
 
 def test_error_replies_rate_limited_per_source(server_bin, build_dir):
     """Malformed datagrams from one source get at most the burst of error replies (32) and the
-    rate after it; another source is still answered at once."""
+    rate after it (100 per second); another source is still answered at once."""
     s = Server(server_bin, build_dir)
     try:
         with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as u:
             u.bind(("127.0.0.1", 0))
+            t0 = time.monotonic()
             for _ in range(300):
                 u.sendto(b"junk", (HOST, s.udp_port))
             u.settimeout(0.5)
-            got = 0
+            got, last = 0, t0
             try:
                 while True:
                     u.recv(65536)
                     got += 1
+                    last = time.monotonic()
             except socket.timeout:
                 pass
-        print(f"error replies to 300 malformed datagrams sent at once: {got}")
-        assert 32 <= got <= 150, got
+        allowed = 32 + 100 * (last - t0) + 2
+        print(f"error replies to 300 malformed datagrams sent at once: {got} "
+              f"(at most {allowed:.0f} in the {last - t0:.3f} s they took)")
+        assert 32 <= got <= allowed, (got, allowed)
         with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as v:
             v.bind(("127.0.0.9", 0))
             v.settimeout(2.0)
