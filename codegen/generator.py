@@ -226,18 +226,22 @@ def generate(problem: Union[Problem, "Nlp", FinalProblem], out_dir: Union[str, P
     fp = problem if isinstance(problem, FinalProblem) else problem.finalize()
     funcs = fp.functions()
     log.step("checked the problem, built CasADi functions", t)
-    s = fp.settings
     if instances is None:
         # the blocks' defaults, obstacle slots unused, zeros elsewhere: the self-test always has one
         instances = [default_parameter(fp)]
-    for i, p in enumerate(instances):
-        if len(p) != fp.np:
-            raise ProblemError(f"instances[{i}]: expected {fp.np} parameters, got {len(p)}")
+    _check_instances(fp, instances)
 
     folder = Path(out_dir) / fp.name
     with folder_lock(folder):
         _write_folder(fp, folder, funcs, instances, log)
     return folder
+
+
+def _check_instances(fp: FinalProblem, instances: Optional[Sequence[Sequence[float]]]) -> None:
+    """Each self-test instance has the problem's number of parameters."""
+    for i, p in enumerate(instances or []):
+        if len(p) != fp.np:
+            raise ProblemError(f"instances[{i}]: expected {fp.np} parameters, got {len(p)}")
 
 
 def _write_folder(fp: FinalProblem, folder: Path, funcs: Dict, instances: Sequence[Sequence[float]],
@@ -255,6 +259,8 @@ def _write_folder(fp: FinalProblem, folder: Path, funcs: Dict, instances: Sequen
         # generated aside, then written only where it changed: make recompiles only that
         for unit, fs in units.items():
             if not fs:
+                for stale in (folder / f"{unit}.c", folder / f"{unit}.h"):
+                    stale.unlink(missing_ok=True)
                 continue
             # the prefix names CasADi's own helpers (unit_casadi_version, ...): one per file
             cg = ca.CodeGenerator(f"{unit}.c", {"with_header": True, "casadi_real": "double",
@@ -271,9 +277,10 @@ def _write_folder(fp: FinalProblem, folder: Path, funcs: Dict, instances: Sequen
         write_if_changed(folder / n, text)
     casadi_w = max(f.sz_w() for f in funcs.values())
     casadi_iw = max(f.sz_iw() for f in funcs.values())
-    for f in funcs.values():
-        if f.sz_arg() > 8 or f.sz_res() > 5:
-            raise BuildError(f"kernel {f.name()} needs {f.sz_arg()} argument pointers; the glue has 8")
+    # the glue's argument and result pointer arrays: a kernel that calls a casadi.Function of the
+    # user's (an interpolant, ...) uses the entries after its own inputs for the call
+    sz_arg = max([8] + [int(f.sz_arg()) for f in funcs.values()])
+    sz_res = max([5] + [int(f.sz_res()) for f in funcs.values()])
     csets = [{"index": j, "offset": c["offset"], "count": c["count"], "eq": c["kind"] == "eq",
               "label": c["label"], "bbox": c.get("bbox_offset", -1), "pos": c.get("position", [0, 0]),
               "base": c.get("base_offset", -1), "measure": bool(c.get("measure")),
@@ -302,7 +309,7 @@ def _write_folder(fp: FinalProblem, folder: Path, funcs: Dict, instances: Sequen
         nh_stage=fp.nh_stage, nh=nh, ngroups=len(fp.group_names), groups=fp.group_names,
         ny=nh if s.outer_method == "alm" else 0,
         blocks=fp.blocks, x0_offset=fp.x0_offset, uprev_offset=fp.uprev_offset,
-        s=_CSettings(s), work_doubles=work, casadi_w=casadi_w, casadi_iw=casadi_iw,
+        s=_CSettings(s), work_doubles=work, casadi_w=casadi_w, casadi_iw=casadi_iw, sz_arg=sz_arg, sz_res=sz_res,
         lower=[c_float(v) for v in fp.lower * fp.N], upper=[c_float(v) for v in fp.upper * fp.N],
         guess=[c_float(v) for v in fp.initial_guess * fp.N],
         is_eq=[str(v) for v in fp.is_eq_stage * fp.N] or ["0"],
@@ -438,18 +445,40 @@ def compile_folder(folder: Union[str, Path], verbose: bool = False, log: Optiona
     return report
 
 
-def build(problem: Union[Problem, "Nlp", FinalProblem], out_dir: Union[str, Path] = "generated",
-          instances: Optional[Sequence[Sequence[float]]] = None, verbose: bool = False,
-          compile: bool = True) -> Path:
-    """Generate and compile a solver; returns its folder (``out_dir/<name>``).
+def build(problem: Union[Problem, "Nlp", FinalProblem], out: Union[str, Path] = "generated",
+          instances: Optional[Sequence[Sequence[float]]] = None, verbose: Optional[bool] = None,
+          compile: bool = True, *, out_dir: Union[str, Path, None] = None) -> Path:
+    """Generate and compile a solver; returns its folder (``out/<name>``).
+
+    The keywords are the command line's options (``python -m codegen build FILE``): ``out``
+    is ``--out`` (the folder the solver's folder goes into), ``compile=False`` is
+    ``--no-compile``, ``verbose=False`` is ``--quiet``. ``verbose=None`` (the default) prints a
+    line per step with its time, as the command line does, when standard output is a terminal,
+    and nothing otherwise. ``out_dir=`` is the former spelling of ``out`` (deprecated).
 
     Two builds of one folder never run at once: the second waits for the first
     (codegen/buildcache.py: folder_lock).
     """
+    if out_dir is not None:
+        if out != "generated" and Path(out) != Path(out_dir):
+            raise TypeError("codegen.build: out= and out_dir= are the same option; give one")
+        import warnings
+        warnings.warn("codegen.build(out_dir=...) is deprecated; the keyword is out= (the command "
+                      "line's --out)", DeprecationWarning, stacklevel=2)
+        out = out_dir
+    if verbose is None:
+        import sys
+        verbose = bool(getattr(sys.stdout, "isatty", lambda: False)())
     log = Log(verbose)
     t0 = time.perf_counter()
-    with folder_lock(Path(out_dir) / problem.name):
-        folder = generate(problem, out_dir, instances=instances, verbose=verbose, log=log)
+    if not isinstance(problem, FinalProblem):
+        # every ProblemError before anything, the lock file included, is written
+        t = time.perf_counter()
+        problem = problem.finalize()
+        log.step("checked the problem", t)
+    _check_instances(problem, instances)
+    with folder_lock(Path(out) / problem.name):
+        folder = generate(problem, out, instances=instances, verbose=verbose, log=log)
         if compile:
             compile_folder(folder, verbose=verbose, log=log)
     if verbose:

@@ -93,7 +93,8 @@ def test_flood_of_1mib_tcp_requests_does_not_delay_udp(fast_bin, build_dir, key_
     solves keep their quiet latency (the median within a margin of the quiet median; on the
     previous main they waited 860-910 ms, and with a key were refused as stale), none is stale,
     and the flood is served meanwhile."""
-    args = ["--key", str(key_file)] if keyed else []
+    # a generous queueing bound: the verdict is about the flood, not the machine's scheduler
+    args = (["--key", str(key_file)] if keyed else []) + ["--max-queue-ms", "1000"]
     s = Server(fast_bin, build_dir, args)
     flood_served = [0]
     stop = threading.Event()
@@ -178,8 +179,9 @@ def _can_spoof():
 @pytest.mark.parametrize("keyed", [False, True], ids=["no key", "key"])
 def test_spoofed_source_starts_no_loop(server_bin, build_dir, key_file, keyed):
     """Datagrams whose source is the server's own port, or a second server's port, start no
-    exchange: each server spends almost no CPU in the next 2 s (on the previous main: 2.9 s of
-    3 s for the self-loop, 1.4-1.5 s each for two servers), and both still serve."""
+    exchange: each server spends almost no CPU in the next 2 s (under 0.05 s; the previous main,
+    on this loaded machine, spent 0.35-0.64 s and 0.11-0.28 s in the same test, bouncing error
+    replies for as long as it ran), and both still serve."""
     args = ["--key", str(key_file)] if keyed else []
     a = Server(server_bin, build_dir, args)
     b = Server(server_bin, build_dir, args)
@@ -194,7 +196,7 @@ def test_spoofed_source_starts_no_loop(server_bin, build_dir, key_file, keyed):
         time.sleep(2.0)
         used = (_cpu_seconds(a.pid) - cpu0[0], _cpu_seconds(b.pid) - cpu0[1])
         print(f"CPU in the 2 s after 100 spoofed datagrams: {used[0]:.2f} s and {used[1]:.2f} s")
-        assert used[0] < 0.5 and used[1] < 0.5, used
+        assert used[0] < 0.05 and used[1] < 0.05, used
         for srv in (a, b):
             c = UdpClient(HOST, srv.udp_port, timeout=2.0, key=KEY if keyed else None)
             assert list(c.solve([1, 2, 3], initial_guess=[0, 0, 0, 0]).solution) == [1, 2, 3, 3]
@@ -226,23 +228,27 @@ def test_replies_are_never_answered(server_bin, build_dir):
 
 def test_error_replies_rate_limited_per_source(server_bin, build_dir):
     """Malformed datagrams from one source get at most the burst of error replies (32) and the
-    rate after it; another source is still answered at once."""
+    rate after it (100 per second); another source is still answered at once."""
     s = Server(server_bin, build_dir)
     try:
         with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as u:
             u.bind(("127.0.0.1", 0))
+            t0 = time.monotonic()
             for _ in range(300):
                 u.sendto(b"junk", (HOST, s.udp_port))
             u.settimeout(0.5)
-            got = 0
+            got, last = 0, t0
             try:
                 while True:
                     u.recv(65536)
                     got += 1
+                    last = time.monotonic()
             except socket.timeout:
                 pass
-        print(f"error replies to 300 malformed datagrams sent at once: {got}")
-        assert 32 <= got <= 150, got
+        allowed = 32 + 100 * (last - t0) + 2
+        print(f"error replies to 300 malformed datagrams sent at once: {got} "
+              f"(at most {allowed:.0f} in the {last - t0:.3f} s they took)")
+        assert 32 <= got <= allowed, (got, allowed)
         with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as v:
             v.bind(("127.0.0.9", 0))
             v.settimeout(2.0)
