@@ -783,8 +783,8 @@ def _vector(d: Dict[str, Any], name: str) -> list:
     kinds = set(map(type, v)) if isinstance(v, list) else None
     if kinds is None or not kinds <= {float, int}:
         raise ReplyError(f"reply field {name!r} must be a list of numbers, got {_show(v)}")
-    try:
-        if all(map(math.isfinite, v)):
+    try:  # the sum is finite only when every value is (a fast path; an overflow is looked at closely)
+        if math.isfinite(sum(v, 0.0)) or all(map(_is_num, v)):
             return v if int not in kinds else [float(x) for x in v]
     except OverflowError:  # an integer beyond the double range
         pass
