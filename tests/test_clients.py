@@ -431,6 +431,11 @@ static int vectors(void) {
         key[0] = 1;
         memcpy(a, v_auth_pong, sizeof v_auth_pong);
         CHECK(mpcc_verify_datagram(key, a, sizeof v_auth_pong, NULL, NULL, &counter) == -1);
+        CHECK(mpcc_weak_key(key) == 0);           /* 32 different bytes (key[0] = 1 repeats one) */
+        memset(key, 0, 32);
+        CHECK(mpcc_weak_key(key) == 1);           /* all zeros */
+        for (i = 0; i < 32; ++i) key[i] = (uint8_t)((i & 15) * 17);
+        CHECK(mpcc_weak_key(key) == 1);           /* one half repeated */
     }
     printf("vectors %%s\n", fails ? "FAILED" : "ok");
     return fails ? 1 : 0;

@@ -25,26 +25,6 @@ static double solution[MAX_VALUES];
 static double multipliers[MAX_VALUES];
 static uint8_t buffer[MPCC_UDP_AUTH_BUFFER_BYTES(MAX_VALUES, MAX_VALUES, MAX_VALUES)];
 
-/* The 32-byte key held as 64 hex digits (and optional whitespace) in path; 0 or -1. */
-static int read_key(const char *path, uint8_t key[32]) {
-    char text[130];
-    size_t n, a = 0, i;
-    FILE *f = fopen(path, "r");
-    if (f == NULL) return -1;
-    n = fread(text, 1, sizeof text - 1, f);
-    fclose(f);
-    text[n] = '\0';
-    while (a < n && (text[a] == ' ' || text[a] == '\n' || text[a] == '\t' || text[a] == '\r')) ++a;
-    for (i = 0; i < 32; ++i) {
-        unsigned v;
-        if (sscanf(text + a + 2 * i, "%2x", &v) != 1) return -1;
-        key[i] = (uint8_t)v;
-    }
-    for (i = a + 64; i < n; ++i)
-        if (text[i] != ' ' && text[i] != '\n' && text[i] != '\t' && text[i] != '\r') return -1;
-    return n >= a + 64 ? 0 : -1;
-}
-
 static int read_values(FILE *in, double *out, size_t cap, size_t *count) {
     char tok[64];
     size_t n = 0, k = 0;
@@ -92,6 +72,7 @@ static void print_result(const mpcc_result *r, int all) {
 int main(int argc, char **argv) {
     const char *host = "127.0.0.1", *key_file = NULL;
     uint8_t key[32];
+    char why[256];
     long port = 8334, timeout_ms = 1000, solves = 1;
     int with_guess = 0, all = 0, i, rc;
     size_t count = 0;
@@ -134,8 +115,8 @@ int main(int argc, char **argv) {
         return 2;
     }
 
-    if (key_file != NULL && read_key(key_file, key) != 0) {
-        fprintf(stderr, "key file %s: expected 64 hex digits\n", key_file);
+    if (key_file != NULL && mpcc_read_key_file(key_file, key, why, sizeof why) != MPCC_OK) {
+        fprintf(stderr, "%s\n", why);
         return 2;
     }
     if ((rc = mpcc_udp_open(&c, host, (uint16_t)port, (int)timeout_ms)) != MPCC_OK) {

@@ -57,6 +57,7 @@
 #include <poll.h>
 #include <fcntl.h>
 #include <sys/socket.h>
+#include <sys/stat.h>
 #include <sys/uio.h>
 #include <sys/types.h>
 #include <unistd.h>
@@ -332,6 +333,70 @@ MPCC_API void mpcc_hmac_sha256(const uint8_t key[32], const uint8_t *msg, size_t
     mpcc_sha256_update_(&c, pad, 64);
     mpcc_sha256_update_(&c, inner, 32);
     mpcc_sha256_final_(&c, tag);
+}
+
+MPCC_API int mpcc_hex_digit_(char c) {
+    if (c >= '0' && c <= '9') return c - '0';
+    if (c >= 'a' && c <= 'f') return c - 'a' + 10;
+    if (c >= 'A' && c <= 'F') return c - 'A' + 10;
+    return -1;
+}
+
+/* 1 for a trivially weak key: fewer than 8 different byte values (all zeros, ...), or its
+ * second half equal to its first (a short pattern repeated). */
+MPCC_API int mpcc_weak_key(const uint8_t key[32]) {
+    uint8_t seen[256];
+    int i, distinct = 0;
+    memset(seen, 0, sizeof seen);
+    for (i = 0; i < 32; ++i) {
+        if (!seen[key[i]]) ++distinct;
+        seen[key[i]] = 1;
+    }
+    return distinct < 8 || memcmp(key, key + 16, 16) == 0;
+}
+
+/* Reads the server's key file: 64 hex digits, whitespace around them ignored, at most 4096
+ * bytes. As the server, refuses a file writable by its group or others and a weak key.
+ * Returns MPCC_OK, or MPCC_E_ARGUMENT with a sentence naming the file in why (cap bytes). */
+MPCC_API int mpcc_read_key_file(const char *path, uint8_t key[32], char *why, size_t cap) {
+    char text[4097];
+    struct stat st;
+    size_t n, a = 0, b, i;
+    FILE *f = path != NULL ? fopen(path, "rb") : NULL;
+    if (f == NULL) {
+        snprintf(why, cap, "cannot open key file '%s': %s", path ? path : "", strerror(errno));
+        return MPCC_E_ARGUMENT;
+    }
+    if (fstat(fileno(f), &st) != 0 || (st.st_mode & (S_IWGRP | S_IWOTH))) {
+        snprintf(why, cap, "key file '%s' is writable by its group or others: chmod 600 it", path);
+        fclose(f);
+        return MPCC_E_ARGUMENT;
+    }
+    n = fread(text, 1, sizeof text, f);
+    fclose(f);
+    b = n;
+    while (a < b && (text[a] == ' ' || text[a] == '\n' || text[a] == '\t' || text[a] == '\r')) ++a;
+    while (b > a && (text[b - 1] == ' ' || text[b - 1] == '\n' || text[b - 1] == '\t' || text[b - 1] == '\r')) --b;
+    if (n == sizeof text || b - a != 64) {
+        snprintf(why, cap, "key file '%s': expected 64 hex digits (a 32-byte key)", path);
+        return MPCC_E_ARGUMENT;
+    }
+    for (i = 0; i < 32; ++i) {
+        int hi = mpcc_hex_digit_(text[a + 2 * i]), lo = mpcc_hex_digit_(text[a + 2 * i + 1]);
+        if (hi < 0 || lo < 0) {
+            snprintf(why, cap, "key file '%s' holds a character that is not a hex digit", path);
+            return MPCC_E_ARGUMENT;
+        }
+        key[i] = (uint8_t)(hi * 16 + lo);
+    }
+    memset(text, 0, sizeof text);
+    if (mpcc_weak_key(key)) {
+        snprintf(why, cap, "key file '%s' holds a weak key (fewer than 8 different byte values, or one "
+                 "half repeated)", path);
+        memset(key, 0, 32);
+        return MPCC_E_ARGUMENT;
+    }
+    return MPCC_OK;
 }
 
 /* Appends the authentication trailer to the datagram buf[0 .. len) (header
