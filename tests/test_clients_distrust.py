@@ -508,14 +508,16 @@ def test_rust_client_with_a_key(rust_cmd, hostile_keyed, key_file):
     for mode in ("honest", "forged_source", "other_id", "unauth_then_signed"):
         _cmd_true(_cmd(rust("udp"), srv, mode))
     _cmd_refused(_cmd(rust("udp"), srv, "nan_solution"), "non-finite number", "solution[1]")
-    for mode in ("unsigned", "replayed_counter", "other_client", "unauth_only"):
+    for mode in ("unsigned", "replayed_counter", "other_client"):
         _cmd_refused(_cmd(rust("udp", 500), srv, mode), "no reply within 500 ms")
+    _cmd_refused(_cmd(rust("udp", 500), srv, "unauth_only"), "no reply with a valid tag for this request",
+                 "not believed: 1003 wrong tag")
     _cmd_true(_cmd(rust("tcp"), srv, "honest"))
     _cmd_refused(_cmd(rust("tcp"), srv, "nan_token"), "non-finite number")
-    for mode in ("unauth_error", "unsigned"):
-        r = _cmd(rust("tcp"), srv, mode)
-        _cmd_refused(r, "without a valid tag for this request, not believed")
-        assert '"type":"Error"' not in r.stdout
+    _cmd_refused(_cmd(rust("tcp"), srv, "unauth_error"), "not believed: 1003 authentication failed: wrong tag")
+    r = _cmd(rust("tcp"), srv, "unsigned")
+    _cmd_refused(r, "no reply with a valid tag for this request")
+    assert "not believed" not in r.stderr
 
 
 def test_python_bad_manifest_is_a_codegen_error(tmp_path):

@@ -83,6 +83,13 @@ pub enum Error {
     /// A reply holding a NaN or an Inf (a NaN or Infinity token, or a number beyond the double
     /// range, in JSON): refused, since a server's replies carry finite numbers only.
     NotFinite(String),
+    /// With a key: no reply with a valid tag for this request. `claim` is what an unauthenticated
+    /// error reply said instead (anyone can send one, so it is not taken for the server's answer);
+    /// 1003 "wrong tag" usually means the key is not the server's.
+    Authentication {
+        /// The code and message of the unauthenticated error reply, when one came.
+        claim: Option<(ErrorCode, String)>,
+    },
     /// A request the client cannot send (an unknown named block, a wrong length, a NaN for JSON, ...).
     Input(String),
 }
@@ -95,6 +102,13 @@ impl fmt::Display for Error {
             Error::Io(e) => write!(f, "socket error: {}", e),
             Error::Protocol(m) => write!(f, "malformed reply: {}", m),
             Error::NotFinite(m) => write!(f, "refused a reply holding a non-finite number: {}", m),
+            Error::Authentication { claim: None } => write!(f, "no reply with a valid tag for this request"),
+            Error::Authentication { claim: Some((code, message)) } => write!(
+                f,
+                "no reply with a valid tag for this request; an unauthenticated error reply came, not believed: {} {} (is the key the server's?)",
+                code.code(),
+                message
+            ),
             Error::Input(m) => write!(f, "invalid request: {}", m),
         }
     }

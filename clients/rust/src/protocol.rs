@@ -281,7 +281,7 @@ pub fn reply_request_id(b: &[u8]) -> Result<u32> {
 }
 
 /// An error reply (section 3.6) as `Error::Server`; `Ok(())` when the datagram is not one.
-fn check_error(b: &[u8]) -> Result<()> {
+pub(crate) fn check_error(b: &[u8]) -> Result<()> {
     if b[5] != T_ERROR {
         return Ok(());
     }

@@ -85,10 +85,14 @@ impl TcpClient {
                 session.lock().unwrap_or_else(|e| e.into_inner()).epoch = got.epoch;
                 Ok(plain)
             }
-            _ => Err(Error::Protocol(format!(
-                "reply without a valid tag for this request, not believed: {}",
-                raw.chars().take(200).collect::<String>()
-            ))),
+            _ => {
+                // not the server's answer; an error reply among them is said, not believed
+                let claim = serde_json::from_str::<Value>(&raw).ok().and_then(|d| match protocol::check_json_error(&d) {
+                    Err(Error::Server { code, message }) => Some((code, message)),
+                    _ => None,
+                });
+                Err(Error::Authentication { claim })
+            }
         }
     }
 

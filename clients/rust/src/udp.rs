@@ -112,15 +112,21 @@ impl UdpClient {
         };
         let deadline = Instant::now() + self.timeout;
         let mut buf = vec![0u8; 65536];
+        // an unauthenticated error reply (with a key): not believed, said at the deadline
+        let mut claim: Option<(crate::ErrorCode, String)> = None;
+        let late = |claim: Option<(crate::ErrorCode, String)>| match claim {
+            Some(c) => Error::Authentication { claim: Some(c) },
+            None => Error::Timeout(self.timeout),
+        };
         loop {
             let left = deadline.saturating_duration_since(Instant::now());
             if left.is_zero() {
-                return Err(Error::Timeout(self.timeout));
+                return Err(late(claim));
             }
             self.socket.set_read_timeout(Some(left))?;
             let n = match self.socket.recv(&mut buf) {
                 Ok(n) => n,
-                Err(e) if is_timeout(&e) => return Err(Error::Timeout(self.timeout)),
+                Err(e) if is_timeout(&e) => return Err(late(claim)),
                 Err(e) if e.kind() == ErrorKind::Interrupted => continue,
                 Err(e) => return Err(Error::Io(e)),
             };
@@ -134,7 +140,15 @@ impl UdpClient {
                         s.epoch = got.epoch;
                         return Ok(plain);
                     }
-                    _ => continue, // without a valid tag for this request: not believed
+                    _ => {
+                        // without a valid tag for this request: not believed
+                        if buf[12] == 0 {
+                            if let Err(Error::Server { code, message }) = protocol::check_error(&buf[..n]) {
+                                claim = Some((code, message));
+                            }
+                        }
+                        continue;
+                    }
                 },
                 _ => return Ok(buf[..n].to_vec()),
             }
