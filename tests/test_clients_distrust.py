@@ -17,6 +17,7 @@ from __future__ import annotations
 import json
 import os
 import shutil
+import socket
 import subprocess
 import tempfile
 import time
@@ -245,17 +246,15 @@ def test_python_replies_checked_against_the_manifest(hostile):
         TcpClient(HOST, hostile.tcp_port, timeout=5.0, manifest=man).solve(P)
 
 
-# ---------------------------------------------------------------- helpers
+# ---------------------------------------------------------------- ports nothing listens on
 
 def _closed_udp_port() -> int:
-    import socket
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         s.bind((HOST, 0))
         return s.getsockname()[1]
 
 
 def _closed_tcp_port() -> int:
-    import socket
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
         s.bind((HOST, 0))
         return s.getsockname()[1]
