@@ -212,27 +212,46 @@ def _manifest(fp: FinalProblem, s, work_doubles: int, extra: Dict) -> Dict:
     }
 
 
-def generate(problem: Union[Problem, "Nlp", FinalProblem], out_dir: Union[str, Path] = "generated",
-             instances: Optional[Sequence[Sequence[float]]] = None, verbose: bool = False,
-             log: Optional[Log] = None) -> Path:
-    """Write ``out_dir/<name>/``: CasADi kernels, glue, Makefile, runtime copy, manifest.
+def _out(out: Union[str, Path], out_dir: Union[str, Path, None], fn: str) -> Union[str, Path]:
+    """``out``, or the deprecated ``out_dir=`` given instead (with a DeprecationWarning)."""
+    if out_dir is None:
+        return out
+    if out != "generated" and Path(out) != Path(out_dir):
+        raise TypeError(f"codegen.{fn}: out= and out_dir= are the same option; give one")
+    import warnings
+    warnings.warn(f"codegen.{fn}(out_dir=...) is deprecated; the keyword is out= (the command line's --out)",
+                  DeprecationWarning, stacklevel=3)
+    return out_dir
 
-    ``instances`` (parameter vectors) go into the generated self-test program.
-    Returns the folder. Raises :class:`ProblemError` before writing anything
-    when the problem is wrong.
-    """
-    log = log or Log(verbose)
-    t = time.perf_counter()
-    fp = problem if isinstance(problem, FinalProblem) else problem.finalize()
-    funcs = fp.functions()
-    log.step("checked the problem, built CasADi functions", t)
-    s = fp.settings
+
+def _instances(fp: FinalProblem, instances: Optional[Sequence[Sequence[float]]]) -> Sequence[Sequence[float]]:
+    """The self-test's parameter vectors, each checked for its length (default: one of the blocks' defaults)."""
     if instances is None:
         # the blocks' defaults, obstacle slots unused, zeros elsewhere: the self-test always has one
         instances = [default_parameter(fp)]
     for i, p in enumerate(instances):
         if len(p) != fp.np:
             raise ProblemError(f"instances[{i}]: expected {fp.np} parameters, got {len(p)}")
+    return instances
+
+
+def generate(problem: Union[Problem, "Nlp", FinalProblem], out: Union[str, Path] = "generated",
+             instances: Optional[Sequence[Sequence[float]]] = None, verbose: bool = False,
+             log: Optional[Log] = None, *, out_dir: Union[str, Path, None] = None) -> Path:
+    """Write ``out/<name>/``: CasADi kernels, glue, Makefile, runtime copy, manifest.
+
+    ``instances`` (parameter vectors) go into the generated self-test program.
+    Returns the folder. Raises :class:`ProblemError` before writing anything
+    when the problem is wrong. ``out_dir=`` is the former spelling of ``out`` (deprecated).
+    """
+    out_dir = _out(out, out_dir, "generate")
+    log = log or Log(verbose)
+    t = time.perf_counter()
+    fp = problem if isinstance(problem, FinalProblem) else problem.finalize()
+    funcs = fp.functions()
+    log.step("checked the problem, built CasADi functions", t)
+    s = fp.settings
+    instances = _instances(fp, instances)
 
     folder = Path(out_dir) / fp.name
     with folder_lock(folder):
@@ -452,18 +471,15 @@ def build(problem: Union[Problem, "Nlp", FinalProblem], out: Union[str, Path] = 
     Two builds of one folder never run at once: the second waits for the first
     (codegen/buildcache.py: folder_lock).
     """
-    if out_dir is not None:
-        if out != "generated" and Path(out) != Path(out_dir):
-            raise TypeError("codegen.build: out= and out_dir= are the same option; give one")
-        import warnings
-        warnings.warn("codegen.build(out_dir=...) is deprecated; the keyword is out= (the command "
-                      "line's --out)", DeprecationWarning, stacklevel=2)
-        out = out_dir
+    out = _out(out, out_dir, "build")
     if verbose is None:
         import sys
         verbose = bool(getattr(sys.stdout, "isatty", lambda: False)())
     log = Log(verbose)
     t0 = time.perf_counter()
+    # a wrong problem or instance is refused before anything is written, the build lock's file included
+    problem = problem if isinstance(problem, FinalProblem) else problem.finalize()
+    instances = _instances(problem, instances)
     with folder_lock(Path(out) / problem.name):
         folder = generate(problem, out, instances=instances, verbose=verbose, log=log)
         if compile:

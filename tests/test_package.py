@@ -353,6 +353,11 @@ def test_out_is_the_python_keyword_of_the_command_lines_out(tmp_path):
             assert (py / f).read_text() == (tmp_path / "cli" / "cart" / f).read_text(), f
     with pytest.raises(TypeError, match="same option"):
         codegen.build(ns["problem"], out=tmp_path / "a", out_dir=tmp_path / "b", compile=False)
+    assert not (tmp_path / "a").exists() and not (tmp_path / "b").exists()
+    # generate() (build without the compiler) spells it the same way
+    assert list(inspect.signature(codegen.generate).parameters)[:2] == ["problem", "out"]
+    with pytest.warns(DeprecationWarning, match=r"generate\(out_dir="):
+        assert codegen.generate(ns["problem"], out_dir=tmp_path / "gen") == tmp_path / "gen" / "cart"
 
 
 def test_build_prints_its_steps_on_a_terminal_only(tmp_path, capsys):
