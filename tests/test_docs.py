@@ -206,7 +206,14 @@ def _python_env() -> Dict[str, str]:
     return env
 
 
+#: targets of a generated folder's Makefile (docs/DESIGN.md), not of the repository's
+FOLDER_TARGETS = ("make lib", "make all")
+
+
 def check_make(cmd: Command, ctx: Context) -> str:
+    if cmd.text in FOLDER_TARGETS:  # in the flagship's folder, where codegen.build runs them
+        _ok(_run(["make", "-n", cmd.text.split()[1]], cwd=ctx.folder, timeout=120), f"{cmd.text} ({cmd.source})")
+        return "make -n"
     for v in variants(cmd.text):
         args = [a for a in v[1:] if not a.endswith("=...")]
         _ok(_run(["make", "-n", *args], timeout=120), f"make -n {' '.join(args)} ({cmd.source})")
