@@ -29,6 +29,7 @@
 #define PANOC_QUB_SLACK 1e-6        /* relative slack in the quadratic upper bound test */
 #define PANOC_MAX_L_UPDATES 10      /* L doublings per iteration at most */
 #define PANOC_MAX_LS 10             /* tau halvings at most before the safe step */
+#define PANOC_MAX_SAFE_SHRINKS 60   /* halvings of gamma while the safe step's gradient is not finite */
 #define LBFGS_SY_EPS 1e-10          /* reject a pair when s'y <= eps s's (its curvature, scale-free) */
 #define LBFGS_CBFGS_EPS 1e-8        /* C-BFGS: reject unless s'y/s's > eps * ||fpr|| */
 
@@ -436,12 +437,25 @@ static mpc_status panoc_inner(panoc_state *st, double tol, int max_iter, double 
             }
         }
         if (!accepted) {
-            /* the safe step: z <- zbar (the first iteration, or a failed line search) */
+            /*
+             * The safe step: z <- zbar (the first iteration, or a failed line
+             * search). Where the gradient at zbar is not finite, the step is
+             * shortened (gamma halved, L doubled) until it is: the solve ends
+             * only when no finite step can be found.
+             */
             double psit, costt;
-            memcpy(st->zt, st->zbar, sizeof(double) * (size_t)n);
-            if (!eval_grad(st, st->zt, &psit, &costt, st->ht, st->gradt)) {
-                *iters = k + 1;
-                return MPC_NOT_FINITE_COMPUTATION;
+            int r;
+            for (r = 0;; ++r) {
+                memcpy(st->zt, st->zbar, sizeof(double) * (size_t)n);
+                if (eval_grad(st, st->zt, &psit, &costt, st->ht, st->gradt)) break;
+                if (r >= PANOC_MAX_SAFE_SHRINKS || st->L >= PANOC_L_MAX || out_of_time(st)) {
+                    *iters = k + 1;
+                    return MPC_NOT_FINITE_COMPUTATION;
+                }
+                st->L *= 2.0;
+                st->gamma *= 0.5;
+                lbfgs_reset(st);
+                st->nfpr = fb_step(st, st->z, st->grad, st->zbar, st->fpr);
             }
             swap_ptr(&st->z, &st->zt);
             swap_ptr(&st->grad, &st->gradt);

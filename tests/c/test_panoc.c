@@ -50,7 +50,7 @@ static void end(void)
 
 /* ------------------------------------------------------------------ oracles */
 
-enum { F_ROSENBROCK, F_ROSENBROCK_NAN, F_QUAD, F_HUBER_NAN };
+enum { F_ROSENBROCK, F_ROSENBROCK_NAN, F_QUAD, F_HUBER_NAN, F_HUBER_GRAD_NAN };
 
 /*
  * A small test problem: cost f(z) of a kind, linear constraints
@@ -94,7 +94,8 @@ static double cost_fn(ctx_t *c, const double *z, double *g)
             if (g) g[i] = 2.0 * e;
         }
         break;
-    case F_HUBER_NAN: {
+    case F_HUBER_NAN:
+    case F_HUBER_GRAD_NAN: {
         /* Huber in each coordinate (quadratic within 0.05 of the centre, linear
          * beyond): the finite-difference curvature at a far start is zero */
         const double delta = 0.05;
@@ -109,9 +110,13 @@ static double cost_fn(ctx_t *c, const double *z, double *g)
             }
         }
         if (z[0] > 3.0) {
-            f = NAN;
-            if (g)
+            /* F_HUBER_GRAD_NAN: the value stays finite, only the gradient is not (a kink
+             * of a table, a square root at zero) */
+            if (c->kind == F_HUBER_NAN) f = NAN;
+            if (g) {
                 for (i = 0; i < c->nz; ++i) g[i] = NAN;
+                if (c->kind == F_HUBER_GRAD_NAN) c->nan_evals++;
+            }
         }
         break;
     }
@@ -418,6 +423,23 @@ static void test_nan_trial(void)
     CHECK(fabs(z[0] - 2.5) < 1e-6, "huber: z = %.12g, expected 2.5 (status %s)", z[0],
           mpc_status_name(info.status));
     printf("    (huber: %d of %d evaluations were NaN)\n", c.nan_evals, c.evals);
+
+    /* d3: the same, but beyond x = 3 only the gradient is NaN: the first safe step
+     * (to the box's upper bound, L at its floor) has a finite value and a NaN
+     * gradient; it must shrink until the gradient is finite, not end the solve */
+    memset(&c, 0, sizeof c);
+    c.kind = F_HUBER_GRAD_NAN;
+    c.nz = 1;
+    c.c[0] = 2.5;
+    p = make_problem(&c, -10.0, 10.0);
+    z[0] = -5.0;
+    rc = mpc_solve(&p, &s, z, NULL, NULL, work, wlen(&p, &s), &info, NULL, NULL, NULL);
+    CHECK(rc == MPC_OK, "huber gradient: rc = %d", rc);
+    CHECK(c.nan_evals > 0, "huber gradient: the test never reached the NaN region");
+    CHECK(info.status == MPC_CONVERGED, "huber gradient: status %s after %d NaN gradients",
+          mpc_status_name(info.status), c.nan_evals);
+    CHECK(fabs(z[0] - 2.5) < 1e-6, "huber gradient: z = %.12g, expected 2.5", z[0]);
+    printf("    (huber gradient: %d of %d evaluations had a NaN gradient)\n", c.nan_evals, c.evals);
     end();
 }
 
