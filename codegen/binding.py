@@ -38,7 +38,8 @@ from .errors import SolverError
 
 STATUS_NAMES = {0: "Converged", 1: "NotConvergedIterations", 2: "NotConvergedOutOfTime",
                 3: "NotFiniteInput", 4: "NotConvergedNotFiniteComputation",
-                5: "GuardPreviousPlan", 6: "GuardFallback", 7: "NotConvergedInfeasible"}
+                5: "GuardPreviousPlan", 6: "GuardFallback", 7: "NotConvergedInfeasible",
+                8: "NotConvergedDiverged"}
 
 #: warm_start= of Solver.solve: the C API's mpc_warm_start values
 WARM_STARTS = {"shift": 0, "previous": 1, "none": 2}
@@ -56,7 +57,8 @@ class _Info(C.Structure):
                 ("cost", C.c_double), ("psi", C.c_double), ("penalty", C.c_double),
                 ("solve_time_ms", C.c_double), ("num_gradient_evaluations", C.c_int),
                 ("num_cost_evaluations", C.c_int), ("max_violation", C.c_double),
-                ("constraints_met", C.c_int), ("error_index", C.c_int)]
+                ("constraints_met", C.c_int), ("error_index", C.c_int),
+                ("stationarity", C.c_double), ("complementarity", C.c_double)]
 
 
 class _Settings(C.Structure):
@@ -191,6 +193,11 @@ class SolverResult:
     group_violations: Dict[str, float] = field(default_factory=dict)
     #: True when every group is within its tolerance (always True when exit_status is Converged)
     constraints_met: bool = False
+    #: ||z - Pi_Z(z - grad L(z, y))||_inf at the solution (L the Lagrangian with the returned
+    #: multipliers), in the cost's units: the projected gradient Converged bounds
+    stationarity: float = math.nan
+    #: max over the inequalities of |min(y_i, -h_i)| at the solution (0 without any)
+    complementarity: float = math.nan
 
     @property
     def u0(self) -> np.ndarray:
@@ -568,7 +575,8 @@ class Solver:
             group_penalties={g: pens[i] for i, g in enumerate(self.groups)},
             max_violation=info.max_violation,
             group_violations={g: viols[i] for i, g in enumerate(self.groups)},
-            constraints_met=bool(info.constraints_met))
+            constraints_met=bool(info.constraints_met),
+            stationarity=info.stationarity, complementarity=info.complementarity)
         res._nu = self.nu
         return res
 

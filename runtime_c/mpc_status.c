@@ -23,6 +23,8 @@ const char *mpc_status_name(mpc_status status)
         return "GuardFallback";
     case MPC_NOT_CONVERGED_INFEASIBLE:
         return "NotConvergedInfeasible";
+    case MPC_NOT_CONVERGED_DIVERGED:
+        return "NotConvergedDiverged";
     }
     return "UnknownStatus";
 }

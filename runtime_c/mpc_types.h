@@ -24,14 +24,16 @@ typedef enum {
 
 /* How a solve ended (reported in mpc_info.status). */
 typedef enum {
-    MPC_CONVERGED = 0,               /* fpr below tolerance and every constraint group met */
+    MPC_CONVERGED = 0,               /* an approximate KKT point: stationarity, complementarity and every group met */
     MPC_NOT_CONVERGED_ITERATIONS = 1,/* inner or outer iteration limit reached */
     MPC_NOT_CONVERGED_OUT_OF_TIME = 2,/* time budget used up; best iterate returned */
     MPC_NOT_FINITE_INPUT = 3,        /* parameter or initial guess held NaN/Inf; nothing solved */
     MPC_NOT_FINITE_COMPUTATION = 4,  /* cost or gradient not finite even at the safe step */
     MPC_GUARD_PREVIOUS_PLAN = 5,     /* safety guard: solve unsafe, previous plan shifted returned */
     MPC_GUARD_FALLBACK = 6,          /* safety guard: no safe plan, the fallback input returned */
-    MPC_NOT_CONVERGED_INFEASIBLE = 7 /* stationary, but a constraint cannot be met from this start */
+    MPC_NOT_CONVERGED_INFEASIBLE = 7,/* stationary for the violation itself: a constraint cannot be met from this start */
+    MPC_NOT_CONVERGED_DIVERGED = 8   /* the iterates or the cost ran off (|z| > 1e15, J < -1e20): the problem looks
+                                        unbounded from this start, or the penalty too weak; best finite iterate returned */
 } mpc_status;
 
 /*
@@ -62,6 +64,9 @@ typedef struct {
     double max_violation;           /* largest constraint violation, in the constraints' own units */
     int constraints_met;            /* 1: every group within its tolerance at the solution */
     int error_index;                /* on MPC_ERR_NOT_FINITE / _PARAMETER_RANGE: the offending index of p (-1: none) */
+    double stationarity;            /* ||z - Pi_Z(z - grad_z L(z, y))||_inf at the solution, L = J + y'h with the
+                                       returned multipliers (the penalty's own without them), in the cost's units */
+    double complementarity;         /* max over inequalities of |min(y_i, -h_i)| at the solution (0 without any) */
 } mpc_info;
 
 /* Short names of mpc_status, as they appear on the wire ("Converged", ...). */

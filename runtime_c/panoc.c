@@ -30,6 +30,10 @@
 #define PANOC_MAX_L_UPDATES 10      /* L doublings per iteration at most */
 #define PANOC_MAX_LS 10             /* tau halvings at most before the safe step */
 #define PANOC_MAX_SAFE_SHRINKS 60   /* halvings of gamma while the safe step's gradient is not finite */
+#define PANOC_RUNOFF_Z 1e15         /* |z|_inf beyond this: the iterates ran off (NotConvergedDiverged) */
+#define PANOC_RUNOFF_COST -1e20     /* J below this: the cost ran off */
+#define MPC_SCALE_GRAD_MAX 100.0    /* gradient-based scaling: factor min(1, this / ||grad||_inf) (IPOPT's) */
+#define MPC_MULTIPLIER_MAX 1e20     /* multipliers are clipped to [-this, this] (ALGENCAN's safeguard) */
 #define LBFGS_SY_EPS 1e-10          /* reject a pair when s'y <= eps s's (its curvature, scale-free) */
 #define LBFGS_CBFGS_EPS 1e-8        /* C-BFGS: reject unless s'y/s's > eps * ||fpr|| */
 
@@ -106,6 +110,16 @@ static int all_finite(const double *a, int n)
     for (i = 0; i < n; ++i)
         if (!isfinite(a[i])) return 0;
     return 1;
+}
+
+/* The iterate or the cost ran off: |z|_inf > 1e15 or J < -1e20. */
+static int ran_off(const double *z, int n, double cost)
+{
+    int i;
+    if (cost < PANOC_RUNOFF_COST) return 1;
+    for (i = 0; i < n; ++i)
+        if (fabs(z[i]) > PANOC_RUNOFF_Z) return 1;
+    return 0;
 }
 
 /* Penalty term sum_i w_i pen_i(h_i + s_i); pen = [v]+^2 or v^2 (branch-free). */
@@ -349,11 +363,6 @@ static mpc_status panoc_inner(panoc_state *st, double tol, int max_iter, double 
 
         /* psi(zbar): needed for the quadratic upper bound and for the answer */
         finite_bar = eval_value(st, st->zbar, &psi_bar, &st->cost_bar, st->hbar);
-        if (inner_residual(st) < tol && finite_bar) {
-            st->best_nfpr = INFINITY; /* the converged point is the answer */
-            keep_best(st);
-            return MPC_CONVERGED;
-        }
 
         /*
          * Quadratic upper bound: psi(zbar) <= psi(z) - <grad, fpr>
@@ -372,6 +381,13 @@ static mpc_status panoc_inner(panoc_state *st, double tol, int max_iter, double 
             st->nfpr = fb_step(st, st->z, st->grad, st->zbar, st->fpr);
             fpr_dot_grad = dot(st->grad, st->fpr, n);
             finite_bar = eval_value(st, st->zbar, &psi_bar, &st->cost_bar, st->hbar);
+        }
+        /* the stop test after the step size passed the bound: a gamma too long (L at
+           its floor) makes ||R|| = ||fpr|| / gamma look small at any point */
+        if (inner_residual(st) < tol && finite_bar) {
+            st->best_nfpr = INFINITY; /* the converged point is the answer */
+            keep_best(st);
+            return MPC_CONVERGED;
         }
         if (finite_bar) keep_best(st);
 
@@ -464,6 +480,10 @@ static mpc_status panoc_inner(panoc_state *st, double tol, int max_iter, double 
             st->cost = costt;
             st->nfpr = fb_step(st, st->z, st->grad, st->zbar, st->fpr);
         }
+        if (ran_off(st->z, n, st->cost)) {
+            *iters = k + 1;
+            return MPC_NOT_CONVERGED_DIVERGED;
+        }
     }
 }
 
@@ -506,6 +526,60 @@ static int group_violation(const mpc_problem *p, const double *z, const double *
     return 1;
 }
 
+/*
+ * KKT measures at st->best, the answer of the last inner problem, with the
+ * weights w and shifts s it was solved at. The gradient of psi there is the
+ * gradient of the Lagrangian J + y'h with y_i = 2 w_i [h_i + s_i]+ (or
+ * 2 w_i (h_i + s_i) for equalities), the multipliers the update returns:
+ *   stationarity    = ||z - Pi_Z(z - grad L)||_inf (a unit projected-gradient step)
+ *   complementarity = max over inequalities |min(y_i / (2 w_i), -h_i)|, in the
+ *                     constraints' units (the multiplier as the update sees it:
+ *                     (y+ - y) / (2 w) is its change)
+ * Returns 0 when the gradient is not finite there. Uses zt, gradt, zbart, ht.
+ */
+static void project_step(const panoc_state *st, const double *z, const double *g, double t, double *out)
+{
+    const mpc_problem *p = st->prob;
+    int i;
+    for (i = 0; i < st->nz; ++i) out[i] = z[i] - t * g[i];
+    if (p->project) {
+        p->project(p->ctx, out);
+        return;
+    }
+    for (i = 0; i < st->nz; ++i) {
+        if (out[i] < p->lower[i]) out[i] = p->lower[i];
+        if (out[i] > p->upper[i]) out[i] = p->upper[i];
+    }
+}
+
+static int kkt_measures(panoc_state *st, double *stat, double *comp, double *gain)
+{
+    const mpc_problem *p = st->prob;
+    double psi, cost, r = 0.0, c = 0.0, dg = 0.0;
+    int i;
+    memcpy(st->zt, st->best, sizeof(double) * (size_t)st->nz);
+    if (!eval_grad(st, st->zt, &psi, &cost, st->ht, st->gradt)) return 0;
+    project_step(st, st->zt, st->gradt, 1.0, st->zbart);
+    for (i = 0; i < st->nz; ++i) {
+        double e = fabs(st->zt[i] - st->zbart[i]);
+        if (e > r) r = e;
+    }
+    /* the first-order gain of one projected-gradient step of the solver's own length gamma */
+    project_step(st, st->zt, st->gradt, st->gamma, st->zbart);
+    for (i = 0; i < st->nz; ++i) dg += st->gradt[i] * (st->zt[i] - st->zbart[i]);
+    *gain = dg;
+    for (i = 0; i < st->nh; ++i) {
+        double v = st->ht[i] + st->s[i], y, m;
+        if (p->is_eq[i]) continue;
+        y = v > 0.0 ? v : 0.0; /* y_i / (2 w_i): the multiplier in the constraint's units */
+        m = y < -st->ht[i] ? y : -st->ht[i];
+        if (fabs(m) > c) c = fabs(m);
+    }
+    *stat = r;
+    *comp = c;
+    return isfinite(r) && isfinite(c);
+}
+
 int mpc_solve(const mpc_problem *prob, const mpc_settings *set,
               double *z, double *y, const double *q0,
               double *work, long work_len, mpc_info *info, double *group_norms,
@@ -518,7 +592,8 @@ int mpc_solve(const mpc_problem *prob, const mpc_settings *set,
     double *w, *s, *ynew, *base = work, L_carry = 0.0;
     double q_used[MPC_MAX_GROUPS];
     int has_entries[MPC_MAX_GROUPS];
-    int nz, nh, mem, outer, i, g, total_inner = 0, viol_ok = 0;
+    int nz, nh, mem, outer, i, g, total_inner = 0, viol_ok = 0, kkt_ok = 0, kkt_taken = 0;
+    double cost_scale = 1.0, kkt_tol, comp_tol, inner_tol, stat = HUGE_VAL, comp = HUGE_VAL, gain = HUGE_VAL, cost0 = 0.0;
     mpc_status status = MPC_NOT_CONVERGED_ITERATIONS;
 
     if (!prob || !set || !z || !work || !info) return MPC_ERR_NULL_ARGUMENT;
@@ -591,6 +666,40 @@ int mpc_solve(const mpc_problem *prob, const mpc_settings *set,
     }
     for (i = 0; i < nh; ++i) has_entries[prob->group[i]] = 1;
 
+    /*
+     * The scale of the stationarity test, fixed at the start: the cost's
+     * gradient there, as IPOPT's gradient-based scaling, sf = min(1, 100 /
+     * ||grad J(z0)||_inf) (one evaluation without penalty terms).
+     */
+    for (i = 0; i < nh; ++i) w[i] = s[i] = 0.0;
+    {
+        double psi0, gmax = 0.0;
+        if (eval_grad(&st, st.z, &psi0, &cost0, st.ht, st.gradt)) {
+            for (i = 0; i < nz; ++i)
+                if (fabs(st.gradt[i]) > gmax) gmax = fabs(st.gradt[i]);
+            cost_scale = gmax > MPC_SCALE_GRAD_MAX ? MPC_SCALE_GRAD_MAX / gmax : 1.0;
+        } else {
+            cost0 = 0.0;
+        }
+    }
+    /*
+     * The test: the scaled stationarity sf * ||z - Pi(z - grad L)||_inf and
+     * the complementarity below the tolerances; with scaled_residual
+     * (OpEn's gamma-scaled stop), the gain <grad L, z - Pi(z - gamma grad L)>
+     * of one more projected-gradient step of the solver's length, scaled by
+     * sf, below the tolerance times max(1, sf |J(z0)|).
+     */
+    kkt_tol = set->tolerance;
+    comp_tol = 0.0;
+    for (g = 0; g < prob->ngroups; ++g)
+        if (tol[g] > comp_tol) comp_tol = tol[g];
+    if (set->scaled_residual == 1) {
+        double a = fabs(cost_scale * cost0);
+        kkt_tol *= a > 1.0 ? a : 1.0;
+        comp_tol = INFINITY; /* reported, not tested: OpEn's stop leaves stale shifts on inactive entries */
+    }
+    inner_tol = set->tolerance;
+
     for (outer = 1; outer <= set->max_outer_iterations; ++outer) {
         int iters = 0, met = 1;
         mpc_status inner;
@@ -600,8 +709,9 @@ int mpc_solve(const mpc_problem *prob, const mpc_settings *set,
             w[i] = q[prob->group[i]];
             s[i] = (set->use_multipliers && y) ? y[i] / (2.0 * w[i]) : 0.0;
         }
-        inner = panoc_inner(&st, set->tolerance, set->max_inner_iterations, L_carry, &iters);
+        inner = panoc_inner(&st, inner_tol, set->max_inner_iterations, L_carry, &iters);
         total_inner += iters;
+        kkt_ok = 0; /* the measures, when taken, belong to this outer iteration's answer */
         memcpy(st.z, st.best, sizeof(double) * (size_t)nz); /* warm start of the next one */
         gnorm = g_norm(prob, st.hbest, gn);
         viol_ok = group_violation(prob, st.best, st.hbest, viol);
@@ -615,32 +725,68 @@ int mpc_solve(const mpc_problem *prob, const mpc_settings *set,
         info->penalty = nh > 0 ? qmax : q_init;
         info->cost = st.cost_best;
         info->psi = st.cost_best + penalty_term(prob, w, s, st.hbest);
+        /* a run-off is its own verdict, whatever the inner stop said (huge numbers overflow next) */
+        if (inner != MPC_NOT_FINITE_COMPUTATION && ran_off(st.best, nz, st.cost_best))
+            inner = MPC_NOT_CONVERGED_DIVERGED;
+        if (!viol_ok && inner != MPC_NOT_FINITE_COMPUTATION && inner != MPC_NOT_CONVERGED_DIVERGED)
+            inner = MPC_NOT_FINITE_COMPUTATION;
+        /* the groups the penalties can act on decide the loop */
+        for (g = 0; g < prob->ngroups; ++g)
+            if (has_entries[g] && viol[g] > tol[g]) met = 0;
+        /*
+         * Converged needs an approximate KKT point, not only a small inner
+         * residual: the projected gradient of the Lagrangian (with the
+         * multipliers the update below returns), in the scale fixed at the
+         * start, and complementarity, both below the tolerance. Taken only
+         * when everything else holds (one gradient evaluation).
+         */
+        if (met && inner == MPC_CONVERGED) {
+            kkt_taken = kkt_measures(&st, &stat, &comp, &gain);
+            kkt_ok = kkt_taken && cost_scale * (set->scaled_residual == 1 ? gain : stat) <= kkt_tol &&
+                     comp <= comp_tol;
+        } else {
+            kkt_taken = 0;
+        }
         if (set->use_multipliers && y) {
-            /* y+ = 2 w [h + s]+ (inequality) or 2 w (h + s) (equality) */
+            /* y+ = 2 w [h + s]+ (inequality) or 2 w (h + s) (equality), clipped to +-1e20 */
             for (i = 0; i < nh; ++i) {
                 double v = st.hbest[i] + s[i];
                 if (!prob->is_eq[i] && v < 0.0) v = 0.0;
-                ynew[i] = 2.0 * w[i] * v;
+                v *= 2.0 * w[i];
+                if (v > MPC_MULTIPLIER_MAX) v = MPC_MULTIPLIER_MAX;
+                if (v < -MPC_MULTIPLIER_MAX) v = -MPC_MULTIPLIER_MAX;
+                ynew[i] = v;
                 dy2 += (ynew[i] - y[i]) * (ynew[i] - y[i]);
             }
             memcpy(y, ynew, sizeof(double) * (size_t)nh);
             info->delta_y_norm_over_c = sqrt(dy2) / (2.0 * qmax);
         }
-        if (!viol_ok && inner != MPC_NOT_FINITE_COMPUTATION) inner = MPC_NOT_FINITE_COMPUTATION;
-        if (inner == MPC_NOT_FINITE_COMPUTATION || inner == MPC_NOT_CONVERGED_OUT_OF_TIME) {
+        if (inner == MPC_NOT_FINITE_COMPUTATION || inner == MPC_NOT_CONVERGED_OUT_OF_TIME ||
+            inner == MPC_NOT_CONVERGED_DIVERGED) {
             status = inner;
             break;
         }
-        /* the groups the penalties can act on decide the loop */
-        for (g = 0; g < prob->ngroups; ++g)
-            if (has_entries[g] && viol[g] > tol[g]) met = 0;
         if (met) {
-            if (inner == MPC_CONVERGED) {
+            if (kkt_ok) {
                 status = MPC_CONVERGED;
                 break;
             }
-            status = inner;
+            status = inner == MPC_CONVERGED ? MPC_NOT_CONVERGED_ITERATIONS : inner;
+            if (inner == MPC_CONVERGED) {
+                /* the inner stop passed where the Lagrangian is not stationary (a long
+                   step, a large psi): the next inner problem goes further, by the ratio missed */
+                double miss = cost_scale * (set->scaled_residual == 1 ? gain : stat);
+                double ratio = kkt_taken && miss > 0.0 ? kkt_tol / miss : 0.1;
+                if (ratio > 0.1) ratio = 0.1;
+                if (ratio < 1e-3) ratio = 1e-3;
+                inner_tol *= ratio;
+            }
             if (outer == set->max_outer_iterations) break;
+            L_carry = st.L;
+            if (out_of_time(&st)) {
+                status = MPC_NOT_CONVERGED_OUT_OF_TIME;
+                break;
+            }
             continue; /* feasible but not stationary: go on at the same penalty */
         }
         status = MPC_NOT_CONVERGED_ITERATIONS;
@@ -685,6 +831,10 @@ int mpc_solve(const mpc_problem *prob, const mpc_settings *set,
         for (i = 0; i < nz; ++i) z[i] = st.z[i];
         status = MPC_NOT_FINITE_COMPUTATION;
     }
+    /* the measures of the answer returned (taken now when the loop ended without them) */
+    if (!kkt_taken && !kkt_measures(&st, &stat, &comp, &gain)) stat = comp = gain = HUGE_VAL;
+    info->stationarity = stat;
+    info->complementarity = comp;
     info->max_violation = 0.0;
     info->constraints_met = viol_ok;
     for (g = 0; g < prob->ngroups; ++g) {

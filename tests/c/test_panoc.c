@@ -50,7 +50,7 @@ static void end(void)
 
 /* ------------------------------------------------------------------ oracles */
 
-enum { F_ROSENBROCK, F_ROSENBROCK_NAN, F_QUAD, F_HUBER_NAN, F_HUBER_GRAD_NAN };
+enum { F_ROSENBROCK, F_ROSENBROCK_NAN, F_QUAD, F_HUBER_NAN, F_HUBER_GRAD_NAN, F_HS005, F_CONCAVE };
 
 /*
  * A small test problem: cost f(z) of a kind, linear constraints
@@ -87,6 +87,23 @@ static double cost_fn(ctx_t *c, const double *z, double *g)
         }
         break;
     }
+    case F_HS005: {
+        /* Hock-Schittkowski 5: sin(x + y) + (x - y)^2 - 1.5 x + 2.5 y + 1 */
+        double x = z[0], y = z[1];
+        f = sin(x + y) + (x - y) * (x - y) - 1.5 * x + 2.5 * y + 1.0;
+        if (g) {
+            g[0] = cos(x + y) + 2.0 * (x - y) - 1.5;
+            g[1] = cos(x + y) - 2.0 * (x - y) + 2.5;
+        }
+        break;
+    }
+    case F_CONCAVE:
+        /* -|z|^2: unbounded below, the iterates run off geometrically */
+        for (i = 0; i < c->nz; ++i) {
+            f -= z[i] * z[i];
+            if (g) g[i] = -2.0 * z[i];
+        }
+        break;
     case F_QUAD:
         for (i = 0; i < c->nz; ++i) {
             double e = z[i] - c->c[i];
@@ -694,6 +711,77 @@ static void test_warm_start(void)
     end();
 }
 
+/*
+ * (j) Converged is an approximate KKT point: HS005 from (0, 0) with the relative
+ * stop at 1e-3 used to end Converged after 0 iterations at the box corner (4, -3),
+ * the residual divided by a step that had not passed the quadratic upper bound;
+ * the answer is (-pi/3 + 1/2, -pi/3 - 1/2), f* = -sqrt(3)/2 - pi/3, and the
+ * reported stationarity is the projected gradient recomputed here
+ */
+static void test_kkt_converged(void)
+{
+    ctx_t c;
+    mpc_problem p;
+    mpc_settings s = default_settings();
+    mpc_info info;
+    double z[2], g[2], r = 0.0, f;
+    int rc, i;
+    begin("kkt_converged");
+    memset(&c, 0, sizeof c);
+    c.kind = F_HS005;
+    c.nz = 2;
+    p = make_problem(&c, -3.0, 4.0);
+    LO[0] = -1.5;
+    UP[1] = 3.0;
+    s.tolerance = 1e-3;
+    s.scaled_residual = 2;
+    z[0] = z[1] = 0.0;
+    rc = mpc_solve(&p, &s, z, NULL, NULL, work, wlen(&p, &s), &info, NULL, NULL, NULL);
+    CHECK(rc == MPC_OK, "rc = %d", rc);
+    f = cost_fn(&c, z, g);
+    for (i = 0; i < 2; ++i) {
+        double t = z[i] - g[i];
+        t = t < LO[i] ? LO[i] : (t > UP[i] ? UP[i] : t);
+        if (fabs(z[i] - t) > r) r = fabs(z[i] - t);
+    }
+    CHECK(info.status == MPC_CONVERGED, "status %s after %d iterations", mpc_status_name(info.status),
+          info.num_inner_iterations);
+    CHECK(fabs(f - (-sqrt(3.0) / 2.0 - acos(-1.0) / 3.0)) < 1e-5, "f = %.10g at (%g, %g)", f, z[0], z[1]);
+    CHECK(fabs(info.stationarity - r) <= 1e-12 * (1.0 + r), "stationarity %g, recomputed %g",
+          info.stationarity, r);
+    CHECK(r <= 1e-3, "projected gradient %g above the tolerance", r);
+    CHECK(info.complementarity == 0.0, "complementarity %g without constraints", info.complementarity);
+    end();
+}
+
+/* (k) a cost unbounded below: the run-off is NotConvergedDiverged, never an iteration limit */
+static void test_diverged(void)
+{
+    ctx_t c;
+    mpc_problem p;
+    mpc_settings s = default_settings();
+    mpc_info info;
+    double z[2];
+    int rc;
+    begin("diverged");
+    memset(&c, 0, sizeof c);
+    c.kind = F_CONCAVE;
+    c.nz = 2;
+    p = make_problem(&c, -INFINITY, INFINITY);
+    z[0] = 1.0;
+    z[1] = -0.5;
+    rc = mpc_solve(&p, &s, z, NULL, NULL, work, wlen(&p, &s), &info, NULL, NULL, NULL);
+    CHECK(rc == MPC_OK, "rc = %d", rc);
+    CHECK(info.status == MPC_NOT_CONVERGED_DIVERGED, "status %s after %d iterations, |z| %g",
+          mpc_status_name(info.status), info.num_inner_iterations, fabs(z[0]));
+    CHECK(strcmp(mpc_status_name(MPC_NOT_CONVERGED_DIVERGED), "NotConvergedDiverged") == 0, "name %s",
+          mpc_status_name(MPC_NOT_CONVERGED_DIVERGED));
+    CHECK(finite_vec(z, 2), "a non-finite answer");
+    CHECK(info.num_inner_iterations < s.max_inner_iterations, "%d iterations: the limit, not the run-off",
+          info.num_inner_iterations);
+    end();
+}
+
 int main(void)
 {
     test_rosenbrock_box();
@@ -705,6 +793,8 @@ int main(void)
     test_time_budget();
     test_group_settings();
     test_warm_start();
+    test_kkt_converged();
+    test_diverged();
     printf("%d passed, %d failed\n", passed, failed);
     return failed ? 1 : 0;
 }
