@@ -30,8 +30,12 @@ class SolverSettings:
     #: own units (metres of penetration for the obstacle helpers, input units for rate limits,
     #: the units of h for user constraints).
     constraint_tolerance: float = 1e-3
-    #: Penalty q of the first outer iteration (psi = J + q ||G||^2).
+    #: Penalty q of the first outer iteration (psi = J + q ||G||^2), with initial_penalty_rule "fixed".
     initial_penalty: float = 1e3
+    #: "fixed": every group starts at initial_penalty; "auto": each group's first q from the cost and
+    #: violation at the start (Birgin-Martinez, as ALGENCAN and alpaqa):
+    #: q_g = clamp(5 max(1, |J(z0)|) / max(1, 0.5 ||G_g(z0)||^2), 1e-8, 1e8). A q given to a solve wins.
+    initial_penalty_rule: str = "fixed"
     #: q <- penalty_factor * q between outer iterations, for the groups still violated.
     penalty_factor: float = 4.0
     #: A violated group keeps its q when its violation fell below this fraction of the previous
@@ -96,6 +100,9 @@ class SolverSettings:
         if self.stop_on not in ("relative_residual", "residual", "scaled_residual"):
             raise ProblemError(f"settings.stop_on: expected 'relative_residual', 'residual' or "
                                f"'scaled_residual', got {self.stop_on!r}")
+        if self.initial_penalty_rule not in ("fixed", "auto"):
+            raise ProblemError(f"settings.initial_penalty_rule: expected 'fixed' or 'auto', "
+                               f"got {self.initial_penalty_rule!r}")
         if self.penalty_update not in ("violated", "all"):
             raise ProblemError(
                 f"settings.penalty_update: expected 'violated' or 'all', got {self.penalty_update!r}")

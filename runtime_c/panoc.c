@@ -311,7 +311,8 @@ static double inner_residual(const panoc_state *st)
 static mpc_status panoc_inner(panoc_state *st, double tol, int max_iter, double L_init, int *iters)
 {
     int n = st->nz, i, k;
-    double psi_bar = 0.0;
+    double psi_bar = 0.0, psi_bar_next = 0.0;
+    int carried = 0;
     *iters = 0;
     st->best_nfpr = INFINITY;
     lbfgs_reset(st);
@@ -361,8 +362,15 @@ static mpc_status panoc_inner(panoc_state *st, double tol, int max_iter, double 
         int j, accepted = 0, finite_bar;
         *iters = k;
 
-        /* psi(zbar): needed for the quadratic upper bound and for the answer */
-        finite_bar = eval_value(st, st->zbar, &psi_bar, &st->cost_bar, st->hbar);
+        /* psi(zbar): needed for the quadratic upper bound and for the answer (the line
+           search already evaluated it at an accepted trial) */
+        if (carried) {
+            psi_bar = psi_bar_next;
+            finite_bar = 1;
+            carried = 0;
+        } else {
+            finite_bar = eval_value(st, st->zbar, &psi_bar, &st->cost_bar, st->hbar);
+        }
 
         /*
          * Quadratic upper bound: psi(zbar) <= psi(z) - <grad, fpr>
@@ -437,6 +445,24 @@ static mpc_status panoc_inner(panoc_state *st, double tol, int max_iter, double 
                 }
                 fbet = psit - dg + nt2 / (2.0 * st->gamma);
                 if (fbet <= rhs) {
+                    /*
+                     * The quadratic upper bound at the trial too (as alpaqa): the FBE
+                     * of a trial where gamma is too long for the local curvature
+                     * underestimates psi without limit, and accepting it lets the
+                     * iterates run off. Checked where the residual grew a hundredfold (one
+                     * evaluation, psi(zbar+), the next iteration's anyway).
+                     */
+                    if (nt2 > 1e4 * nfpr2) {
+                        double pb, cb;
+                        if (!eval_value(st, st->zbart, &pb, &cb, st->hbar) ||
+                            pb > psit - dg + PANOC_ALPHA / (2.0 * st->gamma) * nt2 + PANOC_QUB_SLACK * fabs(psit)) {
+                            if (out_of_time(st)) break;
+                            continue;
+                        }
+                        psi_bar_next = pb;
+                        st->cost_bar = cb;
+                        carried = 1;
+                    }
                     /* accept: the trial's data become the iterate's */
                     swap_ptr(&st->z, &st->zt);
                     swap_ptr(&st->grad, &st->gradt);
@@ -580,6 +606,42 @@ static int kkt_measures(panoc_state *st, double *stat, double *comp, double *gai
     return isfinite(r) && isfinite(c);
 }
 
+/*
+ * Whether st->best is stationary for the violation V = 0.5 ||G||^2 itself:
+ * ||z - Pi_Z(z - grad V)||_inf <= 1e-3 ||grad V||_inf (the gradient is held by
+ * Z) or grad V = 0 (the violation depends on nothing the solver can change).
+ * grad V = grad(J + sum 0.5 pen(h)) - grad J, two evaluations; wtmp and
+ * zeros are nh scratch vectors. Only asked before an infeasibility verdict.
+ */
+static int violation_stationary(panoc_state *st, double *wtmp, double *zeros)
+{
+    const double *w = st->w, *s = st->s;
+    double psi, cost, r = 0.0, gmax = 0.0;
+    int i, ok;
+    for (i = 0; i < st->nh; ++i) {
+        wtmp[i] = 0.0;
+        zeros[i] = 0.0;
+    }
+    st->w = wtmp;
+    st->s = zeros;
+    ok = eval_grad(st, st->best, &psi, &cost, st->ht, st->grad);
+    for (i = 0; i < st->nh; ++i) wtmp[i] = 0.5;
+    ok = ok && eval_grad(st, st->best, &psi, &cost, st->ht, st->gradt);
+    st->w = w;
+    st->s = s;
+    if (!ok) return 0;
+    for (i = 0; i < st->nz; ++i) {
+        st->gradt[i] -= st->grad[i];
+        if (fabs(st->gradt[i]) > gmax) gmax = fabs(st->gradt[i]);
+    }
+    project_step(st, st->best, st->gradt, 1.0, st->zbart);
+    for (i = 0; i < st->nz; ++i) {
+        double e = fabs(st->best[i] - st->zbart[i]);
+        if (e > r) r = e;
+    }
+    return r <= 1e-3 * gmax;
+}
+
 int mpc_solve(const mpc_problem *prob, const mpc_settings *set,
               double *z, double *y, const double *q0,
               double *work, long work_len, mpc_info *info, double *group_norms,
@@ -689,6 +751,20 @@ int mpc_solve(const mpc_problem *prob, const mpc_settings *set,
      * of one more projected-gradient step of the solver's length, scaled by
      * sf, below the tolerance times max(1, sf |J(z0)|).
      */
+    if (set->auto_penalty && !q0 && nh > 0) {
+        /* q_g = clamp(5 max(1, |J(z0)|) / max(1, 0.5 ||G_g(z0)||^2), 1e-8, 1e8): the rule of
+           ALGENCAN and alpaqa (rho0 = 2 q_g, their penalty carrying a factor 1/2) */
+        double num = 5.0 * (fabs(cost0) > 1.0 ? fabs(cost0) : 1.0);
+        (void)g_norm(prob, st.ht, gn);
+        for (g = 0; g < prob->ngroups; ++g) {
+            double den = 0.5 * gn[g] * gn[g], qg;
+            qg = num / (den > 1.0 ? den : 1.0);
+            if (!(qg >= 1e-8)) qg = 1e-8;
+            if (qg > 1e8) qg = 1e8;
+            q[g] = qg * (set->group_penalty_scale ? set->group_penalty_scale[g] : 1.0);
+            gn[g] = 0.0;
+        }
+    }
     kkt_tol = set->tolerance;
     comp_tol = 0.0;
     for (g = 0; g < prob->ngroups; ++g)
@@ -798,7 +874,9 @@ int mpc_solve(const mpc_problem *prob, const mpc_settings *set,
                 if (has_entries[g] && viol[g] > tol[g] &&
                     fabs(viol[g] - viol_prev[g]) > 1e-9 * (viol[g] + tol[g]))
                     stuck = 0;
-            if (stuck) {
+            /* and only at a point stationary for the violation itself: more iterations
+               never turn a problem the solver can still move towards feasibility infeasible */
+            if (stuck && violation_stationary(&st, ynew, st.hbar)) {
                 status = MPC_NOT_CONVERGED_INFEASIBLE;
                 break;
             }

@@ -85,6 +85,9 @@ typedef struct {
     int grow_all_groups;           /* 1: every q grows while any group is violated (one schedule, as the
                                       paper; ignored when group_tolerance is given); 0: only the violated
                                       groups' q grow */
+    int auto_penalty;              /* 1: each group's first q from the start (Birgin-Martinez):
+                                      clamp(5 max(1, |J(z0)|) / max(1, 0.5 ||G_g(z0)||^2), 1e-8, 1e8), times
+                                      group_penalty_scale; a q0 given to the solve wins. 0: initial_penalty */
 } mpc_settings;
 
 /* Doubles of workspace a problem with nz variables, nh entries, memory m needs. */

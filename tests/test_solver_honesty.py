@@ -108,3 +108,51 @@ def test_a_cost_unbounded_below_is_reported_as_a_run_off(tmp_path):
     r = s.solve([0.0], initial_guess=[1.0, 0.5])
     assert r.exit_status == "NotConvergedDiverged", r.exit_status
     assert np.all(np.isfinite(r.solution))
+
+
+def _hs071(name, **settings):
+    """Hock-Schittkowski 71: x1 x4 (x1 + x2 + x3) + x3, x1 x2 x3 x4 >= 25, |x|^2 = 40, 1 <= x <= 5; f* = 17.0140173."""
+    return _nlp(name, 4, lambda x: x[0] * x[3] * (x[0] + x[1] + x[2]) + x[2], [1.0] * 4, [5.0] * 4, [1.0, 5.0, 5.0, 1.0],
+                ineq=lambda x: 25 - x[0] * x[1] * x[2] * x[3], eq=lambda x: ca.sumsqr(x) - 40, **settings)
+
+
+def _hs100(name, **settings):
+    """Hock-Schittkowski 100: a polynomial cost up to degree 6, four polynomial inequalities; f* = 680.6300573."""
+    def ineq(x):
+        return -ca.vertcat(127 - 2 * x[0] ** 2 - 3 * x[1] ** 4 - x[2] - 4 * x[3] ** 2 - 5 * x[4],
+                           282 - 7 * x[0] - 3 * x[1] - 10 * x[2] ** 2 - x[3] + x[4],
+                           196 - 23 * x[0] - x[1] ** 2 - 6 * x[5] ** 2 + 8 * x[6],
+                           -4 * x[0] ** 2 - x[1] ** 2 + 3 * x[0] * x[1] - 2 * x[2] ** 2 - 5 * x[5] + 11 * x[6])
+    cost = lambda x: ((x[0] - 10) ** 2 + 5 * (x[1] - 12) ** 2 + x[2] ** 4 + 3 * (x[3] - 11) ** 2 + 10 * x[4] ** 6
+                      + 7 * x[5] ** 2 + x[6] ** 4 - 4 * x[5] * x[6] - 10 * x[5] - 8 * x[6])
+    return _nlp(name, 7, cost, [-np.inf] * 7, [np.inf] * 7, [1, 2, 0, 4, 0, 1, 1], ineq=ineq, **settings), ineq, cost
+
+
+@pytest.mark.parametrize("inner", [500, 2000, 10000])
+def test_more_iterations_never_turn_a_feasible_problem_infeasible(tmp_path, inner):
+    """HS071 at the fixed first penalty 1e3 was Converged with 500 inner iterations and
+    NotConvergedInfeasible (equality violation 36) with 2000 or 10000."""
+    s = codegen.load(codegen.build(_hs071("hs071", max_inner_iterations=inner, tolerance=1e-3,
+                                          constraint_tolerance=1e-3), tmp_path))
+    r = s.solve([0.0], initial_guess=[1.0, 5.0, 5.0, 1.0])
+    x = r.solution
+    assert r.exit_status == "Converged", (r.exit_status, x)
+    assert abs(np.sum(x ** 2) - 40) <= 1e-3 and np.prod(x) >= 25 - 1e-3 and np.all((x >= 1) & (x <= 5))
+    assert abs(x[0] * x[3] * (x[0] + x[1] + x[2]) + x[2] - 17.0140173) <= 1e-4 * 17.0140173
+
+
+@pytest.mark.parametrize("rule,expect", [("auto", "Converged"), ("fixed", None)])
+def test_the_first_penalty_from_the_start_solves_what_1e3_ran_off_on(tmp_path, rule, expect):
+    """HS100 with the first penalty 1e3 ran to |z| ~ 1e37, f ~ 1e70 and ended NotConvergedIterations.
+    With initial_penalty_rule="auto" it solves to f*; with the fixed 1e3 it either solves or says it ran
+    off - never an iteration limit at a huge point."""
+    nlp, ineq, cost = _hs100(f"hs100{rule}", tolerance=1e-3, constraint_tolerance=1e-3, initial_penalty_rule=rule)
+    s = codegen.load(codegen.build(nlp, tmp_path))
+    r = s.solve([0.0], initial_guess=[1, 2, 0, 4, 0, 1, 1])
+    x = ca.DM(r.solution)
+    f, h = float(cost(x)), np.array(ca.evalf(ineq(x))).ravel()
+    if expect == "Converged" or r.exit_status == "Converged":
+        assert r.exit_status == "Converged", r.exit_status
+        assert abs(f - 680.6300573) <= 1e-4 * 680.63 and np.max(h) <= 1e-3, (f, h)
+    else:
+        assert r.exit_status == "NotConvergedDiverged", (r.exit_status, f)
