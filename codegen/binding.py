@@ -69,7 +69,7 @@ class _Settings(C.Structure):
                 ("time_budget_ms", C.c_double), ("use_multipliers", C.c_int),
                 ("group_penalty_scale", C.c_void_p), ("group_factor", C.c_void_p),
                 ("group_tolerance", C.c_void_p), ("scaled_residual", C.c_int), ("grow_all_groups", C.c_int),
-                ("auto_penalty", C.c_int)]
+                ("auto_penalty", C.c_int), ("scale_constraints", C.c_int)]
 
 
 class _View(C.Structure):

@@ -104,7 +104,7 @@ def runtime_prefix_header(name: str) -> str:
 
 def workspace_doubles(nz: int, nh: int, memory: int) -> int:
     """The same formula as the runtime's mpc_workspace_doubles()."""
-    return 11 * nz + 2 * memory * nz + 2 * memory + 7 * nh
+    return 11 * nz + 2 * memory * nz + 2 * memory + 8 * nh
 
 
 def rate_chain_scratch(n: int) -> int:

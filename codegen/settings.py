@@ -36,6 +36,10 @@ class SolverSettings:
     #: violation at the start (Birgin-Martinez, as ALGENCAN and alpaqa):
     #: q_g = clamp(5 max(1, |J(z0)|) / max(1, 0.5 ||G_g(z0)||^2), 1e-8, 1e8). A q given to a solve wins.
     initial_penalty_rule: str = "fixed"
+    #: "gradient": at the start of a solve each constraint entry is scaled to a unit gradient
+    #: (c_i = 1 / ||grad h_i(z0)||_inf, clamped to [1e-6, 1e6]; one evaluation per entry, for NLPs
+    #: and small problems); results, violations and multipliers stay in the user's units. "none".
+    scaling: str = "none"
     #: q <- penalty_factor * q between outer iterations, for the groups still violated.
     penalty_factor: float = 4.0
     #: A violated group keeps its q when its violation fell below this fraction of the previous
@@ -100,6 +104,8 @@ class SolverSettings:
         if self.stop_on not in ("relative_residual", "residual", "scaled_residual"):
             raise ProblemError(f"settings.stop_on: expected 'relative_residual', 'residual' or "
                                f"'scaled_residual', got {self.stop_on!r}")
+        if self.scaling not in ("none", "gradient"):
+            raise ProblemError(f"settings.scaling: expected 'none' or 'gradient', got {self.scaling!r}")
         if self.initial_penalty_rule not in ("fixed", "auto"):
             raise ProblemError(f"settings.initial_penalty_rule: expected 'fixed' or 'auto', "
                                f"got {self.initial_penalty_rule!r}")

@@ -47,8 +47,8 @@ double mpc_now_ms(void)
 long mpc_workspace_doubles(int nz, int nh, int lbfgs_memory)
 {
     long n = nz, h = nh, m = lbfgs_memory;
-    /* 11 vectors of nz, S and Y (m x nz), rho and alpha (m), 7 vectors of nh */
-    return 11 * n + 2 * m * n + 2 * m + 7 * h;
+    /* 11 vectors of nz, S and Y (m x nz), rho and alpha (m), 8 vectors of nh */
+    return 11 * n + 2 * m * n + 2 * m + 8 * h;
 }
 
 /* Inner-solver state: pointers into the caller's workspace. */
@@ -651,7 +651,7 @@ int mpc_solve(const mpc_problem *prob, const mpc_settings *set,
     double t0 = mpc_now_ms();
     double q[MPC_MAX_GROUPS], gn[MPC_MAX_GROUPS], q_init;
     double viol[MPC_MAX_GROUPS], viol_prev[MPC_MAX_GROUPS], tol[MPC_MAX_GROUPS];
-    double *w, *s, *ynew, *base = work, L_carry = 0.0;
+    double *w, *s, *ynew, *c2, *base = work, L_carry = 0.0;
     double q_used[MPC_MAX_GROUPS];
     int has_entries[MPC_MAX_GROUPS];
     int nz, nh, mem, outer, i, g, total_inner = 0, viol_ok = 0, kkt_ok = 0, kkt_taken = 0;
@@ -705,6 +705,7 @@ int mpc_solve(const mpc_problem *prob, const mpc_settings *set,
     w = base; base += nh;
     s = base; base += nh;
     ynew = base; base += nh;
+    c2 = base; base += nh;
     st.w = w;
     st.s = s;
     st.n_grad = st.n_cost = 0;
@@ -733,13 +734,43 @@ int mpc_solve(const mpc_problem *prob, const mpc_settings *set,
      * gradient there, as IPOPT's gradient-based scaling, sf = min(1, 100 /
      * ||grad J(z0)||_inf) (one evaluation without penalty terms).
      */
-    for (i = 0; i < nh; ++i) w[i] = s[i] = 0.0;
+    for (i = 0; i < nh; ++i) {
+        w[i] = s[i] = 0.0;
+        c2[i] = 1.0;
+    }
     {
         double psi0, gmax = 0.0;
         if (eval_grad(&st, st.z, &psi0, &cost0, st.ht, st.gradt)) {
             for (i = 0; i < nz; ++i)
                 if (fabs(st.gradt[i]) > gmax) gmax = fabs(st.gradt[i]);
             cost_scale = gmax > MPC_SCALE_GRAD_MAX ? MPC_SCALE_GRAD_MAX / gmax : 1.0;
+            if (set->scale_constraints) {
+                /*
+                 * Each entry scaled to a unit gradient at the start: c_i = 1 / ||grad h_i(z0)||_inf
+                 * (clamped to [1e-6, 1e6]), one evaluation per entry: with w = e_i and
+                 * s_i = 1/2 - h_i the penalty's gradient is grad h_i. The scaled problem's
+                 * pen(c_i h_i + s~_i) = c_i^2 pen(h_i + s~_i / c_i): its weight is q c_i^2 and
+                 * everything else (h, y, the violations) stays in the user's units.
+                 */
+                memcpy(st.grad, st.gradt, sizeof(double) * (size_t)nz);
+                memcpy(st.hbar, st.ht, sizeof(double) * (size_t)nh);
+                for (i = 0; i < nh; ++i) {
+                    double nrm = 0.0, c, pj, cj;
+                    int j;
+                    w[i] = 1.0;
+                    s[i] = 0.5 - st.hbar[i];
+                    if (eval_grad(&st, st.z, &pj, &cj, st.h, st.gradt)) {
+                        for (j = 0; j < nz; ++j)
+                            if (fabs(st.gradt[j] - st.grad[j]) > nrm) nrm = fabs(st.gradt[j] - st.grad[j]);
+                        c = nrm > 0.0 ? 1.0 / nrm : 1.0;
+                        if (c < 1e-6) c = 1e-6;
+                        if (c > 1e6) c = 1e6;
+                        c2[i] = c * c;
+                    }
+                    w[i] = s[i] = 0.0;
+                }
+                memcpy(st.ht, st.hbar, sizeof(double) * (size_t)nh);
+            }
         } else {
             cost0 = 0.0;
         }
@@ -755,9 +786,15 @@ int mpc_solve(const mpc_problem *prob, const mpc_settings *set,
         /* q_g = clamp(5 max(1, |J(z0)|) / max(1, 0.5 ||G_g(z0)||^2), 1e-8, 1e8): the rule of
            ALGENCAN and alpaqa (rho0 = 2 q_g, their penalty carrying a factor 1/2) */
         double num = 5.0 * (fabs(cost0) > 1.0 ? fabs(cost0) : 1.0);
-        (void)g_norm(prob, st.ht, gn);
+        for (g = 0; g < prob->ngroups; ++g) gn[g] = 0.0;
+        for (i = 0; i < nh; ++i) {
+            /* the scaled violation c_i G_i */
+            double v = st.ht[i];
+            if (!prob->is_eq[i] && v < 0.0) v = 0.0;
+            if (v == v) gn[prob->group[i]] += c2[i] * v * v;
+        }
         for (g = 0; g < prob->ngroups; ++g) {
-            double den = 0.5 * gn[g] * gn[g], qg;
+            double den = 0.5 * gn[g], qg;
             qg = num / (den > 1.0 ? den : 1.0);
             if (!(qg >= 1e-8)) qg = 1e-8;
             if (qg > 1e8) qg = 1e8;
@@ -780,9 +817,9 @@ int mpc_solve(const mpc_problem *prob, const mpc_settings *set,
         int iters = 0, met = 1;
         mpc_status inner;
         double gnorm, dy2 = 0.0, qmax = 0.0;
-        /* w_i = q_group(i); s_i = y_i / (2 w_i) with multipliers, else 0 */
+        /* w_i = q_group(i) c_i^2; s_i = y_i / (2 w_i) with multipliers, else 0 */
         for (i = 0; i < nh; ++i) {
-            w[i] = q[prob->group[i]];
+            w[i] = q[prob->group[i]] * c2[i];
             s[i] = (set->use_multipliers && y) ? y[i] / (2.0 * w[i]) : 0.0;
         }
         inner = panoc_inner(&st, inner_tol, set->max_inner_iterations, L_carry, &iters);

@@ -156,3 +156,20 @@ def test_the_first_penalty_from_the_start_solves_what_1e3_ran_off_on(tmp_path, r
         assert abs(f - 680.6300573) <= 1e-4 * 680.63 and np.max(h) <= 1e-3, (f, h)
     else:
         assert r.exit_status == "NotConvergedDiverged", (r.exit_status, f)
+
+
+def test_gradient_scaling_reports_in_the_users_units(tmp_path):
+    """scaling="gradient" on HS071 (constraint gradients of order 100 and 10 at the start): Converged at f*,
+    the violation and the multipliers in the user's units (numpy's KKT check with them holds)."""
+    s = codegen.load(codegen.build(_hs071("hs071s", tolerance=1e-4, constraint_tolerance=1e-5, scaling="gradient",
+                                          initial_penalty_rule="auto"), tmp_path))
+    r = s.solve([0.0], initial_guess=[1.0, 5.0, 5.0, 1.0])
+    x = r.solution
+    assert r.exit_status == "Converged", r.exit_status
+    assert abs(x[0] * x[3] * (x[0] + x[1] + x[2]) + x[2] - 17.0140173) <= 1e-5 * 17.0140173
+    y_ineq, y_eq = r.lagrange_multipliers
+    g = np.array([x[3] * (2 * x[0] + x[1] + x[2]), x[0] * x[3], x[0] * x[3] + 1, x[0] * (x[0] + x[1] + x[2])])
+    gL = g + y_ineq * -np.prod(x) / x + y_eq * 2 * x
+    stat = np.max(np.abs(x - np.clip(x - gL, 1.0, 5.0)))
+    assert abs(stat - r.stationarity) <= 1e-9 * (1 + stat) and stat <= 1e-4, (stat, r.stationarity)
+    assert abs(np.sum(x ** 2) - 40) <= 1e-5 and r.max_violation <= 1e-5
