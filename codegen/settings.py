@@ -7,9 +7,22 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, fields, asdict
-from typing import Any, Dict
+from typing import Any, Dict, Iterable, List
 
 from .errors import ProblemError
+
+
+def did_you_mean(name: str, names: Iterable[str]) -> str:
+    """``"did you mean 'x'? "`` for the name closest to a misspelt one, or ``""`` when none is close."""
+    import difflib
+
+    close = difflib.get_close_matches(str(name), list(names), n=1, cutoff=0.6)
+    return f"did you mean {close[0]!r}? " if close else ""
+
+
+def setting_names() -> List[str]:
+    """Every setting's name (the fields of :class:`SolverSettings`)."""
+    return [f.name for f in fields(SolverSettings)]
 
 
 @dataclass
@@ -124,9 +137,25 @@ class SolverSettings:
         names = {f.name for f in fields(self)}
         for k, v in kwargs.items():
             if k not in names:
-                raise ProblemError(f"settings: unknown setting {k!r}; known: {', '.join(sorted(names))}")
+                raise ProblemError(f"settings: unknown setting {k!r}; {did_you_mean(k, names)}"
+                                   f"known: {', '.join(sorted(names))}")
             setattr(self, k, v)
 
     def as_dict(self) -> Dict[str, Any]:
         """The settings as a plain dictionary (for the manifest)."""
         return asdict(self)
+
+
+#: The defaults of a :class:`codegen.Nlp`, where they differ from an OCP's: a plain NLP is solved
+#: once, not every sampling period, so there is no time budget, the stop tests ask for six digits
+#: (inner residual and constraint violation 1e-6), the first penalty is 10 (1e3, the flagship's,
+#: runs some published test problems off to |z| ~ 1e37) and the iteration caps are the bound that
+#: ends a solve instead of the clock. ``nlp.settings(...)`` overrides any of them.
+NLP_DEFAULTS: Dict[str, Any] = {
+    "time_budget_ms": 0.0,
+    "initial_penalty": 10.0,
+    "tolerance": 1e-6,
+    "constraint_tolerance": 1e-6,
+    "max_inner_iterations": 5000,
+    "max_outer_iterations": 50,
+}

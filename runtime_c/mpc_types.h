@@ -66,7 +66,8 @@ typedef struct {
     int error_index;                /* on MPC_ERR_NOT_FINITE / _PARAMETER_RANGE: the offending index of p (-1: none) */
     double stationarity;            /* ||z - Pi_Z(z - grad_z L(z, y))||_inf at the solution, L = J + y'h with the
                                        returned multipliers (the penalty's own without them), in the cost's units */
-    double complementarity;         /* max over inequalities of |min(y_i, -h_i)| at the solution (0 without any) */
+    double complementarity;         /* max over inequalities of |min(y_i / (2 w_i), -h_i)| at the solution, in the
+                                       constraints' units (w_i the entry's penalty weight; 0 without any) */
 } mpc_info;
 
 /* Short names of mpc_status, as they appear on the wire ("Converged", ...). */
