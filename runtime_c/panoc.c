@@ -94,6 +94,9 @@ typedef struct {
     int n_cost;               /* cost-only evaluations */
     double deadline;          /* absolute deadline in ms (<= 0: none) */
     int scaled;               /* 1: the stop tests gamma ||R||; 0: ||R|| */
+    int start_seen;           /* the first inner problem's start was evaluated */
+    double start_cost;        /* J there (z0) */
+    double start_gmax;        /* ||grad psi||_inf there */
 } panoc_state;
 
 static double dot(const double *a, const double *b, int n)
@@ -323,6 +326,13 @@ static mpc_status panoc_inner(panoc_state *st, double tol, int max_iter, double 
         memcpy(st->best, st->z, sizeof(double) * (size_t)n);
         if (eval_value(st, st->z, &psi_bar, &st->cost_best, st->hbest) == 0) st->cost_best = NAN;
         return MPC_NOT_FINITE_COMPUTATION;
+    }
+    if (!st->start_seen) {
+        st->start_seen = 1;
+        st->start_cost = st->cost;
+        st->start_gmax = 0.0;
+        for (i = 0; i < n; ++i)
+            if (fabs(st->grad[i]) > st->start_gmax) st->start_gmax = fabs(st->grad[i]);
     }
     /* the start is the fallback answer until a finite forward-backward step exists */
     memcpy(st->best, st->z, sizeof(double) * (size_t)n);
@@ -712,6 +722,8 @@ int mpc_solve(const mpc_problem *prob, const mpc_settings *set,
     st.deadline = set->time_budget_ms > 0.0 ? t0 + set->time_budget_ms : 0.0;
     st.scaled = set->scaled_residual;
     st.cost_best = NAN;
+    st.start_seen = 0;
+    st.start_cost = st.start_gmax = 0.0;
 
     /* project the initial guess onto Z */
     for (i = 0; i < nz; ++i) {
@@ -738,7 +750,9 @@ int mpc_solve(const mpc_problem *prob, const mpc_settings *set,
         w[i] = s[i] = 0.0;
         c2[i] = 1.0;
     }
-    {
+    /* (without the first penalty rule and the constraint scaling, the first inner
+       problem's own evaluation at z0 gives the scale: no extra evaluation) */
+    if (set->auto_penalty || set->scale_constraints) {
         double psi0, gmax = 0.0;
         if (eval_grad(&st, st.z, &psi0, &cost0, st.ht, st.gradt)) {
             for (i = 0; i < nz; ++i)
@@ -802,15 +816,7 @@ int mpc_solve(const mpc_problem *prob, const mpc_settings *set,
             gn[g] = 0.0;
         }
     }
-    kkt_tol = set->tolerance;
-    comp_tol = 0.0;
-    for (g = 0; g < prob->ngroups; ++g)
-        if (tol[g] > comp_tol) comp_tol = tol[g];
-    if (set->scaled_residual == 1) {
-        double a = fabs(cost_scale * cost0);
-        kkt_tol *= a > 1.0 ? a : 1.0;
-        comp_tol = INFINITY; /* reported, not tested: OpEn's stop leaves stale shifts on inactive entries */
-    }
+    kkt_tol = comp_tol = 0.0; /* set after the first inner problem */
     inner_tol = set->tolerance;
 
     for (outer = 1; outer <= set->max_outer_iterations; ++outer) {
@@ -824,6 +830,20 @@ int mpc_solve(const mpc_problem *prob, const mpc_settings *set,
         }
         inner = panoc_inner(&st, inner_tol, set->max_inner_iterations, L_carry, &iters);
         total_inner += iters;
+        if (outer == 1) {
+            if (!(set->auto_penalty || set->scale_constraints) && st.start_seen) {
+                cost0 = st.start_cost;
+                cost_scale = st.start_gmax > MPC_SCALE_GRAD_MAX ? MPC_SCALE_GRAD_MAX / st.start_gmax : 1.0;
+            }
+            kkt_tol = set->tolerance;
+            for (g = 0; g < prob->ngroups; ++g)
+                if (tol[g] > comp_tol) comp_tol = tol[g];
+            if (set->scaled_residual == 1) {
+                double a = fabs(cost_scale * cost0);
+                kkt_tol *= a > 1.0 ? a : 1.0;
+                comp_tol = INFINITY; /* reported, not tested: OpEn's stop leaves stale shifts on inactive entries */
+            }
+        }
         kkt_ok = 0; /* the measures, when taken, belong to this outer iteration's answer */
         memcpy(st.z, st.best, sizeof(double) * (size_t)nz); /* warm start of the next one */
         gnorm = g_norm(prob, st.hbest, gn);
