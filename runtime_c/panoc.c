@@ -750,9 +750,10 @@ int mpc_solve(const mpc_problem *prob, const mpc_settings *set,
         w[i] = s[i] = 0.0;
         c2[i] = 1.0;
     }
-    /* (without the first penalty rule and the constraint scaling, the first inner
-       problem's own evaluation at z0 gives the scale: no extra evaluation) */
-    if (set->auto_penalty || set->scale_constraints) {
+    /* (with scaled_residual, and neither the first penalty rule nor the constraint
+       scaling, the first inner problem's own evaluation of psi at z0 gives the scale:
+       no extra evaluation on the fast path) */
+    if (set->auto_penalty || set->scale_constraints || set->scaled_residual != 1) {
         double psi0, gmax = 0.0;
         if (eval_grad(&st, st.z, &psi0, &cost0, st.ht, st.gradt)) {
             for (i = 0; i < nz; ++i)
@@ -831,7 +832,7 @@ int mpc_solve(const mpc_problem *prob, const mpc_settings *set,
         inner = panoc_inner(&st, inner_tol, set->max_inner_iterations, L_carry, &iters);
         total_inner += iters;
         if (outer == 1) {
-            if (!(set->auto_penalty || set->scale_constraints) && st.start_seen) {
+            if (!(set->auto_penalty || set->scale_constraints || set->scaled_residual != 1) && st.start_seen) {
                 cost0 = st.start_cost;
                 cost_scale = st.start_gmax > MPC_SCALE_GRAD_MAX ? MPC_SCALE_GRAD_MAX / st.start_gmax : 1.0;
             }
