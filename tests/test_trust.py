@@ -269,8 +269,9 @@ def test_cold_start_at_a_wall_meets_the_constraints_or_says_so(flagship, uav):
 
 def test_uncontrollable_violation_stops_early_as_infeasible(flagship, uav):
     """x_1 depends on x_0 alone: a UAV already inside a margin cannot plan out of it at stage 1. The
-    solve stops as soon as the violation does not move, says NotConvergedInfeasible, and reports
-    the violation numpy sees."""
+    solve stops once the violation does not move and the point is stationary for the violation
+    itself (a few outer iterations: 5 here, at most 3 before that second condition), says
+    NotConvergedInfeasible, and reports the violation numpy sees."""
     p = uav.parameter([0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0], GOAL, circles=[[0.3, 0.0, 0.7]])
     flagship.set_settings(time_budget_ms=0)
     flagship.set_guard(False)
@@ -279,7 +280,7 @@ def test_uncontrollable_violation_stops_early_as_infeasible(flagship, uav):
     assert r.exit_status == "NotConvergedInfeasible"
     assert not r.constraints_met and r.max_violation == pytest.approx(v["obstacles"], abs=1e-9)
     assert v["obstacles"] == pytest.approx(0.4, abs=1e-9)  # r - distance at x_1 = x_0
-    assert r.num_outer_iterations <= 3
+    assert r.num_outer_iterations <= 6
 
 
 # ------------------------------------------------------------------ IPOPT, hard constraints
