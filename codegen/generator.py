@@ -212,16 +212,39 @@ def _manifest(fp: FinalProblem, s, work_doubles: int, extra: Dict) -> Dict:
     }
 
 
-def generate(problem: Union[Problem, "Nlp", FinalProblem], out_dir: Union[str, Path] = "generated",
+def _out(out: Union[str, Path], out_dir: Union[str, Path, None], fn: str) -> Union[str, Path]:
+    """``out``, or the deprecated ``out_dir=`` given instead (with a DeprecationWarning)."""
+    if out_dir is None:
+        return out
+    if out != "generated" and Path(out) != Path(out_dir):
+        raise TypeError(f"codegen.{fn}: out= and out_dir= are the same option; give one")
+    import warnings
+    warnings.warn(f"codegen.{fn}(out_dir=...) is deprecated; the keyword is out= (the command line's --out)",
+                  DeprecationWarning, stacklevel=3)
+    return out_dir
+
+
+def generate(problem: Union[Problem, "Nlp", FinalProblem], out: Union[str, Path] = "generated",
              instances: Optional[Sequence[Sequence[float]]] = None, verbose: bool = False,
-             log: Optional[Log] = None) -> Path:
-    """Write ``out_dir/<name>/``: CasADi kernels, glue, Makefile, runtime copy, manifest.
+             log: Optional[Log] = None, *, out_dir: Union[str, Path, None] = None) -> Path:
+    """Write ``out/<name>/``: CasADi kernels, glue, Makefile, runtime copy, manifest.
 
     ``instances`` (parameter vectors) go into the generated self-test program.
     Returns the folder. Raises :class:`ProblemError` before writing anything
-    when the problem is wrong.
+    when the problem is wrong. ``out_dir=`` is the former spelling of ``out`` (deprecated).
     """
+    out_dir = _out(out, out_dir, "generate")
     log = log or Log(verbose)
+    fp, funcs, instances = _checked(problem, instances, log)
+    folder = Path(out_dir) / fp.name
+    with folder_lock(folder):
+        _write_folder(fp, folder, funcs, instances, log)
+    return folder
+
+
+def _checked(problem: Union[Problem, "Nlp", FinalProblem], instances: Optional[Sequence[Sequence[float]]],
+             log: Log) -> "tuple[FinalProblem, Dict, Sequence[Sequence[float]]]":
+    """generate()'s checks, before anything is written (the folder's lock file included)."""
     t = time.perf_counter()
     fp = problem if isinstance(problem, FinalProblem) else problem.finalize()
     funcs = fp.functions()
@@ -230,11 +253,7 @@ def generate(problem: Union[Problem, "Nlp", FinalProblem], out_dir: Union[str, P
         # the blocks' defaults, obstacle slots unused, zeros elsewhere: the self-test always has one
         instances = [default_parameter(fp)]
     _check_instances(fp, instances)
-
-    folder = Path(out_dir) / fp.name
-    with folder_lock(folder):
-        _write_folder(fp, folder, funcs, instances, log)
-    return folder
+    return fp, funcs, instances
 
 
 def _check_instances(fp: FinalProblem, instances: Optional[Sequence[Sequence[float]]]) -> None:
@@ -440,8 +459,8 @@ def compile_folder(folder: Union[str, Path], verbose: bool = False, log: Optiona
                 tmp = folder / f".{prod}.tmp"
                 shutil.copy2(src, tmp)
                 os.replace(tmp, folder / prod)
-    log.step(f"compiled with the C compiler (make -j{jobs}): {len(report.compiled)} objects, "
-             f"{len(report.cached)} from the cache", t)
+    log.step(f"compiled with the C compiler (make -j{jobs}): objects compiled {len(report.compiled)}, "
+             f"from the cache {len(report.cached)}", t)
     return report
 
 
@@ -459,26 +478,16 @@ def build(problem: Union[Problem, "Nlp", FinalProblem], out: Union[str, Path] = 
     Two builds of one folder never run at once: the second waits for the first
     (codegen/buildcache.py: folder_lock).
     """
-    if out_dir is not None:
-        if out != "generated" and Path(out) != Path(out_dir):
-            raise TypeError("codegen.build: out= and out_dir= are the same option; give one")
-        import warnings
-        warnings.warn("codegen.build(out_dir=...) is deprecated; the keyword is out= (the command "
-                      "line's --out)", DeprecationWarning, stacklevel=2)
-        out = out_dir
+    out = _out(out, out_dir, "build")
     if verbose is None:
         import sys
         verbose = bool(getattr(sys.stdout, "isatty", lambda: False)())
     log = Log(verbose)
     t0 = time.perf_counter()
-    if not isinstance(problem, FinalProblem):
-        # every ProblemError before anything, the lock file included, is written
-        t = time.perf_counter()
-        problem = problem.finalize()
-        log.step("checked the problem", t)
-    _check_instances(problem, instances)
-    with folder_lock(Path(out) / problem.name):
-        folder = generate(problem, out, instances=instances, verbose=verbose, log=log)
+    fp, funcs, instances = _checked(problem, instances, log)  # every ProblemError before any write
+    folder = Path(out) / fp.name
+    with folder_lock(folder):
+        _write_folder(fp, folder, funcs, instances, log)
         if compile:
             compile_folder(folder, verbose=verbose, log=log)
     if verbose:
