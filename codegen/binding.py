@@ -69,7 +69,8 @@ class _Settings(C.Structure):
                 ("max_inner_iterations", C.c_int), ("lbfgs_memory", C.c_int),
                 ("time_budget_ms", C.c_double), ("use_multipliers", C.c_int),
                 ("group_penalty_scale", C.c_void_p), ("group_factor", C.c_void_p),
-                ("group_tolerance", C.c_void_p), ("scaled_residual", C.c_int), ("grow_all_groups", C.c_int)]
+                ("group_tolerance", C.c_void_p), ("scaled_residual", C.c_int), ("grow_all_groups", C.c_int),
+                ("auto_penalty", C.c_int), ("scale_constraints", C.c_int)]
 
 
 class _View(C.Structure):
@@ -194,6 +195,11 @@ class SolverResult:
     group_violations: Dict[str, float] = field(default_factory=dict)
     #: True when every group is within its tolerance (always True when exit_status is Converged)
     constraints_met: bool = False
+    #: ||z - Pi_Z(z - grad L(z, y))||_inf at the solution (L the Lagrangian with the returned
+    #: multipliers), in the cost's units: the projected gradient Converged bounds
+    stationarity: float = math.nan
+    #: max over the inequalities of |min(y_i, -h_i)| at the solution (0 without any)
+    complementarity: float = math.nan
 
     @property
     def u0(self) -> np.ndarray:
@@ -690,7 +696,8 @@ class Solver:
             group_penalties={g: pens[i] for i, g in enumerate(self.groups)},
             max_violation=info.max_violation,
             group_violations={g: viols[i] for i, g in enumerate(self.groups)},
-            constraints_met=bool(info.constraints_met))
+            constraints_met=bool(info.constraints_met),
+            stationarity=info.stationarity, complementarity=info.complementarity)
         res._nu = self.nu
         return res
 

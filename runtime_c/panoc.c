@@ -29,6 +29,11 @@
 #define PANOC_QUB_SLACK 1e-6        /* relative slack in the quadratic upper bound test */
 #define PANOC_MAX_L_UPDATES 10      /* L doublings per iteration at most */
 #define PANOC_MAX_LS 10             /* tau halvings at most before the safe step */
+#define PANOC_MAX_SAFE_SHRINKS 60   /* halvings of gamma while the safe step's gradient is not finite */
+#define PANOC_RUNOFF_Z 1e15         /* |z|_inf beyond this: the iterates ran off (NotConvergedDiverged) */
+#define PANOC_RUNOFF_COST -1e20     /* J below this: the cost ran off */
+#define MPC_SCALE_GRAD_MAX 100.0    /* gradient-based scaling: factor min(1, this / ||grad||_inf) (IPOPT's) */
+#define MPC_MULTIPLIER_MAX 1e20     /* multipliers are clipped to [-this, this] (ALGENCAN's safeguard) */
 #define LBFGS_SY_EPS 1e-10          /* reject a pair when s'y <= eps s's (its curvature, scale-free) */
 #define LBFGS_CBFGS_EPS 1e-8        /* C-BFGS: reject unless s'y/s's > eps * ||fpr|| */
 
@@ -42,8 +47,8 @@ double mpc_now_ms(void)
 long mpc_workspace_doubles(int nz, int nh, int lbfgs_memory)
 {
     long n = nz, h = nh, m = lbfgs_memory;
-    /* 11 vectors of nz, S and Y (m x nz), rho and alpha (m), 7 vectors of nh */
-    return 11 * n + 2 * m * n + 2 * m + 7 * h;
+    /* 11 vectors of nz, S and Y (m x nz), rho and alpha (m), 8 vectors of nh */
+    return 11 * n + 2 * m * n + 2 * m + 8 * h;
 }
 
 /* Inner-solver state: pointers into the caller's workspace. */
@@ -89,6 +94,9 @@ typedef struct {
     int n_cost;               /* cost-only evaluations */
     double deadline;          /* absolute deadline in ms (<= 0: none) */
     int scaled;               /* 1: the stop tests gamma ||R||; 0: ||R|| */
+    int start_seen;           /* the first inner problem's start was evaluated */
+    double start_cost;        /* J there (z0) */
+    double start_gmax;        /* ||grad psi||_inf there */
 } panoc_state;
 
 static double dot(const double *a, const double *b, int n)
@@ -105,6 +113,16 @@ static int all_finite(const double *a, int n)
     for (i = 0; i < n; ++i)
         if (!isfinite(a[i])) return 0;
     return 1;
+}
+
+/* The iterate or the cost ran off: |z|_inf > 1e15 or J < -1e20. */
+static int ran_off(const double *z, int n, double cost)
+{
+    int i;
+    if (cost < PANOC_RUNOFF_COST) return 1;
+    for (i = 0; i < n; ++i)
+        if (fabs(z[i]) > PANOC_RUNOFF_Z) return 1;
+    return 0;
 }
 
 /* Penalty term sum_i w_i pen_i(h_i + s_i); pen = [v]+^2 or v^2 (branch-free). */
@@ -296,7 +314,8 @@ static double inner_residual(const panoc_state *st)
 static mpc_status panoc_inner(panoc_state *st, double tol, int max_iter, double L_init, int *iters)
 {
     int n = st->nz, i, k;
-    double psi_bar = 0.0;
+    double psi_bar = 0.0, psi_bar_next = 0.0;
+    int carried = 0;
     *iters = 0;
     st->best_nfpr = INFINITY;
     lbfgs_reset(st);
@@ -307,6 +326,13 @@ static mpc_status panoc_inner(panoc_state *st, double tol, int max_iter, double 
         memcpy(st->best, st->z, sizeof(double) * (size_t)n);
         if (eval_value(st, st->z, &psi_bar, &st->cost_best, st->hbest) == 0) st->cost_best = NAN;
         return MPC_NOT_FINITE_COMPUTATION;
+    }
+    if (!st->start_seen) {
+        st->start_seen = 1;
+        st->start_cost = st->cost;
+        st->start_gmax = 0.0;
+        for (i = 0; i < n; ++i)
+            if (fabs(st->grad[i]) > st->start_gmax) st->start_gmax = fabs(st->grad[i]);
     }
     /* the start is the fallback answer until a finite forward-backward step exists */
     memcpy(st->best, st->z, sizeof(double) * (size_t)n);
@@ -346,12 +372,14 @@ static mpc_status panoc_inner(panoc_state *st, double tol, int max_iter, double 
         int j, accepted = 0, finite_bar;
         *iters = k;
 
-        /* psi(zbar): needed for the quadratic upper bound and for the answer */
-        finite_bar = eval_value(st, st->zbar, &psi_bar, &st->cost_bar, st->hbar);
-        if (inner_residual(st) < tol && finite_bar) {
-            st->best_nfpr = INFINITY; /* the converged point is the answer */
-            keep_best(st);
-            return MPC_CONVERGED;
+        /* psi(zbar): needed for the quadratic upper bound and for the answer (the line
+           search already evaluated it at an accepted trial) */
+        if (carried) {
+            psi_bar = psi_bar_next;
+            finite_bar = 1;
+            carried = 0;
+        } else {
+            finite_bar = eval_value(st, st->zbar, &psi_bar, &st->cost_bar, st->hbar);
         }
 
         /*
@@ -371,6 +399,13 @@ static mpc_status panoc_inner(panoc_state *st, double tol, int max_iter, double 
             st->nfpr = fb_step(st, st->z, st->grad, st->zbar, st->fpr);
             fpr_dot_grad = dot(st->grad, st->fpr, n);
             finite_bar = eval_value(st, st->zbar, &psi_bar, &st->cost_bar, st->hbar);
+        }
+        /* the stop test after the step size passed the bound: a gamma too long (L at
+           its floor) makes ||R|| = ||fpr|| / gamma look small at any point */
+        if (inner_residual(st) < tol && finite_bar) {
+            st->best_nfpr = INFINITY; /* the converged point is the answer */
+            keep_best(st);
+            return MPC_CONVERGED;
         }
         if (finite_bar) keep_best(st);
 
@@ -420,6 +455,24 @@ static mpc_status panoc_inner(panoc_state *st, double tol, int max_iter, double 
                 }
                 fbet = psit - dg + nt2 / (2.0 * st->gamma);
                 if (fbet <= rhs) {
+                    /*
+                     * The quadratic upper bound at the trial too (as alpaqa): the FBE
+                     * of a trial where gamma is too long for the local curvature
+                     * underestimates psi without limit, and accepting it lets the
+                     * iterates run off. Checked where the residual grew a hundredfold (one
+                     * evaluation, psi(zbar+), the next iteration's anyway).
+                     */
+                    if (nt2 > 1e4 * nfpr2) {
+                        double pb, cb;
+                        if (!eval_value(st, st->zbart, &pb, &cb, st->hbar) ||
+                            pb > psit - dg + PANOC_ALPHA / (2.0 * st->gamma) * nt2 + PANOC_QUB_SLACK * fabs(psit)) {
+                            if (out_of_time(st)) break;
+                            continue;
+                        }
+                        psi_bar_next = pb;
+                        st->cost_bar = cb;
+                        carried = 1;
+                    }
                     /* accept: the trial's data become the iterate's */
                     swap_ptr(&st->z, &st->zt);
                     swap_ptr(&st->grad, &st->gradt);
@@ -436,12 +489,25 @@ static mpc_status panoc_inner(panoc_state *st, double tol, int max_iter, double 
             }
         }
         if (!accepted) {
-            /* the safe step: z <- zbar (the first iteration, or a failed line search) */
+            /*
+             * The safe step: z <- zbar (the first iteration, or a failed line
+             * search). Where the gradient at zbar is not finite, the step is
+             * shortened (gamma halved, L doubled) until it is: the solve ends
+             * only when no finite step can be found.
+             */
             double psit, costt;
-            memcpy(st->zt, st->zbar, sizeof(double) * (size_t)n);
-            if (!eval_grad(st, st->zt, &psit, &costt, st->ht, st->gradt)) {
-                *iters = k + 1;
-                return MPC_NOT_FINITE_COMPUTATION;
+            int r;
+            for (r = 0;; ++r) {
+                memcpy(st->zt, st->zbar, sizeof(double) * (size_t)n);
+                if (eval_grad(st, st->zt, &psit, &costt, st->ht, st->gradt)) break;
+                if (r >= PANOC_MAX_SAFE_SHRINKS || st->L >= PANOC_L_MAX || out_of_time(st)) {
+                    *iters = k + 1;
+                    return MPC_NOT_FINITE_COMPUTATION;
+                }
+                st->L *= 2.0;
+                st->gamma *= 0.5;
+                lbfgs_reset(st);
+                st->nfpr = fb_step(st, st->z, st->grad, st->zbar, st->fpr);
             }
             swap_ptr(&st->z, &st->zt);
             swap_ptr(&st->grad, &st->gradt);
@@ -449,6 +515,10 @@ static mpc_status panoc_inner(panoc_state *st, double tol, int max_iter, double 
             st->psi = psit;
             st->cost = costt;
             st->nfpr = fb_step(st, st->z, st->grad, st->zbar, st->fpr);
+        }
+        if (ran_off(st->z, n, st->cost)) {
+            *iters = k + 1;
+            return MPC_NOT_CONVERGED_DIVERGED;
         }
     }
 }
@@ -492,6 +562,96 @@ static int group_violation(const mpc_problem *p, const double *z, const double *
     return 1;
 }
 
+/*
+ * KKT measures at st->best, the answer of the last inner problem, with the
+ * weights w and shifts s it was solved at. The gradient of psi there is the
+ * gradient of the Lagrangian J + y'h with y_i = 2 w_i [h_i + s_i]+ (or
+ * 2 w_i (h_i + s_i) for equalities), the multipliers the update returns:
+ *   stationarity    = ||z - Pi_Z(z - grad L)||_inf (a unit projected-gradient step)
+ *   complementarity = max over inequalities |min(y_i / (2 w_i), -h_i)|, in the
+ *                     constraints' units (the multiplier as the update sees it:
+ *                     (y+ - y) / (2 w) is its change)
+ * Returns 0 when the gradient is not finite there. Uses zt, gradt, zbart, ht.
+ */
+static void project_step(const panoc_state *st, const double *z, const double *g, double t, double *out)
+{
+    const mpc_problem *p = st->prob;
+    int i;
+    for (i = 0; i < st->nz; ++i) out[i] = z[i] - t * g[i];
+    if (p->project) {
+        p->project(p->ctx, out);
+        return;
+    }
+    for (i = 0; i < st->nz; ++i) {
+        if (out[i] < p->lower[i]) out[i] = p->lower[i];
+        if (out[i] > p->upper[i]) out[i] = p->upper[i];
+    }
+}
+
+static int kkt_measures(panoc_state *st, double *stat, double *comp, double *gain)
+{
+    const mpc_problem *p = st->prob;
+    double psi, cost, r = 0.0, c = 0.0, dg = 0.0;
+    int i;
+    memcpy(st->zt, st->best, sizeof(double) * (size_t)st->nz);
+    if (!eval_grad(st, st->zt, &psi, &cost, st->ht, st->gradt)) return 0;
+    project_step(st, st->zt, st->gradt, 1.0, st->zbart);
+    for (i = 0; i < st->nz; ++i) {
+        double e = fabs(st->zt[i] - st->zbart[i]);
+        if (e > r) r = e;
+    }
+    /* the first-order gain of one projected-gradient step of the solver's own length gamma */
+    project_step(st, st->zt, st->gradt, st->gamma, st->zbart);
+    for (i = 0; i < st->nz; ++i) dg += st->gradt[i] * (st->zt[i] - st->zbart[i]);
+    *gain = dg;
+    for (i = 0; i < st->nh; ++i) {
+        double v = st->ht[i] + st->s[i], y, m;
+        if (p->is_eq[i]) continue;
+        y = v > 0.0 ? v : 0.0; /* y_i / (2 w_i): the multiplier in the constraint's units */
+        m = y < -st->ht[i] ? y : -st->ht[i];
+        if (fabs(m) > c) c = fabs(m);
+    }
+    *stat = r;
+    *comp = c;
+    return isfinite(r) && isfinite(c);
+}
+
+/*
+ * Whether st->best is stationary for the violation V = 0.5 ||G||^2 itself:
+ * ||z - Pi_Z(z - grad V)||_inf <= 1e-3 ||grad V||_inf (the gradient is held by
+ * Z) or grad V = 0 (the violation depends on nothing the solver can change).
+ * grad V = grad(J + sum 0.5 pen(h)) - grad J, two evaluations; wtmp and
+ * zeros are nh scratch vectors. Only asked before an infeasibility verdict.
+ */
+static int violation_stationary(panoc_state *st, double *wtmp, double *zeros)
+{
+    const double *w = st->w, *s = st->s;
+    double psi, cost, r = 0.0, gmax = 0.0;
+    int i, ok;
+    for (i = 0; i < st->nh; ++i) {
+        wtmp[i] = 0.0;
+        zeros[i] = 0.0;
+    }
+    st->w = wtmp;
+    st->s = zeros;
+    ok = eval_grad(st, st->best, &psi, &cost, st->ht, st->grad);
+    for (i = 0; i < st->nh; ++i) wtmp[i] = 0.5;
+    ok = ok && eval_grad(st, st->best, &psi, &cost, st->ht, st->gradt);
+    st->w = w;
+    st->s = s;
+    if (!ok) return 0;
+    for (i = 0; i < st->nz; ++i) {
+        st->gradt[i] -= st->grad[i];
+        if (fabs(st->gradt[i]) > gmax) gmax = fabs(st->gradt[i]);
+    }
+    project_step(st, st->best, st->gradt, 1.0, st->zbart);
+    for (i = 0; i < st->nz; ++i) {
+        double e = fabs(st->best[i] - st->zbart[i]);
+        if (e > r) r = e;
+    }
+    return r <= 1e-3 * gmax;
+}
+
 int mpc_solve(const mpc_problem *prob, const mpc_settings *set,
               double *z, double *y, const double *q0,
               double *work, long work_len, mpc_info *info, double *group_norms,
@@ -501,10 +661,11 @@ int mpc_solve(const mpc_problem *prob, const mpc_settings *set,
     double t0 = mpc_now_ms();
     double q[MPC_MAX_GROUPS], gn[MPC_MAX_GROUPS], q_init;
     double viol[MPC_MAX_GROUPS], viol_prev[MPC_MAX_GROUPS], tol[MPC_MAX_GROUPS];
-    double *w, *s, *ynew, *base = work, L_carry = 0.0;
+    double *w, *s, *ynew, *c2, *base = work, L_carry = 0.0;
     double q_used[MPC_MAX_GROUPS];
     int has_entries[MPC_MAX_GROUPS];
-    int nz, nh, mem, outer, i, g, total_inner = 0, viol_ok = 0;
+    int nz, nh, mem, outer, i, g, total_inner = 0, viol_ok = 0, kkt_ok = 0, kkt_taken = 0;
+    double cost_scale = 1.0, kkt_tol, comp_tol, inner_tol, stat = HUGE_VAL, comp = HUGE_VAL, gain = HUGE_VAL, cost0 = 0.0;
     mpc_status status = MPC_NOT_CONVERGED_ITERATIONS;
 
     if (!prob || !set || !z || !work || !info) return MPC_ERR_NULL_ARGUMENT;
@@ -554,12 +715,15 @@ int mpc_solve(const mpc_problem *prob, const mpc_settings *set,
     w = base; base += nh;
     s = base; base += nh;
     ynew = base; base += nh;
+    c2 = base; base += nh;
     st.w = w;
     st.s = s;
     st.n_grad = st.n_cost = 0;
     st.deadline = set->time_budget_ms > 0.0 ? t0 + set->time_budget_ms : 0.0;
     st.scaled = set->scaled_residual;
     st.cost_best = NAN;
+    st.start_seen = 0;
+    st.start_cost = st.start_gmax = 0.0;
 
     /* project the initial guess onto Z */
     for (i = 0; i < nz; ++i) {
@@ -577,17 +741,111 @@ int mpc_solve(const mpc_problem *prob, const mpc_settings *set,
     }
     for (i = 0; i < nh; ++i) has_entries[prob->group[i]] = 1;
 
+    /*
+     * The scale of the stationarity test, fixed at the start: the cost's
+     * gradient there, as IPOPT's gradient-based scaling, sf = min(1, 100 /
+     * ||grad J(z0)||_inf) (one evaluation without penalty terms).
+     */
+    for (i = 0; i < nh; ++i) {
+        w[i] = s[i] = 0.0;
+        c2[i] = 1.0;
+    }
+    /* (with scaled_residual, and neither the first penalty rule nor the constraint
+       scaling, the first inner problem's own evaluation of psi at z0 gives the scale:
+       no extra evaluation on the fast path) */
+    if (set->auto_penalty || set->scale_constraints || set->scaled_residual != 1) {
+        double psi0, gmax = 0.0;
+        if (eval_grad(&st, st.z, &psi0, &cost0, st.ht, st.gradt)) {
+            for (i = 0; i < nz; ++i)
+                if (fabs(st.gradt[i]) > gmax) gmax = fabs(st.gradt[i]);
+            cost_scale = gmax > MPC_SCALE_GRAD_MAX ? MPC_SCALE_GRAD_MAX / gmax : 1.0;
+            if (set->scale_constraints) {
+                /*
+                 * Each entry scaled to a unit gradient at the start: c_i = 1 / ||grad h_i(z0)||_inf
+                 * (clamped to [1e-6, 1e6]), one evaluation per entry: with w = e_i and
+                 * s_i = 1/2 - h_i the penalty's gradient is grad h_i. The scaled problem's
+                 * pen(c_i h_i + s~_i) = c_i^2 pen(h_i + s~_i / c_i): its weight is q c_i^2 and
+                 * everything else (h, y, the violations) stays in the user's units.
+                 */
+                memcpy(st.grad, st.gradt, sizeof(double) * (size_t)nz);
+                memcpy(st.hbar, st.ht, sizeof(double) * (size_t)nh);
+                for (i = 0; i < nh; ++i) {
+                    double nrm = 0.0, c, pj, cj;
+                    int j;
+                    w[i] = 1.0;
+                    s[i] = 0.5 - st.hbar[i];
+                    if (eval_grad(&st, st.z, &pj, &cj, st.h, st.gradt)) {
+                        for (j = 0; j < nz; ++j)
+                            if (fabs(st.gradt[j] - st.grad[j]) > nrm) nrm = fabs(st.gradt[j] - st.grad[j]);
+                        c = nrm > 0.0 ? 1.0 / nrm : 1.0;
+                        if (c < 1e-6) c = 1e-6;
+                        if (c > 1e6) c = 1e6;
+                        c2[i] = c * c;
+                    }
+                    w[i] = s[i] = 0.0;
+                }
+                memcpy(st.ht, st.hbar, sizeof(double) * (size_t)nh);
+            }
+        } else {
+            cost0 = 0.0;
+        }
+    }
+    /*
+     * The test: the scaled stationarity sf * ||z - Pi(z - grad L)||_inf and
+     * the complementarity below the tolerances; with scaled_residual
+     * (OpEn's gamma-scaled stop), the gain <grad L, z - Pi(z - gamma grad L)>
+     * of one more projected-gradient step of the solver's length, scaled by
+     * sf, below the tolerance times max(1, sf |J(z0)|).
+     */
+    if (set->auto_penalty && !q0 && nh > 0) {
+        /* q_g = clamp(5 max(1, |J(z0)|) / max(1, 0.5 ||G_g(z0)||^2), 1e-8, 1e8): the rule of
+           ALGENCAN and alpaqa (rho0 = 2 q_g, their penalty carrying a factor 1/2) */
+        double num = 5.0 * (fabs(cost0) > 1.0 ? fabs(cost0) : 1.0);
+        for (g = 0; g < prob->ngroups; ++g) gn[g] = 0.0;
+        for (i = 0; i < nh; ++i) {
+            /* the scaled violation c_i G_i */
+            double v = st.ht[i];
+            if (!prob->is_eq[i] && v < 0.0) v = 0.0;
+            if (v == v) gn[prob->group[i]] += c2[i] * v * v;
+        }
+        for (g = 0; g < prob->ngroups; ++g) {
+            double den = 0.5 * gn[g], qg;
+            qg = num / (den > 1.0 ? den : 1.0);
+            if (!(qg >= 1e-8)) qg = 1e-8;
+            if (qg > 1e8) qg = 1e8;
+            q[g] = qg * (set->group_penalty_scale ? set->group_penalty_scale[g] : 1.0);
+            gn[g] = 0.0;
+        }
+    }
+    kkt_tol = comp_tol = 0.0; /* set after the first inner problem */
+    inner_tol = set->tolerance;
+
     for (outer = 1; outer <= set->max_outer_iterations; ++outer) {
         int iters = 0, met = 1;
         mpc_status inner;
         double gnorm, dy2 = 0.0, qmax = 0.0;
-        /* w_i = q_group(i); s_i = y_i / (2 w_i) with multipliers, else 0 */
+        /* w_i = q_group(i) c_i^2; s_i = y_i / (2 w_i) with multipliers, else 0 */
         for (i = 0; i < nh; ++i) {
-            w[i] = q[prob->group[i]];
+            w[i] = q[prob->group[i]] * c2[i];
             s[i] = (set->use_multipliers && y) ? y[i] / (2.0 * w[i]) : 0.0;
         }
-        inner = panoc_inner(&st, set->tolerance, set->max_inner_iterations, L_carry, &iters);
+        inner = panoc_inner(&st, inner_tol, set->max_inner_iterations, L_carry, &iters);
         total_inner += iters;
+        if (outer == 1) {
+            if (!(set->auto_penalty || set->scale_constraints || set->scaled_residual != 1) && st.start_seen) {
+                cost0 = st.start_cost;
+                cost_scale = st.start_gmax > MPC_SCALE_GRAD_MAX ? MPC_SCALE_GRAD_MAX / st.start_gmax : 1.0;
+            }
+            kkt_tol = set->tolerance;
+            for (g = 0; g < prob->ngroups; ++g)
+                if (tol[g] > comp_tol) comp_tol = tol[g];
+            if (set->scaled_residual == 1) {
+                double a = fabs(cost_scale * cost0);
+                kkt_tol *= a > 1.0 ? a : 1.0;
+                comp_tol = INFINITY; /* reported, not tested: OpEn's stop leaves stale shifts on inactive entries */
+            }
+        }
+        kkt_ok = 0; /* the measures, when taken, belong to this outer iteration's answer */
         memcpy(st.z, st.best, sizeof(double) * (size_t)nz); /* warm start of the next one */
         gnorm = g_norm(prob, st.hbest, gn);
         viol_ok = group_violation(prob, st.best, st.hbest, viol);
@@ -601,32 +859,68 @@ int mpc_solve(const mpc_problem *prob, const mpc_settings *set,
         info->penalty = nh > 0 ? qmax : q_init;
         info->cost = st.cost_best;
         info->psi = st.cost_best + penalty_term(prob, w, s, st.hbest);
+        /* a run-off is its own verdict, whatever the inner stop said (huge numbers overflow next) */
+        if (inner != MPC_NOT_FINITE_COMPUTATION && ran_off(st.best, nz, st.cost_best))
+            inner = MPC_NOT_CONVERGED_DIVERGED;
+        if (!viol_ok && inner != MPC_NOT_FINITE_COMPUTATION && inner != MPC_NOT_CONVERGED_DIVERGED)
+            inner = MPC_NOT_FINITE_COMPUTATION;
+        /* the groups the penalties can act on decide the loop */
+        for (g = 0; g < prob->ngroups; ++g)
+            if (has_entries[g] && viol[g] > tol[g]) met = 0;
+        /*
+         * Converged needs an approximate KKT point, not only a small inner
+         * residual: the projected gradient of the Lagrangian (with the
+         * multipliers the update below returns), in the scale fixed at the
+         * start, and complementarity, both below the tolerance. Taken only
+         * when everything else holds (one gradient evaluation).
+         */
+        if (met && inner == MPC_CONVERGED) {
+            kkt_taken = kkt_measures(&st, &stat, &comp, &gain);
+            kkt_ok = kkt_taken && cost_scale * (set->scaled_residual == 1 ? gain : stat) <= kkt_tol &&
+                     comp <= comp_tol;
+        } else {
+            kkt_taken = 0;
+        }
         if (set->use_multipliers && y) {
-            /* y+ = 2 w [h + s]+ (inequality) or 2 w (h + s) (equality) */
+            /* y+ = 2 w [h + s]+ (inequality) or 2 w (h + s) (equality), clipped to +-1e20 */
             for (i = 0; i < nh; ++i) {
                 double v = st.hbest[i] + s[i];
                 if (!prob->is_eq[i] && v < 0.0) v = 0.0;
-                ynew[i] = 2.0 * w[i] * v;
+                v *= 2.0 * w[i];
+                if (v > MPC_MULTIPLIER_MAX) v = MPC_MULTIPLIER_MAX;
+                if (v < -MPC_MULTIPLIER_MAX) v = -MPC_MULTIPLIER_MAX;
+                ynew[i] = v;
                 dy2 += (ynew[i] - y[i]) * (ynew[i] - y[i]);
             }
             memcpy(y, ynew, sizeof(double) * (size_t)nh);
             info->delta_y_norm_over_c = sqrt(dy2) / (2.0 * qmax);
         }
-        if (!viol_ok && inner != MPC_NOT_FINITE_COMPUTATION) inner = MPC_NOT_FINITE_COMPUTATION;
-        if (inner == MPC_NOT_FINITE_COMPUTATION || inner == MPC_NOT_CONVERGED_OUT_OF_TIME) {
+        if (inner == MPC_NOT_FINITE_COMPUTATION || inner == MPC_NOT_CONVERGED_OUT_OF_TIME ||
+            inner == MPC_NOT_CONVERGED_DIVERGED) {
             status = inner;
             break;
         }
-        /* the groups the penalties can act on decide the loop */
-        for (g = 0; g < prob->ngroups; ++g)
-            if (has_entries[g] && viol[g] > tol[g]) met = 0;
         if (met) {
-            if (inner == MPC_CONVERGED) {
+            if (kkt_ok) {
                 status = MPC_CONVERGED;
                 break;
             }
-            status = inner;
+            status = inner == MPC_CONVERGED ? MPC_NOT_CONVERGED_ITERATIONS : inner;
+            if (inner == MPC_CONVERGED) {
+                /* the inner stop passed where the Lagrangian is not stationary (a long
+                   step, a large psi): the next inner problem goes further, by the ratio missed */
+                double miss = cost_scale * (set->scaled_residual == 1 ? gain : stat);
+                double ratio = kkt_taken && miss > 0.0 ? kkt_tol / miss : 0.1;
+                if (ratio > 0.1) ratio = 0.1;
+                if (ratio < 1e-3) ratio = 1e-3;
+                inner_tol *= ratio;
+            }
             if (outer == set->max_outer_iterations) break;
+            L_carry = st.L;
+            if (out_of_time(&st)) {
+                status = MPC_NOT_CONVERGED_OUT_OF_TIME;
+                break;
+            }
             continue; /* feasible but not stationary: go on at the same penalty */
         }
         status = MPC_NOT_CONVERGED_ITERATIONS;
@@ -638,7 +932,9 @@ int mpc_solve(const mpc_problem *prob, const mpc_settings *set,
                 if (has_entries[g] && viol[g] > tol[g] &&
                     fabs(viol[g] - viol_prev[g]) > 1e-9 * (viol[g] + tol[g]))
                     stuck = 0;
-            if (stuck) {
+            /* and only at a point stationary for the violation itself: more iterations
+               never turn a problem the solver can still move towards feasibility infeasible */
+            if (stuck && violation_stationary(&st, ynew, st.hbar)) {
                 status = MPC_NOT_CONVERGED_INFEASIBLE;
                 break;
             }
@@ -671,6 +967,10 @@ int mpc_solve(const mpc_problem *prob, const mpc_settings *set,
         for (i = 0; i < nz; ++i) z[i] = st.z[i];
         status = MPC_NOT_FINITE_COMPUTATION;
     }
+    /* the measures of the answer returned (taken now when the loop ended without them) */
+    if (!kkt_taken && !kkt_measures(&st, &stat, &comp, &gain)) stat = comp = gain = HUGE_VAL;
+    info->stationarity = stat;
+    info->complementarity = comp;
     info->max_violation = 0.0;
     info->constraints_met = viol_ok;
     for (g = 0; g < prob->ngroups; ++g) {
