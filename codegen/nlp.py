@@ -7,6 +7,7 @@
     nlp.inequalities(lambda z, p: z[0] + z[1] - 1.2)
     solver = codegen.load(codegen.build(nlp))
     r = solver.solve([1.0], initial_guess=[0.0, 0.0])
+    r = solver.solve()                  # every block has a default (or there is none)
 
 An :class:`Nlp` lowers to the same internal form as an OCP: one stage with no state and no
 dynamics, z the stage's input. The generator, runtime, binding, server and clients therefore
@@ -20,6 +21,7 @@ import casadi as ca
 
 from .errors import ProblemError
 from .problem import Problem
+from .settings import NLP_DEFAULTS
 from .symbols import Number, Params
 
 ZFn = Callable[[ca.SX, Params], Any]
@@ -36,6 +38,7 @@ class Nlp:
         self._prob.discrete_dynamics(lambda x, u, p: ca.SX(0, 1))
         self._prob.input_bounds([-float("inf")] * nz, [float("inf")] * nz)  # a decision set narrows them
         self._prob.form = "nlp"
+        self._prob.settings(**NLP_DEFAULTS)
         self._has_set = False
         self._has_cost = False
 
@@ -63,12 +66,19 @@ class Nlp:
 
     def decision_set(self, set_) -> "Nlp":
         """z in ``set_`` (a box :class:`~codegen.sets.Rectangle` or any set of :mod:`codegen.sets`),
-        handled exactly by projection."""
-        if self._has_set:
-            raise ProblemError("decision_set: given twice; the projection onto an intersection of sets "
-                               "would not be exact")
+        handled exactly by projection.
+
+        Called again, z lies in the intersection: boxes intersect with each other and with one
+        :class:`~codegen.sets.Ball2` or :class:`~codegen.sets.Halfspace` (projected exactly onto
+        the intersection); two sets that are not boxes, or a
+        :class:`~codegen.sets.SecondOrderCone` with a box, are refused (no exact projection)."""
+        from .sets import Set
+        other = isinstance(set_, Set) and not set_.is_box()
+        if other and self._has_set:
+            raise ProblemError("decision_set: two sets that are not boxes; the projection onto their "
+                               "intersection would not be exact")
         self._prob._add_input_set(set_, None, "decision_set")
-        self._has_set = True
+        self._has_set = self._has_set or other
         return self
 
     def inequalities(self, fn: ZFn, group: str = "inequalities") -> "Nlp":
@@ -91,7 +101,8 @@ class Nlp:
         return self
 
     def settings(self, **kwargs: Any) -> "Nlp":
-        """Solver settings by name (see :class:`~codegen.settings.SolverSettings`)."""
+        """Solver settings by name (see :class:`~codegen.settings.SolverSettings`); an Nlp starts
+        from :data:`~codegen.settings.NLP_DEFAULTS` (no time budget, tolerances 1e-6)."""
         self._prob.settings(**kwargs)
         return self
 
