@@ -224,8 +224,8 @@ def _f(v: float, fmt: str = "{:.3g}") -> str:
 
 def markdown(results: List[Dict[str, Any]], meta: Dict[str, Any], hs: Optional[Dict[str, Any]]) -> str:
     L = [f"# Problems beyond the flagship: this project, IPOPT{', alpaqa' if meta['alpaqa'] else ''}", "",
-         f"{meta['date']}, {meta['cpu']}, load {meta['load']}; `python bench/bench_problems.py --cold "
-         f"{meta['cold']} --seed {meta['seed']}`. Each solver on its own clock; read ratios, not absolute "
+         f"{meta['date']}, {meta['cpu']}, load {meta['load']}; `make bench-problems` "
+         f"(bench/bench_problems.py with {meta['cold']} cold starts per problem, seed {meta['seed']}). Each solver on its own clock; read ratios, not absolute "
          "times, on a shared machine.", "",
          "Cold starts: solved = Converged, constraints met (numpy rollout, 1e-3) and cost within 1% of "
          "IPOPT's; dishonest = Converged or constraints_met with a numpy violation above the solve's "

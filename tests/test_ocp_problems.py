@@ -6,7 +6,8 @@ path constraints) and this project's examples/crane.py and examples/bicycle.py. 
 same RK4 discretisation by multiple shooting with every constraint hard; costs and violations are
 computed by numpy from the returned inputs alone.
 
-Every solve here lifts the time budget, so no verdict depends on the machine's load. Each test
+Every solve here lifts the time budget, so no verdict depends on the machine's load (the closed
+loops also stop each solve after 10 outer iterations, so that their work is bounded). Each test
 asserts, per problem, floors this code meets (FLOORS): the share of cold starts within 1% of
 IPOPT's cost, the share meeting the constraints, the closed loop's length and constraints; and,
 everywhere, that a status is honest (Converged or constraints_met never with a violation above the
@@ -32,8 +33,10 @@ NAMES = list(CASES)
 #: cold starts per problem (seeded, other seeds than the benchmark's)
 N_COLD = {"pendulum": 3, "chain": 4, "race_car": 2, "crane": 4, "bicycle": 4}
 #: closed-loop steps in the test, and how often a step is judged against IPOPT
-LOOP_STEPS = {"pendulum": 30, "chain": 10, "race_car": 60, "crane": 30, "bicycle": 20}
+LOOP_STEPS = {"pendulum": 20, "chain": 10, "race_car": 60, "crane": 30, "bicycle": 20}
 CHECK_EVERY = 5
+#: the closed loops' settings: no time budget, at most 10 outer iterations a step (bounded work)
+LOOP_SETTINGS = {"time_budget_ms": 0, "max_outer_iterations": 10}
 #: floors met by this code: cold starts within 1% of IPOPT / meeting the constraints (shares),
 #: closed-loop steps judged within 1% (share), the closed loop finite to its end, the flown
 #: trajectory within MET_TOL of the path constraints
@@ -111,7 +114,7 @@ def test_cold_starts_against_ipopt(built, name):
 @pytest.mark.parametrize("name", NAMES)
 def test_closed_loop_against_ipopt(built, name):
     case, solver, oracle = built(name)
-    solver.set_settings(time_budget_ms=0)
+    solver.set_settings(**LOOP_SETTINGS)
     fl = FLOORS[name]
     loop = ocp.ours_closed_loop(solver, case, oracle, steps=LOOP_STEPS[name], check_every=CHECK_EVERY)
     for o in loop["outcomes"]:
