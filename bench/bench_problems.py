@@ -12,7 +12,8 @@ project's crane and bicycle), each solved by:
   project's default solution) -- the cost reference;
 * alpaqa (ALM + PANOC + L-BFGS, single shooting, the same constraints through its ALM) when the
   package imports (``make bench-problems`` installs it beside the benchmark, not into the
-  environment).
+  environment), on ``--alpaqa-problems`` (by default not the chain and the race car: compiling
+  their whole-horizon CasADi code for alpaqa took more than 10 minutes on a shared 2-core machine).
 
 Cold starts: ``--cold`` seeded random initial states per problem. Closed loop: each problem's own
 loop from ``ocp.closed_loop`` (default settings, warm-started), every step judged against IPOPT at
@@ -148,6 +149,7 @@ def _ipopt_rec(ip: Dict[str, Any]) -> Dict[str, Any]:
 
 
 def bench_case(case: ocp.OcpCase, n_cold: int, seed: int, out: Path, loop: bool, alpaqa) -> Dict[str, Any]:
+    """One problem: cold starts by every solver, then this project's closed loop."""
     t0 = time.perf_counter()
     solver = ocp.build(case, out)
     build_s = time.perf_counter() - t0
@@ -285,6 +287,9 @@ def main() -> None:
     ap.add_argument("--problems", default=",".join(ocp.cases()), help="comma-separated names")
     ap.add_argument("--no-loop", action="store_true", help="skip the closed loops")
     ap.add_argument("--no-alpaqa", action="store_true", help="skip alpaqa even when it imports")
+    ap.add_argument("--alpaqa-problems", default="pendulum,crane,bicycle",
+                    help="problems alpaqa runs on (its compile of the chain's and the race car's whole-horizon "
+                         "code took over 10 minutes here)")
     ap.add_argument("--no-hs", action="store_true", help="skip the Hock-Schittkowski section")
     ap.add_argument("--out", default=str(RESULTS))
     args = ap.parse_args()
@@ -299,7 +304,8 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         for n in names:
             print(f"{n}: {cases[n].source}", flush=True)
-            r = bench_case(cases[n], args.cold, args.seed, Path(tmp), not args.no_loop, alpaqa)
+            use_alpaqa = alpaqa if n in args.alpaqa_problems.split(",") else None
+            r = bench_case(cases[n], args.cold, args.seed, Path(tmp), not args.no_loop, use_alpaqa)
             for row in r["cold"]:
                 print(f"  {row['solver']:14s} solved {row['solved']}/{row['n']} within {row['within']}/{row['judged']} "
                       f"met {row['met']}/{row['n']} dishonest {row['dishonest']} out-of-time {row['out_of_time']} "
