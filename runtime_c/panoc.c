@@ -47,8 +47,8 @@ double mpc_now_ms(void)
 long mpc_workspace_doubles(int nz, int nh, int lbfgs_memory)
 {
     long n = nz, h = nh, m = lbfgs_memory;
-    /* 11 vectors of nz, S and Y (m x nz), rho and alpha (m), 7 vectors of nh */
-    return 11 * n + 2 * m * n + 2 * m + 7 * h;
+    /* 11 vectors of nz, S and Y (m x nz), rho and alpha (m), 8 vectors of nh */
+    return 11 * n + 2 * m * n + 2 * m + 8 * h;
 }
 
 /* Inner-solver state: pointers into the caller's workspace. */
@@ -311,7 +311,8 @@ static double inner_residual(const panoc_state *st)
 static mpc_status panoc_inner(panoc_state *st, double tol, int max_iter, double L_init, int *iters)
 {
     int n = st->nz, i, k;
-    double psi_bar = 0.0;
+    double psi_bar = 0.0, psi_bar_next = 0.0;
+    int carried = 0;
     *iters = 0;
     st->best_nfpr = INFINITY;
     lbfgs_reset(st);
@@ -361,8 +362,15 @@ static mpc_status panoc_inner(panoc_state *st, double tol, int max_iter, double 
         int j, accepted = 0, finite_bar;
         *iters = k;
 
-        /* psi(zbar): needed for the quadratic upper bound and for the answer */
-        finite_bar = eval_value(st, st->zbar, &psi_bar, &st->cost_bar, st->hbar);
+        /* psi(zbar): needed for the quadratic upper bound and for the answer (the line
+           search already evaluated it at an accepted trial) */
+        if (carried) {
+            psi_bar = psi_bar_next;
+            finite_bar = 1;
+            carried = 0;
+        } else {
+            finite_bar = eval_value(st, st->zbar, &psi_bar, &st->cost_bar, st->hbar);
+        }
 
         /*
          * Quadratic upper bound: psi(zbar) <= psi(z) - <grad, fpr>
@@ -437,6 +445,24 @@ static mpc_status panoc_inner(panoc_state *st, double tol, int max_iter, double 
                 }
                 fbet = psit - dg + nt2 / (2.0 * st->gamma);
                 if (fbet <= rhs) {
+                    /*
+                     * The quadratic upper bound at the trial too (as alpaqa): the FBE
+                     * of a trial where gamma is too long for the local curvature
+                     * underestimates psi without limit, and accepting it lets the
+                     * iterates run off. Checked where the residual grew a hundredfold (one
+                     * evaluation, psi(zbar+), the next iteration's anyway).
+                     */
+                    if (nt2 > 1e4 * nfpr2) {
+                        double pb, cb;
+                        if (!eval_value(st, st->zbart, &pb, &cb, st->hbar) ||
+                            pb > psit - dg + PANOC_ALPHA / (2.0 * st->gamma) * nt2 + PANOC_QUB_SLACK * fabs(psit)) {
+                            if (out_of_time(st)) break;
+                            continue;
+                        }
+                        psi_bar_next = pb;
+                        st->cost_bar = cb;
+                        carried = 1;
+                    }
                     /* accept: the trial's data become the iterate's */
                     swap_ptr(&st->z, &st->zt);
                     swap_ptr(&st->grad, &st->gradt);
@@ -580,6 +606,42 @@ static int kkt_measures(panoc_state *st, double *stat, double *comp, double *gai
     return isfinite(r) && isfinite(c);
 }
 
+/*
+ * Whether st->best is stationary for the violation V = 0.5 ||G||^2 itself:
+ * ||z - Pi_Z(z - grad V)||_inf <= 1e-3 ||grad V||_inf (the gradient is held by
+ * Z) or grad V = 0 (the violation depends on nothing the solver can change).
+ * grad V = grad(J + sum 0.5 pen(h)) - grad J, two evaluations; wtmp and
+ * zeros are nh scratch vectors. Only asked before an infeasibility verdict.
+ */
+static int violation_stationary(panoc_state *st, double *wtmp, double *zeros)
+{
+    const double *w = st->w, *s = st->s;
+    double psi, cost, r = 0.0, gmax = 0.0;
+    int i, ok;
+    for (i = 0; i < st->nh; ++i) {
+        wtmp[i] = 0.0;
+        zeros[i] = 0.0;
+    }
+    st->w = wtmp;
+    st->s = zeros;
+    ok = eval_grad(st, st->best, &psi, &cost, st->ht, st->grad);
+    for (i = 0; i < st->nh; ++i) wtmp[i] = 0.5;
+    ok = ok && eval_grad(st, st->best, &psi, &cost, st->ht, st->gradt);
+    st->w = w;
+    st->s = s;
+    if (!ok) return 0;
+    for (i = 0; i < st->nz; ++i) {
+        st->gradt[i] -= st->grad[i];
+        if (fabs(st->gradt[i]) > gmax) gmax = fabs(st->gradt[i]);
+    }
+    project_step(st, st->best, st->gradt, 1.0, st->zbart);
+    for (i = 0; i < st->nz; ++i) {
+        double e = fabs(st->best[i] - st->zbart[i]);
+        if (e > r) r = e;
+    }
+    return r <= 1e-3 * gmax;
+}
+
 int mpc_solve(const mpc_problem *prob, const mpc_settings *set,
               double *z, double *y, const double *q0,
               double *work, long work_len, mpc_info *info, double *group_norms,
@@ -589,7 +651,7 @@ int mpc_solve(const mpc_problem *prob, const mpc_settings *set,
     double t0 = mpc_now_ms();
     double q[MPC_MAX_GROUPS], gn[MPC_MAX_GROUPS], q_init;
     double viol[MPC_MAX_GROUPS], viol_prev[MPC_MAX_GROUPS], tol[MPC_MAX_GROUPS];
-    double *w, *s, *ynew, *base = work, L_carry = 0.0;
+    double *w, *s, *ynew, *c2, *base = work, L_carry = 0.0;
     double q_used[MPC_MAX_GROUPS];
     int has_entries[MPC_MAX_GROUPS];
     int nz, nh, mem, outer, i, g, total_inner = 0, viol_ok = 0, kkt_ok = 0, kkt_taken = 0;
@@ -643,6 +705,7 @@ int mpc_solve(const mpc_problem *prob, const mpc_settings *set,
     w = base; base += nh;
     s = base; base += nh;
     ynew = base; base += nh;
+    c2 = base; base += nh;
     st.w = w;
     st.s = s;
     st.n_grad = st.n_cost = 0;
@@ -671,13 +734,43 @@ int mpc_solve(const mpc_problem *prob, const mpc_settings *set,
      * gradient there, as IPOPT's gradient-based scaling, sf = min(1, 100 /
      * ||grad J(z0)||_inf) (one evaluation without penalty terms).
      */
-    for (i = 0; i < nh; ++i) w[i] = s[i] = 0.0;
+    for (i = 0; i < nh; ++i) {
+        w[i] = s[i] = 0.0;
+        c2[i] = 1.0;
+    }
     {
         double psi0, gmax = 0.0;
         if (eval_grad(&st, st.z, &psi0, &cost0, st.ht, st.gradt)) {
             for (i = 0; i < nz; ++i)
                 if (fabs(st.gradt[i]) > gmax) gmax = fabs(st.gradt[i]);
             cost_scale = gmax > MPC_SCALE_GRAD_MAX ? MPC_SCALE_GRAD_MAX / gmax : 1.0;
+            if (set->scale_constraints) {
+                /*
+                 * Each entry scaled to a unit gradient at the start: c_i = 1 / ||grad h_i(z0)||_inf
+                 * (clamped to [1e-6, 1e6]), one evaluation per entry: with w = e_i and
+                 * s_i = 1/2 - h_i the penalty's gradient is grad h_i. The scaled problem's
+                 * pen(c_i h_i + s~_i) = c_i^2 pen(h_i + s~_i / c_i): its weight is q c_i^2 and
+                 * everything else (h, y, the violations) stays in the user's units.
+                 */
+                memcpy(st.grad, st.gradt, sizeof(double) * (size_t)nz);
+                memcpy(st.hbar, st.ht, sizeof(double) * (size_t)nh);
+                for (i = 0; i < nh; ++i) {
+                    double nrm = 0.0, c, pj, cj;
+                    int j;
+                    w[i] = 1.0;
+                    s[i] = 0.5 - st.hbar[i];
+                    if (eval_grad(&st, st.z, &pj, &cj, st.h, st.gradt)) {
+                        for (j = 0; j < nz; ++j)
+                            if (fabs(st.gradt[j] - st.grad[j]) > nrm) nrm = fabs(st.gradt[j] - st.grad[j]);
+                        c = nrm > 0.0 ? 1.0 / nrm : 1.0;
+                        if (c < 1e-6) c = 1e-6;
+                        if (c > 1e6) c = 1e6;
+                        c2[i] = c * c;
+                    }
+                    w[i] = s[i] = 0.0;
+                }
+                memcpy(st.ht, st.hbar, sizeof(double) * (size_t)nh);
+            }
         } else {
             cost0 = 0.0;
         }
@@ -689,6 +782,26 @@ int mpc_solve(const mpc_problem *prob, const mpc_settings *set,
      * of one more projected-gradient step of the solver's length, scaled by
      * sf, below the tolerance times max(1, sf |J(z0)|).
      */
+    if (set->auto_penalty && !q0 && nh > 0) {
+        /* q_g = clamp(5 max(1, |J(z0)|) / max(1, 0.5 ||G_g(z0)||^2), 1e-8, 1e8): the rule of
+           ALGENCAN and alpaqa (rho0 = 2 q_g, their penalty carrying a factor 1/2) */
+        double num = 5.0 * (fabs(cost0) > 1.0 ? fabs(cost0) : 1.0);
+        for (g = 0; g < prob->ngroups; ++g) gn[g] = 0.0;
+        for (i = 0; i < nh; ++i) {
+            /* the scaled violation c_i G_i */
+            double v = st.ht[i];
+            if (!prob->is_eq[i] && v < 0.0) v = 0.0;
+            if (v == v) gn[prob->group[i]] += c2[i] * v * v;
+        }
+        for (g = 0; g < prob->ngroups; ++g) {
+            double den = 0.5 * gn[g], qg;
+            qg = num / (den > 1.0 ? den : 1.0);
+            if (!(qg >= 1e-8)) qg = 1e-8;
+            if (qg > 1e8) qg = 1e8;
+            q[g] = qg * (set->group_penalty_scale ? set->group_penalty_scale[g] : 1.0);
+            gn[g] = 0.0;
+        }
+    }
     kkt_tol = set->tolerance;
     comp_tol = 0.0;
     for (g = 0; g < prob->ngroups; ++g)
@@ -704,9 +817,9 @@ int mpc_solve(const mpc_problem *prob, const mpc_settings *set,
         int iters = 0, met = 1;
         mpc_status inner;
         double gnorm, dy2 = 0.0, qmax = 0.0;
-        /* w_i = q_group(i); s_i = y_i / (2 w_i) with multipliers, else 0 */
+        /* w_i = q_group(i) c_i^2; s_i = y_i / (2 w_i) with multipliers, else 0 */
         for (i = 0; i < nh; ++i) {
-            w[i] = q[prob->group[i]];
+            w[i] = q[prob->group[i]] * c2[i];
             s[i] = (set->use_multipliers && y) ? y[i] / (2.0 * w[i]) : 0.0;
         }
         inner = panoc_inner(&st, inner_tol, set->max_inner_iterations, L_carry, &iters);
@@ -798,7 +911,9 @@ int mpc_solve(const mpc_problem *prob, const mpc_settings *set,
                 if (has_entries[g] && viol[g] > tol[g] &&
                     fabs(viol[g] - viol_prev[g]) > 1e-9 * (viol[g] + tol[g]))
                     stuck = 0;
-            if (stuck) {
+            /* and only at a point stationary for the violation itself: more iterations
+               never turn a problem the solver can still move towards feasibility infeasible */
+            if (stuck && violation_stationary(&st, ynew, st.hbar)) {
                 status = MPC_NOT_CONVERGED_INFEASIBLE;
                 break;
             }
