@@ -6,8 +6,8 @@
 Optimal control problems from bench/problems/ocp.py (three from acados' example set, and this
 project's crane and bicycle), each solved by:
 
-* this project, default settings as built (the 40 ms time budget included), and with the
-  accuracy settings of ``ocp.ACCURACY`` (tolerance 1e-5, constraint tolerance 1e-4, no budget);
+* this project, default settings as built (the 40 ms time budget included: on a loaded machine
+  this row measures the load), the same without the time budget, and with the accuracy settings of ``ocp.ACCURACY`` (tolerance 1e-5, constraint tolerance 1e-4, no budget);
 * IPOPT (CasADi, multiple shooting, constraints hard, from zero inputs; where that fails, from the
   project's default solution) -- the cost reference;
 * alpaqa (ALM + PANOC + L-BFGS, single shooting, the same constraints through its ALM) when the
@@ -162,16 +162,21 @@ def bench_case(case: ocp.OcpCase, n_cold: int, seed: int, out: Path, loop: bool,
             al = AlpaqaSolver(alpaqa, case)
         except Exception as e:  # noqa: BLE001 - reported, the benchmark goes on without it
             print(f"  alpaqa: {case.name} did not build: {e}", flush=True)
-    recs: Dict[str, List[Dict[str, Any]]] = {"ours default": [], "ours accuracy": [], "IPOPT": []}
+    no_budget = dict(default, time_budget_ms=0)
+    recs: Dict[str, List[Dict[str, Any]]] = {"ours default": [], "ours default, no budget": [],
+                                             "ours accuracy": [], "IPOPT": []}
     if al is not None:
         recs["alpaqa"] = []
     for i, p in enumerate(case.instances(n_cold, seed)):
         ip = ocp.ipopt_reference(oracle, p)
         solver.set_settings(**default)
         vd = ocp.cold(solver, case, p, ip, oracle)  # IPOPT again from our solution when it failed
+        solver.set_settings(**no_budget)
+        vn = ocp.cold(solver, case, p, ip)
         solver.set_settings(**accuracy)
         va = ocp.cold(solver, case, p, ip)
         recs["ours default"].append(_ours_rec(vd, ip))
+        recs["ours default, no budget"].append(_ours_rec(vn, ip))
         recs["ours accuracy"].append(_ours_rec(va, ip))
         recs["IPOPT"].append(_ipopt_rec(ip))
         if al is not None:
@@ -307,7 +312,7 @@ def main() -> None:
             use_alpaqa = alpaqa if n in args.alpaqa_problems.split(",") else None
             r = bench_case(cases[n], args.cold, args.seed, Path(tmp), not args.no_loop, use_alpaqa)
             for row in r["cold"]:
-                print(f"  {row['solver']:14s} solved {row['solved']}/{row['n']} within {row['within']}/{row['judged']} "
+                print(f"  {row['solver']:23s} solved {row['solved']}/{row['n']} within {row['within']}/{row['judged']} "
                       f"met {row['met']}/{row['n']} dishonest {row['dishonest']} out-of-time {row['out_of_time']} "
                       f"it {_f(row['iterations'], '{:.0f}')} ms {_f(row['time_ms'])} ratio {_f(row['ratio'])}",
                       flush=True)
