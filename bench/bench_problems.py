@@ -7,7 +7,8 @@ Optimal control problems from bench/problems/ocp.py (three from acados' example 
 project's crane and bicycle), each solved by:
 
 * this project, default settings as built (the 40 ms time budget included: on a loaded machine
-  this row measures the load), the same without the time budget, and with the accuracy settings of ``ocp.ACCURACY`` (tolerance 1e-5, constraint tolerance 1e-4, no budget);
+  this row measures the load), the same without the time budget, and with the accuracy settings
+  of ``ocp.ACCURACY`` (tolerance 1e-5, constraint tolerance 1e-4, no budget);
 * IPOPT (CasADi, multiple shooting, constraints hard, from zero inputs; where that fails, from the
   project's default solution) -- the cost reference;
 * alpaqa (ALM + PANOC + L-BFGS, single shooting, the same constraints through its ALM) when the
