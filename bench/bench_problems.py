@@ -233,7 +233,8 @@ def _f(v: float, fmt: str = "{:.3g}") -> str:
 def markdown(results: List[Dict[str, Any]], meta: Dict[str, Any], hs: Optional[Dict[str, Any]]) -> str:
     L = [f"# Problems beyond the flagship: this project, IPOPT{', alpaqa' if meta['alpaqa'] else ''}", "",
          f"{meta['date']}, {meta['cpu']}, load {meta['load']}; `make bench-problems` "
-         f"(bench/bench_problems.py with {meta['cold']} cold starts per problem, seed {meta['seed']}). Each solver on its own clock; read ratios, not absolute "
+         f"(bench/bench_problems.py with {meta['cold']} cold starts per problem, seed {meta['seed']}"
+         f"{', options ' + meta['options'] if meta.get('options') else ''}). Each solver on its own clock; read ratios, not absolute "
          "times, on a shared machine.", "",
          "Cold starts: solved = Converged, constraints met (numpy rollout, 1e-3) and cost within 1% of "
          "IPOPT's; dishonest = Converged or constraints_met with a numpy violation above the solve's "
@@ -326,7 +327,8 @@ def main() -> None:
         hs = None if args.no_hs else hs_section(Path(tmp))
     meta = {"date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()), "cpu": cpu_model(),
             "load": " ".join(f"{x:.1f}" for x in os.getloadavg()), "cold": args.cold, "seed": args.seed,
-            "alpaqa": getattr(alpaqa, "__version__", None) if alpaqa else None}
+            "alpaqa": getattr(alpaqa, "__version__", None) if alpaqa else None,
+            "options": " ".join(a for a in sys.argv[1:] if a.startswith("--no-"))}
     md = markdown(results, meta, hs)
     print(md)
     out = Path(args.out)
