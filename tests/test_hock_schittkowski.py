@@ -31,21 +31,27 @@ SETTINGS = {
     "accuracy": hs.ACCURACY_SETTINGS,
 }
 
-#: where the solver at main a401291 falls short of the issue's targets (measured; see the module doc)
+#: where the solver falls short of the issue's targets today, measured on main 9b1a91f (the NLP
+#: defaults: first penalty 10, tolerances 1e-6, no budget) and on the solver branch's head (ff4c0c0,
+#: KKT-based Converged, run-off status): the union, so that the test passes on both and a problem
+#: that reaches the target shows as XPASS (then remove its name)
 TODAY = {
-    # status Converged at a point from which IPOPT lowers the cost by more than 1e-4
-    "false_converged:default": {"hs003", "hs005", "hs038", "hs044", "hs095"},
-    "false_converged:default_no_budget": {"hs003", "hs005", "hs038", "hs044", "hs095"},
-    "false_converged:accuracy": {"hs044", "hs106"},
-    # not solved with the accuracy settings: run-offs (hs026, hs100, hs113), "infeasible" verdicts
-    # (hs066, hs071, hs116), the badly scaled (hs095, hs106), other KKT points than IPOPT's (hs015,
-    # hs016, hs023), 1.5e-6 short (hs037), z = 0 (hs044)
-    "solved:accuracy": {"hs015", "hs016", "hs023", "hs026", "hs037", "hs044", "hs066", "hs071", "hs095",
-                        "hs100", "hs106", "hs113", "hs116"},
+    # status Converged at a point from which IPOPT lowers the cost by more than 1e-4: hs023, hs024,
+    # hs037, hs044 on main; hs003, hs038 on the solver's head with the tolerance 1e-3 of OCPs
+    "false_converged:default": {"hs003", "hs023", "hs024", "hs037", "hs038", "hs044"},
+    "false_converged:default_no_budget": {"hs003", "hs023", "hs024", "hs037", "hs038", "hs044"},
+    "false_converged:accuracy": {"hs023", "hs024", "hs037", "hs044"},
+    # not solved with the accuracy settings: false Converged on main (hs023, hs024, hs037, hs044);
+    # "infeasible" verdicts on main (hs066, hs083, hs116); out of iterations on both (the badly
+    # scaled hs095, hs106, and hs066, hs116 on the solver's head); other KKT points than IPOPT's on
+    # the solver's head (hs015 at 360.38, hs016 at 23.14: IPOPT from there does not lower them)
+    "solved:accuracy": {"hs015", "hs016", "hs023", "hs024", "hs037", "hs044", "hs066", "hs083", "hs095",
+                        "hs106", "hs116"},
 }
-#: solved counts the solver reaches today: floors that a regression breaks
-FLOOR_ACCURACY = 49
-FLOOR_DEFAULT_NO_BUDGET = 17
+#: solved counts reached today on main 9b1a91f (54 and 54; the solver's head: 56 with the accuracy
+#: settings): floors that a regression breaks
+FLOOR_ACCURACY = 54
+FLOOR_DEFAULT_NO_BUDGET = 54
 
 #: IPOPT from the published start stops at another local minimum than f* (checked below)
 IPOPT_LOCAL = {"hs002": 4.941229, "hs044": -13.0, "hs108": -0.6749814}
@@ -81,7 +87,7 @@ def rows(folders, oracles):
 def _mark(key: str, name: str):
     if name in TODAY[key]:
         return pytest.param(name, marks=pytest.mark.xfail(
-            strict=False, reason=f"{key}: not reached by the solver at main a401291 ({', '.join(sorted(TODAY[key]))})"))
+            strict=False, reason=f"{key}: not reached today ({', '.join(sorted(TODAY[key]))})"))
     return name
 
 

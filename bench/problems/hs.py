@@ -100,8 +100,9 @@ class HsProblem:
     def _c(self, z: Any) -> List[Expr]:
         return list(self.eq(_x(z, self.n))) if self.eq else []
 
-    def nlp(self, name: Optional[str] = None) -> codegen.Nlp:
-        """The problem as a ``codegen.Nlp`` named ``name`` (default: the problem's name).
+    def nlp(self, name: Optional[str] = None, **build_settings: Any) -> codegen.Nlp:
+        """The problem as a ``codegen.Nlp`` named ``name`` (default: the problem's name), with
+        ``build_settings`` (``Nlp.settings``) over the build's defaults.
 
         It has one unused parameter (an ``Nlp`` without parameters may not build on every version),
         the start as its initial guess and the bounds as its decision set.
@@ -116,6 +117,8 @@ class HsProblem:
         if self.eq:
             nlp.equalities(lambda z, p: ca.vertcat(*self._c(z)))
         nlp.initial_guess(list(self.x0))
+        if build_settings:
+            nlp.settings(**build_settings)
         return nlp
 
     def casadi(self) -> Dict[str, Any]:
@@ -483,14 +486,14 @@ def kkt_drop(problem: HsProblem, z: Sequence[float]) -> float:
 
 # ------------------------------------------------------------------ building and running
 def build_all(out_dir: Any, problems: Optional[Sequence[HsProblem]] = None,
-              verbose: bool = False) -> Dict[str, Path]:
-    """Generate and compile every problem's solver library into ``out_dir/<name>``
-    (the library only: no server, no self-test); returns {name: folder}."""
+              verbose: bool = False, **build_settings: Any) -> Dict[str, Path]:
+    """Generate and compile every problem's solver library into ``out_dir/<name>`` (make's
+    ``lib`` target first), ``build_settings`` given to each ``Nlp``; returns {name: folder}."""
     out = Path(out_dir)
     folders = {}
     for p in problems or PROBLEMS:
         t = time.perf_counter()
-        folder = generate(p.nlp(), out)
+        folder = generate(p.nlp(**build_settings), out)
         compile_folder(folder, make_args=["lib"])
         folders[p.name] = folder
         if verbose:
@@ -601,10 +604,21 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", default=None, help="build folder (default: a temporary one)")
     ap.add_argument("--only", nargs="*", default=None, help="problem names (e.g. hs071 hs106)")
+    ap.add_argument("--build", nargs="*", default=[], metavar="NAME=VALUE",
+                    help="build settings of every Nlp (e.g. scaling=gradient); numbers as numbers")
     a = ap.parse_args(argv)
     probs = [BY_NAME[n] for n in a.only] if a.only else PROBLEMS
+    build: Dict[str, Any] = {}
+    for kv in a.build:
+        k, _, v = kv.partition("=")
+        try:
+            build[k] = float(v) if any(c in v for c in ".e") else int(v)
+        except ValueError:
+            build[k] = v
     t = time.perf_counter()
-    folders = build_all(a.out or tempfile.mkdtemp(prefix="hs_"), probs)
+    folders = build_all(a.out or tempfile.mkdtemp(prefix="hs_"), probs, **build)
+    if build:
+        print(f"build settings {build}")
     print(f"built {len(probs)} problems in {time.perf_counter() - t:.0f} s", flush=True)
     oracles = {p.name: ipopt(p, p.x0) for p in probs}
     for label, s in (("build defaults", DEFAULT_SETTINGS), (f"accuracy settings {ACCURACY_SETTINGS}", ACCURACY_SETTINGS)):
