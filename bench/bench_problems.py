@@ -120,6 +120,7 @@ def _row(label: str, recs: List[Dict[str, Any]]) -> Dict[str, Any]:
         "solved": sum(r["solved"] for r in recs), "within": sum(r["within"] for r in judged),
         "judged": len(judged), "met": sum(r["met"] for r in recs),
         "dishonest": sum(not r["honest"] for r in recs),
+        "false_converged": sum(r.get("false_converged", False) for r in recs),
         "out_of_time": sum(r["status"] == "NotConvergedOutOfTime" for r in recs),
         "converged": sum(r["status"] == "Converged" for r in recs),
         "iterations": _median([r["iterations"] for r in recs]),
@@ -139,9 +140,13 @@ def _rec(status: str, ev: Dict[str, Any], honest: bool, iterations: float, time_
             "time_ms": time_ms, "ref_ok": ref_ok, "ref_cost": ip["eval"]["cost"], "ref_ms": ip["time_ms"]}
 
 
-def _ours_rec(v: ocp.Verdict, ip: Dict[str, Any]) -> Dict[str, Any]:
+def _ours_rec(v: ocp.Verdict, ip: Dict[str, Any], oracle: ocp.IpoptOracle, case: ocp.OcpCase,
+              p) -> Dict[str, Any]:
     o = v.ours
-    return _rec(o.status, {"cost": o.cost, "violation": o.violation}, v.honest, o.inner, o.time_ms, ip)
+    r = _rec(o.status, {"cost": o.cost, "violation": o.violation}, v.honest, o.inner, o.time_ms, ip)
+    # false Converged: IPOPT started at the returned inputs finds a lower cost (a KKT check outside)
+    r["false_converged"] = bool(o.status == "Converged" and ocp.kkt_drop(oracle, p, o.z) > ocp.KKT_REL)
+    return r
 
 
 def _ipopt_rec(ip: Dict[str, Any]) -> Dict[str, Any]:
@@ -176,9 +181,9 @@ def bench_case(case: ocp.OcpCase, n_cold: int, seed: int, out: Path, loop: bool,
         vn = ocp.cold(solver, case, p, ip)
         solver.set_settings(**accuracy)
         va = ocp.cold(solver, case, p, ip)
-        recs["ours default"].append(_ours_rec(vd, ip))
-        recs["ours default, no budget"].append(_ours_rec(vn, ip))
-        recs["ours accuracy"].append(_ours_rec(va, ip))
+        recs["ours default"].append(_ours_rec(vd, ip, oracle, case, p))
+        recs["ours default, no budget"].append(_ours_rec(vn, ip, oracle, case, p))
+        recs["ours accuracy"].append(_ours_rec(va, ip, oracle, case, p))
         recs["IPOPT"].append(_ipopt_rec(ip))
         if al is not None:
             a = al.solve(p)
@@ -238,17 +243,18 @@ def markdown(results: List[Dict[str, Any]], meta: Dict[str, Any], hs: Optional[D
          "times, on a shared machine.", "",
          "Cold starts: solved = Converged, constraints met (numpy rollout, 1e-3) and cost within 1% of "
          "IPOPT's; dishonest = Converged or constraints_met with a numpy violation above the solve's "
-         "constraint tolerance; ratio = per-instance median of time / IPOPT's time. Iterations: inner "
+         "constraint tolerance; false Converged = Converged where IPOPT started at the returned inputs "
+         "lowers the cost by more than 1e-4 relative; ratio = per-instance median of time / IPOPT's time. Iterations: inner "
          "(PANOC) iterations, IPOPT's iterations.", "",
-         "| problem (nx/nu/N) | solver | solved | within 1% | met | dishonest | Converged | out of time "
+         "| problem (nx/nu/N) | solver | solved | within 1% | met | dishonest | false Converged | Converged | out of time "
          "| median iterations | median ms | ratio to IPOPT | median cost gap |",
-         "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+         "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in results:
         for row in r["cold"]:
             n = row["n"]
             L.append(f"| {r['problem']} ({r['dims']}) | {row['solver']} | {row['solved']}/{n} | "
                      f"{row['within']}/{row['judged']} | {row['met']}/{n} | {row['dishonest']} | "
-                     f"{row['converged']}/{n} | {row['out_of_time']} | {_f(row['iterations'], '{:.0f}')} | "
+                     f"{row.get('false_converged', '-')} | {row['converged']}/{n} | {row['out_of_time']} | {_f(row['iterations'], '{:.0f}')} | "
                      f"{_f(row['time_ms'])} | {_f(row['ratio'])} | {_f(row['cost_gap_median'], '{:+.2%}')} |")
     if any("loop" in r for r in results):
         L += ["", "Closed loops (this project, default settings as built, warm-started; every step judged "
@@ -315,7 +321,8 @@ def main() -> None:
             r = bench_case(cases[n], args.cold, args.seed, Path(tmp), not args.no_loop, use_alpaqa)
             for row in r["cold"]:
                 print(f"  {row['solver']:23s} solved {row['solved']}/{row['n']} within {row['within']}/{row['judged']} "
-                      f"met {row['met']}/{row['n']} dishonest {row['dishonest']} out-of-time {row['out_of_time']} "
+                      f"met {row['met']}/{row['n']} dishonest {row['dishonest']} false-Converged "
+                      f"{row['false_converged']} out-of-time {row['out_of_time']} "
                       f"it {_f(row['iterations'], '{:.0f}')} ms {_f(row['time_ms'])} ratio {_f(row['ratio'])}",
                       flush=True)
             if "loop" in r:

@@ -736,3 +736,18 @@ def ours_closed_loop(solver: "codegen.Solver", case: OcpCase, oracle: Optional[I
     loop["outcomes"] = outcomes
     loop["verdicts"] = verdicts
     return loop
+
+
+#: false Converged: IPOPT started at the returned inputs lowers the cost by more than this, relative
+KKT_REL = 1e-4
+
+
+def kkt_drop(oracle: IpoptOracle, p, z) -> float:
+    """How much IPOPT, started at the inputs z (and their rollout), lowers the cost while meeting
+    the constraints (numpy, 1e-6), relative to max(1, |J(z)|); nan when IPOPT fails from there."""
+    p = np.asarray(p, float)
+    J = evaluate(oracle.case, p, z)["cost"]
+    ip = ipopt_reference(oracle, p, oracle.from_inputs(p, z))
+    if not ip["ok"] or not math.isfinite(J):
+        return math.nan
+    return (J - ip["eval"]["cost"]) / max(1.0, abs(J))
