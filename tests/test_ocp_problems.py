@@ -43,7 +43,7 @@ LOOP_SETTINGS = {"time_budget_ms": 0, "max_outer_iterations": 10}
 FLOORS = {
     "pendulum": dict(cold_within=0.0, cold_met=1.0, loop_within=0.0, loop_finite=True, loop_met=True),
     "chain": dict(cold_within=0.75, cold_met=1.0, loop_within=0.75, loop_finite=True, loop_met=True),
-    "race_car": dict(cold_within=0.0, cold_met=0.0, loop_within=0.0, loop_finite=False, loop_met=False),
+    "race_car": dict(cold_within=0.0, cold_met=1.0, loop_within=0.0, loop_finite=True, loop_met=True),
     "crane": dict(cold_within=0.75, cold_met=1.0, loop_within=0.75, loop_finite=True, loop_met=True),
     "bicycle": dict(cold_within=0.75, cold_met=1.0, loop_within=0.5, loop_finite=True, loop_met=True),
 }
