@@ -14,7 +14,9 @@
  * parse back to the same doubles.
  *
  * Exit code: 0 solved, 3 the server replied with an error (printed as
- * "error CODE: MESSAGE"), 1 no reply or another failure, 2 bad usage.
+ * "error CODE: MESSAGE"), 1 no reply or another failure (a refused reply,
+ * or with -k no reply with a valid tag: an unauthenticated refusal such as
+ * "1003 wrong tag" is printed as not believed), 2 bad usage.
  */
 #include "mpc_client.h"
 
@@ -24,26 +26,6 @@ static double values[MAX_VALUES];
 static double solution[MAX_VALUES];
 static double multipliers[MAX_VALUES];
 static uint8_t buffer[MPCC_UDP_AUTH_BUFFER_BYTES(MAX_VALUES, MAX_VALUES, MAX_VALUES)];
-
-/* The 32-byte key held as 64 hex digits (and optional whitespace) in path; 0 or -1. */
-static int read_key(const char *path, uint8_t key[32]) {
-    char text[130];
-    size_t n, a = 0, i;
-    FILE *f = fopen(path, "r");
-    if (f == NULL) return -1;
-    n = fread(text, 1, sizeof text - 1, f);
-    fclose(f);
-    text[n] = '\0';
-    while (a < n && (text[a] == ' ' || text[a] == '\n' || text[a] == '\t' || text[a] == '\r')) ++a;
-    for (i = 0; i < 32; ++i) {
-        unsigned v;
-        if (sscanf(text + a + 2 * i, "%2x", &v) != 1) return -1;
-        key[i] = (uint8_t)v;
-    }
-    for (i = a + 64; i < n; ++i)
-        if (text[i] != ' ' && text[i] != '\n' && text[i] != '\t' && text[i] != '\r') return -1;
-    return n >= a + 64 ? 0 : -1;
-}
 
 static int read_values(FILE *in, double *out, size_t cap, size_t *count) {
     char tok[64];
@@ -72,6 +54,14 @@ static int read_values(FILE *in, double *out, size_t cap, size_t *count) {
     return 0;
 }
 
+static void print_failure(const char *what, int rc, const mpcc_udp *c) {
+    fprintf(stderr, "%s: %s", what, mpcc_strerror(rc));
+    if (rc == MPCC_E_AUTH)
+        fprintf(stderr, "; an unauthenticated error reply came, not believed: %u %s (is the key the server's?)",
+                (unsigned)c->refusal.code, c->refusal.message);
+    fprintf(stderr, "\n");
+}
+
 static void print_result(const mpcc_result *r, int all) {
     uint32_t i;
     printf("status %u %s outer %u inner %u fpr %.17g f2_norm %.17g cost %.17g penalty %.17g solve_time_ms %.17g"
@@ -92,6 +82,7 @@ static void print_result(const mpcc_result *r, int all) {
 int main(int argc, char **argv) {
     const char *host = "127.0.0.1", *key_file = NULL;
     uint8_t key[32];
+    char why[256];
     long port = 8334, timeout_ms = 1000, solves = 1;
     int with_guess = 0, all = 0, i, rc;
     size_t count = 0;
@@ -134,8 +125,8 @@ int main(int argc, char **argv) {
         return 2;
     }
 
-    if (key_file != NULL && read_key(key_file, key) != 0) {
-        fprintf(stderr, "key file %s: expected 64 hex digits\n", key_file);
+    if (key_file != NULL && mpcc_read_key_file(key_file, key, why, sizeof why) != MPCC_OK) {
+        fprintf(stderr, "%s\n", why);
         return 2;
     }
     if ((rc = mpcc_udp_open(&c, host, (uint16_t)port, (int)timeout_ms)) != MPCC_OK) {
@@ -146,7 +137,7 @@ int main(int argc, char **argv) {
     rc = mpcc_udp_ping(&c, &pong, &err);
     if (rc != MPCC_OK) {
         if (rc == MPCC_E_SERVER) printf("error %u: %s\n", (unsigned)err.code, err.message);
-        else fprintf(stderr, "ping: %s\n", mpcc_strerror(rc));
+        else print_failure("ping", rc, &c);
         mpcc_udp_close(&c);
         return rc == MPCC_E_SERVER ? 3 : 1;
     }
@@ -174,7 +165,7 @@ int main(int argc, char **argv) {
             return 3;
         }
         if (rc != MPCC_OK) {
-            fprintf(stderr, "solve: %s\n", mpcc_strerror(rc));
+            print_failure("solve", rc, &c);
             mpcc_udp_close(&c);
             return 1;
         }
