@@ -6,13 +6,15 @@
 Optimal control problems from bench/problems/ocp.py (three from acados' example set, and this
 project's crane and bicycle), each solved by:
 
-* this project, default settings as built (the 40 ms time budget included), and with the
-  accuracy settings of ``ocp.ACCURACY`` (tolerance 1e-5, constraint tolerance 1e-4, no budget);
+* this project, default settings as built (the 40 ms time budget included: on a loaded machine
+  this row measures the load), the same without the time budget, and with the accuracy settings
+  of ``ocp.ACCURACY`` (tolerance 1e-5, constraint tolerance 1e-4, no budget);
 * IPOPT (CasADi, multiple shooting, constraints hard, from zero inputs; where that fails, from the
   project's default solution) -- the cost reference;
 * alpaqa (ALM + PANOC + L-BFGS, single shooting, the same constraints through its ALM) when the
   package imports (``make bench-problems`` installs it beside the benchmark, not into the
-  environment).
+  environment), on ``--alpaqa-problems`` (by default not the chain and the race car: compiling
+  their whole-horizon CasADi code for alpaqa took more than 10 minutes on a shared 2-core machine).
 
 Cold starts: ``--cold`` seeded random initial states per problem. Closed loop: each problem's own
 loop from ``ocp.closed_loop`` (default settings, warm-started), every step judged against IPOPT at
@@ -118,6 +120,7 @@ def _row(label: str, recs: List[Dict[str, Any]]) -> Dict[str, Any]:
         "solved": sum(r["solved"] for r in recs), "within": sum(r["within"] for r in judged),
         "judged": len(judged), "met": sum(r["met"] for r in recs),
         "dishonest": sum(not r["honest"] for r in recs),
+        "false_converged": sum(r.get("false_converged", False) for r in recs),
         "out_of_time": sum(r["status"] == "NotConvergedOutOfTime" for r in recs),
         "converged": sum(r["status"] == "Converged" for r in recs),
         "iterations": _median([r["iterations"] for r in recs]),
@@ -137,9 +140,13 @@ def _rec(status: str, ev: Dict[str, Any], honest: bool, iterations: float, time_
             "time_ms": time_ms, "ref_ok": ref_ok, "ref_cost": ip["eval"]["cost"], "ref_ms": ip["time_ms"]}
 
 
-def _ours_rec(v: ocp.Verdict, ip: Dict[str, Any]) -> Dict[str, Any]:
+def _ours_rec(v: ocp.Verdict, ip: Dict[str, Any], oracle: ocp.IpoptOracle, case: ocp.OcpCase,
+              p) -> Dict[str, Any]:
     o = v.ours
-    return _rec(o.status, {"cost": o.cost, "violation": o.violation}, v.honest, o.inner, o.time_ms, ip)
+    r = _rec(o.status, {"cost": o.cost, "violation": o.violation}, v.honest, o.inner, o.time_ms, ip)
+    # false Converged: IPOPT started at the returned inputs finds a lower cost (a KKT check outside)
+    r["false_converged"] = bool(o.status == "Converged" and ocp.kkt_drop(oracle, p, o.z) > ocp.KKT_REL)
+    return r
 
 
 def _ipopt_rec(ip: Dict[str, Any]) -> Dict[str, Any]:
@@ -148,6 +155,7 @@ def _ipopt_rec(ip: Dict[str, Any]) -> Dict[str, Any]:
 
 
 def bench_case(case: ocp.OcpCase, n_cold: int, seed: int, out: Path, loop: bool, alpaqa) -> Dict[str, Any]:
+    """One problem: cold starts by every solver, then this project's closed loop."""
     t0 = time.perf_counter()
     solver = ocp.build(case, out)
     build_s = time.perf_counter() - t0
@@ -160,17 +168,22 @@ def bench_case(case: ocp.OcpCase, n_cold: int, seed: int, out: Path, loop: bool,
             al = AlpaqaSolver(alpaqa, case)
         except Exception as e:  # noqa: BLE001 - reported, the benchmark goes on without it
             print(f"  alpaqa: {case.name} did not build: {e}", flush=True)
-    recs: Dict[str, List[Dict[str, Any]]] = {"ours default": [], "ours accuracy": [], "IPOPT": []}
+    no_budget = dict(default, time_budget_ms=0)
+    recs: Dict[str, List[Dict[str, Any]]] = {"ours default": [], "ours default, no budget": [],
+                                             "ours accuracy": [], "IPOPT": []}
     if al is not None:
         recs["alpaqa"] = []
     for i, p in enumerate(case.instances(n_cold, seed)):
         ip = ocp.ipopt_reference(oracle, p)
         solver.set_settings(**default)
         vd = ocp.cold(solver, case, p, ip, oracle)  # IPOPT again from our solution when it failed
+        solver.set_settings(**no_budget)
+        vn = ocp.cold(solver, case, p, ip)
         solver.set_settings(**accuracy)
         va = ocp.cold(solver, case, p, ip)
-        recs["ours default"].append(_ours_rec(vd, ip))
-        recs["ours accuracy"].append(_ours_rec(va, ip))
+        recs["ours default"].append(_ours_rec(vd, ip, oracle, case, p))
+        recs["ours default, no budget"].append(_ours_rec(vn, ip, oracle, case, p))
+        recs["ours accuracy"].append(_ours_rec(va, ip, oracle, case, p))
         recs["IPOPT"].append(_ipopt_rec(ip))
         if al is not None:
             a = al.solve(p)
@@ -224,22 +237,24 @@ def _f(v: float, fmt: str = "{:.3g}") -> str:
 
 def markdown(results: List[Dict[str, Any]], meta: Dict[str, Any], hs: Optional[Dict[str, Any]]) -> str:
     L = [f"# Problems beyond the flagship: this project, IPOPT{', alpaqa' if meta['alpaqa'] else ''}", "",
-         f"{meta['date']}, {meta['cpu']}, load {meta['load']}; `python bench/bench_problems.py --cold "
-         f"{meta['cold']} --seed {meta['seed']}`. Each solver on its own clock; read ratios, not absolute "
+         f"{meta['date']}, {meta['cpu']}, load {meta['load']}; `make bench-problems` "
+         f"(bench/bench_problems.py with {meta['cold']} cold starts per problem, seed {meta['seed']}"
+         f"{', options ' + meta['options'] if meta.get('options') else ''}). Each solver on its own clock; read ratios, not absolute "
          "times, on a shared machine.", "",
          "Cold starts: solved = Converged, constraints met (numpy rollout, 1e-3) and cost within 1% of "
          "IPOPT's; dishonest = Converged or constraints_met with a numpy violation above the solve's "
-         "constraint tolerance; ratio = per-instance median of time / IPOPT's time. Iterations: inner "
+         "constraint tolerance; false Converged = Converged where IPOPT started at the returned inputs "
+         "lowers the cost by more than 1e-4 relative; ratio = per-instance median of time / IPOPT's time. Iterations: inner "
          "(PANOC) iterations, IPOPT's iterations.", "",
-         "| problem (nx/nu/N) | solver | solved | within 1% | met | dishonest | Converged | out of time "
+         "| problem (nx/nu/N) | solver | solved | within 1% | met | dishonest | false Converged | Converged | out of time "
          "| median iterations | median ms | ratio to IPOPT | median cost gap |",
-         "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+         "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in results:
         for row in r["cold"]:
             n = row["n"]
             L.append(f"| {r['problem']} ({r['dims']}) | {row['solver']} | {row['solved']}/{n} | "
                      f"{row['within']}/{row['judged']} | {row['met']}/{n} | {row['dishonest']} | "
-                     f"{row['converged']}/{n} | {row['out_of_time']} | {_f(row['iterations'], '{:.0f}')} | "
+                     f"{row.get('false_converged', '-')} | {row['converged']}/{n} | {row['out_of_time']} | {_f(row['iterations'], '{:.0f}')} | "
                      f"{_f(row['time_ms'])} | {_f(row['ratio'])} | {_f(row['cost_gap_median'], '{:+.2%}')} |")
     if any("loop" in r for r in results):
         L += ["", "Closed loops (this project, default settings as built, warm-started; every step judged "
@@ -285,6 +300,9 @@ def main() -> None:
     ap.add_argument("--problems", default=",".join(ocp.cases()), help="comma-separated names")
     ap.add_argument("--no-loop", action="store_true", help="skip the closed loops")
     ap.add_argument("--no-alpaqa", action="store_true", help="skip alpaqa even when it imports")
+    ap.add_argument("--alpaqa-problems", default="pendulum,crane,bicycle",
+                    help="problems alpaqa runs on (its compile of the chain's and the race car's whole-horizon "
+                         "code took over 10 minutes here)")
     ap.add_argument("--no-hs", action="store_true", help="skip the Hock-Schittkowski section")
     ap.add_argument("--out", default=str(RESULTS))
     args = ap.parse_args()
@@ -299,10 +317,12 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         for n in names:
             print(f"{n}: {cases[n].source}", flush=True)
-            r = bench_case(cases[n], args.cold, args.seed, Path(tmp), not args.no_loop, alpaqa)
+            use_alpaqa = alpaqa if n in args.alpaqa_problems.split(",") else None
+            r = bench_case(cases[n], args.cold, args.seed, Path(tmp), not args.no_loop, use_alpaqa)
             for row in r["cold"]:
-                print(f"  {row['solver']:14s} solved {row['solved']}/{row['n']} within {row['within']}/{row['judged']} "
-                      f"met {row['met']}/{row['n']} dishonest {row['dishonest']} out-of-time {row['out_of_time']} "
+                print(f"  {row['solver']:23s} solved {row['solved']}/{row['n']} within {row['within']}/{row['judged']} "
+                      f"met {row['met']}/{row['n']} dishonest {row['dishonest']} false-Converged "
+                      f"{row['false_converged']} out-of-time {row['out_of_time']} "
                       f"it {_f(row['iterations'], '{:.0f}')} ms {_f(row['time_ms'])} ratio {_f(row['ratio'])}",
                       flush=True)
             if "loop" in r:
@@ -314,7 +334,8 @@ def main() -> None:
         hs = None if args.no_hs else hs_section(Path(tmp))
     meta = {"date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()), "cpu": cpu_model(),
             "load": " ".join(f"{x:.1f}" for x in os.getloadavg()), "cold": args.cold, "seed": args.seed,
-            "alpaqa": getattr(alpaqa, "__version__", None) if alpaqa else None}
+            "alpaqa": getattr(alpaqa, "__version__", None) if alpaqa else None,
+            "options": " ".join(a for a in sys.argv[1:] if a.startswith("--no-"))}
     md = markdown(results, meta, hs)
     print(md)
     out = Path(args.out)
