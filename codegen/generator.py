@@ -235,6 +235,16 @@ def generate(problem: Union[Problem, "Nlp", FinalProblem], out: Union[str, Path]
     """
     out_dir = _out(out, out_dir, "generate")
     log = log or Log(verbose)
+    fp, funcs, instances = _checked(problem, instances, log)
+    folder = Path(out_dir) / fp.name
+    with folder_lock(folder):
+        _write_folder(fp, folder, funcs, instances, log)
+    return folder
+
+
+def _checked(problem: Union[Problem, "Nlp", FinalProblem], instances: Optional[Sequence[Sequence[float]]],
+             log: Log) -> "tuple[FinalProblem, Dict, Sequence[Sequence[float]]]":
+    """generate()'s checks, before anything is written (the folder's lock file included)."""
     t = time.perf_counter()
     fp = problem if isinstance(problem, FinalProblem) else problem.finalize()
     funcs = fp.functions()
@@ -243,11 +253,7 @@ def generate(problem: Union[Problem, "Nlp", FinalProblem], out: Union[str, Path]
         # the blocks' defaults, obstacle slots unused, zeros elsewhere: the self-test always has one
         instances = [default_parameter(fp)]
     _check_instances(fp, instances)
-
-    folder = Path(out_dir) / fp.name
-    with folder_lock(folder):
-        _write_folder(fp, folder, funcs, instances, log)
-    return folder
+    return fp, funcs, instances
 
 
 def _check_instances(fp: FinalProblem, instances: Optional[Sequence[Sequence[float]]]) -> None:
@@ -297,6 +303,8 @@ def _write_folder(fp: FinalProblem, folder: Path, funcs: Dict, instances: Sequen
     csets = [{"index": j, "offset": c["offset"], "count": c["count"], "eq": c["kind"] == "eq",
               "label": c["label"], "bbox": c.get("bbox_offset", -1), "pos": c.get("position", [0, 0]),
               "base": c.get("base_offset", -1), "measure": bool(c.get("measure")),
+              "soft": "soft" in c, "l1": [c_float(v) for v in c.get("soft", {}).get("l1", [])],
+              "l2": [c_float(v) for v in c.get("soft", {}).get("l2", [])],
               "group": fp.group_names.index(c["group"])} for j, c in enumerate(fp.constraint_layout)]
     log.step("CasADi code generation (per-stage kernels)", t)
 
@@ -323,6 +331,7 @@ def _write_folder(fp: FinalProblem, folder: Path, funcs: Dict, instances: Sequen
         ny=nh if s.outer_method == "alm" else 0,
         blocks=fp.blocks, x0_offset=fp.x0_offset, uprev_offset=fp.uprev_offset,
         s=_CSettings(s), work_doubles=work, casadi_w=casadi_w, casadi_iw=casadi_iw, sz_arg=sz_arg, sz_res=sz_res,
+        soft_sets=any(c["soft"] for c in csets),
         lower=[c_float(v) for v in fp.lower * fp.N], upper=[c_float(v) for v in fp.upper * fp.N],
         guess=[c_float(v) for v in fp.initial_guess * fp.N],
         is_eq=[str(v) for v in fp.is_eq_stage * fp.N] or ["0"],
@@ -453,8 +462,8 @@ def compile_folder(folder: Union[str, Path], verbose: bool = False, log: Optiona
                 tmp = folder / f".{prod}.tmp"
                 shutil.copy2(src, tmp)
                 os.replace(tmp, folder / prod)
-    log.step(f"compiled with the C compiler (make -j{jobs}): {len(report.compiled)} objects, "
-             f"{len(report.cached)} from the cache", t)
+    log.step(f"compiled with the C compiler (make -j{jobs}): objects compiled {len(report.compiled)}, "
+             f"from the cache {len(report.cached)}", t)
     return report
 
 
@@ -478,14 +487,10 @@ def build(problem: Union[Problem, "Nlp", FinalProblem], out: Union[str, Path] = 
         verbose = bool(getattr(sys.stdout, "isatty", lambda: False)())
     log = Log(verbose)
     t0 = time.perf_counter()
-    if not isinstance(problem, FinalProblem):
-        # every ProblemError before anything, the lock file included, is written
-        t = time.perf_counter()
-        problem = problem.finalize()
-        log.step("checked the problem", t)
-    _check_instances(problem, instances)
-    with folder_lock(Path(out) / problem.name):
-        folder = generate(problem, out, instances=instances, verbose=verbose, log=log)
+    fp, funcs, instances = _checked(problem, instances, log)  # every ProblemError before any write
+    folder = Path(out) / fp.name
+    with folder_lock(folder):
+        _write_folder(fp, folder, funcs, instances, log)
         if compile:
             compile_folder(folder, verbose=verbose, log=log)
     if verbose:
