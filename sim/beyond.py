@@ -240,6 +240,152 @@ def _specs(items: Sequence[int], perception: str, paper: Sequence[str], shipped:
     return specs
 
 
+def _section_1(its: list[dict[str, Any]], paper: Sequence[str], sweep_axes: Sequence[str],
+                generated_dir: str | Path | None) -> list[str]:
+    """Item 1: the tunable build against the fixed one, and the weight sweep."""
+    cols = BASE_COLUMNS
+    eq = [i for i in its if "eq" in i["spec"]["tags"]]
+    sw = [i for i in its if "point" in i["spec"]["tags"]]
+    rows = []
+    for sc in paper:
+        pair = [i for i in eq if i["spec"]["tags"]["eq"] == sc]
+        dev = max_path_deviation(pair[0]["result"], pair[1]["result"])
+        for i in pair:
+            r = _row(i)
+            r["dev"] = f"{dev:.1e}" if np.isfinite(dev) else "different length"
+            rows.append(r)
+    man_p = json.loads((ensure_variant("paper", generated_dir) / "manifest.json").read_text())
+    man_t = json.loads((ensure_variant("tune_paper", generated_dir) / "manifest.json").read_text())
+    wblocks = ", ".join(f"`{b['name']}` ({b['size']}, default {b['default']})" for b in man_t["parameters"]
+                        if b.get("kind") == "weight")
+    keys = [parse_axis(a).key for a in sweep_axes]
+    srows = []
+    for i in sw:
+        r = _row(i)
+        for k, v in i["spec"]["tags"]["vals"].items():
+            r[k] = _fmt(v, 0)
+        w = i["spec"]["weights"]
+        r["config"] = "paper's weights" if w == default_weights() else ""
+        srows.append(r)
+    srows.sort(key=lambda r: (r["scenario"], *(float(r[k]) for k in keys)))
+    return [
+        "## 1. Tuning without rebuilding", "",
+        f"The default flagship build keeps the paper's layout (np = {man_p['np']}); the tunable build "
+        f"(`make_problem(tunable=True)`, np = {man_t['np']}) appends the weight blocks {wblocks}. "
+        "A sweep changes only numbers in the parameter vector: `python -m sim sweep --grid 'qx.2=20,40,80' "
+        "--grid 'qdu.1=10,20'` (two worker processes, one tunable build).", "",
+        "**Default weights against the fixed build** (max |Δx| = largest difference of the true state over "
+        "every RK4 substep of the two runs):", "",
+        table(rows, cols + [("dev", "max |Δx| vs fixed", 0)]), "",
+        f"**Sweep** over {' and '.join(keys)} (qx.0:2: position weights of x and y, paper 2; qdu.1:3: rate "
+        "weights of phi_ref and theta_ref, paper 20), tunable build:", "",
+        table(srows, cols, lead=(("scenario", "scenario"), *((k, k) for k in keys), ("config", ""))), "",
+    ]
+
+
+def _section_2(its: list[dict[str, Any]]) -> list[str]:
+    """Item 2: per-group penalty schedules."""
+    cols = BASE_COLUMNS
+    rows = [_row(i) for i in its]
+    g, gh = GROUP_SCHEDULE, GROUP_SCHEDULE_HIGH
+    return [
+        "## 2. Per-constraint-group penalty schedules", "",
+        "Paper: one penalty for all of G, q = 1e3, x4 per outer iteration (at most 4), stop at ||G|| <= 1e-3. "
+        f"Per-group (`solver.set_group_settings`): obstacles start at 1e3 x {g['penalty_scale']['obstacles']:g} "
+        f"and grow x{g['factor']['obstacles']:g}, rate limits start at 1e3 x {g['penalty_scale']['rate']:g} and "
+        f"grow x{g['factor']['rate']:g}; a group's penalty grows only while its ||G_g|| exceeds "
+        f"{g['tolerance']['obstacles']:g}. The third configuration also starts the obstacles 4x higher "
+        f"(q0 = {1e3 * gh['penalty_scale']['obstacles']:g}). max ‖G_obs‖, max ‖G_rate‖: largest per-group "
+        "norm the solver reported over the run; mean q: the largest group penalty reached, averaged over the steps.", "",
+        table(rows, cols + EXTRA[2]), "", versus_paper(rows), "",
+    ]
+
+
+def _section_3(its: list[dict[str, Any]], shipped: Sequence[str], out: Path) -> list[str]:
+    """Item 3: capsule walls, with a figure per shipped scenario."""
+    cols = BASE_COLUMNS
+    rows = [_row(i) for i in its]
+    figs = []
+    for sc in shipped:
+        pair = [i for i in its if i["spec"]["scenario"] == sc]
+        f = _plot_paths([i["result"] for i in pair], [i["spec"]["label"] for i in pair],
+                        out / f"shape_{sc}.png",
+                        f"{sc}: rectangle (red dashed) and capsule (purple dotted) envelopes", capsule=True)
+        figs.append(f"![{sc}]({f.name})")
+    return [
+        "## 3. Capsule walls", "",
+        "Paper: each wall segment grown into a rectangle with margin d_s (product of four line terms). "
+        "Capsule: `[d_s^2 - dist(p, segment)^2]+`, smooth, no corners beyond the ends. Every shipped scenario:", "",
+        table(rows, cols + EXTRA[6][:1]), "", versus_paper(rows), "", *figs, "",
+    ]
+
+
+def _section_4(its: list[dict[str, Any]]) -> list[str]:
+    """Item 4: the augmented Lagrangian outer loop."""
+    cols = BASE_COLUMNS
+    rows = [_row(i) for i in its]
+    return [
+        "## 4. Augmented Lagrangian outer loop", "",
+        "Paper: pure penalty. ALM (`make_problem(outer_method=\"alm\")`): psi = J + sum q [G + y/(2q)]+^2 "
+        "with y updated after each outer iteration, same penalty schedule. Multipliers in closed loop: "
+        "\"y shifted\" warm-starts each solve with the last multipliers shifted one stage (like the inputs); "
+        "\"y from 0\" starts every solve at y = 0.", "",
+        table(rows, cols + EXTRA[4] + EXTRA[6][:1]), "", versus_paper(rows), "",
+    ]
+
+
+def _section_5(its: list[dict[str, Any]]) -> list[str]:
+    """Item 5: the safety guard, normal and starved budgets."""
+    cols = BASE_COLUMNS
+    rows = [_row(i) for i in its]
+    for r, i in zip(rows, its):
+        b = i["spec"]["tags"]["budget"]
+        r["budget"] = "normal (500)" if b == "normal" else str(b)
+    rank = {"normal (500)": 0, **{str(b): k + 1 for k, b in enumerate(sorted(STARVED, reverse=True))}}
+    rows.sort(key=lambda r: rank[r["budget"]])  # stable: scenarios keep their order
+    return [
+        "## 5. Safety guard", "",
+        "Guard build (`safety_guard=True`): when a solve did not converge and the largest obstacle entry of G "
+        "exceeds 1e-2, the runtime compares it with the previous plan shifted and the braking input on every "
+        "stage and returns the least violating of the three (`GuardPreviousPlan`, `GuardFallback`, or the "
+        "solver's plan when neither is better). Fallbacks: steps "
+        "with either status. The starved rows limit each inner PANOC problem to 3 or 10 iterations (of 500).", "",
+        table(rows, cols + EXTRA[5], lead=(("scenario", "scenario"), ("budget", "inner it."), ("config", "configuration"))), "",
+        versus_paper(rows, ("scenario", "budget")), "",
+    ]
+
+
+def _section_6(its: list[dict[str, Any]], perception: str, out: Path) -> list[str]:
+    """Item 6: stall detection and escape, with path and distance figures."""
+    cols = BASE_COLUMNS
+    rows = [_row(i) for i in its]
+    figs = []
+    for perc in dict.fromkeys([perception, "lidar"]):
+        pair = [i for i in its if i["spec"]["scenario"] == "wall_across" and i["spec"]["perception"] == perc]
+        esc = [i for i in pair if i["spec"]["escape"]][0]
+        ev = esc["summary"]["events"]
+        plans = [np.array(p) for p in esc["summary"].get("escape_paths", [])]
+        f1 = _plot_paths([i["result"] for i in pair], [i["spec"]["label"] for i in pair],
+                         out / f"wall_across_{perc}_path.png",
+                         f"wall_across ({perc}): the NMPC stalls; the escape (dashed: A* plans) goes round",
+                         plans=plans[:1] + plans[-1:], events=ev)
+        f2 = _plot_distance([i["result"] for i in pair], [i["spec"]["label"] for i in pair],
+                            out / f"wall_across_{perc}_distance.png",
+                            f"wall_across ({perc}): distance to the goal", events=ev)
+        figs += [f"![wall_across {perc} path]({f1.name})", "", f"![wall_across {perc} distance]({f2.name})", ""]
+    return [
+        "## 6. Stall detection and escape", "",
+        "`scenarios/wall_across.json`: start (0, 0, 1), goal (6, 0, 1), a wall from (3, -1.2) to (3, 1.2) "
+        "square across the path. Supervisor (`sim/supervisor.py`): a stall is no 0.05 m of progress towards the "
+        "goal in 2 s while farther than 0.3 m from it; it then plans with A* (0.1 m grid) over the obstacles "
+        "seen so far, blocked within 0.4 m and costlier within 0.7 m, and gives the NMPC an intermediate "
+        "set-point (the farthest path point in line of sight, at most 2.5 m along the path, re-planned every "
+        "0.5 s) until the goal itself is in line of sight. The loop ends a run as stalled after 5 s without "
+        "progress (towards the goal, or the current set-point while escaping).", "",
+        table(rows, cols + EXTRA[6] + EXTRA[5][:1]), "", versus_paper(rows), "", *figs,
+    ]
+
+
 def run_beyond(out_dir: str | Path = "generated/report/beyond", perception: str = "ideal",
                workers: int | None = None, items: Sequence[int] = (1, 2, 3, 4, 5, 6),
                generated_dir: str | Path | None = None, paper_scenarios: Sequence[str] = PAPER_SCENARIOS,
@@ -259,7 +405,6 @@ def run_beyond(out_dir: str | Path = "generated/report/beyond", perception: str 
     by_item: dict[int, list[dict[str, Any]]] = {}
     for it in results:
         by_item.setdefault(it["spec"]["tags"]["item"], []).append(it)
-    cols = BASE_COLUMNS
     sec: list[str] = [
         "# Beyond the paper: closed-loop study", "",
         "Each section sets one feature side by side with the paper's formulation (\"paper\": the fixed-weight "
@@ -273,136 +418,18 @@ def run_beyond(out_dir: str | Path = "generated/report/beyond", perception: str 
         "iteration counts; a 40 ms bound applies to every solve.", "",
         f"Study: {len(specs)} closed-loop runs in {elapsed:.0f} s on {workers or 2} worker processes.", "",
     ]
-    # ---------------------------------------------------------------- item 1
     if 1 in by_item:
-        its = by_item[1]
-        eq = [i for i in its if "eq" in i["spec"]["tags"]]
-        sw = [i for i in its if "point" in i["spec"]["tags"]]
-        rows = []
-        for sc in PAPER_SCENARIOS:
-            pair = [i for i in eq if i["spec"]["tags"]["eq"] == sc]
-            dev = max_path_deviation(pair[0]["result"], pair[1]["result"])
-            for i in pair:
-                r = _row(i)
-                r["dev"] = f"{dev:.1e}" if np.isfinite(dev) else "different length"
-                rows.append(r)
-        man_p = json.loads((ensure_variant("paper", generated_dir) / "manifest.json").read_text())
-        man_t = json.loads((ensure_variant("tune_paper", generated_dir) / "manifest.json").read_text())
-        wblocks = ", ".join(f"`{b['name']}` ({b['size']}, default {b['default']})" for b in man_t["parameters"]
-                            if b.get("kind") == "weight")
-        keys = [parse_axis(a).key for a in SWEEP_AXES]
-        srows = []
-        for i in sw:
-            r = _row(i)
-            for k, v in i["spec"]["tags"]["vals"].items():
-                r[k] = _fmt(v, 0)
-            w = i["spec"]["weights"]
-            r["config"] = "paper's weights" if w == default_weights() else ""
-            srows.append(r)
-        srows.sort(key=lambda r: (r["scenario"], *(float(r[k]) for k in keys)))
-        sec += [
-            "## 1. Tuning without rebuilding", "",
-            f"The default flagship build keeps the paper's layout (np = {man_p['np']}); the tunable build "
-            f"(`make_problem(tunable=True)`, np = {man_t['np']}) appends the weight blocks {wblocks}. "
-            "A sweep changes only numbers in the parameter vector: `python -m sim sweep --grid 'qx.2=20,40,80' "
-            "--grid 'qdu.1=10,20'` (two worker processes, one tunable build).", "",
-            "**Default weights against the fixed build** (max |Δx| = largest difference of the true state over "
-            "every RK4 substep of the two runs):", "",
-            table(rows, cols + [("dev", "max |Δx| vs fixed", 0)]), "",
-            f"**Sweep** over {' and '.join(keys)} (qx.0:2: position weights of x and y, paper 2; qdu.1:3: rate "
-            "weights of phi_ref and theta_ref, paper 20), tunable build:", "",
-            table(srows, cols, lead=(("scenario", "scenario"), *((k, k) for k in keys), ("config", ""))), "",
-        ]
-    # ---------------------------------------------------------------- item 2
+        sec += _section_1(by_item[1], PAPER_SCENARIOS, SWEEP_AXES, generated_dir)
     if 2 in by_item:
-        rows = [_row(i) for i in by_item[2]]
-        g, gh = GROUP_SCHEDULE, GROUP_SCHEDULE_HIGH
-        sec += [
-            "## 2. Per-constraint-group penalty schedules", "",
-            "Paper: one penalty for all of G, q = 1e3, x4 per outer iteration (at most 4), stop at ||G|| <= 1e-3. "
-            f"Per-group (`solver.set_group_settings`): obstacles start at 1e3 x {g['penalty_scale']['obstacles']:g} "
-            f"and grow x{g['factor']['obstacles']:g}, rate limits start at 1e3 x {g['penalty_scale']['rate']:g} and "
-            f"grow x{g['factor']['rate']:g}; a group's penalty grows only while its ||G_g|| exceeds "
-            f"{g['tolerance']['obstacles']:g}. The third configuration also starts the obstacles 4x higher "
-            f"(q0 = {1e3 * gh['penalty_scale']['obstacles']:g}). max ‖G_obs‖, max ‖G_rate‖: largest per-group "
-            "norm the solver reported over the run; mean q: the largest group penalty reached, averaged over the steps.", "",
-            table(rows, cols + EXTRA[2]), "", versus_paper(rows), "",
-        ]
-    # ---------------------------------------------------------------- item 3
+        sec += _section_2(by_item[2])
     if 3 in by_item:
-        its = by_item[3]
-        rows = [_row(i) for i in its]
-        figs = []
-        for sc in SHIPPED:
-            pair = [i for i in its if i["spec"]["scenario"] == sc]
-            f = _plot_paths([i["result"] for i in pair], [i["spec"]["label"] for i in pair],
-                            out / f"shape_{sc}.png",
-                            f"{sc}: rectangle (red dashed) and capsule (purple dotted) envelopes", capsule=True)
-            figs.append(f"![{sc}]({f.name})")
-        sec += [
-            "## 3. Capsule walls", "",
-            "Paper: each wall segment grown into a rectangle with margin d_s (product of four line terms). "
-            "Capsule: `[d_s^2 - dist(p, segment)^2]+`, smooth, no corners beyond the ends. Every shipped scenario:", "",
-            table(rows, cols + EXTRA[6][:1]), "", versus_paper(rows), "", *figs, "",
-        ]
-    # ---------------------------------------------------------------- item 4
+        sec += _section_3(by_item[3], SHIPPED, out)
     if 4 in by_item:
-        rows = [_row(i) for i in by_item[4]]
-        sec += [
-            "## 4. Augmented Lagrangian outer loop", "",
-            "Paper: pure penalty. ALM (`make_problem(outer_method=\"alm\")`): psi = J + sum q [G + y/(2q)]+^2 "
-            "with y updated after each outer iteration, same penalty schedule. Multipliers in closed loop: "
-            "\"y shifted\" warm-starts each solve with the last multipliers shifted one stage (like the inputs); "
-            "\"y from 0\" starts every solve at y = 0.", "",
-            table(rows, cols + EXTRA[4] + EXTRA[6][:1]), "", versus_paper(rows), "",
-        ]
-    # ---------------------------------------------------------------- item 5
+        sec += _section_4(by_item[4])
     if 5 in by_item:
-        rows = [_row(i) for i in by_item[5]]
-        for r, i in zip(rows, by_item[5]):
-            b = i["spec"]["tags"]["budget"]
-            r["budget"] = "normal (500)" if b == "normal" else str(b)
-        rank = {"normal (500)": 0, **{str(b): k + 1 for k, b in enumerate(sorted(STARVED, reverse=True))}}
-        rows.sort(key=lambda r: rank[r["budget"]])  # stable: scenarios keep their order
-        sec += [
-            "## 5. Safety guard", "",
-            "Guard build (`safety_guard=True`): when a solve did not converge and the largest obstacle entry of G "
-            "exceeds 1e-2, the runtime compares it with the previous plan shifted and the braking input on every "
-            "stage and returns the least violating of the three (`GuardPreviousPlan`, `GuardFallback`, or the "
-            "solver's plan when neither is better). Fallbacks: steps "
-            "with either status. The starved rows limit each inner PANOC problem to 3 or 10 iterations (of 500).", "",
-            table(rows, cols + EXTRA[5], lead=(("scenario", "scenario"), ("budget", "inner it."), ("config", "configuration"))), "",
-            versus_paper(rows, ("scenario", "budget")), "",
-        ]
-    # ---------------------------------------------------------------- item 6
+        sec += _section_5(by_item[5])
     if 6 in by_item:
-        its = by_item[6]
-        rows = [_row(i) for i in its]
-        figs = []
-        for perc in dict.fromkeys([perception, "lidar"]):
-            pair = [i for i in its if i["spec"]["scenario"] == "wall_across" and i["spec"]["perception"] == perc]
-            esc = [i for i in pair if i["spec"]["escape"]][0]
-            ev = esc["summary"]["events"]
-            plans = [np.array(p) for p in esc["summary"].get("escape_paths", [])]
-            f1 = _plot_paths([i["result"] for i in pair], [i["spec"]["label"] for i in pair],
-                             out / f"wall_across_{perc}_path.png",
-                             f"wall_across ({perc}): the NMPC stalls; the escape (dashed: A* plans) goes round",
-                             plans=plans[:1] + plans[-1:], events=ev)
-            f2 = _plot_distance([i["result"] for i in pair], [i["spec"]["label"] for i in pair],
-                                out / f"wall_across_{perc}_distance.png",
-                                f"wall_across ({perc}): distance to the goal", events=ev)
-            figs += [f"![wall_across {perc} path]({f1.name})", "", f"![wall_across {perc} distance]({f2.name})", ""]
-        sec += [
-            "## 6. Stall detection and escape", "",
-            "`scenarios/wall_across.json`: start (0, 0, 1), goal (6, 0, 1), a wall from (3, -1.2) to (3, 1.2) "
-            "square across the path. Supervisor (`sim/supervisor.py`): a stall is no 0.05 m of progress towards the "
-            "goal in 2 s while farther than 0.3 m from it; it then plans with A* (0.1 m grid) over the obstacles "
-            "seen so far, blocked within 0.4 m and costlier within 0.7 m, and gives the NMPC an intermediate "
-            "set-point (the farthest path point in line of sight, at most 2.5 m along the path, re-planned every "
-            "0.5 s) until the goal itself is in line of sight. The loop ends a run as stalled after 5 s without "
-            "progress (towards the goal, or the current set-point while escaping).", "",
-            table(rows, cols + EXTRA[6] + EXTRA[5][:1]), "", versus_paper(rows), "", *figs,
-        ]
+        sec += _section_6(by_item[6], perception, out)
     path = out / "report.md"
     path.write_text("\n".join(sec) + "\n")
     summ = [{"spec": {k: v for k, v in i["spec"].items() if k != "keep"}, "summary": i["summary"]} for i in results]

@@ -154,6 +154,131 @@ def _finite_or_none(v: float) -> float | None:
     return None if v is None or not math.isfinite(v) else float(v)
 
 
+def _make_perception(scenario: Scenario, cfg: RunConfig, predicts: bool) -> IdealPerception | LidarPerception:
+    """The run's perception: the true scene, or LiDAR scans (tracking moving circles when the
+    controller predicts them)."""
+    if cfg.perception == "ideal":
+        return IdealPerception(scenario.scene)
+    moving = bool(scenario.scene.moving)
+    return LidarPerception(scenario.scene, cfg.lidar, seed=cfg.seed + 1, tracking=moving and predicts)
+
+
+def _log_row(k: int, t: float, x: np.ndarray, x_est: np.ndarray, out: ControlOutput, obstacles: Obstacles,
+             clear_static: float, clear_moving: float, track_err: tuple[float, float], dist: float) -> dict[str, Any]:
+    """The log's row of step `k` (state after the step, estimate, control, solver figures)."""
+    pos_err, vel_err = track_err
+    return {
+        "step": k, "t": round(t + TS, 10),
+        "px": x[0], "py": x[1], "pz": x[2], "vx": x[3], "vy": x[4], "vz": x[5], "phi": x[6], "theta": x[7],
+        "est_px": x_est[0], "est_py": x_est[1], "est_pz": x_est[2],
+        "T": out.u[0], "phi_ref": out.u[1], "theta_ref": out.u[2],
+        "ref_x": out.reference[0], "ref_y": out.reference[1], "ref_z": out.reference[2],
+        "dist_goal": dist, "clearance": min(clear_static, clear_moving), "solve_time_ms": out.solve_time_ms,
+        "exit_status": out.exit_status, "fpr": out.fpr, "f2_norm": out.f2_norm, "cost": out.cost,
+        "outer_iterations": out.outer_iterations, "inner_iterations": out.inner_iterations,
+        "penalty": out.penalty, "n_circles": len(obstacles.circles), "n_segments": len(obstacles.segments),
+        "g_obstacles": out.group_norms.get("obstacles", float("nan")),
+        "g_rate": out.group_norms.get("rate", float("nan")), "mode": out.mode,
+        "v_obstacles": out.group_violations.get("obstacles", float("nan")),
+        "v_rate": out.group_violations.get("rate", float("nan")),
+        "clearance_static": clear_static, "clearance_moving": clear_moving,
+        "track_pos_err": pos_err, "track_vel_err": vel_err,
+    }
+
+
+def _nanmax_or_nan(a: np.ndarray) -> float:
+    return float(np.nanmax(a)) if np.isfinite(a).any() else float("nan")
+
+
+def _nanmean_or_nan(a: np.ndarray) -> float:
+    return float(np.nanmean(a)) if np.isfinite(a).any() else float("nan")
+
+
+def _min_or_inf(a: np.ndarray) -> float:
+    return float(np.min(a)) if np.isfinite(a).any() else float("inf")
+
+
+@dataclass
+class _Flight:
+    """What the step loop leaves for the summary."""
+
+    log: list[dict[str, Any]]
+    path: np.ndarray
+    path_t: np.ndarray
+    final_x: np.ndarray
+    reached: bool
+    stalled: bool
+    time_to_goal: float | None
+
+
+def _summarize(scenario: Scenario, cfg: RunConfig, controller: Any, fl: _Flight) -> dict[str, Any]:
+    """The run's summary (what the CLI prints) from its log and fine path."""
+    log, goal = fl.log, scenario.goal
+    clear_s = scenario.scene.clearance(fl.path[:, :2])
+    clear_m = scenario.scene.moving_clearance(fl.path[:, :2], fl.path_t)
+    min_clear = _min_or_inf(np.minimum(clear_s, clear_m))
+    min_clear_s = _min_or_inf(clear_s)
+    min_clear_m = _min_or_inf(clear_m)
+
+    def col(name: str) -> np.ndarray:
+        return np.array([r[name] for r in log], dtype=float)
+
+    pos_err, vel_err = col("track_pos_err"), col("track_vel_err")
+    st = col("solve_time_ms")
+    st = st[np.isfinite(st)]
+    status = [r["exit_status"] for r in log]
+    steps = len(log)
+    inner = col("inner_iterations")
+    events = [dict(e) for e in getattr(controller, "events", [])]
+    ended = "goal" if fl.reached else ("stalled" if fl.stalled else "time_limit")
+    summary: dict[str, Any] = {
+        "scenario": scenario.name,
+        "controller": getattr(controller, "name", cfg.controller),
+        "perception": cfg.perception,
+        "reached": fl.reached,
+        "time_to_goal_s": None if fl.time_to_goal is None else round(fl.time_to_goal, 10),
+        "min_clearance_m": _finite_or_none(min_clear),
+        "collision": bool(min_clear < UAV_RADIUS),
+        "min_clearance_static_m": _finite_or_none(min_clear_s),
+        "min_clearance_moving_m": _finite_or_none(min_clear_m),
+        "collision_moving": bool(min_clear_m < UAV_RADIUS),
+        "collision_static": bool(min_clear_s < UAV_RADIUS),
+        # perception against the truth: per step, the largest error over the reported circles
+        # near a true moving circle (centre [m], velocity [m/s]); mean and max over the steps
+        "track_pos_err_mean_m": _finite_or_none(_nanmean_or_nan(pos_err)),
+        "track_pos_err_max_m": _finite_or_none(_nanmax_or_nan(pos_err)),
+        "track_vel_err_mean_mps": _finite_or_none(_nanmean_or_nan(vel_err)),
+        "track_vel_err_max_mps": _finite_or_none(_nanmax_or_nan(vel_err)),
+        "stalled": fl.stalled,
+        "ended": ended,
+        "duration_s": round(steps * TS, 10),
+        "steps": steps,
+        "final_distance_m": float(np.linalg.norm(fl.final_x[:3] - goal)),
+        "solve_time_mean_ms": _finite_or_none(float(np.mean(st)) if len(st) else float("nan")),
+        "solve_time_median_ms": _finite_or_none(_percentile(st, 50)),
+        "solve_time_p95_ms": _finite_or_none(_percentile(st, 95)),
+        "solve_time_max_ms": _finite_or_none(float(np.max(st)) if len(st) else float("nan")),
+        "time_bound_fraction": (sum(s == OUT_OF_TIME for s in status) / steps) if steps else 0.0,
+        "converged_fraction": (sum(s == "Converged" for s in status) / steps) if steps else 0.0,
+        "max_fpr": _finite_or_none(_nanmax_or_nan(col("fpr"))),
+        "max_f2_norm": _finite_or_none(_nanmax_or_nan(col("f2_norm"))),
+        "inner_iterations_mean": float(np.mean(inner)) if len(inner) else 0.0,
+        "penalty_mean": _finite_or_none(_nanmean_or_nan(col("penalty"))),
+        "fallbacks": sum(s in GUARD_STATUSES for s in status),
+        "guard_previous_plan": sum(s == "GuardPreviousPlan" for s in status),
+        "guard_fallback": sum(s == "GuardFallback" for s in status),
+        "stall_events": sum(e.get("kind") == "stall" for e in events),
+        "escape_events": sum(e.get("kind") == "escape_start" for e in events),
+        "escape_time_s": round(sum(r["mode"] == "escape" for r in log) * TS, 10),
+        "events": events,
+    }
+    for g in ("obstacles", "rate"):
+        summary[f"max_g_{g}"] = _finite_or_none(_nanmax_or_nan(col(f"g_{g}")))
+        # the largest violation the solver reported, in the constraints' own units (metres, radians)
+        summary[f"max_violation_{g}"] = _finite_or_none(_nanmax_or_nan(col(f"v_{g}")))
+    return summary
+
+
 def run_scenario(scenario: Scenario, config: RunConfig | None = None,
                  controller: NmpcController | ApfController | None = None,
                  solvers: dict[str, Any] | None = None) -> RunResult:
@@ -175,10 +300,7 @@ def run_scenario(scenario: Scenario, config: RunConfig | None = None,
     moving = bool(scenario.scene.moving)
     # the controller predicts moving circles when its solver has velocity slots
     predicts = bool(getattr(getattr(controller, "nmpc", controller), "moving", False))
-    if cfg.perception == "ideal":
-        perception: IdealPerception | LidarPerception = IdealPerception(scenario.scene)
-    else:
-        perception = LidarPerception(scenario.scene, cfg.lidar, seed=cfg.seed + 1, tracking=moving and predicts)
+    perception = _make_perception(scenario, cfg, predicts)
     max_time = cfg.max_time_s if cfg.max_time_s is not None else scenario.max_time_s
     n_steps = int(math.ceil(max_time / TS - 1e-9))
     bar = ProgressBar(n_steps, label=f"{scenario.name}/{cfg.controller}/{cfg.perception}", enabled=cfg.progress)
@@ -193,7 +315,6 @@ def run_scenario(scenario: Scenario, config: RunConfig | None = None,
     best_t = 0.0
     reached = stalled = False
     time_to_goal: float | None = None
-    out: ControlOutput | None = None
     for k in range(n_steps):
         t = k * TS
         x_est = plant.estimate()
@@ -202,32 +323,11 @@ def run_scenario(scenario: Scenario, config: RunConfig | None = None,
             obstacles = obstacles.frozen()  # every scan a still world
         out = controller.compute(x_est, obstacles)
         traj = plant.step(out.u)
-        sub_t = t + TS * np.arange(1, cfg.substeps + 1) / cfg.substeps
         path.extend(traj[1:])
-        path_t.extend(sub_t.tolist())
-        clear_static = scenario.scene.clearance(plant.x[:2])
-        clear_moving = scenario.scene.moving_clearance(plant.x[:2], t + TS)
-        clear = min(clear_static, clear_moving)
-        pos_err, vel_err = perception.track_errors(t)
+        path_t.extend((t + TS * np.arange(1, cfg.substeps + 1) / cfg.substeps).tolist())
         dist = float(np.linalg.norm(plant.x[:3] - goal))
-        x = plant.x
-        log.append({
-            "step": k, "t": round(t + TS, 10),
-            "px": x[0], "py": x[1], "pz": x[2], "vx": x[3], "vy": x[4], "vz": x[5], "phi": x[6], "theta": x[7],
-            "est_px": x_est[0], "est_py": x_est[1], "est_pz": x_est[2],
-            "T": out.u[0], "phi_ref": out.u[1], "theta_ref": out.u[2],
-            "ref_x": out.reference[0], "ref_y": out.reference[1], "ref_z": out.reference[2],
-            "dist_goal": dist, "clearance": clear, "solve_time_ms": out.solve_time_ms,
-            "exit_status": out.exit_status, "fpr": out.fpr, "f2_norm": out.f2_norm, "cost": out.cost,
-            "outer_iterations": out.outer_iterations, "inner_iterations": out.inner_iterations,
-            "penalty": out.penalty, "n_circles": len(obstacles.circles), "n_segments": len(obstacles.segments),
-            "g_obstacles": out.group_norms.get("obstacles", float("nan")),
-            "g_rate": out.group_norms.get("rate", float("nan")), "mode": out.mode,
-            "v_obstacles": out.group_violations.get("obstacles", float("nan")),
-            "v_rate": out.group_violations.get("rate", float("nan")),
-            "clearance_static": clear_static, "clearance_moving": clear_moving,
-            "track_pos_err": pos_err, "track_vel_err": vel_err,
-        })
+        log.append(_log_row(k, t, plant.x, x_est, out, obstacles, scenario.scene.clearance(plant.x[:2]),
+                            scenario.scene.moving_clearance(plant.x[:2], t + TS), perception.track_errors(t), dist))
         if k % 10 == 0 and cfg.perception == "lidar":
             seen.append(obstacles)
         bar.update(k + 1, f"t={t + TS:5.2f}s d={dist:5.2f}m")
@@ -244,74 +344,8 @@ def run_scenario(scenario: Scenario, config: RunConfig | None = None,
         if t + TS - best_t >= cfg.stall_time_s:
             stalled = True
             break
-    path_arr = np.array(path)
-    path_t_arr = np.array(path_t)
-    clear_s = scenario.scene.clearance(path_arr[:, :2])
-    clear_m = scenario.scene.moving_clearance(path_arr[:, :2], path_t_arr)
-    clearances = np.minimum(clear_s, clear_m)
-    min_clear = float(np.min(clearances)) if np.isfinite(clearances).any() else float("inf")
-    min_clear_s = float(np.min(clear_s)) if np.isfinite(clear_s).any() else float("inf")
-    min_clear_m = float(np.min(clear_m)) if np.isfinite(clear_m).any() else float("inf")
-    pos_err = np.array([r["track_pos_err"] for r in log], dtype=float)
-    vel_err = np.array([r["track_vel_err"] for r in log], dtype=float)
-    st = np.array([r["solve_time_ms"] for r in log], dtype=float)
-    st = st[np.isfinite(st)]
-    status = [r["exit_status"] for r in log]
-    fpr = np.array([r["fpr"] for r in log], dtype=float)
-    f2 = np.array([r["f2_norm"] for r in log], dtype=float)
-    steps = len(log)
-    inner = np.array([r["inner_iterations"] for r in log], dtype=float)
-    pen = np.array([r["penalty"] for r in log], dtype=float)
-    events = [dict(e) for e in getattr(controller, "events", [])]
-    ended = "goal" if reached else ("stalled" if stalled else "time_limit")
-    summary: dict[str, Any] = {
-        "scenario": scenario.name,
-        "controller": getattr(controller, "name", cfg.controller),
-        "perception": cfg.perception,
-        "reached": reached,
-        "time_to_goal_s": None if time_to_goal is None else round(time_to_goal, 10),
-        "min_clearance_m": _finite_or_none(min_clear),
-        "collision": bool(min_clear < UAV_RADIUS),
-        "min_clearance_static_m": _finite_or_none(min_clear_s),
-        "min_clearance_moving_m": _finite_or_none(min_clear_m),
-        "collision_moving": bool(min_clear_m < UAV_RADIUS),
-        "collision_static": bool(min_clear_s < UAV_RADIUS),
-        # perception against the truth: per step, the largest error over the reported circles
-        # near a true moving circle (centre [m], velocity [m/s]); mean and max over the steps
-        "track_pos_err_mean_m": _finite_or_none(float(np.nanmean(pos_err)) if np.isfinite(pos_err).any() else float("nan")),
-        "track_pos_err_max_m": _finite_or_none(float(np.nanmax(pos_err)) if np.isfinite(pos_err).any() else float("nan")),
-        "track_vel_err_mean_mps": _finite_or_none(float(np.nanmean(vel_err)) if np.isfinite(vel_err).any() else float("nan")),
-        "track_vel_err_max_mps": _finite_or_none(float(np.nanmax(vel_err)) if np.isfinite(vel_err).any() else float("nan")),
-        "stalled": stalled,
-        "ended": ended,
-        "duration_s": round(steps * TS, 10),
-        "steps": steps,
-        "final_distance_m": float(np.linalg.norm(plant.x[:3] - goal)),
-        "solve_time_mean_ms": _finite_or_none(float(np.mean(st)) if len(st) else float("nan")),
-        "solve_time_median_ms": _finite_or_none(_percentile(st, 50)),
-        "solve_time_p95_ms": _finite_or_none(_percentile(st, 95)),
-        "solve_time_max_ms": _finite_or_none(float(np.max(st)) if len(st) else float("nan")),
-        "time_bound_fraction": (sum(s == OUT_OF_TIME for s in status) / steps) if steps else 0.0,
-        "converged_fraction": (sum(s == "Converged" for s in status) / steps) if steps else 0.0,
-        "max_fpr": _finite_or_none(float(np.nanmax(fpr)) if np.isfinite(fpr).any() else float("nan")),
-        "max_f2_norm": _finite_or_none(float(np.nanmax(f2)) if np.isfinite(f2).any() else float("nan")),
-        "inner_iterations_mean": float(np.mean(inner)) if len(inner) else 0.0,
-        "penalty_mean": _finite_or_none(float(np.nanmean(pen)) if np.isfinite(pen).any() else float("nan")),
-        "fallbacks": sum(s in GUARD_STATUSES for s in status),
-        "guard_previous_plan": sum(s == "GuardPreviousPlan" for s in status),
-        "guard_fallback": sum(s == "GuardFallback" for s in status),
-        "stall_events": sum(e.get("kind") == "stall" for e in events),
-        "escape_events": sum(e.get("kind") == "escape_start" for e in events),
-        "escape_time_s": round(sum(r["mode"] == "escape" for r in log) * TS, 10),
-        "events": events,
-    }
-    for g in ("obstacles", "rate"):
-        col = np.array([r[f"g_{g}"] for r in log], dtype=float)
-        summary[f"max_g_{g}"] = _finite_or_none(float(np.nanmax(col)) if np.isfinite(col).any() else float("nan"))
-        col = np.array([r[f"v_{g}"] for r in log], dtype=float)
-        # the largest violation the solver reported, in the constraints' own units (metres, radians)
-        summary[f"max_violation_{g}"] = _finite_or_none(float(np.nanmax(col)) if np.isfinite(col).any()
-                                                        else float("nan"))
-    bar.close(f"{ended} t={steps * TS:.2f}s")
-    return RunResult(summary=summary, log=log, path=path_arr, path_t=path_t_arr, scenario=scenario,
+    fl = _Flight(log, np.array(path), np.array(path_t), plant.x, reached, stalled, time_to_goal)
+    summary = _summarize(scenario, cfg, controller, fl)
+    bar.close(f"{summary['ended']} t={len(log) * TS:.2f}s")
+    return RunResult(summary=summary, log=log, path=fl.path, path_t=fl.path_t, scenario=scenario,
                      obstacles_seen=seen)
