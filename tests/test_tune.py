@@ -342,3 +342,59 @@ def test_a_relaxed_constraint_group_is_infeasible(gen, desc):
     s = score(relaxed["runs"], min_clearance=0.0)  # the violation alone decides
     assert not s.feasible and s.constraints[:3] == (0.0, 0.0, 0.0) and s.constraints[3] > 0.0
     assert score(relaxed["runs"], min_clearance=0.0, max_violation=1.0).feasible
+
+
+def test_ask_tell_loop_against_an_in_process_executor(gen, desc, tmp_path):
+    """The loop needs only the `Executor` interface: an executor that runs each trial in this
+    process (no Dask) gets 3 trials, one of them raising; progress comes through the callback."""
+    from sim.tune import TuneConfig, load_space, open_study, read_battery, run_trials, write_outputs
+    from sim.tune.study import _study_meta
+
+    class Done:
+        def __init__(self, fn, args):
+            try:
+                self.value, self.exc = fn(*args), None
+            except Exception as exc:  # noqa: BLE001 - handed to the loop as the future's error
+                self.value, self.exc = None, exc
+
+        def result(self):
+            if self.exc is not None:
+                raise self.exc
+            return self.value
+
+    class InProcess:
+        def __init__(self):
+            self.calls = 0
+
+        def submit(self, fn, *args, key=None):
+            self.calls += 1
+            if self.calls == 2:     # the second trial's worker "dies"
+                return Done(lambda *a: (_ for _ in ()).throw(RuntimeError("worker lost")), args)
+            return Done(fn, args)
+
+        def wait(self, futures, timeout):
+            return set(futures)
+
+        def slots(self):
+            return 1
+
+        def close(self):
+            pass
+
+    cfg = TuneConfig(scenarios=["cylinder"], out=tmp_path, trials=3, max_time_s=12.0)
+    battery = read_battery(cfg.scenarios, max_time_s=cfg.max_time_s)
+    space = load_space(desc)
+    lines = []
+    study = open_study(tmp_path, space, _study_meta(space, battery, cfg), cfg.seed, say=lines.append)
+    ex = InProcess()
+    loop = run_trials(study, ex, space, desc, battery, str(gen[1]), None, cfg, say=lines.append)
+    assert (loop.started, loop.finished, ex.calls) == (3, 3, 3)
+    states = [t.state.name for t in study.trials]
+    assert states == ["COMPLETE", "FAIL", "COMPLETE"], states
+    assert study.trials[1].user_attrs["error"] == "RuntimeError: worker lost"
+    assert study.trials[0].user_attrs["role"] == "default" and study.trials[0].user_attrs["feasible"]
+    assert any(s.startswith("[1/3] trial 0 on local:") for s in lines), lines
+    assert any(s.startswith("trial 1 failed: RuntimeError: worker lost") for s in lines), lines
+    rows, best, default, files = write_outputs(tmp_path, study, space, desc)
+    assert len(rows) == 3 and default["number"] == 0 and best is not None and best["state"] == "COMPLETE"
+    assert (tmp_path / "trials.csv").read_text().count("\n") == 4 and "best_toml" in files
