@@ -29,11 +29,23 @@
  * Return codes: MPCC_OK (0), MPCC_E_SERVER (1: the server replied with an
  * error, see mpcc_error), or a negative client-side failure (MPCC_E_*).
  *
+ * Replies are not trusted: the UDP socket is connected (the kernel drops
+ * datagrams from any other address), a reply counts only with this
+ * request's id (never 0), each attempt has one deadline however many
+ * datagrams arrive, a reply is read into the caller's buffer and no
+ * further (MPCC_E_BUFFER beyond it), and a reply holding a NaN or an Inf
+ * (a NaN or Infinity token, or a number beyond the double range, in JSON)
+ * is refused with MPCC_E_NOT_FINITE before any caller array is written.
+ *
  * Against a server started with --key FILE: mpcc_udp_set_key(&c, key32)
  * after mpcc_udp_open(); every datagram then carries a random client id,
  * the server's epoch (learnt from its first signed reply), a counter and an
  * HMAC-SHA256 tag, replies without a valid tag for this request are
- * dropped, and the buffer must be MPCC_UDP_AUTH_BUFFER_BYTES(np, nz, ny)
+ * dropped (an unauthenticated error reply too: anyone can send one; with no
+ * signed reply by the deadline the call returns MPCC_E_AUTH and c.refusal
+ * holds what the unauthenticated reply claimed, e.g. 1003 "wrong tag":
+ * check the key; over TCP an unsigned reply gives MPCC_E_AUTH, err holding
+ * its claim), and the buffer must be MPCC_UDP_AUTH_BUFFER_BYTES(np, nz, ny)
  * (docs/PROTOCOL.md, section 6). Over TCP: mpcc_key_init(&k, key32), then
  * mpcc_tcp_ping_key() / mpcc_tcp_solve_key() with &k.
  */
@@ -57,6 +69,7 @@
 #include <poll.h>
 #include <fcntl.h>
 #include <sys/socket.h>
+#include <sys/stat.h>
 #include <sys/uio.h>
 #include <sys/types.h>
 #include <unistd.h>
@@ -130,6 +143,8 @@ extern "C" {
 #define MPCC_E_BUFFER (-3)     /* a caller buffer or array is too small */
 #define MPCC_E_PROTOCOL (-4)   /* the reply is malformed or of an unexpected type */
 #define MPCC_E_ARGUMENT (-5)   /* bad argument (address, lengths, NULL) */
+#define MPCC_E_AUTH (-6)       /* with a key: no reply with a valid tag (an unauthenticated refusal, if any, kept) */
+#define MPCC_E_NOT_FINITE (-7) /* the reply holds a NaN or an Inf: refused */
 
 /* ------------------------------------------------------------ types */
 
@@ -198,6 +213,7 @@ typedef struct {
     uint64_t counter;   /* last counter sent (1, 2, 3, ...) */
     uint64_t client_id; /* this client's id (random, nonzero), signed in every request */
     uint64_t epoch;     /* the server's epoch, from its last signed reply (0: not known yet) */
+    mpcc_error refusal; /* last unauthenticated error reply of a keyed exchange (code 0: none); not believed */
 } mpcc_udp;
 
 /* ------------------------------------------------------------ byte order */
@@ -235,6 +251,13 @@ MPCC_API double mpcc_get_f64(const uint8_t *b) {
     double x;
     memcpy(&x, &v, sizeof x);
     return x;
+}
+/* 1 when the n f64 at b are all finite (the exponent bits not all ones), else 0. */
+MPCC_API int mpcc_all_finite_(const uint8_t *b, size_t n) {
+    size_t i;
+    for (i = 0; i < n; ++i)
+        if (((mpcc_get_u64(b + 8u * i) >> 52) & 0x7FFu) == 0x7FFu) return 0;
+    return 1;
 }
 
 /* ------------------------------------------------------------ SHA-256, HMAC */
@@ -332,6 +355,70 @@ MPCC_API void mpcc_hmac_sha256(const uint8_t key[32], const uint8_t *msg, size_t
     mpcc_sha256_update_(&c, pad, 64);
     mpcc_sha256_update_(&c, inner, 32);
     mpcc_sha256_final_(&c, tag);
+}
+
+MPCC_API int mpcc_hex_digit_(char c) {
+    if (c >= '0' && c <= '9') return c - '0';
+    if (c >= 'a' && c <= 'f') return c - 'a' + 10;
+    if (c >= 'A' && c <= 'F') return c - 'A' + 10;
+    return -1;
+}
+
+/* 1 for a trivially weak key: fewer than 8 different byte values (all zeros, ...), or its
+ * second half equal to its first (a short pattern repeated). */
+MPCC_API int mpcc_weak_key(const uint8_t key[32]) {
+    uint8_t seen[256];
+    int i, distinct = 0;
+    memset(seen, 0, sizeof seen);
+    for (i = 0; i < 32; ++i) {
+        if (!seen[key[i]]) ++distinct;
+        seen[key[i]] = 1;
+    }
+    return distinct < 8 || memcmp(key, key + 16, 16) == 0;
+}
+
+/* Reads the server's key file: 64 hex digits, whitespace around them ignored, at most 4096
+ * bytes. As the server, refuses a file writable by its group or others and a weak key.
+ * Returns MPCC_OK, or MPCC_E_ARGUMENT with a sentence naming the file in why (cap bytes). */
+MPCC_API int mpcc_read_key_file(const char *path, uint8_t key[32], char *why, size_t cap) {
+    char text[4097];
+    struct stat st;
+    size_t n, a = 0, b, i;
+    FILE *f = path != NULL ? fopen(path, "rb") : NULL;
+    if (f == NULL) {
+        snprintf(why, cap, "cannot open key file '%s': %s", path ? path : "", strerror(errno));
+        return MPCC_E_ARGUMENT;
+    }
+    if (fstat(fileno(f), &st) != 0 || (st.st_mode & (S_IWGRP | S_IWOTH))) {
+        snprintf(why, cap, "key file '%s' is writable by its group or others: chmod 600 it", path);
+        fclose(f);
+        return MPCC_E_ARGUMENT;
+    }
+    n = fread(text, 1, sizeof text, f);
+    fclose(f);
+    b = n;
+    while (a < b && (text[a] == ' ' || text[a] == '\n' || text[a] == '\t' || text[a] == '\r')) ++a;
+    while (b > a && (text[b - 1] == ' ' || text[b - 1] == '\n' || text[b - 1] == '\t' || text[b - 1] == '\r')) --b;
+    if (n == sizeof text || b - a != 64) {
+        snprintf(why, cap, "key file '%s': expected 64 hex digits (a 32-byte key)", path);
+        return MPCC_E_ARGUMENT;
+    }
+    for (i = 0; i < 32; ++i) {
+        int hi = mpcc_hex_digit_(text[a + 2 * i]), lo = mpcc_hex_digit_(text[a + 2 * i + 1]);
+        if (hi < 0 || lo < 0) {
+            snprintf(why, cap, "key file '%s' holds a character that is not a hex digit", path);
+            return MPCC_E_ARGUMENT;
+        }
+        key[i] = (uint8_t)(hi * 16 + lo);
+    }
+    memset(text, 0, sizeof text);
+    if (mpcc_weak_key(key)) {
+        snprintf(why, cap, "key file '%s' holds a weak key (fewer than 8 different byte values, or one "
+                 "half repeated)", path);
+        memset(key, 0, 32);
+        return MPCC_E_ARGUMENT;
+    }
+    return MPCC_OK;
 }
 
 /* Appends the authentication trailer to the datagram buf[0 .. len) (header
@@ -476,7 +563,8 @@ MPCC_API int mpcc_decode_error(const uint8_t *b, size_t len, mpcc_error *err) {
 
 /* A solve reply into res (arrays set by mpcc_result_init), or an error reply
  * into err. Returns MPCC_OK, MPCC_E_SERVER, MPCC_E_BUFFER (an array too
- * small; the statistics are filled) or MPCC_E_PROTOCOL. */
+ * small; the statistics are filled), MPCC_E_NOT_FINITE (a NaN or an Inf
+ * anywhere in the reply; the caller's arrays untouched) or MPCC_E_PROTOCOL. */
 MPCC_API int mpcc_decode_solve_reply(const uint8_t *b, size_t len, mpcc_result *res, mpcc_error *err) {
     int type = mpcc_check_header(b, len);
     uint32_t i;
@@ -508,6 +596,10 @@ MPCC_API int mpcc_decode_solve_reply(const uint8_t *b, size_t len, mpcc_result *
         if (res->ngroups > MPCC_MAX_GROUPS || flags > 1u ||
             len != MPCC_REPLY_FIXED + MPCC_TRAILER_FIXED + 8u * ((size_t)res->nz + res->ny + res->ngroups))
             return MPCC_E_PROTOCOL;
+        /* every real of the reply finite, or nothing is written to the caller's arrays */
+        if (!mpcc_all_finite_(b + 40, 6) || !mpcc_all_finite_(b + MPCC_REPLY_FIXED, (size_t)res->nz + res->ny) ||
+            !mpcc_all_finite_(t + 8, (MPCC_TRAILER_FIXED - 8u) / 8u + (size_t)res->ngroups))
+            return MPCC_E_NOT_FINITE;
         res->constraints_met = (int)flags;
         for (i = 0; i < res->ngroups; ++i) res->group_violations[i] = mpcc_get_f64(t + MPCC_TRAILER_FIXED + 8u * i);
     }
@@ -564,6 +656,8 @@ MPCC_API const char *mpcc_strerror(int rc) {
     case MPCC_E_BUFFER: return "buffer too small";
     case MPCC_E_PROTOCOL: return "malformed reply";
     case MPCC_E_ARGUMENT: return "bad argument";
+    case MPCC_E_AUTH: return "no reply with a valid tag for this request";
+    case MPCC_E_NOT_FINITE: return "reply holds a NaN or an Inf (refused)";
     default: return "unknown";
     }
 }
@@ -615,6 +709,7 @@ MPCC_API int mpcc_udp_open(mpcc_udp *c, const char *host, uint16_t port, int tim
     c->counter = 0;
     c->client_id = 0;
     c->epoch = 0;
+    memset(&c->refusal, 0, sizeof c->refusal);
     if (mpcc_addr_(&sa, host, port) != MPCC_OK) return MPCC_E_ARGUMENT;
     c->fd = socket(AF_INET, SOCK_DGRAM, 0);
     if (c->fd < 0) return MPCC_E_SYSTEM;
@@ -658,8 +753,8 @@ MPCC_API uint32_t mpcc_udp_next_id_(mpcc_udp *c) {
 }
 
 /* Sends the datagram req[0 .. req_len) and waits for the reply carrying
- * request_id (or an error reply with id 0); stale replies are dropped
- * unread. Retries c->retries times after a timeout. reply may be the same
+ * request_id; any other datagram (another id, id 0, not this protocol)
+ * is dropped unread. Each attempt waits timeout_ms in all. Retries c->retries times after a timeout. reply may be the same
  * buffer as req. Returns MPCC_OK with *reply_len set, MPCC_E_TIMEOUT,
  * MPCC_E_SYSTEM or MPCC_E_BUFFER. */
 MPCC_API int mpcc_udp_exchange(mpcc_udp *c, const uint8_t *req, size_t req_len, uint32_t request_id,
@@ -691,7 +786,7 @@ MPCC_API int mpcc_udp_exchange(mpcc_udp *c, const uint8_t *req, size_t req_len, 
             }
             id = (size_t)n == sizeof head ? mpcc_get_u32(head + 8) : 0u;
             if ((size_t)n < sizeof head || head[0] != 0x4D || head[1] != 0x50 || head[2] != 0x43 ||
-                head[3] != 0x31 || !(id == request_id || (id == 0 && head[5] == MPCC_T_ERROR))) {
+                head[3] != 0x31 || id != request_id || id == 0) {
                 if (recv(c->fd, junk, sizeof junk, 0) < 0 && errno != EINTR && errno != EAGAIN) return MPCC_E_SYSTEM;
                 continue; /* not ours: dropped */
             }
@@ -715,14 +810,17 @@ MPCC_API int mpcc_udp_exchange(mpcc_udp *c, const uint8_t *req, size_t req_len, 
 
 /* A signed exchange: req[0 .. plain_len) is the plain request (req_cap >=
  * plain_len + 56), signed afresh with a new counter on every attempt; a
- * reply counts only with a valid tag, this client id and this counter (its
- * trailer is then stripped, its epoch kept), or as the server's
- * unauthenticated error 1003. A signed 1004 (a new server epoch) makes the
- * client sign again for the reply's epoch, once. */
+ * reply counts only with this request id and a valid tag, this client id
+ * and this counter (its trailer is then stripped, its epoch kept). An
+ * unauthenticated error reply is kept in c->refusal and dropped: at the
+ * deadline the result is MPCC_E_AUTH when one came, else MPCC_E_TIMEOUT. A
+ * signed 1004 (a new server epoch) makes the client sign again for the
+ * reply's epoch, once. */
 MPCC_API int mpcc_udp_exchange_signed_(mpcc_udp *c, uint8_t *req, size_t plain_len, size_t req_cap,
                                        uint32_t request_id, uint8_t *reply, size_t reply_cap,
                                        size_t *reply_len) {
     int attempt, resigned = 0;
+    memset(&c->refusal, 0, sizeof c->refusal);
     for (attempt = 0; attempt <= c->retries; ++attempt) {
         uint64_t counter = mpcc_udp_next_counter_(c), got = 0, got_client = 0, got_epoch = 0;
         long n = mpcc_sign_datagram(c->key, req, plain_len, req_cap, c->client_id, c->epoch, counter);
@@ -754,7 +852,12 @@ MPCC_API int mpcc_udp_exchange_signed_(mpcc_udp *c, uint8_t *req, size_t plain_l
                 reply[1] != 0x50 || reply[2] != 0x43 || reply[3] != 0x31)
                 continue; /* not a reply of the server: dropped */
             id = mpcc_get_u32(reply + 8);
-            if (id != request_id && id != 0) continue;
+            if (id != request_id || id == 0) continue;
+            if (reply[12] == 0 && reply[5] == MPCC_T_ERROR) {
+                mpcc_error e;
+                if (mpcc_decode_error(reply, (size_t)r, &e) == MPCC_E_SERVER) c->refusal = e; /* not believed */
+                continue;
+            }
             plain = mpcc_verify_datagram(c->key, reply, (size_t)r, &got_client, &got_epoch, &got);
             if (plain >= 0 && got == counter && got_client == c->client_id) {
                 c->epoch = got_epoch;
@@ -767,15 +870,10 @@ MPCC_API int mpcc_udp_exchange_signed_(mpcc_udp *c, uint8_t *req, size_t plain_l
                 *reply_len = (size_t)plain;
                 return MPCC_OK;
             }
-            if (plain < 0 && (size_t)r >= MPCC_ERROR_FIXED && reply[5] == MPCC_T_ERROR && reply[12] == 0 &&
-                mpcc_get_u32(reply + 16) == MPCC_CODE_AUTH) {
-                *reply_len = (size_t)r; /* the server's (unauthenticated) refusal */
-                return MPCC_OK;
-            }
             /* a reply without a valid tag for this request: not believed */
         }
     }
-    return MPCC_E_TIMEOUT;
+    return c->refusal.code != 0 ? MPCC_E_AUTH : MPCC_E_TIMEOUT;
 }
 
 /* Solves over UDP. buf: work memory for the request and the reply, at least
@@ -905,39 +1003,62 @@ MPCC_API const char *mpcc_json_field_(const char *json, const char *key) {
     return NULL;
 }
 
-/* Parses a JSON array of numbers at s into out (at most cap). Returns the count or -1. */
+/* A JSON number at s into *out (end: after it, may be NULL). Returns MPCC_OK,
+ * MPCC_E_NOT_FINITE for a NaN or Infinity token or a number beyond the
+ * double range, or MPCC_E_PROTOCOL when s holds no number. */
+MPCC_API int mpcc_json_number_(const char *s, double *out, const char **end) {
+    const char *d = s;
+    char *e;
+    uint64_t bits;
+    if (s == NULL) return MPCC_E_PROTOCOL;
+    if (*d == '-') ++d;
+    if (strncmp(d, "Infinity", 8) == 0 || strncmp(d, "NaN", 3) == 0) return MPCC_E_NOT_FINITE;
+    if (*d < '0' || *d > '9') return MPCC_E_PROTOCOL;
+    *out = strtod(s, &e);
+    if (e == s) return MPCC_E_PROTOCOL;
+    memcpy(&bits, out, sizeof bits);
+    if (((bits >> 52) & 0x7FFu) == 0x7FFu) return MPCC_E_NOT_FINITE; /* overflow: HUGE_VAL */
+    if (end != NULL) *end = e;
+    return MPCC_OK;
+}
+
+/* Parses a JSON array of numbers at s into out (at most cap). Returns the
+ * count, or MPCC_E_PROTOCOL / MPCC_E_NOT_FINITE (see mpcc_json_number_). */
 MPCC_API long mpcc_json_array_(const char *s, double *out, size_t cap) {
     size_t n = 0;
-    if (s == NULL || *s != '[') return -1;
+    if (s == NULL || *s != '[') return MPCC_E_PROTOCOL;
     ++s;
     while (*s == ' ') ++s;
     if (*s == ']') return 0;
     for (;;) {
-        char *end;
-        double v = strtod(s, &end);
-        if (end == s) return -1;
+        const char *end;
+        double v;
+        int rc = mpcc_json_number_(s, &v, &end);
+        if (rc != MPCC_OK) return rc;
         if (n < cap && out != NULL) out[n] = v;
         ++n;
         s = end;
         while (*s == ' ') ++s;
         if (*s == ']') break;
-        if (*s != ',') return -1;
+        if (*s != ',') return MPCC_E_PROTOCOL;
         ++s;
     }
     return (long)n;
 }
 
 /* An error reply {"type":"Error","code":N,"message":"..."} into err (message
- * unescaped for \" and \\ only). Returns MPCC_E_SERVER, or 0 if not an error. */
+ * unescaped for \" and \\ only). Returns MPCC_E_SERVER, 0 if not an error,
+ * MPCC_E_PROTOCOL for an error reply without a numeric code. */
 MPCC_API int mpcc_json_error_(const char *json, mpcc_error *err) {
     const char *t = mpcc_json_field_(json, "type");
     const char *c, *m;
     size_t n = 0;
     if (t == NULL || strncmp(t, "\"Error\"", 7) != 0) return 0;
+    c = mpcc_json_field_(json, "code");
+    if (c == NULL || *c < '0' || *c > '9') return MPCC_E_PROTOCOL; /* not a well-formed error reply */
     if (err == NULL) return MPCC_E_SERVER;
     err->request_id = 0;
-    c = mpcc_json_field_(json, "code");
-    err->code = c != NULL ? (uint32_t)strtoul(c, NULL, 10) : 0u;
+    err->code = (uint32_t)strtoul(c, NULL, 10);
     err->message[0] = '\0';
     m = mpcc_json_field_(json, "message");
     if (m != NULL && *m == '"') {
@@ -972,8 +1093,9 @@ MPCC_API void mpcc_key_init(mpcc_key *k, const uint8_t key[32]) {
  * and reads the reply into buf (cap bytes, NUL-terminated). With a key, the
  * reply must carry a valid tag for this request's client id and counter; its
  * epoch is kept, and its "client", "epoch", "counter" and "tag" members are
- * then removed. A signed 1004 sets k->resign (the caller signs again). A
- * refusal the server could not sign (error 1003) is passed on as it is. */
+ * then removed. A signed 1004 sets k->resign (the caller signs again). Any
+ * other reply (an unauthenticated error 1003 included: anyone can send one)
+ * gives MPCC_E_AUTH, its text left in buf. */
 MPCC_API int mpcc_tcp_exchange_key_(const char *host, uint16_t port, int timeout_ms, mpcc_key *k, char *buf,
                                     size_t len, size_t cap, size_t *reply_len) {
     static const char hexd[] = "0123456789abcdef";
@@ -1041,11 +1163,7 @@ MPCC_API int mpcc_tcp_exchange_key_(const char *host, uint16_t port, int timeout
     }
     return MPCC_OK;
 unsigned_reply:
-    {
-        mpcc_error e;
-        if (mpcc_json_error_(buf, &e) == MPCC_E_SERVER && e.code == MPCC_CODE_AUTH) return MPCC_OK;
-    }
-    return MPCC_E_PROTOCOL; /* not a reply of the server for this request */
+    return MPCC_E_AUTH; /* not a reply of the server for this request: not believed */
 }
 
 /* TCP ping {"Ping": value} signed with k (NULL: none); *pong receives the echoed value. */
@@ -1064,7 +1182,7 @@ MPCC_API int mpcc_tcp_ping_key(const char *host, uint16_t port, int timeout_ms, 
     }
     if (mpcc_json_error_(reply, NULL) == MPCC_E_SERVER) return MPCC_E_SERVER;
     v = mpcc_json_field_(reply, "Pong");
-    if (v == NULL) return MPCC_E_PROTOCOL;
+    if (v == NULL || !((*v >= '0' && *v <= '9') || *v == '-')) return MPCC_E_PROTOCOL;
     if (pong != NULL) *pong = (int)strtol(v, NULL, 10);
     return MPCC_OK;
 }
@@ -1099,7 +1217,7 @@ MPCC_API int mpcc_tcp_solve_key(const char *host, uint16_t port, int timeout_ms,
                                 const mpcc_request *req, mpcc_result *res, mpcc_error *err, char *buf,
                                 size_t cap) {
     size_t off, n = 0;
-    long cnt;
+    long cnt, cnt2;
     int rc, w, attempt;
     uint32_t i;
     const char *v;
@@ -1125,6 +1243,8 @@ MPCC_API int mpcc_tcp_solve_key(const char *host, uint16_t port, int timeout_ms,
         buf[off] = '\0';
         /* the reply may overwrite the request: it is sent before the reply is read */
         rc = mpcc_tcp_exchange_key_(host, port, timeout_ms, key, buf, off, cap, &n);
+        if (rc == MPCC_E_AUTH && err != NULL && mpcc_json_error_(buf, err) != MPCC_E_SERVER)
+            memset(err, 0, sizeof *err); /* err: what an unauthenticated error reply claimed (code 0: none) */
         if (rc != MPCC_OK) return rc;
         if (key == NULL || !key->resign) break; /* else: built and signed again for the new epoch */
     }
@@ -1137,35 +1257,47 @@ MPCC_API int mpcc_tcp_solve_key(const char *host, uint16_t port, int timeout_ms,
         size_t k = strlen(name);
         if (strncmp(v + 1, name, k) == 0 && v[1 + k] == '"') res->status = i;
     }
-#define MPCC_JSON_NUM_(field, conv)                                  \
-    do {                                                             \
-        const char *f_ = mpcc_json_field_(buf, #field);              \
-        if (f_ == NULL) return MPCC_E_PROTOCOL;                      \
-        res->field = conv;                                           \
+#define MPCC_JSON_COUNT_(field)                                                 \
+    do {                                                                        \
+        const char *f_ = mpcc_json_field_(buf, #field);                         \
+        if (f_ == NULL || *f_ < '0' || *f_ > '9') return MPCC_E_PROTOCOL;       \
+        res->field = (uint32_t)strtoul(f_, NULL, 10);                           \
     } while (0)
-    MPCC_JSON_NUM_(num_outer_iterations, (uint32_t)strtoul(f_, NULL, 10));
-    MPCC_JSON_NUM_(num_inner_iterations, (uint32_t)strtoul(f_, NULL, 10));
-    MPCC_JSON_NUM_(last_problem_norm_fpr, strtod(f_, NULL));
-    MPCC_JSON_NUM_(delta_y_norm_over_c, strtod(f_, NULL));
-    MPCC_JSON_NUM_(f2_norm, strtod(f_, NULL));
-    MPCC_JSON_NUM_(solve_time_ms, strtod(f_, NULL));
-    MPCC_JSON_NUM_(penalty, strtod(f_, NULL));
-    MPCC_JSON_NUM_(cost, strtod(f_, NULL));
-#undef MPCC_JSON_NUM_
-    v = mpcc_json_field_(buf, "stationarity");
-    res->stationarity = v != NULL ? strtod(v, NULL) : 0.0;
-    v = mpcc_json_field_(buf, "complementarity");
-    res->complementarity = v != NULL ? strtod(v, NULL) : 0.0;
+#define MPCC_JSON_REAL_(field)                                                  \
+    do {                                                                        \
+        int e_ = mpcc_json_number_(mpcc_json_field_(buf, #field), &res->field, NULL); \
+        if (e_ != MPCC_OK) return e_;                                           \
+    } while (0)
+    MPCC_JSON_COUNT_(num_outer_iterations);
+    MPCC_JSON_COUNT_(num_inner_iterations);
+    MPCC_JSON_REAL_(last_problem_norm_fpr);
+    MPCC_JSON_REAL_(delta_y_norm_over_c);
+    MPCC_JSON_REAL_(f2_norm);
+    MPCC_JSON_REAL_(solve_time_ms);
+    MPCC_JSON_REAL_(penalty);
+    MPCC_JSON_REAL_(cost);
+#undef MPCC_JSON_COUNT_
+#undef MPCC_JSON_REAL_
+    /* stationarity, complementarity: 0 when absent (an older server), refused when not finite */
+    res->stationarity = 0.0;
+    res->complementarity = 0.0;
+    if ((v = mpcc_json_field_(buf, "stationarity")) != NULL &&
+        (rc = mpcc_json_number_(v, &res->stationarity, NULL)) != MPCC_OK)
+        return rc;
+    if ((v = mpcc_json_field_(buf, "complementarity")) != NULL &&
+        (rc = mpcc_json_number_(v, &res->complementarity, NULL)) != MPCC_OK)
+        return rc;
     res->request_id = 0;
     res->nu = 0; /* not carried by the JSON protocol */
-    cnt = mpcc_json_array_(mpcc_json_field_(buf, "solution"), res->solution, res->solution_cap);
-    if (cnt < 0) return MPCC_E_PROTOCOL;
+    /* both arrays checked (all numbers, all finite) before either is written */
+    cnt = mpcc_json_array_(mpcc_json_field_(buf, "solution"), NULL, 0);
+    cnt2 = mpcc_json_array_(mpcc_json_field_(buf, "lagrange_multipliers"), NULL, 0);
+    if (cnt < 0 || cnt2 < 0) return (int)(cnt < 0 ? cnt : cnt2);
     res->nz = (uint32_t)cnt;
-    if ((size_t)cnt > res->solution_cap) return MPCC_E_BUFFER;
-    cnt = mpcc_json_array_(mpcc_json_field_(buf, "lagrange_multipliers"), res->multipliers, res->multipliers_cap);
-    if (cnt < 0) return MPCC_E_PROTOCOL;
-    res->ny = (uint32_t)cnt;
-    if ((size_t)cnt > res->multipliers_cap) return MPCC_E_BUFFER;
+    res->ny = (uint32_t)cnt2;
+    if ((size_t)cnt > res->solution_cap || (size_t)cnt2 > res->multipliers_cap) return MPCC_E_BUFFER;
+    mpcc_json_array_(mpcc_json_field_(buf, "solution"), res->solution, res->solution_cap);
+    mpcc_json_array_(mpcc_json_field_(buf, "lagrange_multipliers"), res->multipliers, res->multipliers_cap);
     return MPCC_OK;
 }
 

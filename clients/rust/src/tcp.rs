@@ -18,9 +18,13 @@ use std::time::{Duration, Instant};
 pub struct TcpClient {
     server: SocketAddr,
     timeout: Duration,
+    max_reply: usize,
     manifest: Option<Manifest>,
     session: Option<Arc<Mutex<Session>>>,
 }
+
+/// The default bound on a reply's size (the flagship's replies are about 20 kB).
+pub const MAX_REPLY_BYTES: usize = 16 << 20;
 
 fn is_timeout(e: &std::io::Error) -> bool {
     matches!(e.kind(), ErrorKind::WouldBlock | ErrorKind::TimedOut)
@@ -36,7 +40,14 @@ impl TcpClient {
             .to_socket_addrs()?
             .next()
             .ok_or_else(|| Error::Input("the address resolves to nothing".into()))?;
-        Ok(TcpClient { server, timeout, manifest: None, session: None })
+        Ok(TcpClient { server, timeout, max_reply: MAX_REPLY_BYTES, manifest: None, session: None })
+    }
+
+    /// The same client refusing replies longer than `n` bytes (default `MAX_REPLY_BYTES`), which
+    /// it stops reading there.
+    pub fn with_max_reply_bytes(mut self, n: usize) -> TcpClient {
+        self.max_reply = n.max(1);
+        self
     }
 
     /// The same client signing every request with the server's key (its `--key` file, read with
@@ -74,10 +85,14 @@ impl TcpClient {
                 session.lock().unwrap_or_else(|e| e.into_inner()).epoch = got.epoch;
                 Ok(plain)
             }
-            _ => Err(Error::Protocol(format!(
-                "reply without a valid tag for this request: {}",
-                raw.chars().take(200).collect::<String>()
-            ))),
+            _ => {
+                // not the server's answer; an error reply among them is said, not believed
+                let claim = serde_json::from_str::<Value>(&raw).ok().and_then(|d| match protocol::check_json_error(&d) {
+                    Err(Error::Server { code, message }) => Some((code, message)),
+                    _ => None,
+                });
+                Err(Error::Authentication { claim })
+            }
         }
     }
 
@@ -115,7 +130,12 @@ impl TcpClient {
             s.set_read_timeout(Some(left()?))?;
             match s.read(&mut buf) {
                 Ok(0) => break,
-                Ok(n) => out.extend_from_slice(&buf[..n]),
+                Ok(n) => {
+                    out.extend_from_slice(&buf[..n]);
+                    if out.len() > self.max_reply {
+                        return Err(Error::Protocol(format!("reply longer than {} bytes, refused", self.max_reply)));
+                    }
+                }
                 Err(e) if e.kind() == ErrorKind::Interrupted => continue,
                 Err(e) => return Err(wrap(e)),
             }
@@ -126,12 +146,13 @@ impl TcpClient {
     /// Ping: the server echoes `n`.
     pub fn ping(&self, n: i32) -> Result<i32> {
         let text = self.call(&format!("{{\"Ping\":{}}}", n))?;
-        let d: Value = serde_json::from_str(&text).map_err(|e| Error::Protocol(format!("reply is not JSON: {}", e)))?;
+        let d: Value = protocol::parse_json_reply(&text)?;
         protocol::check_json_error(&d)?;
         d.get("Pong")
             .and_then(Value::as_i64)
             .and_then(|v| i32::try_from(v).ok())
-            .ok_or_else(|| Error::Protocol(format!("expected {{\"Pong\": n}}, got {}", text)))
+            .filter(|&v| v == n)
+            .ok_or_else(|| Error::Protocol(format!("expected {{\"Pong\": {}}}, got {}", n, text)))
     }
 
     /// Ask the server to exit (refused by a server started with --no-kill).
@@ -140,7 +161,7 @@ impl TcpClient {
         if text.is_empty() {
             return Ok(());
         }
-        let d: Value = serde_json::from_str(&text).map_err(|e| Error::Protocol(format!("reply is not JSON: {}", e)))?;
+        let d: Value = protocol::parse_json_reply(&text)?;
         protocol::check_json_error(&d)?;
         Err(Error::Protocol(format!("unexpected reply to Kill: {}", text)))
     }
