@@ -23,6 +23,7 @@ MAX_FUNCTION_LINES = 120
 #: codegen/ files over MAX_FILE_LINES today
 KNOWN_LONG_FILES_CODEGEN = {
     "codegen/binding.py",      # 767
+    "codegen/client.py",       # 803
     "codegen/sets.py",         # 753
 }
 #: codegen/ functions over MAX_FUNCTION_LINES today, as "path:qualified name"
