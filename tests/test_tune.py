@@ -384,6 +384,7 @@ def test_ask_tell_loop_against_an_in_process_executor(gen, desc, tmp_path):
     cfg = TuneConfig(scenarios=["cylinder"], out=tmp_path, trials=3, max_time_s=12.0)
     battery = read_battery(cfg.scenarios, max_time_s=cfg.max_time_s)
     space = load_space(desc)
+    space.fixed["setting.time_budget_ms"] = 0.0   # no time budget: the verdicts do not depend on the load
     lines = []
     study = open_study(tmp_path, space, _study_meta(space, battery, cfg), cfg.seed, say=lines.append)
     ex = InProcess()
@@ -393,7 +394,8 @@ def test_ask_tell_loop_against_an_in_process_executor(gen, desc, tmp_path):
     assert states == ["COMPLETE", "FAIL", "COMPLETE"], states
     assert study.trials[1].user_attrs["error"] == "RuntimeError: worker lost"
     assert study.trials[0].user_attrs["role"] == "default" and study.trials[0].user_attrs["feasible"]
-    assert any(s.startswith("[1/3] trial 0 on local:") for s in lines), lines
+    assert all(t.user_attrs["time_bound_fraction"] == 0.0 for t in study.trials if t.state.name == "COMPLETE")
+    assert any(s.startswith(f"[{n}/3] trial 0 on local:") for n in (1, 2) for s in lines), lines
     assert any(s.startswith("trial 1 failed: RuntimeError: worker lost") for s in lines), lines
     rows, best, default, files = write_outputs(tmp_path, study, space, desc)
     assert len(rows) == 3 and default["number"] == 0 and best is not None and best["state"] == "COMPLETE"
