@@ -149,10 +149,11 @@ class SolverSettings:
 #: The defaults of a :class:`codegen.Nlp`, where they differ from an OCP's: a plain NLP is solved
 #: once, not every sampling period, so there is no time budget, the stop tests ask for six digits
 #: (inner residual and constraint violation 1e-6) and the iteration caps are the bound that ends a
-#: solve instead of the clock. ``nlp.settings(...)`` overrides any of them. (The first penalty stays
-#: the flagship's 1e3: 10 keeps HS071, HS100 and HS113 from running off, but today's Converged test
-#: then passes HS023, HS024 and HS037 at points that are not stationary.)
+#: solve instead of the clock. ``nlp.settings(...)`` overrides any of them. The first penalty is
+#: chosen per group from the cost and the violation at the start (``initial_penalty_rule="auto"``):
+#: the flagship's fixed 1e3 runs HS071, HS100 and HS113 off.
 NLP_DEFAULTS: Dict[str, Any] = {
+    "initial_penalty_rule": "auto",
     "time_budget_ms": 0.0,
     "tolerance": 1e-6,
     "constraint_tolerance": 1e-6,

@@ -31,29 +31,22 @@ SETTINGS = {
     "accuracy": hs.ACCURACY_SETTINGS,
 }
 
-#: where the solver falls short of the issue's targets today, measured on main 9b1a91f (the NLP
-#: defaults: first penalty 10, tolerances 1e-6, no budget) and on the solver branch's head (ff4c0c0,
-#: KKT-based Converged, run-off status): the union, so that the test passes on both and a problem
-#: that reaches the target shows as XPASS (then remove its name)
+#: where the solver falls short of the issue's targets today (the NLP defaults: first penalty by
+#: the start's cost and violation, tolerances 1e-6, no budget; KKT-based Converged): a problem that
+#: reaches the target shows as XPASS (then remove its name). No false Converged under any setting.
 TODAY = {
-    # status Converged at a point from which IPOPT lowers the cost by more than 1e-4: hs023, hs024,
-    # hs037, hs044 on main; hs003, hs038 on the solver's head with the tolerance 1e-3 of OCPs
-    "false_converged:default": {"hs003", "hs023", "hs024", "hs037", "hs038", "hs044"},
-    "false_converged:default_no_budget": {"hs003", "hs023", "hs024", "hs037", "hs038", "hs044"},
-    "false_converged:accuracy": {"hs023", "hs024", "hs037", "hs044", "hs106"},
-    # not solved with the accuracy settings: false Converged on main (hs023, hs024, hs037, hs044);
-    # "infeasible" verdicts on main (hs066, hs083, hs116); out of iterations on both (the badly
-    # scaled hs095, hs106, and hs066, hs116 on the solver's head); other KKT points than IPOPT's on
-    # the solver's head (hs015 at 360.38, hs016 at 23.14: IPOPT from there does not lower them);
-    # with the first penalty 1e3 of main 9fb1b50: run-offs (hs026, hs100, hs113), hs071 "infeasible",
-    # and hs106 false Converged
-    "solved:accuracy": {"hs015", "hs016", "hs023", "hs024", "hs026", "hs037", "hs044", "hs066", "hs071",
-                        "hs083", "hs095", "hs100", "hs106", "hs113", "hs116"},
+    "false_converged:default": set(),
+    "false_converged:default_no_budget": set(),
+    "false_converged:accuracy": set(),
+    # not solved with the accuracy settings: other KKT points than IPOPT's (hs015 at 360.38, hs016
+    # at 23.14: IPOPT from there does not lower them); out of iterations (hs066, hs116, and the badly
+    # scaled hs106, which needs the variables scaled, not only the constraints); hs014 ends Converged
+    # 1.1e-6 below f* with a violation of 7.9e-7, inside the 1e-6 constraint tolerance
+    "solved:accuracy": {"hs014", "hs015", "hs016", "hs066", "hs106", "hs116"},
 }
-#: solved counts reached today (accuracy: 49 on main 9fb1b50, first penalty 1e3; 54 on main 9b1a91f,
-#: first penalty 10; 59 with the solver's head 3a301c2 merged): floors that a regression breaks
-FLOOR_ACCURACY = 49
-FLOOR_DEFAULT_NO_BUDGET = 49
+#: solved counts reached today (56 of 62 in both runs): floors that a regression breaks
+FLOOR_ACCURACY = 56
+FLOOR_DEFAULT_NO_BUDGET = 56
 
 #: IPOPT from the published start stops at another local minimum than f* (checked below)
 IPOPT_LOCAL = {"hs002": 4.941229, "hs044": -13.0, "hs108": -0.6749814}
