@@ -231,6 +231,23 @@ class ObjectReport:
     stored: List[str] = field(default_factory=list)  #: put into the cache afterwards
 
 
+def _copy_atomic(src: Path, dst: Path) -> bool:
+    """Copy ``src`` to ``dst`` through a temporary name and a rename, so that a reader never
+    sees half a file and concurrent writers of one name are safe; False when it cannot."""
+    tmp = dst.with_name(f".{dst.name}.{os.getpid()}.{threading.get_ident()}.tmp")
+    try:
+        dst.parent.mkdir(parents=True, exist_ok=True)
+        shutil.copyfile(src, tmp)
+        os.replace(tmp, dst)
+        return True
+    except OSError:
+        try:
+            tmp.unlink()
+        except OSError:
+            pass
+        return False
+
+
 class ObjectCache:
     """Compiled objects by key under ``root/objects`` (see the module's docstring)."""
 
@@ -243,35 +260,17 @@ class ObjectCache:
     def fetch(self, key: str, dest: Path) -> bool:
         """Copy the object of ``key`` to ``dest`` (atomically); False on a miss."""
         src = self._path(key)
-        tmp = dest.with_name(f".{dest.name}.{os.getpid()}.{threading.get_ident()}.tmp")
-        try:
-            dest.parent.mkdir(parents=True, exist_ok=True)
-            shutil.copyfile(src, tmp)
-            os.replace(tmp, dest)
-            os.utime(src)  # recently used
-            return True
-        except OSError:
-            try:
-                tmp.unlink()
-            except OSError:
-                pass
+        if not _copy_atomic(src, dest):
             return False
+        try:
+            os.utime(src)  # recently used
+        except OSError:
+            pass
+        return True
 
     def store(self, key: str, obj: Path) -> bool:
         """Put ``obj`` in the cache under ``key``; False when the cache cannot be written."""
-        dst = self._path(key)
-        tmp = dst.with_name(f".{key}.{os.getpid()}.{threading.get_ident()}.tmp")
-        try:
-            dst.parent.mkdir(parents=True, exist_ok=True)
-            shutil.copyfile(obj, tmp)
-            os.replace(tmp, dst)
-            return True
-        except OSError:
-            try:
-                tmp.unlink()
-            except OSError:
-                pass
-            return False
+        return _copy_atomic(obj, self._path(key))
 
     def prune(self, max_bytes: int = CACHE_MAX_BYTES) -> None:
         """Drop the least recently used objects until the cache holds at most ``max_bytes``."""
