@@ -29,7 +29,9 @@ from .buildcache import (ObjectCache, ObjectReport, cache_dir, compile_commands,
                          prefill, store_after)
 from .describe import build_fingerprint, library_description
 from .errors import BuildError, ProblemError
-from .problem import FinalProblem, Problem
+from .kernels import KernelPlan
+from .lowering import LoweredProblem
+from .problem import Problem
 from .sets import c_double
 
 if TYPE_CHECKING:
@@ -133,7 +135,7 @@ def rate_chain_scratch(n: int) -> int:
     return 2 * (2 * n + 4) * 4 + 3 * n if n > 0 else 0
 
 
-def parameter_names(fp: FinalProblem) -> List[str]:
+def parameter_names(fp: LoweredProblem) -> List[str]:
     """Per entry of p, how messages name it: "x0[3]", "circles slot 2 (r)"."""
     names: List[str] = []
     for b in fp.blocks:
@@ -162,7 +164,7 @@ class Log:
             print(f"  {what:<44s} {dt * 1000:8.1f} ms", flush=True)
 
 
-def _manifest(fp: FinalProblem, s, work_doubles: int, extra: Dict) -> Dict:
+def _manifest(fp: LoweredProblem, s, work_doubles: int, extra: Dict) -> Dict:
     blocks = []
     for b in fp.blocks:
         d = {"name": b.name, "offset": b.offset, "size": b.size, "kind": b.kind}
@@ -186,7 +188,7 @@ def _manifest(fp: FinalProblem, s, work_doubles: int, extra: Dict) -> Dict:
         blocks.append(d)
     return {
         "name": fp.name,
-        "form": fp.src.form,
+        "form": fp.form,
         "codegen_version": __version__,
         "source_fingerprint": source_fingerprint(),
         "casadi_version": ca.__version__,
@@ -194,14 +196,13 @@ def _manifest(fp: FinalProblem, s, work_doubles: int, extra: Dict) -> Dict:
         "nz": fp.nz, "np": fp.np, "nh": fp.nh, "nh_stage": fp.nh_stage,
         "ny": fp.nh if s.outer_method == "alm" else 0,
         "parameters": blocks,
-        "x0_block": fp.src._x0_block, "uprev_block": fp.src._uprev_block,
+        "x0_block": fp.x0_block, "uprev_block": fp.uprev_block,
         "groups": fp.group_names,
-        "constraints_per_stage": [{k: v for k, v in c.items() if not k.startswith("_")}
-                                  for c in fp.constraint_layout],
+        "constraints_per_stage": [c.manifest() for c in fp.constraint_layout],
         "u_min": fp.lower, "u_max": fp.upper,
-        "rate_chains": [{"input": i, "max_rate": r, "group": fp.group_names[g]}
-                        for i, (r, g) in sorted(fp.rate_chains.items())],
-        "input_sets": [{"inputs": c["inputs"], "set": c["set"].as_dict()} for c in fp.input_sets],
+        "rate_chains": [{"input": c.input, "max_rate": c.rate, "group": fp.group_names[c.group]}
+                        for c in fp.rate_chains],
+        "input_sets": [{"inputs": list(c.inputs), "set": c.set.as_dict()} for c in fp.input_sets],
         "stage_kernels": fp.stage_classes,
         "initial_guess": fp.initial_guess,
         "settings": s.as_dict(),
@@ -224,7 +225,7 @@ def _out(out: Union[str, Path], out_dir: Union[str, Path, None], fn: str) -> Uni
     return out_dir
 
 
-def generate(problem: Union[Problem, "Nlp", FinalProblem], out: Union[str, Path] = "generated",
+def generate(problem: Union[Problem, "Nlp", LoweredProblem], out: Union[str, Path] = "generated",
              instances: Optional[Sequence[Sequence[float]]] = None, verbose: bool = False,
              log: Optional[Log] = None, *, out_dir: Union[str, Path, None] = None) -> Path:
     """Write ``out/<name>/``: CasADi kernels, glue, Makefile, runtime copy, manifest.
@@ -242,11 +243,11 @@ def generate(problem: Union[Problem, "Nlp", FinalProblem], out: Union[str, Path]
     return folder
 
 
-def _checked(problem: Union[Problem, "Nlp", FinalProblem], instances: Optional[Sequence[Sequence[float]]],
-             log: Log) -> "tuple[FinalProblem, Dict, Sequence[Sequence[float]]]":
+def _checked(problem: Union[Problem, "Nlp", LoweredProblem], instances: Optional[Sequence[Sequence[float]]],
+             log: Log) -> "tuple[LoweredProblem, Dict, Sequence[Sequence[float]]]":
     """generate()'s checks, before anything is written (the folder's lock file included)."""
     t = time.perf_counter()
-    fp = problem if isinstance(problem, FinalProblem) else problem.finalize()
+    fp = problem if isinstance(problem, LoweredProblem) else problem.finalize()
     funcs = fp.functions()
     log.step("checked the problem, built CasADi functions", t)
     if instances is None:
@@ -256,14 +257,14 @@ def _checked(problem: Union[Problem, "Nlp", FinalProblem], instances: Optional[S
     return fp, funcs, instances
 
 
-def _check_instances(fp: FinalProblem, instances: Optional[Sequence[Sequence[float]]]) -> None:
+def _check_instances(fp: LoweredProblem, instances: Optional[Sequence[Sequence[float]]]) -> None:
     """Each self-test instance has the problem's number of parameters."""
     for i, p in enumerate(instances or []):
         if len(p) != fp.np:
             raise ProblemError(f"instances[{i}]: expected {fp.np} parameters, got {len(p)}")
 
 
-def _write_folder(fp: FinalProblem, folder: Path, funcs: Dict, instances: Sequence[Sequence[float]],
+def _write_folder(fp: LoweredProblem, folder: Path, funcs: Dict, instances: Sequence[Sequence[float]],
                   log: Log) -> None:
     """generate()'s writing steps, under the folder's build lock."""
     s = fp.settings
@@ -300,12 +301,12 @@ def _write_folder(fp: FinalProblem, folder: Path, funcs: Dict, instances: Sequen
     # user's (an interpolant, ...) uses the entries after its own inputs for the call
     sz_arg = max([8] + [int(f.sz_arg()) for f in funcs.values()])
     sz_res = max([5] + [int(f.sz_res()) for f in funcs.values()])
-    csets = [{"index": j, "offset": c["offset"], "count": c["count"], "eq": c["kind"] == "eq",
-              "label": c["label"], "bbox": c.get("bbox_offset", -1), "pos": c.get("position", [0, 0]),
-              "base": c.get("base_offset", -1), "measure": bool(c.get("measure")),
-              "soft": "soft" in c, "l1": [c_float(v) for v in c.get("soft", {}).get("l1", [])],
-              "l2": [c_float(v) for v in c.get("soft", {}).get("l2", [])],
-              "group": fp.group_names.index(c["group"])} for j, c in enumerate(fp.constraint_layout)]
+    csets = [{"index": j, "offset": c.offset, "count": c.count, "eq": c.kind == "eq", "label": c.label,
+              "bbox": c.box.offset if c.box else -1, "pos": list(c.box.position) if c.box else [0, 0],
+              "base": c.base_offset if c.base_offset is not None else -1, "measure": c.measured,
+              "soft": c.soft is not None, "l1": [c_float(v) for v in c.soft.l1] if c.soft else [],
+              "l2": [c_float(v) for v in c.soft.l2] if c.soft else [],
+              "group": c.group_index} for j, c in enumerate(fp.constraint_layout)]
     log.step("CasADi code generation (per-stage kernels)", t)
 
     t = time.perf_counter()
@@ -339,7 +340,7 @@ def _write_folder(fp: FinalProblem, folder: Path, funcs: Dict, instances: Sequen
         instances=[[c_float(v) for v in p] for p in instances],
         runtime_sources=[f"runtime/{n}" for n in CORE_RUNTIME],
         server_sources=server_sources,
-        rate_chains=[{"input": i, "rate": c_float(r), "group": g} for i, (r, g) in sorted(fp.rate_chains.items())],
+        rate_chains=[{"input": c.input, "rate": c_float(c.rate), "group": c.group} for c in fp.rate_chains],
         chain_scratch=rate_chain_scratch(fp.N) if fp.rate_chains else 0,
         has_p_bounds=fp.has_p_bounds,
         p_lower=[c_float(v) for v in fp.p_lower] or ["0"], p_upper=[c_float(v) for v in fp.p_upper] or ["0"],
@@ -349,20 +350,21 @@ def _write_folder(fp: FinalProblem, folder: Path, funcs: Dict, instances: Sequen
     # per kernel family, the C that calls stage k's kernel: the kernel itself, or its entry in a
     # per-stage table when stages differ
     kern, tables = {}, []
-    for fam, (variants, of) in fp.kernel_families.items():
-        if len(variants) == 1:
-            kern[fam] = f"{fp.name}_{fam}"
+    for fam in fp.plan.families:
+        if len(fam.variants) == 1:
+            kern[fam.name] = f"{fp.name}_{fam.name}"
         else:
-            kern[fam] = f"{fp.name}_{fam}_tab[k]"
-            tables.append({"family": fam, "names": [f"{fp.name}_{fam}_v{m}" for m in of]})
+            kern[fam.name] = f"{fp.name}_{fam.name}_tab[k]"
+            tables.append({"family": fam.name, "names": [f"{fp.name}_{fam.kernel(k)}" for k in range(fp.N)]})
     sets_ctx = []
     for j, c in enumerate(fp.input_sets):
-        idx = c["inputs"]
+        idx = list(c.inputs)
         contiguous = idx == list(range(idx[0], idx[0] + len(idx)))
-        decl, stmt = c["set"].c_project(f"u + {idx[0]}" if contiguous else "t", len(idx), f"{fp.name}_set{j}")
+        decl, stmt = c.set.c_project(f"u + {idx[0]}" if contiguous else "t", len(idx), f"{fp.name}_set{j}")
         sets_ctx.append({"inputs": idx, "contiguous": contiguous, "decl": decl, "stmt": stmt})
-    ctx.update(input_sets=sets_ctx, set_inputs=[i for c in fp.input_sets for i in c["inputs"]])
-    ctx.update(kern=kern, kernel_tables=tables, nst=fp.nst, st_gather=fp.st_gather, st_stride=fp.st_stride)
+    ctx.update(input_sets=sets_ctx, set_inputs=[i for c in fp.input_sets for i in c.inputs])
+    ctx.update(kern=kern, kernel_tables=tables, kernel_slots=KernelPlan.c_slots(), nst=fp.nst,
+               st_gather=fp.st_gather, st_stride=fp.st_stride)
     env = _env()
     outputs = {"solver.h.j2": f"{fp.name}_solver.h", "solver.c.j2": f"{fp.name}_solver.c",
                "selftest.c.j2": f"{fp.name}_selftest.c", "Makefile.j2": "Makefile"}
@@ -409,7 +411,7 @@ class _CSettings:
             setattr(self, k, c_float(v) if isinstance(v, float) else v)
 
 
-def default_parameter(fp: FinalProblem) -> List[float]:
+def default_parameter(fp: LoweredProblem) -> List[float]:
     """A parameter vector from the blocks' defaults, obstacle slots padded (unused)."""
     p: List[float] = []
     for b in fp.blocks:
@@ -467,7 +469,7 @@ def compile_folder(folder: Union[str, Path], verbose: bool = False, log: Optiona
     return report
 
 
-def build(problem: Union[Problem, "Nlp", FinalProblem], out: Union[str, Path] = "generated",
+def build(problem: Union[Problem, "Nlp", LoweredProblem], out: Union[str, Path] = "generated",
           instances: Optional[Sequence[Sequence[float]]] = None, verbose: Optional[bool] = None,
           compile: bool = True, *, out_dir: Union[str, Path, None] = None) -> Path:
     """Generate and compile a solver; returns its folder (``out/<name>``).

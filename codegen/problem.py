@@ -18,8 +18,9 @@ from typing import Callable, Dict, List, Optional, Sequence, Tuple, Union
 
 import casadi as ca
 
+from .checking import check
 from .errors import ProblemError
-
+from .lowering import LoweredProblem, lower
 from .obstacles import ObstacleHelpers
 from .settings import SolverSettings
 from .symbols import (BBOX_MARGIN, ConstraintSet, ExprFn, Number, ParameterBlock, Params, Stage,  # noqa: F401
@@ -438,12 +439,9 @@ class Problem(ObstacleHelpers):
         return self
 
     # ------------------------------------------------------------------ checking
-    def finalize(self) -> "FinalProblem":
-        """Check every field and build the per-stage CasADi functions."""
+    def finalize(self) -> LoweredProblem:
+        """Check every field (:func:`~codegen.checking.check`) and lower the problem to its
+        per-stage CasADi expressions and kernel plan (:func:`~codegen.lowering.lower`)."""
         if self._final is None:
-            self._final = FinalProblem(self)
+            self._final = lower(check(self))
         return self._final
-
-
-
-from .lowering import FinalProblem  # noqa: E402  (FinalProblem takes a Problem)

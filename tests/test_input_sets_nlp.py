@@ -67,7 +67,7 @@ def built(tmp_path_factory):
             prob = mass_problem(f"mass_{key}", set_, inputs, *bounds)
             fp = prob.finalize()
             # the set the solver projects onto (with a box: their intersection)
-            st = fp.input_sets[0]["set"] if fp.input_sets else set_.sized(len(inputs), "t")  # a box: the bounds
+            st = fp.input_sets[0].set if fp.input_sets else set_.sized(len(inputs), "t")  # a box: the bounds
             cache[key] = (fp, codegen.load(codegen.build(prob, out)), st)
         return cache[key]
     return get
@@ -164,19 +164,19 @@ def test_sets_with_bounds_compose():
     prob.input_bounds([-5, -5], [5, 5])
     prob.input_set(Ball2(None, 1.5))
     fp = prob.finalize()
-    assert isinstance(fp.input_sets[0]["set"], Ball2)
+    assert isinstance(fp.input_sets[0].set, Ball2)
     prob = _base(nu=3)
     prob.input_bounds([-1, -1, -2], [1, 1, 2])
     prob.input_set(Halfspace([1.0, 1.0], 0.5), inputs=[0, 2])
     fp = prob.finalize()
-    st = fp.input_sets[0]["set"]
+    st = fp.input_sets[0].set
     assert isinstance(st, BoxIntersection) and st.lower == [-1.0, -2.0] and st.upper == [1.0, 2.0]
-    assert fp.initial_guess == [0.0, 0.0, 0.0]
+    assert fp.initial_guess == (0.0, 0.0, 0.0)
     # a ball tangent to the box is not strictly inside: the intersection (exact either way)
     prob = _base()
     prob.input_bounds([-1, -1], [1, 1])
     prob.input_set(Ball2(None, 1.0))
-    assert isinstance(prob.finalize().input_sets[0]["set"], BoxIntersection)
+    assert isinstance(prob.finalize().input_sets[0].set, BoxIntersection)
 
 
 def test_inexact_combinations_refused(tmp_path):
@@ -225,8 +225,8 @@ def test_box_set_intersects_bounds():
     prob.input_bounds([-1, -1], [1, 1])
     prob.input_set(BallInf([0.5, 0.0], 0.8))
     fp = prob.finalize()
-    assert fp.lower == [-0.30000000000000004, -0.8] and fp.upper == [1.0, 0.8]
-    assert fp.input_sets == []
+    assert fp.lower == (-0.30000000000000004, -0.8) and fp.upper == (1.0, 0.8)
+    assert fp.input_sets == ()
 
 
 # ------------------------------------------------------------------ Nlp
@@ -321,7 +321,7 @@ def test_nlp_errors():
         nlp.decision_set(Halfspace([1.0, 0.0], 0.0))
     nlp.decision_set(Rectangle([-0.5, -0.5], [0.5, 2.0]))  # a box with it: their exact intersection
     nlp.cost(lambda z, p: ca.sumsqr(z - ca.DM([3.0, 3.0])))
-    st = nlp.finalize().input_sets[0]["set"]
+    st = nlp.finalize().input_sets[0].set
     assert st.lower == [-0.5, -0.5] and st.upper == [0.5, 2.0] and st.inner.radius == 1.0
 
 

@@ -50,10 +50,10 @@ def test_predicted_constraint_against_numpy(moving_final, uav):
     # whole-horizon CasADi functions, against numpy with the centre (cx, cy) + (k + 1) Ts (vx, vy)
     H = moving_final.horizon_functions()
     per_stage = moving_final.nh_stage
-    labels = [c["label"] for c in moving_final.constraint_layout]
+    labels = [c.label for c in moving_final.constraint_layout]
     circle_sets = [j for j, lab in enumerate(labels) if lab.startswith("circles(circles, moving)")]
     assert len(circle_sets) == 5
-    offsets = [moving_final.constraint_layout[j]["offset"] for j in circle_sets]
+    offsets = [moving_final.constraint_layout[j].offset for j in circle_sets]
     rng = np.random.default_rng(11)
     backoff = uav.FORMULATIONS["default"]["obstacle_backoff"] + uav.MOVING_BACKOFF  # 6 cm
     for _ in range(8):

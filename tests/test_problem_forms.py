@@ -190,9 +190,9 @@ def test_terminal_constraint_and_equality_active_match_ipopt(built):
     _compare(fp, s, inst, 1e-4, check)
     # the terminal entries are only those of x_N: the layout has them at every stage, inactive before
     h = s.evaluate(s.parameter_vector(**inst[0]), np.zeros(fp.nz))[1]
-    c = [c for c in fp.constraint_layout if c["label"] == "terminal_constraints"][0]
+    c = [c for c in fp.constraint_layout if c.label == "terminal_constraints"][0]
     for k in range(N - 1):
-        assert np.all(h[k * fp.nh_stage + c["offset"]:k * fp.nh_stage + c["offset"] + c["count"]] == -1.0)
+        assert np.all(h[k * fp.nh_stage + c.offset:k * fp.nh_stage + c.offset + c.count] == -1.0)
 
 
 def test_stage_index_gives_kernels_per_stage_and_matches_ipopt(built):
@@ -386,7 +386,7 @@ def test_soft_constraints_match_ipopt_with_explicit_slacks(tmp_path):
     mod = import_example("soft")
     prob = mod.make_problem()
     fp = prob.finalize()
-    assert fp.group_names == ["wall"] and fp.constraint_layout[0]["soft"]["l1"] == [mod.L1] * 1
+    assert fp.group_names == ("wall",) and fp.constraint_layout[0].soft.l1 == (mod.L1,) * 1
     s = codegen.load(codegen.build(prob, tmp_path))
     H = fp.horizon_functions()
     z, sg, p = ca.SX.sym("z", fp.nz), ca.SX.sym("sigma", fp.N), ca.SX.sym("p", fp.np)

@@ -299,8 +299,8 @@ def _ipopt_hard(fp, tol=1e-10):
     # sets by their measure (a rectangle's depth: min of its four faces), user constraints by h
     circle = np.zeros(fp.nh_stage, dtype=bool)
     for c in fp.constraint_layout:
-        if c["label"].startswith("circles"):
-            circle[c["offset"]:c["offset"] + c["count"]] = True
+        if c.label.startswith("circles"):
+            circle[c.offset:c.offset + c.count] = True
     circle = np.tile(circle, fp.N)
     hh, mm = H["h"](z, p), H["measure"](z, p)
     cons = ca.vertcat(*[hh[i] if circle[i] else mm[i] for i in range(fp.nh)]) if fp.nh else ca.SX(0, 1)
