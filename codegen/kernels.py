@@ -105,14 +105,17 @@ class KernelPlan:
         return len(self.family("stage_val").variants)
 
     @staticmethod
-    def c_slots() -> List[Tuple[str, List[Tuple[str, int]]]]:
-        """Per kind of kernel, the C names of its argument and result slots and their indices:
-        ``ARG_<KIND>_<INPUT>``, ``RES_<KIND>_<OUTPUT>``."""
-        out = []
+    def c_slots() -> List[Tuple[str, List[str]]]:
+        """The C enum of the kernels' argument and result slots, as (comment, lines of enumerators):
+        ``ARG_STAGE_<INPUT>`` for the inputs every stage kernel begins with, then per kind of
+        kernel ``ARG_<KIND>_<INPUT>`` and ``RES_<KIND>_<OUTPUT>``."""
+        def line(names: Sequence[str]) -> str:
+            return " ".join(f"{n.upper()} = {i}," for i, n in enumerate(names))
+
+        out = [("every stage kernel begins so", [line(f"ARG_STAGE_{n}" for n in STAGE_INPUTS)])]
         for kind, sig in SIGNATURES.items():
-            names = [(f"ARG_{kind}_{n}".upper(), i) for i, n in enumerate(sig.inputs)]
-            names += [(f"RES_{kind}_{n}".upper(), i) for i, n in enumerate(sig.outputs)]
-            out.append((kind, names))
+            out.append((kind, [line(f"ARG_{kind}_{n}" for n in sig.inputs),
+                               line(f"RES_{kind}_{n}" for n in sig.outputs)]))
         return out
 
 
