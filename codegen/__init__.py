@@ -8,8 +8,7 @@ parametric nonlinear MPC, with an in-process binding and socket clients.
     solver = codegen.load(folder)
     result = solver.solve(p, initial_guess=z)
 """
-__version__ = "0.1.0"
-
+from .version import __version__  # noqa: E402
 from .errors import BuildError, CodegenError, ProblemError, SolverError  # noqa: E402
 from .problem import Problem, Stage, pos  # noqa: E402
 from .settings import SolverSettings  # noqa: E402

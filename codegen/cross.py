@@ -162,7 +162,7 @@ WantedBy=multi-user.target
 
 def bundle(folder: Path, target: Target, out: Path) -> Path:
     """A tarball with the target's binaries, the manifest, a README and a systemd unit."""
-    from . import __version__
+    from .version import __version__
     folder = Path(folder)
     bdir = build_target(folder, target)
     name = folder.name

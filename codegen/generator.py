@@ -24,7 +24,6 @@ from typing import TYPE_CHECKING, Dict, List, Optional, Sequence, Union
 import casadi as ca
 import jinja2
 
-from . import __version__
 from .buildcache import (ObjectCache, ObjectReport, cache_dir, compile_commands, compiled_by, folder_lock,
                          prefill, store_after)
 from .describe import build_fingerprint, library_description
@@ -33,6 +32,7 @@ from .kernels import KernelPlan
 from .lowering import LoweredProblem
 from .problem import Problem
 from .sets import c_double
+from .version import __version__
 
 if TYPE_CHECKING:
     from .nlp import Nlp

@@ -29,9 +29,7 @@ KNOWN_LONG_FILES_CODEGEN = {
 #: codegen/ functions over MAX_FUNCTION_LINES today, as "path:qualified name"
 KNOWN_LONG_FUNCTIONS_CODEGEN: set[str] = set()
 #: import circles among codegen/ modules today, each as the set of its modules
-KNOWN_CIRCLES_CODEGEN: list[frozenset[str]] = [
-    frozenset({"codegen", "codegen.generator"}),     # generator.py: from . import __version__
-]
+KNOWN_CIRCLES_CODEGEN: list[frozenset[str]] = []
 
 
 def _module_name(path: Path) -> str:
