@@ -61,7 +61,7 @@ class CheckedSet:
     bbox_offset: Optional[int]
 
 
-@dataclass(frozen=True, eq=False)
+@dataclass(frozen=True, eq=False, repr=False)
 class ProblemLayout:
     """What a checked problem and a lowered one share: sizes, parameter blocks, input bounds and
     sets, rate chains, groups, settings."""
@@ -91,12 +91,16 @@ class ProblemLayout:
     p_upper: Tuple[float, ...]
     has_p_bounds: bool
 
+    def __repr__(self) -> str:
+        return (f"{type(self).__name__}({self.name!r}, form={self.form!r}, nx={self.nx}, nu={self.nu}, "
+                f"N={self.N}, np={self.np}, groups={list(self.group_names)})")
+
     def layout_fields(self) -> Dict[str, object]:
         """The fields of this class, by name (to build a later stage from)."""
         return {k: getattr(self, k) for k in ProblemLayout.__dataclass_fields__}
 
 
-@dataclass(frozen=True, eq=False)
+@dataclass(frozen=True, eq=False, repr=False)
 class CheckedProblem(ProblemLayout):
     """A problem whose fields are checked, with the user's callbacks not yet evaluated."""
 

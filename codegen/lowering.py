@@ -220,7 +220,7 @@ class Symbols:
         return Stage(s["x"], s["u"], s["u_prev"], s["x_next"], self.params, k=k, k_symbol=self.k, horizon=N)
 
 
-@dataclass(frozen=True, eq=False)
+@dataclass(frozen=True, eq=False, repr=False)
 class LoweredProblem(ProblemLayout):
     """A checked problem with its per-stage CasADi expressions and its kernel plan, ready for the
     generator (:meth:`functions`) and for oracles (:meth:`horizon_functions`)."""
