@@ -41,6 +41,12 @@ demo: venv
 test: venv deps
 	$(PY) -m pytest -q tests
 
+# One layer of the tests: make test-codegen|test-runtime|test-server|test-clients|test-sim|test-oracles|test-project
+TEST_LAYERS := $(addprefix test-,codegen runtime server clients sim oracles project)
+.PHONY: $(TEST_LAYERS)
+$(TEST_LAYERS): test-%: venv deps
+	$(PY) -m pytest -q tests/$*
+
 bench: venv
 	$(PY) bench/bench_solver.py
 	$(PY) bench/bench_quality.py
@@ -86,4 +92,4 @@ bench-open: venv
 
 test-open: venv
 	$(PY) -m pip install -q -r bench/open/requirements.txt
-	OPEN_TESTS=1 $(PY) -m pytest -q tests/test_open.py
+	OPEN_TESTS=1 $(PY) -m pytest -q tests/oracles/test_open.py

@@ -1,108 +1,31 @@
-"""Shared fixtures and helpers of the core toolchain's tests.
+"""Shared fixtures of the tests (their helpers are in tests/support/).
 
 * ``uav``: the flagship example module (examples/uav_nav.py), imported by path.
 * ``flagship_folder``: the flagship generated and compiled once per session
   into a temporary folder (never into generated/).
 * ``flagship``: a freshly loaded :class:`codegen.Solver` of that folder for
-  each test (its own memory, default settings, cold warm start).
-* ``cc_compile`` / ``run``: small helpers for the C-level tests.
+  each test (its own memory, default settings, cold warm start);
+* ``server``, ``keyed_server``, ``reference``, ``cases``: the flagship's generated server on free
+  loopback ports (plain and with a key), an in-process solver with its settings, and the request
+  sequences the clients are compared on; ``c_example``, ``go_env``, ``go_cmd``: the C and Go clients;
+* ``server_bin``: the server program around the fake solver, compiled once per session.
 """
 from __future__ import annotations
 
-import importlib.util
 import os
 import shutil
-import subprocess
-import sys
+import tempfile
 from pathlib import Path
-from typing import List, Sequence
+from typing import Dict, List
 
 import numpy as np
 import pytest
 
-ROOT = Path(__file__).resolve().parent.parent
-if str(ROOT) not in sys.path:
-    sys.path.insert(0, str(ROOT))
+from support import cc_compile, flagship_instances, import_example, random_obstacle_instances, run
+from support.fake_server import SERVER_SOURCES, compile_program
+from support.flagship_server import CLIENTS_C, CLIENTS_GO, KEY, Server, go_toolchain, need_cc, takes_budget_option
 
-import codegen  # noqa: E402
-
-EXAMPLES = ROOT / "examples"
-RUNTIME = ROOT / "runtime_c"
-TESTS_C = ROOT / "tests" / "c"
-CC = os.environ.get("CC", "cc")
-#: strict flags every C test is compiled with
-CFLAGS_STRICT = ["-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic"]
-SANITIZE = ["-fsanitize=address,undefined", "-fno-sanitize-recover=all", "-fno-omit-frame-pointer"]
-
-
-def import_example(name: str = "uav_nav"):
-    """Import examples/<name>.py by path, once (cached in sys.modules as examples_<name>)."""
-    key = f"examples_{name}"
-    if key in sys.modules:
-        return sys.modules[key]
-    path = EXAMPLES / f"{name}.py"
-    spec = importlib.util.spec_from_file_location(key, path)
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules[key] = mod
-    spec.loader.exec_module(mod)  # type: ignore[union-attr]
-    return mod
-
-
-def flagship_instances() -> List[List[float]]:
-    """The example's own instances()."""
-    return import_example().instances()
-
-
-def random_obstacle_instances(n: int, seed: int = 7) -> List[List[float]]:
-    """Seeded random flagship instances: circles and segments (vertical ones included)
-    placed in front of the UAV, between it and the goal 6 m ahead on x.
-
-    The UAV starts at (0, 0, 1), hovering or already moving forward; the
-    obstacles sit at 1.2 .. 2.8 m on x, near the straight path.
-    """
-    uav = import_example()
-    rng = np.random.default_rng(seed)
-    out = []
-    for i in range(n):
-        vx = float(rng.choice([0.0, 0.5, 1.0]))
-        x0 = [0.0, float(rng.uniform(-0.2, 0.2)), 1.0, vx, 0.0, 0.0, 0.0, 0.0]
-        goal = [6.0, float(rng.uniform(-0.5, 0.5)), 1.0, 0.0, 0.0, 0.0, 0.0, 0.0]
-        circles, segments = [], []
-        kind = i % 3  # 0: circles, 1: segments, 2: both
-        if kind in (0, 2):
-            for _ in range(int(rng.integers(1, 3))):
-                circles.append([float(rng.uniform(1.2, 2.8)), float(rng.uniform(-0.4, 0.4)),
-                                float(rng.uniform(0.5, 0.8))])
-        if kind in (1, 2):
-            for j in range(int(rng.integers(1, 3))):
-                x1 = float(rng.uniform(1.5, 2.8))
-                if j == 0:
-                    # vertical wall (constant x) reaching across part of the path
-                    y1 = float(rng.uniform(-1.5, -0.6))
-                    y2 = float(rng.uniform(-0.3, 0.3))
-                    segments.append([x1, y1, x1, y2])
-                else:
-                    # slanted segment
-                    y1 = float(rng.uniform(0.3, 0.8))
-                    segments.append([x1, y1, x1 + float(rng.uniform(-0.5, 0.5)), y1 + float(rng.uniform(0.5, 1.5))])
-        out.append(uav.parameter(x0, goal, circles=circles, segments=segments))
-    return out
-
-
-def run(cmd: Sequence[str], cwd=None, timeout: float = 300, env=None) -> subprocess.CompletedProcess:
-    """Run a command and capture its text output (no check)."""
-    return subprocess.run(list(map(str, cmd)), cwd=cwd, capture_output=True, text=True,
-                          timeout=timeout, env=env)
-
-
-def cc_compile(sources: Sequence, out: Path, extra: Sequence[str] = (), include: Sequence = (),
-               libs: Sequence[str] = ("-lm",)) -> Path:
-    """Compile C sources to an executable with the strict flags; fail the test on an error."""
-    cmd = [CC, *CFLAGS_STRICT, *extra, *[f"-I{d}" for d in include], *map(str, sources),
-           "-o", str(out), *libs]
-    r = run(cmd)
-    assert r.returncode == 0, f"compile failed: {' '.join(cmd)}\n{r.stdout}{r.stderr}"
-    return out
+import codegen  # noqa: E402  (support puts the repository on sys.path)
 
 
 @pytest.fixture(scope="session")
@@ -153,3 +76,99 @@ def flagship_paper(flagship_paper_folder) -> codegen.Solver:
 @pytest.fixture(scope="session")
 def have_valgrind() -> bool:
     return shutil.which("valgrind") is not None
+
+
+# ---------------------------------------------------------------- the flagship's server and its clients
+
+@pytest.fixture(scope="module")
+def budget_lifted(flagship_folder) -> bool:
+    """True when the server's time budget can be lifted (then both sides solve without one)."""
+    return takes_budget_option(flagship_folder / "uav_nav_server")
+
+
+@pytest.fixture(scope="module")
+def server(flagship_folder, tmp_path_factory, budget_lifted):
+    exe = flagship_folder / "uav_nav_server"
+    # no stale bound: on a loaded machine a request may wait in the queue longer than 50 ms
+    srv = Server(exe, tmp_path_factory.mktemp("server"),
+                 (["--time-budget-ms", "0"] if budget_lifted else []) + ["--max-queue-ms", "0"])
+    yield srv
+    srv.stop()
+    assert srv.proc.returncode == 0, srv.log.read_text()
+
+
+@pytest.fixture
+def reference(flagship_folder, budget_lifted):
+    """A fresh in-process solver with the server's settings."""
+    s = codegen.load(flagship_folder)
+    if budget_lifted:
+        s.set_settings(time_budget_ms=0)
+    return s
+
+
+@pytest.fixture(scope="module")
+def cases() -> List[Dict]:
+    """(parameter, initial guess, second parameter for the warm-started solve)."""
+    ps = flagship_instances() + random_obstacle_instances(2, seed=11)
+    rng = np.random.default_rng(3)
+    hover = [9.81, 0.0, 0.0] * 40
+    out = []
+    for i, p in enumerate(ps):
+        guess = hover if i % 2 == 0 else list(np.array(hover) + rng.normal(0, 0.2, 120))
+        out.append({"p": [float(v) for v in p], "z0": [float(v) for v in guess],
+                    "p2": [float(v) for v in ps[(i + 1) % len(ps)]]})
+    return out
+
+
+@pytest.fixture(scope="module")
+def c_example(tmp_path_factory) -> Path:
+    need_cc()
+    out = tmp_path_factory.mktemp("c_client") / "mpc_example"
+    return cc_compile([CLIENTS_C / "example.c"], out, extra=["-O2"], include=[CLIENTS_C], libs=())
+
+
+@pytest.fixture(scope="module")
+def go_env(tmp_path_factory) -> Dict[str, str]:
+    go = go_toolchain()
+    if go is None:
+        pytest.skip("the Go toolchain (go) is not installed")
+    gopath = tmp_path_factory.mktemp("gopath")
+    env = dict(os.environ)
+    # the build cache is kept in the system's temporary folder between runs (a cold one takes tens of seconds)
+    env.update(GOPATH=str(gopath), GOCACHE=os.environ.get("MPC_GOCACHE", str(Path(tempfile.gettempdir()) / "mpcclient-gocache")),
+               GOFLAGS="-mod=mod", GOPROXY="off", GOTOOLCHAIN="local", CGO_ENABLED="0", GO=go)
+    return env
+
+
+@pytest.fixture(scope="module")
+def go_cmd(go_env, tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("go_bin") / "mpcsolve"
+    r = run([go_env["GO"], "build", "-o", out, "./cmd/mpcsolve"], cwd=CLIENTS_GO, env=go_env, timeout=300)
+    assert r.returncode == 0, r.stdout + r.stderr
+    return out
+
+
+@pytest.fixture(scope="module")
+def keyed_server(flagship_folder, tmp_path_factory, budget_lifted):
+    """The flagship server started with --key (the key 00 01 .. 1f)."""
+    d = tmp_path_factory.mktemp("keyed")
+    key_file = d / "uav.key"
+    key_file.write_text(KEY.hex() + "\n")
+    srv = Server(flagship_folder / "uav_nav_server", d,
+                 ["--key", str(key_file)] + (["--time-budget-ms", "0"] if budget_lifted else []) + ["--max-queue-ms", "0"])
+    srv.key_file = key_file
+    yield srv
+    srv.stop()
+    assert srv.proc.returncode == 0, srv.log.read_text()
+
+
+# ---------------------------------------------------------------- the fake server
+
+
+@pytest.fixture(scope="session")
+def server_bin(tmp_path_factory) -> Path:
+    """The server program around the fake solver (tests/c/fake_solver.c), with sanitizers when
+    they link, compiled once for every server test."""
+    exe = tmp_path_factory.mktemp("fake_server") / "fake_server"
+    compile_program(exe, SERVER_SOURCES)
+    return exe

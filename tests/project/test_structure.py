@@ -1,0 +1,261 @@
+"""The shape of the Python code in codegen/ and sim/, read with `ast` (nothing is imported):
+
+- no import circle among the project's modules (imports inside functions count; imports under
+  ``if TYPE_CHECKING:`` do not, they never run);
+- no file over 700 lines;
+- no function over 120 lines.
+
+sim/ meets all three. codegen/ is checked against a list of today's known offenders: a new one
+fails, a fixed one only needs its entry removed (the list can only shrink).
+"""
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+import pytest
+
+from support import ROOT
+
+PACKAGES = ("codegen", "sim")
+MAX_FILE_LINES = 700
+MAX_FUNCTION_LINES = 120
+
+#: codegen/ files over MAX_FILE_LINES today
+KNOWN_LONG_FILES_CODEGEN = {
+    "codegen/binding.py",      # 767
+    "codegen/client.py",       # 803
+    "codegen/sets.py",         # 753
+}
+#: codegen/ functions over MAX_FUNCTION_LINES today, as "path:qualified name"
+KNOWN_LONG_FUNCTIONS_CODEGEN = {
+    "codegen/lowering.py:FinalProblem.__init__",     # 298
+}
+#: import circles among codegen/ modules today, each as the set of its modules
+KNOWN_CIRCLES_CODEGEN: list[frozenset[str]] = [
+    frozenset({"codegen", "codegen.generator"}),     # generator.py: from . import __version__
+]
+
+
+def _module_name(path: Path) -> str:
+    parts = list(path.relative_to(ROOT).with_suffix("").parts)
+    if parts[-1] == "__init__":
+        parts.pop()
+    return ".".join(parts)
+
+
+def _files() -> dict[str, Path]:
+    """Module name -> file of every Python file under the packages."""
+    out = {}
+    for pkg in PACKAGES:
+        for p in sorted((ROOT / pkg).rglob("*.py")):
+            out[_module_name(p)] = p
+    return out
+
+
+def _is_type_checking(node: ast.If) -> bool:
+    t = node.test
+    return (isinstance(t, ast.Name) and t.id == "TYPE_CHECKING") or (
+        isinstance(t, ast.Attribute) and t.attr == "TYPE_CHECKING")
+
+
+def _imports(tree: ast.AST) -> list[ast.Import | ast.ImportFrom]:
+    """Every import statement that can run, at any depth."""
+    found: list[ast.Import | ast.ImportFrom] = []
+
+    def visit(node: ast.AST) -> None:
+        if isinstance(node, ast.If) and _is_type_checking(node):
+            for child in node.orelse:
+                visit(child)
+            return
+        if isinstance(node, (ast.Import, ast.ImportFrom)):
+            found.append(node)
+        for child in ast.iter_child_nodes(node):
+            visit(child)
+
+    visit(tree)
+    return found
+
+
+def import_graph() -> dict[str, set[str]]:
+    """Module -> the project modules it imports (the deepest module an import names)."""
+    files = _files()
+    graph: dict[str, set[str]] = {m: set() for m in files}
+    for mod, path in files.items():
+        package = mod if path.name == "__init__.py" else mod.rpartition(".")[0]
+        for node in _imports(ast.parse(path.read_text(), str(path))):
+            if isinstance(node, ast.Import):
+                targets = [a.name for a in node.names]
+            else:
+                if node.level:
+                    base_parts = package.split(".")
+                    base_parts = base_parts[:len(base_parts) - (node.level - 1)]
+                    base = ".".join(base_parts + ([node.module] if node.module else []))
+                else:
+                    base = node.module or ""
+                targets = [f"{base}.{a.name}" if f"{base}.{a.name}" in files else base for a in node.names]
+            for t in targets:
+                while t and t not in files:       # `import codegen.x.y` names module codegen.x.y or a parent
+                    t = t.rpartition(".")[0]
+                if t and t != mod:
+                    graph[mod].add(t)
+    return graph
+
+
+def circles(graph: dict[str, set[str]]) -> list[frozenset[str]]:
+    """The strongly connected components with more than one module (Tarjan)."""
+    index: dict[str, int] = {}
+    low: dict[str, int] = {}
+    stack: list[str] = []
+    on: set[str] = set()
+    out: list[frozenset[str]] = []
+    counter = [0]
+
+    def strong(v: str) -> None:
+        index[v] = low[v] = counter[0]
+        counter[0] += 1
+        stack.append(v)
+        on.add(v)
+        for w in sorted(graph[v]):
+            if w not in index:
+                strong(w)
+                low[v] = min(low[v], low[w])
+            elif w in on:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            comp = set()
+            while True:
+                w = stack.pop()
+                on.discard(w)
+                comp.add(w)
+                if w == v:
+                    break
+            if len(comp) > 1:
+                out.append(frozenset(comp))
+
+    for v in sorted(graph):
+        if v not in index:
+            strong(v)
+    return out
+
+
+def long_files() -> dict[str, int]:
+    """Repository-relative path -> line count of every file over MAX_FILE_LINES."""
+    out = {}
+    for path in _files().values():
+        n = len(path.read_text().splitlines())
+        if n > MAX_FILE_LINES:
+            out[str(path.relative_to(ROOT))] = n
+    return out
+
+
+def long_functions() -> dict[str, int]:
+    """"path:Class.function" -> line count of every function over MAX_FUNCTION_LINES."""
+    out = {}
+    for path in _files().values():
+        rel = str(path.relative_to(ROOT))
+
+        def visit(node: ast.AST, prefix: str) -> None:
+            for child in ast.iter_child_nodes(node):
+                if isinstance(child, (ast.FunctionDef, ast.AsyncFunctionDef)):
+                    n = child.end_lineno - child.lineno + 1
+                    if n > MAX_FUNCTION_LINES:
+                        out[f"{rel}:{prefix}{child.name}"] = n
+                    visit(child, f"{prefix}{child.name}.")
+                elif isinstance(child, ast.ClassDef):
+                    visit(child, f"{prefix}{child.name}.")
+                else:
+                    visit(child, prefix)
+
+        visit(ast.parse(path.read_text(), rel), "")
+    return out
+
+
+def _in(pkg: str, name: str) -> bool:
+    return name == pkg or name.startswith(pkg + ".") or name.startswith(pkg + "/")
+
+
+# ------------------------------------------------------------------------ the checker itself
+def test_the_checks_see_a_circle_a_long_function_and_function_level_imports(tmp_path, monkeypatch):
+    """The checks find what they look for: a circle made by an import inside a function, one
+    through ``from . import``, a TYPE_CHECKING import left out, a 121-line function."""
+    pkg = tmp_path / "sim"
+    (pkg / "sub").mkdir(parents=True)
+    (tmp_path / "codegen").mkdir()
+    (tmp_path / "codegen" / "__init__.py").write_text("")
+    (pkg / "__init__.py").write_text("")
+    (pkg / "a.py").write_text("def f():\n    from .b import g\n    return g\n")
+    (pkg / "b.py").write_text("from . import a\ng = 1\n")
+    (pkg / "c.py").write_text("from typing import TYPE_CHECKING\nif TYPE_CHECKING:\n    from .d import x\n")
+    (pkg / "d.py").write_text("from sim.c import TYPE_CHECKING\n")
+    (pkg / "sub" / "__init__.py").write_text("from ..a import f\n")
+    (pkg / "e.py").write_text("def long():\n" + "    x = 1\n" * 120)
+    monkeypatch.setitem(globals(), "ROOT", tmp_path)
+    g = import_graph()
+    assert g["sim.a"] == {"sim.b"} and g["sim.b"] == {"sim.a"}
+    assert g["sim.c"] == set() and g["sim.d"] == {"sim.c"} and g["sim.sub"] == {"sim.a"}
+    assert circles(g) == [frozenset({"sim.a", "sim.b"})]
+    assert long_functions() == {"sim/e.py:long": 121}
+    assert long_files() == {}
+
+
+# ------------------------------------------------------------------------------------- sim/
+def test_sim_has_no_import_circle():
+    found = [sorted(c) for c in circles(import_graph()) if any(_in("sim", m) for m in c)]
+    assert found == [], f"import circles through sim/: {found}"
+
+
+def test_sim_files_at_most_700_lines():
+    found = {p: n for p, n in long_files().items() if _in("sim", p)}
+    assert found == {}, f"sim/ files over {MAX_FILE_LINES} lines: {found}"
+
+
+def test_sim_functions_at_most_120_lines():
+    found = {f: n for f, n in long_functions().items() if _in("sim", f)}
+    assert found == {}, f"sim/ functions over {MAX_FUNCTION_LINES} lines: {found}"
+
+
+def test_sim_tune_package_by_who_runs_what():
+    """What a worker runs (sim.tune.trial) and the search space import nothing of the study, the
+    report or the command; the trial imports no Optuna, not even inside a function."""
+    g = import_graph()
+    for mod in ("sim.tune.space", "sim.tune.trial"):
+        assert not {"sim.tune.study", "sim.tune.report", "sim.tune.cli", "sim.tune"} & g[mod], (mod, g[mod])
+    tree = ast.parse(_files()["sim.tune.trial"].read_text())
+    top = {a.name.split(".")[0] for n in _imports(tree) if isinstance(n, ast.Import) for a in n.names}
+    top |= {(n.module or "").split(".")[0] for n in _imports(tree) if isinstance(n, ast.ImportFrom) and not n.level}
+    assert "optuna" not in top and "numpy" in top
+
+
+# --------------------------------------------------------------------------------- codegen/
+def test_codegen_no_new_import_circle():
+    found = [c for c in circles(import_graph()) if all(_in("codegen", m) for m in c)]
+    new = [sorted(c) for c in found if c not in KNOWN_CIRCLES_CODEGEN]
+    fixed = [sorted(c) for c in KNOWN_CIRCLES_CODEGEN if c not in found]
+    print(f"codegen/ import circles: {[sorted(c) for c in found]}; fixed since listed: {fixed}")
+    assert new == [], f"new import circles in codegen/: {new}"
+
+
+def test_codegen_no_new_file_over_700_lines():
+    found = {p: n for p, n in long_files().items() if _in("codegen", p)}
+    print(f"codegen/ files over {MAX_FILE_LINES} lines: {found}; "
+          f"fixed since listed: {sorted(KNOWN_LONG_FILES_CODEGEN - set(found))}")
+    new = {p: n for p, n in found.items() if p not in KNOWN_LONG_FILES_CODEGEN}
+    assert new == {}, f"codegen/ files over {MAX_FILE_LINES} lines, not in the known list: {new}"
+
+
+def test_codegen_no_new_function_over_120_lines():
+    found = {f: n for f, n in long_functions().items() if _in("codegen", f)}
+    print(f"codegen/ functions over {MAX_FUNCTION_LINES} lines: {found}; "
+          f"fixed since listed: {sorted(KNOWN_LONG_FUNCTIONS_CODEGEN - set(found))}")
+    new = {f: n for f, n in found.items() if f not in KNOWN_LONG_FUNCTIONS_CODEGEN}
+    assert new == {}, f"codegen/ functions over {MAX_FUNCTION_LINES} lines, not in the known list: {new}"
+
+
+@pytest.mark.parametrize("pkg", PACKAGES)
+def test_every_file_parses(pkg):
+    """Every Python file of the package parses (a file the checks skip would hide offenders)."""
+    paths = [p for p in _files().values() if p.relative_to(ROOT).parts[0] == pkg]
+    assert len(paths) >= 10
+    for p in paths:
+        ast.parse(p.read_text(), str(p))
