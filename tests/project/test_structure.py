@@ -7,6 +7,10 @@
 
 sim/ meets all three. codegen/ is checked against a list of today's known offenders: a new one
 fails, a fixed one only needs its entry removed (the list can only shrink).
+
+And the tests' own layout: every test module sits in a layer folder of tests/ (no ``__init__.py``
+there), its name is unique, and no test module (nor conftest.py, nor the support package) imports
+a test module or conftest: what several modules share lives in tests/support/.
 """
 from __future__ import annotations
 
@@ -20,6 +24,11 @@ from support import ROOT
 PACKAGES = ("codegen", "sim")
 MAX_FILE_LINES = 700
 MAX_FUNCTION_LINES = 120
+
+#: the folders of tests/ that hold test modules, one per layer of the code
+TEST_LAYERS = ("codegen", "runtime", "server", "clients", "sim", "oracles", "project")
+#: what else tests/ holds: the shared fixtures, the shared helpers, the C tests
+TEST_SHARED = ("conftest.py", "support", "c")
 
 #: codegen/ files over MAX_FILE_LINES today
 KNOWN_LONG_FILES_CODEGEN = {
@@ -171,6 +180,52 @@ def long_functions() -> dict[str, int]:
     return out
 
 
+def _test_files() -> list[Path]:
+    """Every Python file under tests/ (test modules, conftest.py, the support package)."""
+    return sorted(p for p in (ROOT / "tests").rglob("*.py") if "__pycache__" not in p.parts)
+
+
+def _is_test_module(path: Path) -> bool:
+    return path.name.startswith("test_") and path.suffix == ".py"
+
+
+def imports_of_test_modules() -> list[str]:
+    """"path:line name" of every import under tests/ that names a test module or conftest."""
+    found = []
+    for path in _test_files():
+        rel = path.relative_to(ROOT)
+        for node in _imports(ast.parse(path.read_text(), str(rel))):
+            names = [a.name for a in node.names] if isinstance(node, ast.Import) else \
+                [node.module or ""] + [a.name for a in node.names if not node.module]
+            for name in names:
+                parts = name.split(".")
+                if any(p.startswith("test_") or p == "conftest" for p in parts):
+                    found.append(f"{rel}:{node.lineno} {name}")
+    return found
+
+
+def misplaced_tests() -> list[str]:
+    """What in tests/ breaks the layout: a test module outside a layer folder (or deeper in
+    one), an __init__.py in a layer folder, two test modules of one name, an unknown entry."""
+    tests = ROOT / "tests"
+    out = []
+    seen: dict[str, Path] = {}
+    for path in _test_files():
+        rel = path.relative_to(tests)
+        if _is_test_module(path):
+            if len(rel.parts) != 2 or rel.parts[0] not in TEST_LAYERS:
+                out.append(f"tests/{rel}: not in a layer folder {TEST_LAYERS}")
+            if path.name in seen:
+                out.append(f"tests/{rel}: same name as tests/{seen[path.name].relative_to(tests)}")
+            seen.setdefault(path.name, path)
+        elif rel.parts[0] in TEST_LAYERS:
+            out.append(f"tests/{rel}: a layer folder holds test modules only (helpers go to tests/support/)")
+    for entry in sorted(tests.iterdir()):
+        if entry.name not in TEST_LAYERS + TEST_SHARED and entry.name != "__pycache__":
+            out.append(f"tests/{entry.name}: neither a layer folder nor {TEST_SHARED}")
+    return out
+
+
 def _in(pkg: str, name: str) -> bool:
     return name == pkg or name.startswith(pkg + ".") or name.startswith(pkg + "/")
 
@@ -197,6 +252,45 @@ def test_the_checks_see_a_circle_a_long_function_and_function_level_imports(tmp_
     assert circles(g) == [frozenset({"sim.a", "sim.b"})]
     assert long_functions() == {"sim/e.py:long": 121}
     assert long_files() == {}
+
+
+def test_the_checks_see_a_test_importing_a_test_and_a_test_out_of_place(tmp_path, monkeypatch):
+    """The tests' checks find what they look for: a test module importing another (at the top and
+    inside a function), conftest imported, a test module at the top of tests/, an __init__.py in
+    a layer folder, one name twice, a stray folder; imports from support pass."""
+    t = tmp_path / "tests"
+    for d in ("codegen", "server", "support", "misc"):
+        (t / d).mkdir(parents=True)
+    (t / "conftest.py").write_text("from support import ROOT\n")
+    (t / "support" / "__init__.py").write_text("import os\n")
+    (t / "codegen" / "test_a.py").write_text("from support.docs import x\nfrom test_b import y\n")
+    (t / "server" / "test_b.py").write_text("def f():\n    import test_a\n    from conftest import ROOT\n")
+    (t / "server" / "__init__.py").write_text("")
+    (t / "test_top.py").write_text("")
+    (t / "server" / "test_a.py").write_text("from . import test_b\n")
+    monkeypatch.setitem(globals(), "ROOT", tmp_path)
+    assert imports_of_test_modules() == ["tests/codegen/test_a.py:2 test_b", "tests/server/test_a.py:1 test_b",
+                                     "tests/server/test_b.py:2 test_a", "tests/server/test_b.py:3 conftest"]
+    assert misplaced_tests() == [
+        "tests/server/__init__.py: a layer folder holds test modules only (helpers go to tests/support/)",
+        "tests/server/test_a.py: same name as tests/codegen/test_a.py",
+        "tests/test_top.py: not in a layer folder " + str(TEST_LAYERS),
+        "tests/misc: neither a layer folder nor " + str(TEST_SHARED),
+        "tests/test_top.py: neither a layer folder nor " + str(TEST_SHARED)]
+
+
+# ------------------------------------------------------------------------------------ tests/
+def test_no_test_module_imports_another():
+    """Test modules, conftest.py and tests/support/ import no test module and not conftest."""
+    found = imports_of_test_modules()
+    assert found == [], "imports of test modules (move what they share to tests/support/):\n" + "\n".join(found)
+
+
+def test_tests_live_in_the_layer_folders():
+    found = misplaced_tests()
+    assert found == [], "\n".join(found)
+    layers = {p.parent.name for p in _test_files() if _is_test_module(p)}
+    assert layers == set(TEST_LAYERS), layers
 
 
 # ------------------------------------------------------------------------------------- sim/
