@@ -1,6 +1,6 @@
 /*
  * client_driver.c - one ping and one solve of p = (1, -2, 0.5) through clients/c/mpc_client.h,
- * for tests/test_clients_distrust.py.
+ * for tests/clients/test_clients_distrust.py.
  *
  *   client_driver udp|tcp PORT TIMEOUT_MS [KEY_HEX]
  *

@@ -1,6 +1,6 @@
 /*
  * fake_server_main.c - a server program around the fake solver, for the
- * end-to-end tests (tests/test_server_fake.py).
+ * end-to-end tests (tests/server/test_server_fake.py).
  */
 #include "fake_solver.h"
 #include "mpc_server_cli.h"
