@@ -12,7 +12,7 @@ from another test module; tests/project/test_structure.py checks it):
 * ``support.hostile_server``: a server that lies, for the clients' distrust;
 * ``support.set_driver``: the C driver of the set projections;
 * ``support.problems``: small problems several layers solve;
-* ``support.sim``: the stand-in solver of the closed-loop tests;
+* ``support.closed_loop``: the stand-in solver of the closed-loop tests;
 * ``support.docs``: the commands the documentation names.
 """
 from __future__ import annotations
