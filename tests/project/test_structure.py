@@ -9,8 +9,9 @@ sim/ meets all three. codegen/ is checked against a list of today's known offend
 fails, a fixed one only needs its entry removed (the list can only shrink).
 
 And the tests' own layout: every test module sits in a layer folder of tests/ (no ``__init__.py``
-there), its name is unique, and no test module (nor conftest.py, nor the support package) imports
-a test module or conftest: what several modules share lives in tests/support/.
+there), its name is unique, no test module (nor conftest.py, nor the support package) imports
+a test module or conftest (what several modules share lives in tests/support/), and no test
+module locates the repository from its own file (support.ROOT does).
 """
 from __future__ import annotations
 
@@ -204,6 +205,13 @@ def imports_of_test_modules() -> list[str]:
     return found
 
 
+def file_relative_paths() -> list[str]:
+    """"path:line" of every use of __file__ in a test module (a path computed from the module's
+    own place breaks when the module moves; support.ROOT is the repository)."""
+    return [f"{p.relative_to(ROOT)}:{n.lineno}" for p in _test_files() if _is_test_module(p)
+            for n in ast.walk(ast.parse(p.read_text(), str(p))) if isinstance(n, ast.Name) and n.id == "__file__"]
+
+
 def misplaced_tests() -> list[str]:
     """What in tests/ breaks the layout: a test module outside a layer folder (or deeper in
     one), an __init__.py in a layer folder, two test modules of one name, an unknown entry."""
@@ -267,10 +275,11 @@ def test_the_checks_see_a_test_importing_a_test_and_a_test_out_of_place(tmp_path
     (t / "server" / "test_b.py").write_text("def f():\n    import test_a\n    from conftest import ROOT\n")
     (t / "server" / "__init__.py").write_text("")
     (t / "test_top.py").write_text("")
-    (t / "server" / "test_a.py").write_text("from . import test_b\n")
+    (t / "server" / "test_a.py").write_text("from . import test_b\nHERE = __file__\n")
     monkeypatch.setitem(globals(), "ROOT", tmp_path)
     assert imports_of_test_modules() == ["tests/codegen/test_a.py:2 test_b", "tests/server/test_a.py:1 test_b",
                                      "tests/server/test_b.py:2 test_a", "tests/server/test_b.py:3 conftest"]
+    assert file_relative_paths() == ["tests/server/test_a.py:2"]
     assert misplaced_tests() == [
         "tests/server/__init__.py: a layer folder holds test modules only (helpers go to tests/support/)",
         "tests/server/test_a.py: same name as tests/codegen/test_a.py",
@@ -284,6 +293,11 @@ def test_no_test_module_imports_another():
     """Test modules, conftest.py and tests/support/ import no test module and not conftest."""
     found = imports_of_test_modules()
     assert found == [], "imports of test modules (move what they share to tests/support/):\n" + "\n".join(found)
+
+
+def test_no_test_module_finds_the_repository_from_its_own_place():
+    found = file_relative_paths()
+    assert found == [], "__file__ in test modules (use support.ROOT): " + ", ".join(found)
 
 
 def test_tests_live_in_the_layer_folders():
