@@ -15,7 +15,7 @@ from .perception import IdealPerception, LidarPerception, Obstacles
 from .scene import UAV_RADIUS, Scenario
 from .progress import ProgressBar
 
-CONTROLLERS = ("nmpc", "nmpc-static", "apf-baseline", "apf-enhanced")
+CONTROLLERS = ("nmpc", "nmpc-static", "apf-baseline", "apf-enhanced", "nmpc+guide")
 #: the controllers of the paper's comparison
 PAPER_CONTROLLERS = ("nmpc", "apf-baseline", "apf-enhanced")
 PERCEPTIONS = ("ideal", "lidar")
@@ -48,6 +48,9 @@ class RunConfig:
             instead of the in-process solver.
         progress: draw a progress bar on stderr.
         escape: wrap the NMPC in the stall-detection and escape supervisor (`sim.supervisor`).
+        guide: guide the NMPC along a shortest path over the map of what has been seen
+            (`sim.guide`; the escape is its fallback when no path exists). The controller
+            "nmpc+guide" is "nmpc" with the guide.
     """
 
     controller: str = "nmpc"
@@ -65,6 +68,7 @@ class RunConfig:
     server: str | None = None
     progress: bool = False
     escape: bool = False
+    guide: bool = False
 
     def validate(self) -> None:
         """Raise ValueError on an unknown controller or perception or a bad number."""
@@ -103,6 +107,7 @@ class RunResult:
     path_t: np.ndarray  # (k,) times of `path`
     scenario: Scenario
     obstacles_seen: list[Obstacles] = field(default_factory=list)  # LiDAR detections, every 10th step
+    guide_paths: list[np.ndarray] = field(default_factory=list)  # every path the guide planned (k, 2)
 
     def column(self, name: str) -> np.ndarray:
         """One log column as a numpy array (exit_status as strings)."""
@@ -112,19 +117,22 @@ class RunResult:
 
 def make_controller(name: str, goal: np.ndarray, generated_dir: str | Path | None = None,
                     solvers: dict[str, Any] | None = None, server: str | None = None,
-                    escape: bool = False, moving: bool = False) -> Any:
+                    escape: bool = False, moving: bool = False, guide: bool = False) -> Any:
     """Controller `name` for a goal; solvers are built or loaded on demand unless given.
 
     `solvers` may hold already loaded solvers under "nav", "nav_moving" and "track". With
     `server` (``udp://HOST:PORT`` or ``tcp://HOST:PORT``) the controller's solver (the flagship
     for "nmpc", the tracking NMPC for the APFs) is a socket client of that running server instead.
-    With `escape`, the NMPC is wrapped in the stall-detection and escape supervisor. With `moving`
+    With `escape`, the NMPC is wrapped in the stall-detection and escape supervisor; with `guide`
+    (or the name "nmpc+guide"), in the global guide (`sim.guide`, the escape its fallback). With `moving`
     (the scenario has moving circles), "nmpc" uses the moving-obstacle build.
     """
     from .solvers import connect_solver, load_solver
 
     if name not in CONTROLLERS:
         raise ValueError(f"unknown controller {name!r}; expected one of {', '.join(CONTROLLERS)}")
+    if name == "nmpc+guide":
+        name, guide = "nmpc", True
     solvers = solvers if solvers is not None else {}
     kind = {"nmpc": "nav_moving" if moving else "nav", "nmpc-static": "nav"}.get(name, "track")
     if server is not None:
@@ -135,12 +143,15 @@ def make_controller(name: str, goal: np.ndarray, generated_dir: str | Path | Non
     if name in ("nmpc", "nmpc-static"):
         ctrl = NmpcController(solvers[kind], goal)
         ctrl.name = name
+        if guide:
+            from .guide import GuideSupervisor
+            return GuideSupervisor(ctrl, goal)
         if escape:
             from .supervisor import EscapeSupervisor
             return EscapeSupervisor(ctrl, goal)
         return ctrl
-    if escape:
-        raise ValueError("the escape supervisor wraps the NMPC controller only")
+    if escape or guide:
+        raise ValueError(f"the {'guide' if guide else 'escape supervisor'} wraps the NMPC controller only")
     if name in ("apf-baseline", "apf-enhanced"):
         return ApfController(NmpcController(solvers["track"], goal), goal, method=name.split("-", 1)[1])
     raise ValueError(f"unknown controller {name!r}; expected one of {', '.join(CONTROLLERS)}")
@@ -230,6 +241,7 @@ def _summarize(scenario: Scenario, cfg: RunConfig, controller: Any, fl: _Flight)
     steps = len(log)
     inner = col("inner_iterations")
     events = [dict(e) for e in getattr(controller, "events", [])]
+    plans = np.asarray(getattr(controller, "plan_times_ms", []), dtype=float)
     ended = "goal" if fl.reached else ("stalled" if fl.stalled else "time_limit")
     summary: dict[str, Any] = {
         "scenario": scenario.name,
@@ -271,6 +283,10 @@ def _summarize(scenario: Scenario, cfg: RunConfig, controller: Any, fl: _Flight)
         "escape_events": sum(e.get("kind") == "escape_start" for e in events),
         "escape_time_s": round(sum(r["mode"] == "escape" for r in log) * TS, 10),
         "events": events,
+        # the global guide (sim.guide): plans made and the wall time of a plan, beside the solver's
+        "guide_plans": len(plans),
+        "guide_time_median_ms": _finite_or_none(_percentile(plans, 50)),
+        "guide_time_max_ms": _finite_or_none(float(np.max(plans)) if len(plans) else float("nan")),
     }
     for g in ("obstacles", "rate"):
         summary[f"max_g_{g}"] = _finite_or_none(_nanmax_or_nan(col(f"g_{g}")))
@@ -292,7 +308,7 @@ def run_scenario(scenario: Scenario, config: RunConfig | None = None,
     cfg.validate()
     if controller is None:
         controller = make_controller(cfg.controller, scenario.goal, cfg.generated_dir, solvers, cfg.server,
-                                     escape=cfg.escape, moving=bool(scenario.scene.moving))
+                                     escape=cfg.escape, moving=bool(scenario.scene.moving), guide=cfg.guide)
     controller.reset()
     x0 = np.zeros(NX)
     x0[:3] = scenario.start
@@ -348,4 +364,4 @@ def run_scenario(scenario: Scenario, config: RunConfig | None = None,
     summary = _summarize(scenario, cfg, controller, fl)
     bar.close(f"{summary['ended']} t={len(log) * TS:.2f}s")
     return RunResult(summary=summary, log=log, path=fl.path, path_t=fl.path_t, scenario=scenario,
-                     obstacles_seen=seen)
+                     obstacles_seen=seen, guide_paths=[np.array(p) for p in getattr(controller, "guide_paths", [])])
