@@ -64,6 +64,8 @@ def _parser() -> argparse.ArgumentParser:
                      help="use a running solver server, udp://HOST:PORT or tcp://HOST:PORT (default: in-process)")
     run.add_argument("--escape", action="store_true",
                      help="stall detection and escape supervisor around the NMPC (sim/supervisor.py)")
+    run.add_argument("--guide", action="store_true",
+                     help="the global guide around the NMPC: a shortest path over what has been seen (sim/guide.py)")
     run.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
     demo = sub.add_parser("demo", help="the paper's three scenarios with the NMPC and both APFs, then the "
                                        "moving obstacles with nmpc, nmpc-static and the enhanced APF",
@@ -76,6 +78,8 @@ def _parser() -> argparse.ArgumentParser:
     demo.add_argument("--perception", choices=PERCEPTIONS, default="lidar")
     demo.add_argument("--seed", type=int, default=0)
     demo.add_argument("--generated", type=Path, default=None)
+    demo.add_argument("--guide", action="store_true",
+                      help="also fly nmpc+guide (the NMPC with the global guide) on the scenarios without moving circles")
     demo.add_argument("--no-progress", action="store_true")
     sw = sub.add_parser("sweep", help="closed loop over a grid of weights (tunable build, no rebuild)")
     sw.add_argument("--grid", action="append", required=True, metavar="BLOCK.INDEX=V1,V2,...",
@@ -106,6 +110,7 @@ def _parser() -> argparse.ArgumentParser:
                     help="scenarios the search does not see, flown with the best and the default values")
     tu.add_argument("--perception", choices=PERCEPTIONS + ("both",), default="ideal")
     tu.add_argument("--escape", action="store_true", help="stall detection and escape supervisor on")
+    tu.add_argument("--guide", action="store_true", help="the global guide on (its fallback: the escape)")
     tu.add_argument("--min-clearance", type=float, default=None,
                     help="clearance a feasible trial keeps [m] (default: the safety distance less 2 cm)")
     tu.add_argument("--max-violation", type=float, default=None,
@@ -141,7 +146,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 noise=NoiseModel(args.noise_pos, args.noise_vel, args.noise_angle),
                 lidar=LidarConfig(beams=args.lidar_beams, noise_std=args.lidar_noise, scan_rate_hz=args.scan_rate),
                 generated_dir=args.generated, server=args.server, progress=not args.no_progress,
-                escape=args.escape)
+                escape=args.escape, guide=args.guide)
             result = run_scenario(scenario, cfg)
             if args.out is not None:
                 from .plots import write_run_outputs
@@ -183,7 +188,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             print(f"report: {path}")
             return 0
         need_extra("sim", "python -m sim demo")
-        from .report import MOVING_COLUMNS, MOVING_SCENARIOS, PAPER_SCENARIOS, comparison_table, run_demo
+        from .report import (GUIDE_COLUMNS, MOVING_COLUMNS, MOVING_SCENARIOS, PAPER_SCENARIOS, TABLE_COLUMNS,
+                             comparison_table, run_demo)
         still, moving_names = list(PAPER_SCENARIOS), list(MOVING_SCENARIOS)
         if args.scenarios:
             chosen = [(n, load_scenario(scenario_file(n))) for n in args.scenarios]
@@ -191,12 +197,12 @@ def main(argv: Sequence[str] | None = None) -> int:
             moving_names = [n for n, sc in chosen if sc.scene.moving]
         summaries = run_demo(args.out, perception=args.perception, seed=args.seed, scenarios=still,
                              moving_scenarios=moving_names, progress=not args.no_progress,
-                             generated_dir=args.generated)
+                             generated_dir=args.generated, guide=args.guide)
         moving_labels = {load_scenario(scenario_file(n)).name for n in moving_names}
         paper = [s for s in summaries if s["scenario"] not in moving_labels]
         moving = [s for s in summaries if s["scenario"] in moving_labels]
         if paper or not moving:
-            print(comparison_table(paper))
+            print(comparison_table(paper, columns=GUIDE_COLUMNS if args.guide else TABLE_COLUMNS))
         if moving:
             print("\nMoving obstacles:" if paper else "Moving obstacles:")
             print(comparison_table(moving, columns=MOVING_COLUMNS))

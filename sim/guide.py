@@ -70,7 +70,8 @@ class GuideConfig:
     pad_m: the grid window reaches this far beyond the UAV and the goal.
     max_cells: the window's cell count is kept below this by a coarser cell when needed.
     map_radius_m: obstacles are mapped when they come within this distance of the UAV.
-    merge_m: a reported segment point within this distance of a mapped segment is already mapped;
+    merge_m: a reported segment point within this distance of a mapped segment is already mapped
+        (three times the LiDAR's range noise);
         a circle whose centre and radius are within 2 merge_m of a mapped one is the same.
     max_circles, max_segments: size bound of the map.
     still_speed_mps: circles reported faster than this are moving and not mapped.
@@ -88,7 +89,7 @@ class GuideConfig:
     pad_m: float = 3.0
     max_cells: int = 60_000
     map_radius_m: float = 8.0
-    merge_m: float = 0.05
+    merge_m: float = 0.03
     max_circles: int = 100
     max_segments: int = 400
     still_speed_mps: float = 0.1
@@ -99,19 +100,25 @@ class GuideConfig:
     retry_period_s: float = 1.0
 
 
+def _frames(segments: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Per segment: its middle (m, 2), unit direction t (m, 2), normal n (m, 2) and length L (m,)
+    (a zero-length segment gets t = (1, 0))."""
+    d = segments[:, 2:4] - segments[:, 0:2]
+    L = np.linalg.norm(d, axis=1)
+    t = np.where(L[:, None] > 1e-9, d / np.maximum(L, 1e-9)[:, None], np.array([1.0, 0.0]))
+    n = np.column_stack([-t[:, 1], t[:, 0]])
+    return 0.5 * (segments[:, 0:2] + segments[:, 2:4]), t, n, L
+
+
 def rectangle_distance(points: np.ndarray, segments: np.ndarray) -> np.ndarray:
     """(k, m): for k points and m segments, max(|u| - L/2, |v|) with (u, v) the point in the
     segment's frame (origin at its middle, u along it, L its length). A point lies outside the
     segment's rectangle grown by c exactly when this is at least c."""
-    pts = np.atleast_2d(np.asarray(points, dtype=float))[:, None, :2]
-    a, b = segments[None, :, 0:2], segments[None, :, 2:4]
-    d = b - a
-    L = np.linalg.norm(d, axis=2)
-    t = np.where(L[..., None] > 1e-9, d / np.maximum(L, 1e-9)[..., None], np.array([1.0, 0.0]))
-    rel = pts - 0.5 * (a + b)
-    u = np.abs(np.sum(rel * t, axis=2))
-    v = np.abs(rel[..., 0] * t[..., 1] - rel[..., 1] * t[..., 0])
-    return np.maximum(u - 0.5 * L, v)
+    pts = np.atleast_2d(np.asarray(points, dtype=float))[:, :2]
+    m, t, n, L = _frames(np.asarray(segments, dtype=float).reshape(-1, 4))
+    u = np.abs(pts @ t.T - np.sum(m * t, axis=1)[None, :])
+    v = np.abs(pts @ n.T - np.sum(m * n, axis=1)[None, :])
+    return np.maximum(u - 0.5 * L[None, :], v)
 
 
 class ObstacleMap:
@@ -226,20 +233,14 @@ class ObstacleMap:
             d = np.linalg.norm(a[:, None, :] + s[..., None] * ab - c, axis=2) - self.circles[None, :, 2]
             ok &= np.all(d >= clearance, axis=1)
         if len(self.segments):
-            sg = self.segments[None, :, :]
-            d = sg[..., 2:4] - sg[..., 0:2]
-            L = np.linalg.norm(d, axis=2)
-            t = np.where(L[..., None] > 1e-9, d / np.maximum(L, 1e-9)[..., None], np.array([1.0, 0.0]))
-            m = 0.5 * (sg[..., 0:2] + sg[..., 2:4])
-            n = np.stack([-t[..., 1], t[..., 0]], axis=2)
+            m, t, n, L = _frames(self.segments)
 
             def frame(p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-                rel = p[:, None, :] - m
-                return np.sum(rel * t, axis=2), np.sum(rel * n, axis=2)
+                return p @ t.T - np.sum(m * t, axis=1)[None, :], p @ n.T - np.sum(m * n, axis=1)[None, :]
 
             ua, va = frame(a)
             ub, vb = frame(b)
-            hu, hv = 0.5 * L + clearance, np.full_like(L, clearance)
+            hu, hv = (0.5 * L + clearance)[None, :], np.full((1, len(L)), clearance)
             # Liang-Barsky: the parameter interval of the piece inside the open rectangle |u| < hu, |v| < hv
             lo, hi = np.zeros_like(ua), np.ones_like(ua)
             for p0, dp, h in ((ua, ub - ua, hu), (va, vb - va, hv)):
@@ -272,15 +273,14 @@ def _astar(free: np.ndarray, extra: np.ndarray, s: int, g: int, nx: int, ny: int
     1 + (extra[from] + extra[to]) / 2. The grid's border cells must be blocked."""
     moves = [(di * ny + dj, math.hypot(di, dj)) for di in (-1, 0, 1) for dj in (-1, 0, 1) if di or dj]
     gi, gj = divmod(g, ny)
+    ii, jj = np.divmod(np.arange(nx * ny), ny)
+    dx, dy = np.abs(ii - gi), np.abs(jj - gj)
+    heur = ((dx + dy) + (math.sqrt(2.0) - 2.0) * np.minimum(dx, dy)).tolist()  # octile distance to the goal
 
-    def heur(c: int) -> float:
-        ci, cj = divmod(c, ny)
-        dx, dy = abs(ci - gi), abs(cj - gj)
-        return (dx + dy) + (math.sqrt(2.0) - 2.0) * min(dx, dy)  # octile distance
-
-    best = {s: 0.0}
-    parent: dict[int, int] = {}
-    heap = [(heur(s), 0.0, s)]
+    best = [math.inf] * (nx * ny)
+    best[s] = 0.0
+    parent = [-1] * (nx * ny)
+    heap = [(heur[s], 0.0, s)]
     freel, extral = free.tolist(), extra.tolist()
     while heap:
         _, cost, c = heapq.heappop(heap)
@@ -289,7 +289,7 @@ def _astar(free: np.ndarray, extra: np.ndarray, s: int, g: int, nx: int, ny: int
             while cells[-1] != s:
                 cells.append(parent[cells[-1]])
             return cells[::-1]
-        if cost > best.get(c, math.inf):
+        if cost > best[c]:
             continue
         ec = extral[c]
         for off, L in moves:
@@ -297,10 +297,10 @@ def _astar(free: np.ndarray, extra: np.ndarray, s: int, g: int, nx: int, ny: int
             if not freel[n]:
                 continue
             nc = cost + L * (1.0 + 0.5 * (ec + extral[n]))
-            if nc < best.get(n, math.inf):
+            if nc < best[n]:
                 best[n] = nc
                 parent[n] = c
-                heapq.heappush(heap, (nc + heur(n), nc, n))
+                heapq.heappush(heap, (nc + heur[n], nc, n))
     return None
 
 

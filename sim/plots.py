@@ -111,6 +111,17 @@ def draw_moving(ax: plt.Axes, scene: Scene, results: Sequence[RunResult], colors
                         fontsize=6, color=color, zorder=5)
 
 
+def draw_guide_paths(ax: plt.Axes, paths: Sequence[np.ndarray], color: str, label: str) -> None:
+    """The global guide's paths of a run: the last plan dashed, the earlier ones (at most 10) dotted."""
+    if not len(paths):
+        return
+    for p in paths[-11:-1]:
+        ax.plot(p[:, 0], p[:, 1], ls=":", color=color, lw=0.8, alpha=0.5, zorder=3)
+    last = paths[-1]
+    ax.plot(last[:, 0], last[:, 1], ls="--", color=color, lw=1.2, marker=".", ms=4, zorder=3,
+            label=f"{label}: guide's path" + (f" (last of {len(paths)} plans; dotted: earlier)" if len(paths) > 1 else ""))
+
+
 def finish_path_axes(ax: plt.Axes, sc, results: Sequence[RunResult], title: str, y_span: float = 2.0,
                      fontsize: int = 8, title_size: float | None = None) -> None:
     """Start and goal marks, equal aspect, limits around every path (at least +-y_span in y),
@@ -145,6 +156,7 @@ def plot_paths(results: Sequence[RunResult], path: str | Path, title: str | None
         label = f"{res.summary['controller']}"
         line, = ax.plot(res.path[:, 0], res.path[:, 1], lw=1.8, label=label, zorder=3)
         colors.append(line.get_color())
+        draw_guide_paths(ax, res.guide_paths, line.get_color(), label)
         ax.add_patch(Circle(tuple(res.path[-1, :2]), UAV_RADIUS, fill=False, color=line.get_color(), lw=0.8))
     draw_moving(ax, sc.scene, results, colors)
     default = f"{sc.name}: path (dashed: safety margin {SAFETY_DISTANCE} m)"

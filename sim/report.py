@@ -37,6 +37,13 @@ TABLE_COLUMNS = [
 ]
 
 
+#: the table with the global guide: the guide's time per plan beside the solver's
+GUIDE_COLUMNS = TABLE_COLUMNS[:-1] + [
+    ("guide_plans", "plans", 0), ("guide_time_median_ms", "plan median [ms]", 2),
+    ("guide_time_max_ms", "plan max [ms]", 2), TABLE_COLUMNS[-1],
+]
+
+
 MOVING_COLUMNS = [
     ("scenario", "scenario", 0), ("controller", "controller", 0), ("reached", "reached", 0),
     ("time_to_goal_s", "time to goal [s]", 2), ("min_clearance_moving_m", "min clear. moving [m]", 3),
@@ -98,15 +105,20 @@ def run_demo(out_dir: str | Path, perception: str = "lidar", scenarios: Sequence
              controllers: Sequence[str] = PAPER_CONTROLLERS, seed: int = 0, progress: bool = True,
              generated_dir: str | Path | None = None,
              moving_scenarios: Sequence[str] = MOVING_SCENARIOS,
-             moving_controllers: Sequence[str] = MOVING_CONTROLLERS) -> list[dict[str, Any]]:
+             moving_controllers: Sequence[str] = MOVING_CONTROLLERS, guide: bool = False) -> list[dict[str, Any]]:
     """Run every scenario with every controller; write plots, logs and report.md into out_dir.
 
     The paper's scenarios with `controllers`, then the moving-obstacle scenarios with
-    `moving_controllers` (their own section of report.md, and `moving_summary.json`).
+    `moving_controllers` (their own section of report.md, and `moving_summary.json`). With `guide`,
+    "nmpc+guide" (the NMPC with the global guide, `sim.guide`) flies the still scenarios after "nmpc",
+    and the table adds the guide's plans and its time per plan.
     Returns the run summaries in table order (the paper's first).
     """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
+    if guide and "nmpc+guide" not in controllers:
+        controllers = list(controllers)
+        controllers.insert(controllers.index("nmpc") + 1 if "nmpc" in controllers else 0, "nmpc+guide")
     solvers: dict[str, Any] = {}
     summaries: list[dict[str, Any]] = []
     sections: list[str] = []
@@ -115,14 +127,19 @@ def run_demo(out_dir: str | Path, perception: str = "lidar", scenarios: Sequence
     moving_sections: list[str] = []
     _fly(out, moving_scenarios, moving_controllers, perception, seed, progress, generated_dir, solvers,
          moving, moving_sections)
-    table = comparison_table(summaries, markdown=True)
+    table = comparison_table(summaries, markdown=True, columns=GUIDE_COLUMNS if guide else TABLE_COLUMNS)
+    guide_note = ("`nmpc+guide` is the NMPC tracking a point along the global guide's path (`sim/guide.py`: grid A* "
+                  "over the circles and segments seen so far, clearing them by the safety distance plus the 3 cm "
+                  "back-off; dashed in the path figures); plans: how many it made, with the wall time of a plan. "
+                  if guide else "")
     report = "\n".join([
         "# Reactive UAV navigation: NMPC against artificial potential fields", "",
         f"Scenarios of Lindqvist et al. (IEEE TCST 2021), {perception} perception, closed loop at 20 Hz, "
         "plant integrated with RK4 substeps. Time to goal: first time the UAV centre is within 0.1 m of "
         "the goal. Min clearance: smallest distance from the UAV centre to a real obstacle surface "
         "(safety distance 0.4 m, UAV radius 0.3 m). Solver times are wall-clock times of the generated "
-        "solver on this machine (the APF rows: the tracking NMPC). Per-step logs: `<scenario>/<controller>/log.csv`.",
+        "solver on this machine (the APF rows: the tracking NMPC). " + guide_note +
+        "Per-step logs: `<scenario>/<controller>/log.csv`.",
         "", table, "", "## Figures", "", *sections,
     ])
     if moving:

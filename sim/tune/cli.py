@@ -18,7 +18,7 @@ def main_tune(args: Any) -> int:
                      scheduler=args.scheduler, workers=args.workers, space=args.space,
                      with_settings=args.with_settings, seed=args.seed, timeout_s=args.timeout_s,
                      holdout=args.holdout or [], perceptions=split_perceptions(args.perception),
-                     escape=args.escape, min_clearance=args.min_clearance,
+                     escape=args.escape, guide=args.guide, min_clearance=args.min_clearance,
                      max_violation=args.max_violation, max_time_s=args.max_time,
                      tuning=args.tuning, generated_dir=args.generated, report=not args.no_report,
                      progress=sys.stdout)

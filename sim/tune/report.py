@@ -203,7 +203,8 @@ def write_report(out: Path, executor: Any, study: Any, rows: Sequence[dict[str, 
     feas = [r for r in done if r["feasible"]]
     lines = ["# Tuning study", "",
              f"Battery: {', '.join(battery.names)}; perception {', '.join(battery.perceptions)}"
-             f"{'; escape supervisor on' if battery.escape else ''}. "
+             f"{'; escape supervisor on' if battery.escape else ''}"
+             f"{'; global guide on' if battery.guide else ''}. "
              f"{len(rows)} trials in the study ({len(done)} complete, {len(feas)} feasible, "
              f"{sum(r['state'] == 'FAIL' for r in rows)} failed); {len(space.dims)} searched dimensions. "
              f"A trial is feasible when no run collides, every run reaches the goal, the minimum "

@@ -39,6 +39,7 @@ class TuneConfig:
     holdout: Sequence[str] = ()
     perceptions: Sequence[str] = ("ideal",)
     escape: bool = False
+    guide: bool = False
     min_clearance: float = DEFAULT_MIN_CLEARANCE
     max_violation: float = DEFAULT_MAX_VIOLATION
     max_time_s: float | None = None
@@ -148,7 +149,8 @@ def best_feasible(trials: Sequence[Any]) -> Any | None:
 
 def _study_meta(space: Space, battery: Battery, cfg: TuneConfig) -> dict[str, Any]:
     return {"space": space.describe(), "scenarios": battery.names, "perceptions": list(battery.perceptions),
-            "escape": battery.escape, "seed_runs": battery.seed, "max_time_s": battery.max_time_s,
+            "escape": battery.escape, "guide": battery.guide, "seed_runs": battery.seed,
+            "max_time_s": battery.max_time_s,
             "min_clearance": cfg.min_clearance, "max_violation": cfg.max_violation, "sources": _variant_sources()}
 
 
@@ -224,8 +226,9 @@ class DaskExecutor:
 
 def _read_batteries(cfg: TuneConfig) -> tuple[Battery, Battery]:
     """The battery and the held-out scenarios, validated; TuneError when they overlap."""
-    battery = read_battery(cfg.scenarios, cfg.perceptions, cfg.escape, cfg.seed, cfg.max_time_s)
-    holdout = read_battery(cfg.holdout, cfg.perceptions, cfg.escape, cfg.seed, cfg.max_time_s, what="holdout")
+    battery = read_battery(cfg.scenarios, cfg.perceptions, cfg.escape, cfg.seed, cfg.max_time_s, guide=cfg.guide)
+    holdout = read_battery(cfg.holdout, cfg.perceptions, cfg.escape, cfg.seed, cfg.max_time_s, what="holdout",
+                           guide=cfg.guide)
     overlap = set(battery.names) & set(holdout.names)
     if overlap:
         raise TuneError(f"--holdout: {sorted(overlap)[0]!r} is also in the battery; held-out scenarios "
@@ -238,9 +241,11 @@ def _check_resumed(study: Any, meta: dict[str, Any], out: Path, say: Progress) -
     old = study.user_attrs.get("meta")
     if old is None:
         raise TuneError(f"{out / 'study.db'}: holds a study that was not written by this command")
-    for k in ("space", "scenarios", "perceptions", "escape", "seed_runs", "max_time_s", "min_clearance",
+    for k in ("space", "scenarios", "perceptions", "escape", "guide", "seed_runs", "max_time_s", "min_clearance",
               "max_violation"):
-        was, now = json.loads(json.dumps(old.get(k))), json.loads(json.dumps(meta[k]))
+        # a study stored before the guide existed flew without it
+        was = json.loads(json.dumps(old.get(k, False if k == "guide" else None)))
+        now = json.loads(json.dumps(meta[k]))
         if was != now:
             diff = _space_diff(was, now) if k == "space" else f"{was!r}, now {now!r}"
             raise TuneError(f"{out}: the study there was run with another {k.replace('_', ' ')} "

@@ -27,6 +27,7 @@ class Battery:
     escape: bool = False
     seed: int = 0
     max_time_s: float | None = None
+    guide: bool = False
 
     @property
     def names(self) -> list[str]:
@@ -34,7 +35,8 @@ class Battery:
 
 
 def read_battery(names: Sequence[str], perceptions: Sequence[str] = ("ideal",), escape: bool = False,
-                 seed: int = 0, max_time_s: float | None = None, what: str = "scenario") -> Battery:
+                 seed: int = 0, max_time_s: float | None = None, what: str = "scenario",
+                 guide: bool = False) -> Battery:
     """Scenario files (or names under scenarios/) read and validated; TuneError names a bad one."""
     from ..study import scenario_path
 
@@ -52,7 +54,7 @@ def read_battery(names: Sequence[str], perceptions: Sequence[str] = ("ideal",), 
     dup = {n for n in seen if seen.count(n) > 1}
     if dup:
         raise TuneError(f"{what}s: the name {sorted(dup)[0]!r} appears twice")
-    return Battery(out, tuple(perceptions), escape, seed, max_time_s)
+    return Battery(out, tuple(perceptions), escape, seed, max_time_s, guide)
 
 
 def _worker_id() -> str:
@@ -109,6 +111,7 @@ def fly_trial(setup: Setup, battery: Battery, folder: str, sources: str | None =
     from ..controllers import NmpcController
     from ..loop import RunConfig, run_scenario
     from ..study import RunSpec, make_solver
+    from ..guide import GuideSupervisor
     from ..supervisor import EscapeSupervisor
 
     t0 = time.perf_counter()
@@ -122,7 +125,9 @@ def fly_trial(setup: Setup, battery: Battery, folder: str, sources: str | None =
                            groups=setup.groups)
             solver = make_solver(folder, spec)
             ctrl: Any = NmpcController(solver, sc.goal, weights=setup.weights)
-            if battery.escape:
+            if battery.guide:
+                ctrl = GuideSupervisor(ctrl, sc.goal)
+            elif battery.escape:
                 ctrl = EscapeSupervisor(ctrl, sc.goal)
             res = run_scenario(sc, RunConfig(perception=perception, seed=battery.seed,
                                              max_time_s=battery.max_time_s), controller=ctrl)
