@@ -36,6 +36,7 @@ demo: venv
 	$(PY) -m codegen build examples/uav_nav.py
 	$(PY) examples/solve_flagship.py generated/uav_nav
 	$(PY) -m sim demo --out generated/report
+	$(PY) -m sim demo --guide --out generated/report/guide u_trap pocket_field
 	$(PY) -m sim beyond --out generated/report/beyond
 
 test: venv deps

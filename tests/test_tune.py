@@ -400,3 +400,28 @@ def test_ask_tell_loop_against_an_in_process_executor(gen, desc, tmp_path):
     rows, best, default, files = write_outputs(tmp_path, study, space, desc)
     assert len(rows) == 3 and default["number"] == 0 and best is not None and best["state"] == "COMPLETE"
     assert (tmp_path / "trials.csv").read_text().count("\n") == 4 and "best_toml" in files
+
+
+def test_a_trial_flies_the_guide_when_asked(gen, desc):
+    """`tune --guide`: every run of a trial is flown by the NMPC with the global guide; the study's
+    stored options name it, so a study is not resumed with the guide switched."""
+    from sim.tune import fly_trial, make_setup, read_battery
+    from sim.tune.study import TuneConfig, _read_batteries
+    battery = read_battery(["u_trap"], guide=True, max_time_s=2.0)
+    runs = fly_trial(make_setup({}, desc), battery, str(gen[1]), desc.sources)["runs"]
+    assert runs[0]["controller"] == "nmpc+guide" and runs[0]["guide_plans"] >= 1, runs[0]
+    assert runs[0]["guide_time_max_ms"] >= runs[0]["guide_time_median_ms"] > 0
+    plain = fly_trial(make_setup({}, desc), read_battery(["u_trap"], max_time_s=2.0), str(gen[1]), desc.sources)["runs"]
+    assert plain[0]["controller"] == "nmpc" and plain[0]["guide_plans"] == 0
+    b, _ = _read_batteries(TuneConfig(scenarios=["u_trap"], guide=True))
+    assert b.guide
+    # a study stored before the option existed flew without the guide: resumed without it, refused with it
+    import types
+    from sim.tune import TuneError
+    from sim.tune.study import _check_resumed
+    meta = {"space": [], "scenarios": ["u_trap"], "perceptions": ["ideal"], "escape": False, "seed_runs": 0,
+            "max_time_s": None, "min_clearance": 0.38, "max_violation": 0.01, "sources": None}
+    old = types.SimpleNamespace(user_attrs={"meta": meta})
+    _check_resumed(old, dict(meta, guide=False), Path("study"), print)
+    with pytest.raises(TuneError, match="another guide"):
+        _check_resumed(old, dict(meta, guide=True), Path("study"), print)
