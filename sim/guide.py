@@ -80,6 +80,9 @@ class GuideConfig:
     stall_time_s, stall_progress_m: a stall is no shortening of the length left along the path by
         stall_progress_m during stall_time_s; it gets a new plan.
     retry_period_s: while no path exists, a plan is tried again this often (and on a map change).
+    lead_s: a plan starts where the UAV will be after this long at its present velocity (when the
+        straight way there is clear), so that a new plan does not turn it back for a path round the
+        other side of an obstacle that costs about the same.
     """
 
     clearance_m: float = SAFETY_DISTANCE + BACKOFF
@@ -98,6 +101,7 @@ class GuideConfig:
     stall_time_s: float = 2.0
     stall_progress_m: float = 0.05
     retry_period_s: float = 1.0
+    lead_s: float = 0.5
 
 
 def _frames(segments: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -417,9 +421,14 @@ class GuideSupervisor:
     def _event(self, t: float, kind: str, p: np.ndarray) -> None:
         self._events.append({"t": round(t, 10), "kind": kind, "position": [float(v) for v in p[:2]]})
 
-    def _plan(self, t: float, p: np.ndarray) -> None:
+    def _plan(self, t: float, p: np.ndarray, v: np.ndarray | None = None) -> None:
         t0 = time.perf_counter()
-        path = plan_guide(self.map, p, self.goal[:2], self.cfg)
+        start = p
+        if v is not None:
+            ahead = p + self.cfg.lead_s * np.asarray(v, dtype=float)[:2]
+            if self.map.piece_clearance(p, ahead, self.cfg.clearance_m)[0]:
+                start = ahead
+        path = plan_guide(self.map, start, self.goal[:2], self.cfg)
         self.plan_times_ms.append(1e3 * (time.perf_counter() - t0))
         self._plan_t = t
         self._best, self._best_t = math.inf, t
@@ -485,19 +494,19 @@ class GuideSupervisor:
             return self._solve(x_est, obstacles)
         if self._no_path:
             if changed or t - self._plan_t >= cfg.retry_period_s - 1e-9:
-                self._plan(t, p)
+                self._plan(t, p, x_est[3:5])
         elif self.path is None or self._dense is None:
-            self._plan(t, p)
+            self._plan(t, p, x_est[3:5])
         else:
             k0 = int(np.argmin(np.linalg.norm(self._dense - p[None, :], axis=1)))
             left = float(self._s[-1] - self._s[k0]) + float(np.linalg.norm(self._dense[k0] - p))
             if left < self._best - cfg.stall_progress_m:
                 self._best, self._best_t = left, t
             if float(np.linalg.norm(self._dense[k0] - p)) > cfg.off_path_m or (changed and self._path_blocked(k0)):
-                self._plan(t, p)
+                self._plan(t, p, x_est[3:5])
             elif t - self._best_t >= cfg.stall_time_s:
                 self._event(t, "guide_stall", p)
-                self._plan(t, p)
+                self._plan(t, p, x_est[3:5])
         if self._no_path:
             self.escape.k = self.k - 1
             out = self.escape.compute(x_est, obstacles)
