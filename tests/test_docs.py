@@ -322,7 +322,7 @@ def check_python(cmd: Command, ctx: Context) -> str:
             if argv[0] == "run":
                 if "--server" in argv:
                     ctx.server()
-                    if argv[argv.index("--controller") + 1] not in ("nmpc", "nmpc-static"):
+                    if argv[argv.index("--controller") + 1] not in ("nmpc", "nmpc-static", "nmpc+guide"):
                         # the documented server is the flagship's; the APFs' solver is uav_track: refused, naming both
                         r = _run([sys.executable, "-m", "sim", *argv, "--max-time", "1", "--generated",
                                   ctx.tmp / "sim_generated", "--no-progress"], env=_python_env())
