@@ -271,3 +271,24 @@ def test_cli_run_with_the_guide_draws_its_path(tmp_path, solvers):
     for key in ("guide_time_median_ms", "guide_time_max_ms", "solve_time_median_ms", "solve_time_max_ms"):
         assert s[key] is not None
     assert (out / "path.png").stat().st_size > 0
+
+
+def test_the_path_figure_draws_the_guides_paths(tmp_path, monkeypatch):
+    pytest.importorskip("matplotlib")
+    import sim.plots as plots
+    from sim.loop import RunResult
+    sc, world = scene_map("u_trap")
+    first = plan_guide(world, sc.start, sc.goal, GuideConfig())
+    second = first + np.array([0.0, 0.1])
+    path = np.column_stack([np.linspace(0, 8, 50), np.zeros(50), np.ones(50), np.zeros((50, 5))])
+    res = RunResult(summary={"controller": "nmpc+guide"}, log=[], path=path, path_t=np.linspace(0, 10, 50),
+                    scenario=sc, guide_paths=[first, second])
+    figs = []
+    monkeypatch.setattr(plots.plt, "close", lambda fig: figs.append(fig))
+    plots.plot_paths([res], tmp_path / "path.png")
+    lines = figs[0].axes[0].get_lines()
+    last = [ln for ln in lines if "guide's path" in ln.get_label()]
+    assert len(last) == 1 and "last of 2 plans" in last[0].get_label()
+    assert np.allclose(np.column_stack(last[0].get_data()), second)
+    assert any(ln.get_linestyle() == ":" and np.allclose(np.column_stack(ln.get_data()), first) for ln in lines)
+    assert (tmp_path / "path.png").stat().st_size > 0
