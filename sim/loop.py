@@ -26,7 +26,8 @@ class RunConfig:
     """Options of one closed-loop run.
 
     Attributes:
-        controller: "nmpc", "nmpc-static", "apf-baseline" or "apf-enhanced". On a scenario with
+        controller: "nmpc", "nmpc-static", "apf-baseline", "apf-enhanced" or "nmpc+guide" (the
+            NMPC with the global guide, as `guide`). On a scenario with
             moving circles, "nmpc" flies the moving-obstacle build (`uav_nav_moving`) with the
             circles' velocities (LiDAR: tracked from scan to scan), "nmpc-static" the flagship
             build with every scan taken as a still world; without moving circles both are the

@@ -38,7 +38,7 @@ TABLE_COLUMNS = [
 
 
 #: the table with the global guide: the guide's time per plan beside the solver's
-GUIDE_COLUMNS = TABLE_COLUMNS[:-1] + [
+GUIDE_COLUMNS = TABLE_COLUMNS[:3] + [("ended", "ended", 0)] + TABLE_COLUMNS[3:-1] + [
     ("guide_plans", "plans", 0), ("guide_time_median_ms", "plan median [ms]", 2),
     ("guide_time_max_ms", "plan max [ms]", 2), TABLE_COLUMNS[-1],
 ]
