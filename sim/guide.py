@@ -442,6 +442,8 @@ class GuideSupervisor:
             return
         if self._no_path:
             self._event(t, "guide_path_found", p)
+            # the escape hands back: its next turn starts afresh
+            self.escape.mode, self.escape.target, self.escape.path = "goal", self.goal.copy(), None
         self._no_path = False
         self.path = path
         self.guide_paths.append(path)
