@@ -4,8 +4,6 @@ the trap fields (where the reactive NMPC stalls) and the paper's three scenarios
 import json
 import subprocess
 import sys
-import types
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -17,8 +15,8 @@ from sim.perception import Obstacles
 from sim.scene import load_scenario
 from sim.solvers import solvers_available
 
-ROOT = next(p for p in Path(__file__).resolve().parents if (p / "scenarios").is_dir())
-SCEN = ROOT / "scenarios"
+from support import ROOT
+from support.closed_loop import SCEN, FakeSolver
 PAPER = ("cylinder", "two_walls", "opening")
 TRAPS = ("u_trap", "pocket_field")
 CLEAR = GuideConfig().clearance_m
@@ -137,25 +135,6 @@ def test_no_path_into_a_closed_box():
     assert plan_guide(world, np.zeros(2), np.array([6.0, 0.0]), GuideConfig()) is None
 
 
-class HoverSolver:
-    """A solver of the codegen.load API that always hovers (the supervisor's logic needs no flight)."""
-
-    def __init__(self, n_circles=5, n_segments=10):
-        blocks, off = [], 0
-        for name, size in (("x0", 8), ("xref", 8), ("uref", 3), ("uprev", 3),
-                           ("circles", 3 * n_circles), ("segments", 4 * n_segments)):
-            blocks.append({"name": name, "offset": off, "size": size})
-            off += size
-        self.manifest = {"nz": 120, "np": off, "nx": 8, "nu": 3, "N": 40, "Ts": 0.05, "parameters": blocks}
-        self.xrefs = []
-
-    def solve(self, p, initial_guess=None):
-        self.xrefs.append(np.array(p[8:11]))
-        return types.SimpleNamespace(solution=np.tile([9.81, 0.0, 0.0], 40), exit_status="Converged", cost=0.0,
-                                     f2_norm=0.0, last_problem_norm_fpr=0.0, solve_time_ms=0.1,
-                                     num_outer_iterations=1, num_inner_iterations=1, penalty=1.0)
-
-
 def _state(x, y):
     s = np.zeros(8)
     s[:3] = x, y, 1.0
@@ -164,14 +143,14 @@ def _state(x, y):
 
 def test_replans_when_a_new_obstacle_blocks_the_path():
     goal = np.array([8.0, 0.0, 1.0])
-    solver = HoverSolver()
+    solver = FakeSolver(hover_only=True)
     guide = GuideSupervisor(NmpcController(solver, goal), goal)
     wall = Obstacles(segments=[[3.0, -1.2, 3.0, 1.2]])
     out = guide.compute(_state(0, 0), wall)
     assert out.mode == "guide" and len(guide.guide_paths) == 1
     first = guide.path.copy()
     assert not np.allclose(guide.target[:2], goal[:2])           # the carrot, not the goal
-    assert np.allclose(solver.xrefs[-1], guide.target)          # the NMPC's goal parameter is the carrot
+    assert np.allclose(solver.calls[-1][0][8:11], guide.target)          # the NMPC's goal parameter is the carrot
     # the same wall again: no new plan
     guide.compute(_state(0, 0), wall)
     assert len(guide.guide_paths) == 1
@@ -189,7 +168,7 @@ def test_replans_when_a_new_obstacle_blocks_the_path():
 
 def test_escape_flies_when_no_path_exists():
     goal = np.array([6.0, 0.0, 1.0])
-    guide = GuideSupervisor(NmpcController(HoverSolver(), goal), goal)
+    guide = GuideSupervisor(NmpcController(FakeSolver(hover_only=True), goal), goal)
     box = Obstacles(segments=[[5, -1, 5, 1], [5, 1, 7, 1], [7, 1, 7, -1], [7, -1, 5, -1]])
     out = guide.compute(_state(0, 0), box)
     assert guide.path is None and out.mode == "goal"            # the escape's mode, towards the goal
