@@ -166,6 +166,18 @@ def test_replans_when_a_new_obstacle_blocks_the_path():
     assert len(guide.plan_times_ms) == 2 and all(t > 0 for t in guide.plan_times_ms)
 
 
+def test_replans_when_the_uav_stalls():
+    goal = np.array([8.0, 0.0, 1.0])
+    guide = GuideSupervisor(NmpcController(FakeSolver(hover_only=True), goal), goal)
+    wall = Obstacles(segments=[[3.0, -1.2, 3.0, 1.2]])
+    for _ in range(100):   # hovering: no progress along the path
+        guide.compute(_state(0, 0), wall)
+        if guide.events:
+            break
+    assert [e["kind"] for e in guide.events] == ["guide_stall"] and len(guide.guide_paths) == 2
+    assert guide.cfg.stall_time_s <= guide.events[0]["t"] <= guide.cfg.stall_time_s + 0.1
+
+
 def test_escape_flies_when_no_path_exists():
     goal = np.array([6.0, 0.0, 1.0])
     guide = GuideSupervisor(NmpcController(FakeSolver(hover_only=True), goal), goal)
