@@ -45,7 +45,8 @@ RUNTIME = _DATA / "runtime_c"
 #: runtime files the solver library needs
 CORE_RUNTIME = ["panoc.c", "mpc_sets.c", "mpc_status.c"]
 #: runtime files the server needs on top
-SERVER_RUNTIME = ["json.c", "mpc_protocol.c", "mpc_auth.c", "mpc_server.c", "mpc_server_cli.c"]
+SERVER_RUNTIME = ["json.c", "mpc_protocol.c", "mpc_auth.c", "mpc_session.c", "mpc_server.c",
+                  "mpc_server_cli.c"]
 
 
 def c_float(v: float) -> str:

@@ -12,6 +12,7 @@
 
 #include "fake_solver.h"
 #include "mpc_protocol.h"
+#include "mpc_session.h"
 
 int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size)
 {

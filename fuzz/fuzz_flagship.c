@@ -18,6 +18,7 @@
 
 #include "json.h"
 #include "mpc_protocol.h"
+#include "mpc_session.h"
 #include "uav_nav_solver.h"
 
 /* input bounds per stage, from the manifest (fuzz/run.sh passes them) */

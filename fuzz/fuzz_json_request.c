@@ -11,6 +11,7 @@
 #include "fake_solver.h"
 #include "json.h"
 #include "mpc_protocol.h"
+#include "mpc_session.h"
 
 static void check_json(const char *text, size_t len)
 {

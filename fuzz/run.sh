@@ -25,7 +25,8 @@ RT="$ROOT/runtime_c"
 TC="$ROOT/tests/c"
 FLAGS=(-std=c99 -g -O1 -fsanitize=fuzzer,address,undefined -fno-sanitize-recover=undefined
        -Wall -Wextra -Werror -I"$RT" -I"$TC")
-COMMON=("$RT/json.c" "$RT/mpc_protocol.c" "$RT/mpc_status.c" "$TC/fake_solver.c")
+COMMON=("$RT/json.c" "$RT/mpc_protocol.c" "$RT/mpc_session.c" "$RT/mpc_auth.c" "$RT/mpc_status.c"
+        "$TC/fake_solver.c")
 HARNESSES=(fuzz_json_request fuzz_datagram)
 FLAGSHIP_DIR="${FLAGSHIP_DIR:-$ROOT/generated/uav_nav}"
 if [ -f "$FLAGSHIP_DIR/uav_nav_solver.h" ] && [ -f "$FLAGSHIP_DIR/manifest.json" ]; then
@@ -36,6 +37,7 @@ if [ -f "$FLAGSHIP_DIR/uav_nav_solver.h" ] && [ -f "$FLAGSHIP_DIR/manifest.json"
             "$HERE/fuzz_flagship.c" "$FLAGSHIP_DIR/uav_nav_solver.c" "$FLAGSHIP_DIR"/uav_nav_*kernels.c \
             "$FLAGSHIP_DIR/runtime/panoc.c" "$FLAGSHIP_DIR/runtime/mpc_sets.c" "$FLAGSHIP_DIR/runtime/mpc_status.c" \
             "$FLAGSHIP_DIR/runtime/json.c" "$FLAGSHIP_DIR/runtime/mpc_protocol.c" \
+            "$FLAGSHIP_DIR/runtime/mpc_session.c" "$FLAGSHIP_DIR/runtime/mpc_auth.c" \
             -lm -o "$OUT/fuzz_flagship" 2>"$OUT/fuzz_flagship.build.log"; then
         cat "$OUT/fuzz_flagship.build.log" >&2
         exit 1

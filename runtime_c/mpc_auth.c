@@ -286,3 +286,64 @@ int mpc_auth_read_key_file(const char *path, unsigned char key[MPC_AUTH_KEY_SIZE
     memset(k, 0, sizeof k);
     return 0;
 }
+
+/* ------------------------------------------------------------ policy */
+
+uint64_t mpc_auth_epoch(const mpc_auth_epochs *e)
+{
+    return e->base + e->generation;
+}
+
+/* 1 if counter k was not accepted from c yet and lies inside its window. */
+static int window_fresh(const mpc_auth_client *c, uint64_t k)
+{
+    if (k > c->counter)
+        return 1;
+    if (c->counter - k >= MPC_AUTH_WINDOW)
+        return 0;
+    return !((c->window >> (c->counter - k)) & 1u);
+}
+
+mpc_admit mpc_auth_check(const mpc_auth_epochs *e, const mpc_auth_client *c, uint64_t client,
+                         uint64_t epoch, uint64_t counter,
+                         const unsigned char src[MPC_AUTH_SOURCE_SIZE])
+{
+    /* the epoch's generation in this run (wraps to a huge number for another run's epoch) */
+    uint64_t d = epoch - e->base, gen = e->generation;
+    if (client == 0 || counter < 1 || counter > MPC_AUTH_COUNTER_MAX)
+        return MPC_ADMIT_RANGE;
+    if (c && c->admitted) {
+        if (memcmp(c->src, src, MPC_AUTH_SOURCE_SIZE) != 0)
+            return MPC_ADMIT_SOURCE;
+        if (epoch == 0 || d > gen || d < c->admit_gen)
+            return MPC_ADMIT_EPOCH;
+        return window_fresh(c, counter) ? MPC_ADMIT_OK : MPC_ADMIT_REPLAY;
+    }
+    return (epoch == 0 || d != gen) ? MPC_ADMIT_EPOCH : MPC_ADMIT_OK;
+}
+
+void mpc_auth_accept(const mpc_auth_epochs *e, mpc_auth_client *c, uint64_t counter,
+                     const unsigned char src[MPC_AUTH_SOURCE_SIZE])
+{
+    if (!c->admitted) {
+        memset(c, 0, sizeof *c);
+        memcpy(c->src, src, MPC_AUTH_SOURCE_SIZE);
+        c->admit_gen = e->generation;
+        c->admitted = 1;
+    }
+    if (counter > c->counter) {
+        uint64_t shift = counter - c->counter;
+        c->window = shift >= MPC_AUTH_WINDOW ? 0 : c->window << shift;
+        c->window |= 1u;
+        c->counter = counter;
+    } else {
+        c->window |= (uint64_t)1 << (c->counter - counter);
+    }
+}
+
+void mpc_auth_forget(mpc_auth_epochs *e, mpc_auth_client *c)
+{
+    if (c->admitted)
+        e->generation++;
+    memset(c, 0, sizeof *c);
+}

@@ -1,6 +1,9 @@
 /*
  * mpc_auth.h - SHA-256 (FIPS 180-4) and HMAC-SHA256 (RFC 2104) for
- * authenticating requests and replies (docs/PROTOCOL.md, section 5).
+ * authenticating requests and replies, and the server's authentication
+ * policy over them: epochs, per-client counters and their window, the
+ * binding of a client id to a source, and what forgetting a client does
+ * (docs/PROTOCOL.md, section 6).
  *
  * C99, no allocation, no global state: every context is the caller's.
  */
@@ -78,6 +81,66 @@ int mpc_auth_weak_key(const unsigned char key[MPC_AUTH_KEY_SIZE]);
  */
 int mpc_auth_read_key_file(const char *path, unsigned char key[MPC_AUTH_KEY_SIZE], char *why,
                            size_t cap);
+
+/* ------------------------------------------------------------ policy */
+
+/* Authentication counters run from 1 to 2^53 (exact in a double, for JSON clients). */
+#define MPC_AUTH_COUNTER_MAX 9007199254740992ULL
+/* Counters below a client's largest that may still arrive (out of order), the largest included. */
+#define MPC_AUTH_WINDOW 64
+/* Bytes of a source (as the transport names it: protocol, family, port, address). */
+#define MPC_AUTH_SOURCE_SIZE 20
+
+/* Verdicts on an authenticated request whose tag is right. */
+typedef enum {
+    MPC_ADMIT_OK = 0,     /* admitted: serve it */
+    MPC_ADMIT_EPOCH = 1,  /* signed for another epoch: a signed refusal carries the current one */
+    MPC_ADMIT_REPLAY = 2, /* a counter already accepted, or below the window */
+    MPC_ADMIT_SOURCE = 3, /* the client id is bound to another source */
+    MPC_ADMIT_RANGE = 4   /* client id 0, or a counter outside 1 .. 2^53 */
+} mpc_admit;
+
+/* The epochs of one server run: the current one is base + generation. */
+typedef struct {
+    uint64_t base;            /* random at start-up */
+    unsigned long generation; /* authenticated clients forgotten so far in this run */
+} mpc_auth_epochs;
+
+/* What the policy keeps of one client. */
+typedef struct {
+    int admitted;             /* 1 once a request of it was admitted */
+    unsigned long admit_gen;  /* the generation it was admitted in */
+    uint64_t counter;         /* its largest accepted counter */
+    uint64_t window;          /* bit i: counter - i was accepted */
+    unsigned char src[MPC_AUTH_SOURCE_SIZE]; /* the source its id is bound to */
+} mpc_auth_client;
+
+/* The epoch a new client must sign for now. */
+uint64_t mpc_auth_epoch(const mpc_auth_epochs *e);
+
+/*
+ * The verdict on a request of client id `client` from source src, signed for `epoch` with
+ * `counter`; c: what is kept of that client id (NULL: a client not known). Changes nothing. A
+ * known client may sign for any epoch of this run since its admission, from its bound source
+ * only, with a counter not accepted yet inside its window; a new one only for the current epoch.
+ */
+mpc_admit mpc_auth_check(const mpc_auth_epochs *e, const mpc_auth_client *c, uint64_t client,
+                         uint64_t epoch, uint64_t counter,
+                         const unsigned char src[MPC_AUTH_SOURCE_SIZE]);
+
+/*
+ * Record the admission (MPC_ADMIT_OK from mpc_auth_check) of counter from src: a client not
+ * admitted before is bound to src in the current generation; its counter enters the window.
+ */
+void mpc_auth_accept(const mpc_auth_epochs *e, mpc_auth_client *c, uint64_t counter,
+                     const unsigned char src[MPC_AUTH_SOURCE_SIZE]);
+
+/*
+ * A client is forgotten (its table slot goes to another): when it was admitted, a new epoch
+ * begins, so its old requests (signed for an earlier generation) cannot come back as those of
+ * a new client; clients still known keep going. c is cleared.
+ */
+void mpc_auth_forget(mpc_auth_epochs *e, mpc_auth_client *c);
 
 #ifdef __cplusplus
 }

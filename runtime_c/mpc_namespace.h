@@ -68,15 +68,14 @@
 #define mpcj_writer_init    MPC_NS(mpcj_writer_init)
 
 /* mpc_protocol.h */
-#define mpc_json_handle              MPC_NS(mpc_json_handle)
-#define mpc_json_respond             MPC_NS(mpc_json_respond)
+#define mpc_json_encode_result       MPC_NS(mpc_json_encode_result)
+#define mpc_json_find_tag            MPC_NS(mpc_json_find_tag)
 #define mpc_json_parse_request       MPC_NS(mpc_json_parse_request)
 #define mpc_json_reply_capacity      MPC_NS(mpc_json_reply_capacity)
 #define mpc_json_write_error         MPC_NS(mpc_json_write_error)
 #define mpc_json_write_pong          MPC_NS(mpc_json_write_pong)
 #define mpc_json_write_solution      MPC_NS(mpc_json_write_solution)
 #define mpc_proto_fail               MPC_NS(mpc_proto_fail)
-#define mpc_proto_solve              MPC_NS(mpc_proto_solve)
 #define mpc_proto_work_doubles       MPC_NS(mpc_proto_work_doubles)
 #define mpc_proto_work_init          MPC_NS(mpc_proto_work_init)
 #define mpc_udp_decode_error         MPC_NS(mpc_udp_decode_error)
@@ -88,12 +87,18 @@
 #define mpc_udp_encode_pong          MPC_NS(mpc_udp_encode_pong)
 #define mpc_udp_encode_solve_reply   MPC_NS(mpc_udp_encode_solve_reply)
 #define mpc_udp_encode_solve_request MPC_NS(mpc_udp_encode_solve_request)
-#define mpc_udp_handle               MPC_NS(mpc_udp_handle)
+#define mpc_udp_encode_result        MPC_NS(mpc_udp_encode_result)
+#define mpc_udp_read_frame           MPC_NS(mpc_udp_read_frame)
 #define mpc_udp_read_header          MPC_NS(mpc_udp_read_header)
+#define mpc_udp_sign                 MPC_NS(mpc_udp_sign)
 #define mpc_udp_reply_capacity       MPC_NS(mpc_udp_reply_capacity)
 
 /* mpc_auth.h */
+#define mpc_auth_accept        MPC_NS(mpc_auth_accept)
+#define mpc_auth_check         MPC_NS(mpc_auth_check)
+#define mpc_auth_epoch         MPC_NS(mpc_auth_epoch)
 #define mpc_auth_equal         MPC_NS(mpc_auth_equal)
+#define mpc_auth_forget        MPC_NS(mpc_auth_forget)
 #define mpc_auth_from_hex      MPC_NS(mpc_auth_from_hex)
 #define mpc_auth_read_key_file MPC_NS(mpc_auth_read_key_file)
 #define mpc_auth_to_hex        MPC_NS(mpc_auth_to_hex)
@@ -106,6 +111,19 @@
 #define mpc_sha256_final       MPC_NS(mpc_sha256_final)
 #define mpc_sha256_init        MPC_NS(mpc_sha256_init)
 #define mpc_sha256_update      MPC_NS(mpc_sha256_update)
+
+/* mpc_session.h */
+#define mpc_json_handle          MPC_NS(mpc_json_handle)
+#define mpc_json_respond         MPC_NS(mpc_json_respond)
+#define mpc_proto_solve          MPC_NS(mpc_proto_solve)
+#define mpc_session_admit        MPC_NS(mpc_session_admit)
+#define mpc_session_find         MPC_NS(mpc_session_find)
+#define mpc_session_get          MPC_NS(mpc_session_get)
+#define mpc_session_keyed_id     MPC_NS(mpc_session_keyed_id)
+#define mpc_session_solve        MPC_NS(mpc_session_solve)
+#define mpc_sessions_doubles     MPC_NS(mpc_sessions_doubles)
+#define mpc_sessions_init        MPC_NS(mpc_sessions_init)
+#define mpc_udp_handle           MPC_NS(mpc_udp_handle)
 
 /* mpc_server.h */
 #define mpc_server_close           MPC_NS(mpc_server_close)

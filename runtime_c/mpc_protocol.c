@@ -1,6 +1,8 @@
 /*
- * mpc_protocol.c - request decoding, checking and reply encoding for the
- * TCP JSON and UDP binary protocols (see mpc_protocol.h, docs/PROTOCOL.md).
+ * mpc_protocol.c - the codec: request decoding and checking, reply encoding
+ * for the TCP JSON and UDP binary protocols (see mpc_protocol.h,
+ * docs/PROTOCOL.md). The UDP fields are read and written at the offsets of
+ * the layout table MPC_UDP_LAYOUT only.
  */
 #define _POSIX_C_SOURCE 200809L
 #include "mpc_protocol.h"
@@ -96,77 +98,6 @@ int mpc_proto_fail(mpc_proto_work *w, int code, const char *fmt, ...)
     return rc;
 }
 
-static int all_finite(const double *x, size_t n, size_t *bad)
-{
-    size_t i;
-    for (i = 0; i < n; i++) {
-        if (!isfinite(x[i])) {
-            *bad = i;
-            return 0;
-        }
-    }
-    return 1;
-}
-
-int mpc_proto_solve(mpc_proto_work *w)
-{
-    const mpc_solver_view *v = w->view;
-    mpc_info *info = &w->info;
-    int rc;
-    size_t bad = 0;
-    const char *field = NULL;
-
-    memset(info, 0, sizeof *info);
-    if (w->before_solve && w->before_solve(w) != 0)
-        return -1;
-    rc = v->solve(v->solver, w->p, w->req.has_z0 ? w->z0 : NULL,
-                  w->req.has_y0 ? w->y0 : NULL, w->req.has_q0 ? &w->req.q0 : NULL,
-                  w->z, w->y, info);
-    if (rc == MPC_ERR_PARAMETER_RANGE && info->error_index >= 0 && info->error_index < v->np)
-        return set_error(w, MPC_CODE_PARAMETER_RANGE,
-                         "parameter[%d] (%s) = %.6g is outside the range its block declares",
-                         info->error_index,
-                         v->parameter_name ? v->parameter_name(info->error_index) : "?",
-                         w->p[info->error_index]);
-    if (rc != MPC_OK)
-        return set_error(w, MPC_CODE_SOLVE_FAILED, "problem solution failed: %s (error %d)",
-                         mpc_error_message((mpc_error)rc), rc);
-    if (!all_finite(w->z, dim(v->nz), &bad))
-        return set_error(w, MPC_CODE_SOLVE_FAILED,
-                         "problem solution failed: non-finite solution[%lu] (status %s)",
-                         (unsigned long)bad, mpc_status_name(info->status));
-    if (!all_finite(w->y, dim(v->ny), &bad))
-        return set_error(w, MPC_CODE_SOLVE_FAILED,
-                         "problem solution failed: non-finite lagrange_multipliers[%lu] (status %s)",
-                         (unsigned long)bad, mpc_status_name(info->status));
-    if (!isfinite(info->last_problem_norm_fpr)) field = "last_problem_norm_fpr";
-    else if (!isfinite(info->delta_y_norm_over_c)) field = "delta_y_norm_over_c";
-    else if (!isfinite(info->f2_norm)) field = "f2_norm";
-    else if (!isfinite(info->cost)) field = "cost";
-    else if (!isfinite(info->penalty)) field = "penalty";
-    else if (!isfinite(info->solve_time_ms)) field = "solve_time_ms";
-    else if (!isfinite(info->max_violation)) field = "max_violation";
-    else if (!isfinite(info->stationarity)) field = "stationarity";
-    else if (!isfinite(info->complementarity)) field = "complementarity";
-    else if (v->ngroups > MPC_UDP_MAX_GROUPS || (v->ngroups > 0 && !v->group_violations))
-        field = "group_violations";
-    else {
-        int g;
-        for (g = 0; g < v->ngroups; ++g)
-            if (!isfinite(v->group_violations[g])) field = "group_violations";
-    }
-    if (field)
-        return set_error(w, MPC_CODE_SOLVE_FAILED,
-                         "problem solution failed: non-finite %s (status %s)", field,
-                         mpc_status_name(info->status));
-    if (info->num_outer_iterations < 0 || info->num_inner_iterations < 0)
-        return set_error(w, MPC_CODE_SOLVE_FAILED,
-                         "problem solution failed: negative iteration count");
-    if (w->after_solve)
-        w->after_solve(w);
-    return 0;
-}
-
 /* ------------------------------------------------------------ TCP JSON */
 
 size_t mpc_json_reply_capacity(const mpc_solver_view *view)
@@ -248,7 +179,7 @@ static int read_number_array(mpc_proto_work *w, mpcj_parser *p, mpcj_event ev, c
             dst[n] = p->number;
         n++;
         if (w->yield && n % MPC_PROTO_YIELD_VALUES == 0)
-            w->yield(w);
+            w->yield(w->yield_ctx);
     }
     *count = n;
     *present = 1;
@@ -584,20 +515,11 @@ size_t mpc_json_write_solution(const mpc_proto_work *w, char *out, size_t cap)
     return mpcj_w_finish(&jw) ? 0 : jw.len;
 }
 
-mpc_action mpc_json_handle(mpc_proto_work *w, const char *text, size_t len,
-                           int allow_kill, char *out, size_t cap, size_t *out_len)
-{
-    if (mpc_json_parse_request(w, text, len) == 0)
-        return mpc_json_respond(w, allow_kill, out, cap, out_len);
-    *out_len = mpc_json_write_error(out, cap, w->err.code, w->err.message);
-    return MPC_ACTION_REPLY;
-}
-
-mpc_action mpc_json_respond(mpc_proto_work *w, int allow_kill, char *out, size_t cap,
-                            size_t *out_len)
+mpc_action mpc_json_encode_result(mpc_proto_work *w, int rc, int allow_kill, char *out,
+                                  size_t cap, size_t *out_len)
 {
     size_t n = 0;
-    switch (w->req.kind) {
+    switch (rc != 0 ? MPC_REQ_NONE : w->req.kind) {
     case MPC_REQ_PING:
         n = mpc_json_write_pong(out, cap, w->req.value);
         break;
@@ -609,13 +531,13 @@ mpc_action mpc_json_respond(mpc_proto_work *w, int allow_kill, char *out, size_t
         set_error(w, MPC_CODE_INVALID_REQUEST, "invalid request: Kill is disabled on this server");
         break;
     case MPC_REQ_RUN:
-        if (mpc_proto_solve(w) == 0)
-            n = mpc_json_write_solution(w, out, cap);
-        if (n == 0 && w->err.code == 0)
+        n = mpc_json_write_solution(w, out, cap);
+        if (n == 0)
             set_error(w, MPC_CODE_SOLVE_FAILED, "problem solution failed: reply too large");
         break;
     default:
-        set_error(w, MPC_CODE_INVALID_REQUEST, "invalid request");
+        if (w->err.code == 0)
+            set_error(w, MPC_CODE_INVALID_REQUEST, "invalid request");
         break;
     }
     if (n == 0)
@@ -624,7 +546,41 @@ mpc_action mpc_json_respond(mpc_proto_work *w, int allow_kill, char *out, size_t
     return MPC_ACTION_REPLY;
 }
 
+static int json_space(char ch) { return ch == ' ' || ch == '\t' || ch == '\n' || ch == '\r'; }
+
+int mpc_json_find_tag(const char *t, size_t n, size_t *pos)
+{
+    size_t i = n, k;
+    while (i > 0 && json_space(t[i - 1]))
+        i--;
+    if (i == 0 || t[--i] != '}')
+        return -1;
+    while (i > 0 && json_space(t[i - 1]))
+        i--;
+    if (i < MPC_JSON_TAG_DIGITS + 2 || t[--i] != '"')
+        return -1;
+    i -= MPC_JSON_TAG_DIGITS;
+    for (k = 0; k < MPC_JSON_TAG_DIGITS; k++)
+        if (!((t[i + k] >= '0' && t[i + k] <= '9') || (t[i + k] >= 'a' && t[i + k] <= 'f')))
+            return -1;
+    *pos = i;
+    if (i == 0 || t[--i] != '"')
+        return -1;
+    while (i > 0 && json_space(t[i - 1]))
+        i--;
+    if (i == 0 || t[--i] != ':')
+        return -1;
+    while (i > 0 && json_space(t[i - 1]))
+        i--;
+    if (i < 5 || memcmp(t + i - 5, "\"tag\"", 5) != 0)
+        return -1;
+    return 0;
+}
+
 /* ------------------------------------------------------------ UDP binary */
+
+/* Field offsets of the layout table (mpc_protocol.h), short. */
+#define AT(name) MPC_UDP_AT_##name
 
 static void put_u16(unsigned char *b, uint16_t v)
 {
@@ -640,13 +596,18 @@ static void put_u32(unsigned char *b, uint32_t v)
     b[3] = (unsigned char)(v >> 24);
 }
 
+static void put_u64(unsigned char *b, uint64_t v)
+{
+    int i;
+    for (i = 0; i < 8; i++)
+        b[i] = (unsigned char)((v >> (8 * i)) & 0xFF);
+}
+
 static void put_f64(unsigned char *b, double x)
 {
     uint64_t u;
-    int i;
     memcpy(&u, &x, sizeof u);
-    for (i = 0; i < 8; i++)
-        b[i] = (unsigned char)((u >> (8 * i)) & 0xFF);
+    put_u64(b, u);
 }
 
 static uint16_t get_u16(const unsigned char *b)
@@ -659,34 +620,55 @@ static uint32_t get_u32(const unsigned char *b)
     return (uint32_t)b[0] | ((uint32_t)b[1] << 8) | ((uint32_t)b[2] << 16) | ((uint32_t)b[3] << 24);
 }
 
-static double get_f64(const unsigned char *b)
+static uint64_t get_u64(const unsigned char *b)
 {
     uint64_t u = 0;
-    double x;
     int i;
     for (i = 7; i >= 0; i--)
         u = (u << 8) | b[i];
+    return u;
+}
+
+static double get_f64(const unsigned char *b)
+{
+    uint64_t u = get_u64(b);
+    double x;
     memcpy(&x, &u, sizeof x);
     return x;
 }
 
+/* The common header; its auth byte and the reserved bytes 0. */
 static void put_header(unsigned char *b, uint8_t type, uint16_t flags, uint32_t id)
 {
-    b[0] = MPC_UDP_MAGIC0;
-    b[1] = MPC_UDP_MAGIC1;
-    b[2] = MPC_UDP_MAGIC2;
-    b[3] = MPC_UDP_MAGIC3;
-    b[4] = MPC_UDP_VERSION;
-    b[5] = type;
-    put_u16(b + 6, flags);
-    put_u32(b + 8, id);
-    put_u32(b + 12, 0);
+    b[AT(MAGIC)] = MPC_UDP_MAGIC0;
+    b[AT(MAGIC) + 1] = MPC_UDP_MAGIC1;
+    b[AT(MAGIC) + 2] = MPC_UDP_MAGIC2;
+    b[AT(MAGIC) + 3] = MPC_UDP_MAGIC3;
+    b[AT(VERSION)] = MPC_UDP_VERSION;
+    b[AT(TYPE)] = type;
+    put_u16(b + AT(FLAGS), flags);
+    put_u32(b + AT(ID), id);
+    b[AT(AUTH)] = 0;
+    memset(b + AT(RESERVED), 0, MPC_UDP_HEADER_SIZE - AT(RESERVED));
 }
 
 static int magic_ok(const unsigned char *b, size_t len)
 {
-    return len >= 4 && b[0] == MPC_UDP_MAGIC0 && b[1] == MPC_UDP_MAGIC1 &&
-           b[2] == MPC_UDP_MAGIC2 && b[3] == MPC_UDP_MAGIC3;
+    return len >= AT(MAGIC) + 4 && b[AT(MAGIC)] == MPC_UDP_MAGIC0 &&
+           b[AT(MAGIC) + 1] == MPC_UDP_MAGIC1 && b[AT(MAGIC) + 2] == MPC_UDP_MAGIC2 &&
+           b[AT(MAGIC) + 3] == MPC_UDP_MAGIC3;
+}
+
+/* 1 if the reserved header bytes (and the auth byte, unless auth_ok) are 0. */
+static int header_clear(const unsigned char *b, int auth_ok)
+{
+    size_t i;
+    if (!auth_ok && b[AT(AUTH)] != 0)
+        return 0;
+    for (i = AT(RESERVED); i < MPC_UDP_HEADER_SIZE; i++)
+        if (b[i] != 0)
+            return 0;
+    return 1;
 }
 
 size_t mpc_udp_reply_capacity(const mpc_solver_view *view)
@@ -703,11 +685,50 @@ int mpc_udp_read_header(const unsigned char *buf, size_t len, mpc_udp_header *h)
 {
     if (!buf || len < MPC_UDP_HEADER_SIZE || !magic_ok(buf, len))
         return -1;
-    h->version = buf[4];
-    h->type = buf[5];
-    h->flags = get_u16(buf + 6);
-    h->id = get_u32(buf + 8);
+    h->version = buf[AT(VERSION)];
+    h->type = buf[AT(TYPE)];
+    h->flags = get_u16(buf + AT(FLAGS));
+    h->id = get_u32(buf + AT(ID));
     return 0;
+}
+
+void mpc_udp_read_frame(const unsigned char *buf, size_t len, mpc_udp_frame *f)
+{
+    memset(f, 0, sizeof *f);
+    f->data = buf;
+    f->len = len;
+    f->body_len = len;
+    if (len >= AT(ID) + 4)
+        f->id = get_u32(buf + AT(ID));
+    f->magic = len > AT(TYPE) && magic_ok(buf, len);
+    if (!f->magic)
+        return;
+    f->reply = (buf[AT(TYPE)] & MPC_UDP_REPLY_BIT) != 0;
+    f->auth = len > AT(AUTH) && buf[AT(AUTH)] == 1;
+    if (f->auth && len >= MPC_UDP_HEADER_SIZE + MPC_UDP_TRAILER_SIZE) {
+        const unsigned char *t = buf + len - MPC_UDP_TRAILER_SIZE;
+        f->has_trailer = 1;
+        f->client = get_u64(t + AT(AUTH_CLIENT));
+        f->epoch = get_u64(t + AT(AUTH_EPOCH));
+        f->counter = get_u64(t + AT(AUTH_COUNTER));
+        f->tag = t + AT(AUTH_TAG);
+        f->signed_len = len - MPC_UDP_TRAILER_SIZE + AT(AUTH_TAG);
+        f->body_len = len - MPC_UDP_TRAILER_SIZE;
+    }
+}
+
+size_t mpc_udp_sign(unsigned char *out, size_t n, size_t cap, const unsigned char *key,
+                    uint64_t client, uint64_t epoch, uint64_t counter)
+{
+    unsigned char *t = out + n;
+    if (n < MPC_UDP_HEADER_SIZE || cap < n || cap - n < MPC_UDP_TRAILER_SIZE)
+        return 0;
+    out[AT(AUTH)] = 1;
+    put_u64(t + AT(AUTH_CLIENT), client);
+    put_u64(t + AT(AUTH_EPOCH), epoch);
+    put_u64(t + AT(AUTH_COUNTER), counter);
+    mpc_hmac_sha256(key, MPC_AUTH_KEY_SIZE, out, n + AT(AUTH_TAG), t + AT(AUTH_TAG));
+    return n + MPC_UDP_TRAILER_SIZE;
 }
 
 size_t mpc_udp_encode_ping(unsigned char *out, size_t cap, uint32_t id)
@@ -734,12 +755,12 @@ size_t mpc_udp_encode_solve_request(unsigned char *out, size_t cap, uint32_t id,
     if (y0) flags |= MPC_UDP_FLAG_MULTIPLIERS;
     if (q0) flags |= MPC_UDP_FLAG_INITIAL_PENALTY;
     put_header(out, MPC_UDP_SOLVE, flags, id);
-    put_u32(out + 16, np);
-    put_u32(out + 20, z0 ? nz0 : 0);
-    put_u32(out + 24, y0 ? ny0 : 0);
-    put_u32(out + 28, 0);
-    put_f64(out + 32, q0 ? *q0 : 0.0);
-    b = out + MPC_UDP_SOLVE_FIXED;
+    put_u32(out + AT(REQ_NP), np);
+    put_u32(out + AT(REQ_NZ0), z0 ? nz0 : 0);
+    put_u32(out + AT(REQ_NY0), y0 ? ny0 : 0);
+    put_u32(out + AT(REQ_MAX_AGE), 0);
+    put_f64(out + AT(REQ_PENALTY), q0 ? *q0 : 0.0);
+    b = out + AT(REQ_PARAMETER);
     for (i = 0; i < np; i++, b += 8) put_f64(b, p[i]);
     for (i = 0; z0 && i < nz0; i++, b += 8) put_f64(b, z0[i]);
     for (i = 0; y0 && i < ny0; i++, b += 8) put_f64(b, y0[i]);
@@ -755,14 +776,14 @@ size_t mpc_udp_encode_pong(unsigned char *out, size_t cap, uint32_t id,
     if (cap < MPC_UDP_PONG_FIXED + n)
         return 0;
     put_header(out, MPC_UDP_PONG, 0, id);
-    put_u32(out + 16, (uint32_t)dim(view->np));
-    put_u32(out + 20, (uint32_t)dim(view->nz));
-    put_u32(out + 24, (uint32_t)dim(view->ny));
-    put_u32(out + 28, (uint32_t)dim(view->nu));
-    put_u16(out + 32, (uint16_t)n);
-    put_u16(out + 34, 0);
+    put_u32(out + AT(PONG_NP), (uint32_t)dim(view->np));
+    put_u32(out + AT(PONG_NZ), (uint32_t)dim(view->nz));
+    put_u32(out + AT(PONG_NY), (uint32_t)dim(view->ny));
+    put_u32(out + AT(PONG_NU), (uint32_t)dim(view->nu));
+    put_u16(out + AT(PONG_NAME_LEN), (uint16_t)n);
+    put_u16(out + AT(PONG_RESERVED), 0);
     if (n)
-        memcpy(out + MPC_UDP_PONG_FIXED, view->name, n);
+        memcpy(out + AT(PONG_NAME), view->name, n);
     return MPC_UDP_PONG_FIXED + n;
 }
 
@@ -778,28 +799,30 @@ size_t mpc_udp_encode_solve_reply(unsigned char *out, size_t cap, uint32_t id,
         ngroups > MPC_UDP_MAX_GROUPS)
         return 0;
     put_header(out, MPC_UDP_SOLVE_REPLY, 0, id);
-    put_u32(out + 16, (uint32_t)info->status);
-    put_u32(out + 20, (uint32_t)(info->num_outer_iterations > 0 ? info->num_outer_iterations : 0));
-    put_u32(out + 24, (uint32_t)(info->num_inner_iterations > 0 ? info->num_inner_iterations : 0));
-    put_u32(out + 28, nz);
-    put_u32(out + 32, ny);
-    put_u32(out + 36, nu);
-    put_f64(out + 40, info->last_problem_norm_fpr);
-    put_f64(out + 48, info->delta_y_norm_over_c);
-    put_f64(out + 56, info->f2_norm);
-    put_f64(out + 64, info->cost);
-    put_f64(out + 72, info->penalty);
-    put_f64(out + 80, info->solve_time_ms);
-    b = out + MPC_UDP_REPLY_FIXED;
+    put_u32(out + AT(REP_STATUS), (uint32_t)info->status);
+    put_u32(out + AT(REP_OUTER),
+            (uint32_t)(info->num_outer_iterations > 0 ? info->num_outer_iterations : 0));
+    put_u32(out + AT(REP_INNER),
+            (uint32_t)(info->num_inner_iterations > 0 ? info->num_inner_iterations : 0));
+    put_u32(out + AT(REP_NZ), nz);
+    put_u32(out + AT(REP_NY), ny);
+    put_u32(out + AT(REP_NU), nu);
+    put_f64(out + AT(REP_FPR), info->last_problem_norm_fpr);
+    put_f64(out + AT(REP_DELTA_Y), info->delta_y_norm_over_c);
+    put_f64(out + AT(REP_F2), info->f2_norm);
+    put_f64(out + AT(REP_COST), info->cost);
+    put_f64(out + AT(REP_PENALTY), info->penalty);
+    put_f64(out + AT(REP_TIME), info->solve_time_ms);
+    b = out + AT(REP_SOLUTION);
     for (i = 0; i < nz; i++, b += 8) put_f64(b, z[i]);
     for (i = 0; i < ny; i++, b += 8) put_f64(b, y[i]);
     /* the violation trailer */
-    put_u32(b, ngroups);
-    put_u32(b + 4, info->constraints_met ? 1u : 0u);
-    put_f64(b + 8, info->max_violation);
-    put_f64(b + 16, info->stationarity);
-    put_f64(b + 24, info->complementarity);
-    b += MPC_UDP_TRAILER_FIXED;
+    put_u32(b + AT(TR_NGROUPS), ngroups);
+    put_u32(b + AT(TR_FLAGS), info->constraints_met ? 1u : 0u);
+    put_f64(b + AT(TR_MAX_VIOLATION), info->max_violation);
+    put_f64(b + AT(TR_STATIONARITY), info->stationarity);
+    put_f64(b + AT(TR_COMPLEMENTARITY), info->complementarity);
+    b += AT(TR_GROUPS);
     for (i = 0; i < ngroups; i++, b += 8) put_f64(b, gv[i]);
     return (size_t)need;
 }
@@ -813,11 +836,11 @@ size_t mpc_udp_encode_error(unsigned char *out, size_t cap, uint32_t id,
     if (cap < MPC_UDP_ERROR_FIXED + n)
         return 0;
     put_header(out, MPC_UDP_ERROR, 0, id);
-    put_u32(out + 16, (uint32_t)code);
-    put_u16(out + 20, (uint16_t)n);
-    put_u16(out + 22, 0);
+    put_u32(out + AT(ERR_CODE), (uint32_t)code);
+    put_u16(out + AT(ERR_LEN), (uint16_t)n);
+    put_u16(out + AT(ERR_RESERVED), 0);
     if (n)
-        memcpy(out + MPC_UDP_ERROR_FIXED, message, n);
+        memcpy(out + AT(ERR_MESSAGE), message, n);
     return MPC_UDP_ERROR_FIXED + n;
 }
 
@@ -836,12 +859,14 @@ static int copy_finite(mpc_proto_work *w, const unsigned char *b, double *dst, s
     return 0;
 }
 
-int mpc_udp_decode_request(mpc_proto_work *w, const unsigned char *buf, size_t len)
+int mpc_udp_decode_request(mpc_proto_work *w, const mpc_udp_frame *f, int signed_body)
 {
     const mpc_solver_view *v = w->view;
+    const unsigned char *buf = f->data;
+    size_t len = signed_body ? f->body_len : f->len;
     uint8_t version, type;
     uint16_t flags;
-    uint32_t np, nz0, ny0, reserved; /* reserved: bytes 28-31, max_age_ms */
+    uint32_t np, nz0, ny0, max_age;
     uint64_t expect;
     double q0;
 
@@ -856,21 +881,21 @@ int mpc_udp_decode_request(mpc_proto_work *w, const unsigned char *buf, size_t l
                          "bad magic: expected \"MPC1\" (4d 50 43 31), got %02x %02x %02x %02x",
                          buf[0], buf[1], buf[2], buf[3]);
     }
-    if (len >= 12)
-        w->err.id = get_u32(buf + 8);
+    if (len >= AT(ID) + 4)
+        w->err.id = f->id;
     if (len < MPC_UDP_HEADER_SIZE)
         return set_error(w, MPC_CODE_INVALID_REQUEST,
                          "datagram of %lu bytes is shorter than the %d-byte header",
                          (unsigned long)len, MPC_UDP_HEADER_SIZE);
-    version = buf[4];
-    type = buf[5];
-    flags = get_u16(buf + 6);
+    version = buf[AT(VERSION)];
+    type = buf[AT(TYPE)];
+    flags = get_u16(buf + AT(FLAGS));
     w->req.id = w->err.id;
     if (version != MPC_UDP_VERSION)
         return set_error(w, MPC_CODE_UNSUPPORTED_VERSION,
                          "unsupported protocol version %u (this server speaks %d)", version,
                          MPC_UDP_VERSION);
-    if (get_u32(buf + 12) != 0)
+    if (!header_clear(buf, signed_body))
         return set_error(w, MPC_CODE_INVALID_REQUEST, "header bytes 12-15 must be zero");
     if (type == MPC_UDP_PING) {
         if (flags != 0)
@@ -891,11 +916,11 @@ int mpc_udp_decode_request(mpc_proto_work *w, const unsigned char *buf, size_t l
     if (flags & ~MPC_UDP_FLAGS_KNOWN)
         return set_error(w, MPC_CODE_INVALID_REQUEST, "unknown flag bits 0x%04x",
                          (unsigned)(flags & ~MPC_UDP_FLAGS_KNOWN));
-    np = get_u32(buf + 16);
-    nz0 = get_u32(buf + 20);
-    ny0 = get_u32(buf + 24);
-    reserved = get_u32(buf + 28);
-    q0 = get_f64(buf + 32);
+    np = get_u32(buf + AT(REQ_NP));
+    nz0 = get_u32(buf + AT(REQ_NZ0));
+    ny0 = get_u32(buf + AT(REQ_NY0));
+    max_age = get_u32(buf + AT(REQ_MAX_AGE));
+    q0 = get_f64(buf + AT(REQ_PENALTY));
     expect = MPC_UDP_SOLVE_FIXED + 8 * ((uint64_t)np + nz0 + ny0);
     if (expect != len)
         return set_error(w, MPC_CODE_INVALID_REQUEST,
@@ -929,112 +954,30 @@ int mpc_udp_decode_request(mpc_proto_work *w, const unsigned char *buf, size_t l
             return set_error(w, MPC_CODE_INVALID_REQUEST,
                              "initial_penalty must be positive, got %.17g", q0);
     }
-    if (copy_finite(w, buf + MPC_UDP_SOLVE_FIXED, w->p, np, "parameter"))
+    if (copy_finite(w, buf + AT(REQ_PARAMETER), w->p, np, "parameter"))
         return -1;
-    if (copy_finite(w, buf + MPC_UDP_SOLVE_FIXED + 8 * (size_t)np, w->z0, nz0, "initial_guess"))
+    if (copy_finite(w, buf + AT(REQ_PARAMETER) + 8 * (size_t)np, w->z0, nz0, "initial_guess"))
         return -1;
-    if (copy_finite(w, buf + MPC_UDP_SOLVE_FIXED + 8 * ((size_t)np + nz0), w->y0, ny0,
+    if (copy_finite(w, buf + AT(REQ_PARAMETER) + 8 * ((size_t)np + nz0), w->y0, ny0,
                     "initial_lagrange_multipliers"))
         return -1;
     w->req.has_z0 = (flags & MPC_UDP_FLAG_INITIAL_GUESS) != 0;
     w->req.has_y0 = (flags & MPC_UDP_FLAG_MULTIPLIERS) != 0 && ny0 > 0;
     w->req.has_q0 = (flags & MPC_UDP_FLAG_INITIAL_PENALTY) != 0;
     w->req.q0 = q0;
-    w->req.max_age_ms = reserved;
+    w->req.max_age_ms = max_age;
     w->req.kind = MPC_REQ_RUN;
     return 0;
 }
 
-static int reply_header(const unsigned char *buf, size_t len, uint8_t type, mpc_udp_header *h)
-{
-    if (mpc_udp_read_header(buf, len, h) != 0 || h->version != MPC_UDP_VERSION || h->type != type ||
-        h->flags != 0 || get_u32(buf + 12) != 0)
-        return -1;
-    return 0;
-}
-
-int mpc_udp_decode_solve_reply(const unsigned char *buf, size_t len, mpc_udp_solve_reply *r,
-                               double *z, size_t zcap, double *y, size_t ycap)
-{
-    size_t i;
-    if (reply_header(buf, len, MPC_UDP_SOLVE_REPLY, &r->header) || len < MPC_UDP_REPLY_FIXED)
-        return -1;
-    r->status = get_u32(buf + 16);
-    r->num_outer_iterations = get_u32(buf + 20);
-    r->num_inner_iterations = get_u32(buf + 24);
-    r->nz = get_u32(buf + 28);
-    r->ny = get_u32(buf + 32);
-    r->nu = get_u32(buf + 36);
-    {
-        uint64_t t = MPC_UDP_REPLY_FIXED + 8 * ((uint64_t)r->nz + r->ny);
-        if ((uint64_t)len < t + MPC_UDP_TRAILER_FIXED)
-            return -1;
-        r->ngroups = get_u32(buf + t);
-        r->constraints_met = get_u32(buf + t + 4);
-        r->max_violation = get_f64(buf + t + 8);
-        r->stationarity = get_f64(buf + t + 16);
-        r->complementarity = get_f64(buf + t + 24);
-        if (r->ngroups > MPC_UDP_MAX_GROUPS || r->constraints_met > 1 ||
-            (uint64_t)len != t + MPC_UDP_TRAILER_FIXED + 8 * (uint64_t)r->ngroups)
-            return -1;
-        for (i = 0; i < r->ngroups; i++)
-            r->group_violations[i] = get_f64(buf + t + MPC_UDP_TRAILER_FIXED + 8 * i);
-    }
-    r->last_problem_norm_fpr = get_f64(buf + 40);
-    r->delta_y_norm_over_c = get_f64(buf + 48);
-    r->f2_norm = get_f64(buf + 56);
-    r->cost = get_f64(buf + 64);
-    r->penalty = get_f64(buf + 72);
-    r->solve_time_ms = get_f64(buf + 80);
-    for (i = 0; z && i < r->nz && i < zcap; i++)
-        z[i] = get_f64(buf + MPC_UDP_REPLY_FIXED + 8 * i);
-    for (i = 0; y && i < r->ny && i < ycap; i++)
-        y[i] = get_f64(buf + MPC_UDP_REPLY_FIXED + 8 * ((size_t)r->nz + i));
-    return 0;
-}
-
-int mpc_udp_decode_error(const unsigned char *buf, size_t len, mpc_proto_error *e)
-{
-    mpc_udp_header h;
-    size_t n;
-    if (reply_header(buf, len, MPC_UDP_ERROR, &h) || len < MPC_UDP_ERROR_FIXED)
-        return -1;
-    n = get_u16(buf + 20);
-    if (n > MPC_MESSAGE_MAX || len != MPC_UDP_ERROR_FIXED + n || get_u16(buf + 22) != 0)
-        return -1;
-    e->id = h.id;
-    e->code = (int)get_u32(buf + 16);
-    memcpy(e->message, buf + MPC_UDP_ERROR_FIXED, n);
-    e->message[n] = '\0';
-    return 0;
-}
-
-int mpc_udp_decode_pong(const unsigned char *buf, size_t len, mpc_udp_pong *pong)
-{
-    size_t n;
-    if (reply_header(buf, len, MPC_UDP_PONG, &pong->header) || len < MPC_UDP_PONG_FIXED)
-        return -1;
-    n = get_u16(buf + 32);
-    if (n > MPC_UDP_NAME_MAX || len != MPC_UDP_PONG_FIXED + n || get_u16(buf + 34) != 0)
-        return -1;
-    pong->np = get_u32(buf + 16);
-    pong->nz = get_u32(buf + 20);
-    pong->ny = get_u32(buf + 24);
-    pong->nu = get_u32(buf + 28);
-    memcpy(pong->name, buf + MPC_UDP_PONG_FIXED, n);
-    pong->name[n] = '\0';
-    return 0;
-}
-
-size_t mpc_udp_handle(mpc_proto_work *w, const unsigned char *in, size_t len,
-                      unsigned char *out, size_t cap)
+size_t mpc_udp_encode_result(mpc_proto_work *w, int rc, unsigned char *out, size_t cap)
 {
     const mpc_solver_view *v = w->view;
     size_t n = 0;
-    if (mpc_udp_decode_request(w, in, len) == 0) {
+    if (rc == 0) {
         if (w->req.kind == MPC_REQ_PING) {
             n = mpc_udp_encode_pong(out, cap, w->req.id, v);
-        } else if (mpc_proto_solve(w) == 0) {
+        } else if (w->req.kind == MPC_REQ_RUN) {
             n = mpc_udp_encode_solve_reply(out, cap, w->req.id, &w->info, w->z, (uint32_t)dim(v->nz),
                                            w->y, (uint32_t)dim(v->ny), (uint32_t)dim(v->nu),
                                            v->group_violations, (uint32_t)dim(v->ngroups));
@@ -1046,4 +989,86 @@ size_t mpc_udp_handle(mpc_proto_work *w, const unsigned char *in, size_t len,
     if (n == 0)
         n = mpc_udp_encode_error(out, cap, w->err.id, w->err.code, w->err.message);
     return n;
+}
+
+static int reply_header(const unsigned char *buf, size_t len, uint8_t type, mpc_udp_header *h)
+{
+    if (mpc_udp_read_header(buf, len, h) != 0 || h->version != MPC_UDP_VERSION || h->type != type ||
+        h->flags != 0 || !header_clear(buf, 0))
+        return -1;
+    return 0;
+}
+
+int mpc_udp_decode_solve_reply(const unsigned char *buf, size_t len, mpc_udp_solve_reply *r,
+                               double *z, size_t zcap, double *y, size_t ycap)
+{
+    size_t i;
+    if (reply_header(buf, len, MPC_UDP_SOLVE_REPLY, &r->header) || len < MPC_UDP_REPLY_FIXED)
+        return -1;
+    r->status = get_u32(buf + AT(REP_STATUS));
+    r->num_outer_iterations = get_u32(buf + AT(REP_OUTER));
+    r->num_inner_iterations = get_u32(buf + AT(REP_INNER));
+    r->nz = get_u32(buf + AT(REP_NZ));
+    r->ny = get_u32(buf + AT(REP_NY));
+    r->nu = get_u32(buf + AT(REP_NU));
+    {
+        uint64_t t = MPC_UDP_REPLY_FIXED + 8 * ((uint64_t)r->nz + r->ny);
+        if ((uint64_t)len < t + MPC_UDP_TRAILER_FIXED)
+            return -1;
+        r->ngroups = get_u32(buf + t + AT(TR_NGROUPS));
+        r->constraints_met = get_u32(buf + t + AT(TR_FLAGS));
+        r->max_violation = get_f64(buf + t + AT(TR_MAX_VIOLATION));
+        r->stationarity = get_f64(buf + t + AT(TR_STATIONARITY));
+        r->complementarity = get_f64(buf + t + AT(TR_COMPLEMENTARITY));
+        if (r->ngroups > MPC_UDP_MAX_GROUPS || r->constraints_met > 1 ||
+            (uint64_t)len != t + MPC_UDP_TRAILER_FIXED + 8 * (uint64_t)r->ngroups)
+            return -1;
+        for (i = 0; i < r->ngroups; i++)
+            r->group_violations[i] = get_f64(buf + t + AT(TR_GROUPS) + 8 * i);
+    }
+    r->last_problem_norm_fpr = get_f64(buf + AT(REP_FPR));
+    r->delta_y_norm_over_c = get_f64(buf + AT(REP_DELTA_Y));
+    r->f2_norm = get_f64(buf + AT(REP_F2));
+    r->cost = get_f64(buf + AT(REP_COST));
+    r->penalty = get_f64(buf + AT(REP_PENALTY));
+    r->solve_time_ms = get_f64(buf + AT(REP_TIME));
+    for (i = 0; z && i < r->nz && i < zcap; i++)
+        z[i] = get_f64(buf + AT(REP_SOLUTION) + 8 * i);
+    for (i = 0; y && i < r->ny && i < ycap; i++)
+        y[i] = get_f64(buf + AT(REP_SOLUTION) + 8 * ((size_t)r->nz + i));
+    return 0;
+}
+
+int mpc_udp_decode_error(const unsigned char *buf, size_t len, mpc_proto_error *e)
+{
+    mpc_udp_header h;
+    size_t n;
+    if (reply_header(buf, len, MPC_UDP_ERROR, &h) || len < MPC_UDP_ERROR_FIXED)
+        return -1;
+    n = get_u16(buf + AT(ERR_LEN));
+    if (n > MPC_MESSAGE_MAX || len != MPC_UDP_ERROR_FIXED + n || get_u16(buf + AT(ERR_RESERVED)) != 0)
+        return -1;
+    e->id = h.id;
+    e->code = (int)get_u32(buf + AT(ERR_CODE));
+    memcpy(e->message, buf + AT(ERR_MESSAGE), n);
+    e->message[n] = '\0';
+    return 0;
+}
+
+int mpc_udp_decode_pong(const unsigned char *buf, size_t len, mpc_udp_pong *pong)
+{
+    size_t n;
+    if (reply_header(buf, len, MPC_UDP_PONG, &pong->header) || len < MPC_UDP_PONG_FIXED)
+        return -1;
+    n = get_u16(buf + AT(PONG_NAME_LEN));
+    if (n > MPC_UDP_NAME_MAX || len != MPC_UDP_PONG_FIXED + n ||
+        get_u16(buf + AT(PONG_RESERVED)) != 0)
+        return -1;
+    pong->np = get_u32(buf + AT(PONG_NP));
+    pong->nz = get_u32(buf + AT(PONG_NZ));
+    pong->ny = get_u32(buf + AT(PONG_NY));
+    pong->nu = get_u32(buf + AT(PONG_NU));
+    memcpy(pong->name, buf + AT(PONG_NAME), n);
+    pong->name[n] = '\0';
+    return 0;
 }

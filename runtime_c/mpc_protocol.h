@@ -1,6 +1,10 @@
 /*
- * mpc_protocol.h - the two wire protocols of the solver server, without
- * any sockets: byte buffers in, byte buffers out.
+ * mpc_protocol.h - the codec of the two wire protocols of the solver
+ * server: byte buffers in, decoded and checked requests out; results in,
+ * byte buffers out. No sockets, no solver calls, no state between calls
+ * (the server's layers: this codec and the authentication of mpc_auth.h at
+ * the bottom, the sessions of mpc_session.h above them, the transport of
+ * mpc_server.h on top).
  *
  *  - TCP: OpEn-compatible JSON ({"Run": {...}}, {"Ping": n}, {"Kill": n}).
  *  - UDP: a compact little-endian binary protocol, one datagram per
@@ -19,6 +23,7 @@
 #include <stddef.h>
 #include <stdint.h>
 
+#include "mpc_auth.h"
 #include "mpc_types.h"
 
 #ifdef __cplusplus
@@ -48,13 +53,76 @@ extern "C" {
 #define MPC_UDP_MAGIC2 0x43               /* 'C' */
 #define MPC_UDP_MAGIC3 0x31               /* '1' */
 #define MPC_UDP_VERSION 1                 /* protocol version spoken */
+
+/*
+ * The byte layout of every UDP message: the one table the codec reads and writes by (no other
+ * offset is written as a number), and that tests/c/test_protocol.c holds to the layout tables of
+ * docs/PROTOCOL.md. X(name, section of PROTOCOL.md, the field's first word there, offset, size):
+ * offsets of the reply trailer (TR_) count from its start t = 88 + 8 (nz + ny), those of the
+ * authentication trailer (AUTH_) from the end of the plain message; size 0: an array whose
+ * length the counts give.
+ */
+#define MPC_UDP_LAYOUT(X)                                                    \
+    X(MAGIC, "3.1", "magic", 0, 4)                                           \
+    X(VERSION, "3.1", "version", 4, 1)                                       \
+    X(TYPE, "3.1", "message", 5, 1)                                          \
+    X(FLAGS, "3.1", "flags", 6, 2)                                           \
+    X(ID, "3.1", "request_id", 8, 4)                                         \
+    X(AUTH, "3.1", "auth", 12, 1)                                            \
+    X(RESERVED, "3.1", "reserved", 13, 3)                                    \
+    X(REQ_NP, "3.2", "np", 16, 4)                                            \
+    X(REQ_NZ0, "3.2", "nz0", 20, 4)                                          \
+    X(REQ_NY0, "3.2", "ny0", 24, 4)                                          \
+    X(REQ_MAX_AGE, "3.2", "max_age_ms", 28, 4)                               \
+    X(REQ_PENALTY, "3.2", "initial_penalty", 32, 8)                          \
+    X(REQ_PARAMETER, "3.2", "parameter", 40, 0)                              \
+    X(REP_STATUS, "3.4", "status", 16, 4)                                    \
+    X(REP_OUTER, "3.4", "num_outer_iterations", 20, 4)                       \
+    X(REP_INNER, "3.4", "num_inner_iterations", 24, 4)                       \
+    X(REP_NZ, "3.4", "nz", 28, 4)                                            \
+    X(REP_NY, "3.4", "ny", 32, 4)                                            \
+    X(REP_NU, "3.4", "nu", 36, 4)                                            \
+    X(REP_FPR, "3.4", "last_problem_norm_fpr", 40, 8)                        \
+    X(REP_DELTA_Y, "3.4", "delta_y_norm_over_c", 48, 8)                      \
+    X(REP_F2, "3.4", "f2_norm", 56, 8)                                       \
+    X(REP_COST, "3.4", "cost", 64, 8)                                        \
+    X(REP_PENALTY, "3.4", "penalty", 72, 8)                                  \
+    X(REP_TIME, "3.4", "solve_time_ms", 80, 8)                               \
+    X(REP_SOLUTION, "3.4", "solution", 88, 0)                                \
+    X(TR_NGROUPS, "3.4", "ngroups", 0, 4)                                    \
+    X(TR_FLAGS, "3.4", "flags", 4, 4)                                        \
+    X(TR_MAX_VIOLATION, "3.4", "max_violation", 8, 8)                        \
+    X(TR_STATIONARITY, "3.4", "stationarity", 16, 8)                         \
+    X(TR_COMPLEMENTARITY, "3.4", "complementarity", 24, 8)                   \
+    X(TR_GROUPS, "3.4", "group_violations", 32, 0)                           \
+    X(PONG_NP, "3.5", "np", 16, 4)                                           \
+    X(PONG_NZ, "3.5", "nz", 20, 4)                                           \
+    X(PONG_NY, "3.5", "ny", 24, 4)                                           \
+    X(PONG_NU, "3.5", "nu", 28, 4)                                           \
+    X(PONG_NAME_LEN, "3.5", "name_len", 32, 2)                               \
+    X(PONG_RESERVED, "3.5", "reserved", 34, 2)                               \
+    X(PONG_NAME, "3.5", "solver", 36, 0)                                     \
+    X(ERR_CODE, "3.6", "error", 16, 4)                                       \
+    X(ERR_LEN, "3.6", "message_len", 20, 2)                                  \
+    X(ERR_RESERVED, "3.6", "reserved", 22, 2)                                \
+    X(ERR_MESSAGE, "3.6", "message", 24, 0)                                  \
+    X(AUTH_CLIENT, "6", "client", 0, 8)                                      \
+    X(AUTH_EPOCH, "6", "epoch", 8, 8)                                        \
+    X(AUTH_COUNTER, "6", "counter", 16, 8)                                   \
+    X(AUTH_TAG, "6", "tag", 24, 32)
+
+/* MPC_UDP_AT_<name>: the offset of each field of the table above. */
+#define MPC_UDP_AT_(name, section, doc, offset, size) MPC_UDP_AT_##name = (offset),
+enum { MPC_UDP_LAYOUT(MPC_UDP_AT_) MPC_UDP_AT_END_ };
+#undef MPC_UDP_AT_
+
 #define MPC_UDP_HEADER_SIZE 16            /* bytes of the common header */
-#define MPC_UDP_SOLVE_FIXED 40            /* bytes of a solve request before its arrays */
-#define MPC_UDP_REPLY_FIXED 88            /* bytes of a solve reply before its arrays */
-#define MPC_UDP_TRAILER_FIXED 32          /* bytes of the violation trailer before its array */
+#define MPC_UDP_SOLVE_FIXED MPC_UDP_AT_REQ_PARAMETER  /* bytes of a solve request before its arrays */
+#define MPC_UDP_REPLY_FIXED MPC_UDP_AT_REP_SOLUTION   /* bytes of a solve reply before its arrays */
+#define MPC_UDP_TRAILER_FIXED MPC_UDP_AT_TR_GROUPS    /* bytes of the violation trailer before its array */
 #define MPC_UDP_MAX_GROUPS 16             /* constraint groups a reply carries at most */
-#define MPC_UDP_ERROR_FIXED 24            /* bytes of an error reply before its text */
-#define MPC_UDP_PONG_FIXED 36             /* bytes of a pong before the solver name */
+#define MPC_UDP_ERROR_FIXED MPC_UDP_AT_ERR_MESSAGE    /* bytes of an error reply before its text */
+#define MPC_UDP_PONG_FIXED MPC_UDP_AT_PONG_NAME       /* bytes of a pong before the solver name */
 #define MPC_UDP_NAME_MAX 64               /* longest solver name carried by a pong */
 #define MPC_UDP_MAX_DATAGRAM 65507        /* largest UDP payload over IPv4 */
 
@@ -73,10 +141,9 @@ extern "C" {
 #define MPC_UDP_FLAGS_KNOWN 0x0007          /* all defined flag bits */
 
 /* Header byte 12: 1 when the datagram ends with an authentication trailer. */
-#define MPC_UDP_AUTH_BYTE 12
-#define MPC_UDP_TRAILER_SIZE 56             /* u64 client, u64 epoch, u64 counter, 32-byte tag */
-/* Authentication counters run from 1 to 2^53 (exact in a double, for JSON clients). */
-#define MPC_AUTH_COUNTER_MAX 9007199254740992ULL
+#define MPC_UDP_AUTH_BYTE MPC_UDP_AT_AUTH
+/* u64 client, u64 epoch, u64 counter, 32-byte tag */
+#define MPC_UDP_TRAILER_SIZE (MPC_UDP_AT_AUTH_TAG + MPC_AUTH_TAG_SIZE)
 /* JSON request tags: "tag" holds 64 hex digits. */
 #define MPC_JSON_TAG_DIGITS 64
 
@@ -127,20 +194,13 @@ typedef struct mpc_proto_work_ {
     mpc_info info;                /* statistics of the last solve */
     char strbuf[80];              /* JSON key and tag scratch */
     /*
-     * Optional hooks around every solve (NULL: none), for the server's
-     * queueing bound and per-client warm starts. before_solve may change
-     * w->req (the initial guess) and returns 0 to solve, or -1 with w->err
-     * set to refuse; after_solve sees the finished solve (w->z, w->info).
+     * Optional (NULL: none): called with yield_ctx every
+     * MPC_PROTO_YIELD_VALUES array values while a JSON request is parsed,
+     * so a server can serve other work during a long parse. It must not
+     * use this work memory.
      */
-    int (*before_solve)(struct mpc_proto_work_ *w);
-    void (*after_solve)(struct mpc_proto_work_ *w);
-    void *hook_ctx;               /* for the hooks */
-    /*
-     * Optional (NULL: none): called every MPC_PROTO_YIELD_VALUES array
-     * values while a JSON request is parsed, so a server can serve other
-     * work during a long parse. It must not use this work memory.
-     */
-    void (*yield)(struct mpc_proto_work_ *w);
+    void (*yield)(void *yield_ctx);
+    void *yield_ctx;              /* argument of yield */
 } mpc_proto_work;
 
 /* Array values parsed between two calls of the yield hook. */
@@ -155,12 +215,6 @@ size_t mpc_proto_work_doubles(const mpc_solver_view *view);
  */
 int mpc_proto_work_init(mpc_proto_work *w, const mpc_solver_view *view,
                         double *mem, size_t n);
-
-/*
- * Solve w->req (kind MPC_REQ_RUN) with the view. Returns 0 with w->z, w->y,
- * w->info filled and all finite, or -1 with w->err set (code 2000).
- */
-int mpc_proto_solve(mpc_proto_work *w);
 
 /* ------------------------------------------------------------ TCP JSON */
 
@@ -197,19 +251,20 @@ size_t mpc_json_write_pong(char *out, size_t cap, long n);
 size_t mpc_json_write_solution(const mpc_proto_work *w, char *out, size_t cap);
 
 /*
- * Answer the request mpc_json_parse_request() just read into w (0 from it),
- * as mpc_json_handle() does after its parse.
+ * The reply to the request decoded into w: rc is 0 when it was served (for
+ * a Run, solved into w->z, w->y, w->info), -1 with w->err set when it was
+ * refused at any step. Writes the reply (success or error) into out and its
+ * length into *out_len. allow_kill: 0 answers Kill with error 1000.
  */
-mpc_action mpc_json_respond(mpc_proto_work *w, int allow_kill, char *out, size_t cap,
-                            size_t *out_len);
+mpc_action mpc_json_encode_result(mpc_proto_work *w, int rc, int allow_kill, char *out,
+                                  size_t cap, size_t *out_len);
 
 /*
- * Handle one complete JSON request: parse, check, solve, encode. Writes the
- * reply (success or error) into out and its length into *out_len.
- * allow_kill: 0 answers Kill with error 1000.
+ * Where the tag's 64 digits start, when the document ends with its "tag" member:
+ * ..."tag":"<64 lowercase hex digits>"} (JSON whitespace allowed between the tokens).
+ * Returns 0 with *pos set, or -1. Nothing else of the document is read.
  */
-mpc_action mpc_json_handle(mpc_proto_work *w, const char *text, size_t len,
-                           int allow_kill, char *out, size_t cap, size_t *out_len);
+int mpc_json_find_tag(const char *text, size_t len, size_t *pos);
 
 /* ------------------------------------------------------------ UDP binary */
 
@@ -277,10 +332,50 @@ size_t mpc_udp_encode_error(unsigned char *out, size_t cap, uint32_t id,
                             int code, const char *message);
 
 /*
- * Decode and check a request datagram against w->view. Returns 0 with
- * w->req filled, or -1 with w->err set (w->err.id is the id to echo).
+ * What a datagram says before it is served, read once: its header and, when
+ * header byte 12 says so, its authentication trailer. Every field is read
+ * only when the datagram is long enough for it (else 0).
  */
-int mpc_udp_decode_request(mpc_proto_work *w, const unsigned char *buf, size_t len);
+typedef struct {
+    const unsigned char *data;  /* the datagram */
+    size_t len;                 /* its length */
+    int magic;                  /* 1: at least 6 bytes, starting with "MPC1" */
+    int reply;                  /* 1: magic and a reply's type (never answered) */
+    int auth;                   /* 1: magic and header byte 12 is 1 (a trailer follows) */
+    int has_trailer;            /* 1: auth and long enough for header and trailer */
+    uint32_t id;                /* request id: bytes 8-11 when at least 12 bytes, else 0 */
+    uint64_t client;            /* trailer: client id */
+    uint64_t epoch;             /* trailer: the epoch it was signed for */
+    uint64_t counter;           /* trailer: its counter */
+    size_t signed_len;          /* trailer: bytes its tag covers (all before the tag) */
+    const unsigned char *tag;   /* trailer: its tag (MPC_AUTH_TAG_SIZE bytes) */
+    size_t body_len;            /* the plain request: len without the trailer when it has one */
+} mpc_udp_frame;
+
+/* Read the frame of a datagram of len bytes (any bytes, any length). */
+void mpc_udp_read_frame(const unsigned char *buf, size_t len, mpc_udp_frame *f);
+
+/*
+ * Decode and check the request of frame f against w->view. signed_body: 1
+ * when the trailer was verified and the request is the frame's body (header
+ * byte 12 is then 1), 0 for a plain datagram (the whole of it; byte 12 must
+ * be 0). Returns 0 with w->req filled, or -1 with w->err set (w->err.id is
+ * the id to echo).
+ */
+int mpc_udp_decode_request(mpc_proto_work *w, const mpc_udp_frame *f, int signed_body);
+
+/*
+ * The reply to the request decoded into w (rc as for mpc_json_encode_result):
+ * a pong, a solve reply, or an error reply. Returns its length (0 only if
+ * cap < mpc_udp_reply_capacity()).
+ */
+size_t mpc_udp_encode_result(mpc_proto_work *w, int rc, unsigned char *out, size_t cap);
+
+/* Append the authentication trailer (client, epoch, counter, and the tag under key over all
+ * before it) to the n-byte message in out and set its byte 12; returns the new length, or 0
+ * if cap is too small. */
+size_t mpc_udp_sign(unsigned char *out, size_t n, size_t cap, const unsigned char *key,
+                    uint64_t client, uint64_t epoch, uint64_t counter);
 
 /* Decode a solve reply; z/y receive up to zcap/ycap values. 0 or -1. */
 int mpc_udp_decode_solve_reply(const unsigned char *buf, size_t len, mpc_udp_solve_reply *r,
@@ -289,14 +384,6 @@ int mpc_udp_decode_solve_reply(const unsigned char *buf, size_t len, mpc_udp_sol
 int mpc_udp_decode_error(const unsigned char *buf, size_t len, mpc_proto_error *e);
 /* Decode a pong; 0 or -1. */
 int mpc_udp_decode_pong(const unsigned char *buf, size_t len, mpc_udp_pong *pong);
-
-/*
- * Handle one request datagram: decode, check, solve, encode. Every input
- * gets a reply (error replies included). Returns the reply length (0 only
- * if cap < mpc_udp_reply_capacity()).
- */
-size_t mpc_udp_handle(mpc_proto_work *w, const unsigned char *in, size_t len,
-                      unsigned char *out, size_t cap);
 
 #ifdef __cplusplus
 }

@@ -1,12 +1,14 @@
 /*
- * mpc_server.c - single-threaded poll() server for one solver view, TCP
- * JSON (one request per connection, ended by the client's half-close) and
- * UDP datagrams on the same loop (see mpc_server.h, docs/PROTOCOL.md).
+ * mpc_server.c - the transport: a single-threaded poll() server for one
+ * solver view, TCP JSON (one request per connection, ended by the client's
+ * half-close) and UDP datagrams on the same loop (see mpc_server.h,
+ * docs/PROTOCOL.md). Requests are decoded by the codec (mpc_protocol.c),
+ * admitted by the authentication policy (mpc_auth.c) and solved by the
+ * sessions (mpc_session.c); this file owns the sockets, the poll rounds,
+ * the fairness between them, the rate limits and the reflection checks.
  */
 #define _POSIX_C_SOURCE 200809L
 #include "mpc_server.h"
-
-#include "mpc_auth.h"
 
 #include <arpa/inet.h>
 #include <limits.h>
@@ -48,15 +50,8 @@ enum {
 #define SCM_TIMESTAMP SO_TIMESTAMP
 #endif
 
-/*
- * Client table ids (20 bytes). Without a key a client is its source: protocol, family, port (2;
- * 0 for TCP), address (16). With a key it is the client id it signs (ID_KEYED | protocol, then
- * the 8 id bytes), bound to the source of its first accepted request.
- */
-enum { ID_UDP = 1, ID_TCP = 2, ID_KEYED = 0x10, ID_SIZE = 20 };
-
-/* Outcomes of admitting an authenticated request (admit()). */
-enum { ADMIT_OK = 0, ADMIT_EPOCH, ADMIT_REPLAY, ADMIT_SOURCE, ADMIT_RANGE };
+/* Client ids and sources (mpc_session.h): protocol, family, port, address. */
+enum { ID_UDP = MPC_SESSION_UDP, ID_TCP = MPC_SESSION_TCP, ID_SIZE = MPC_SESSION_ID_SIZE };
 
 static long long now_ms(void)
 {
@@ -305,7 +300,7 @@ size_t mpc_server_memory_needed(const mpc_solver_view *view, const mpc_server_op
     total = mul_add((size_t)opt->max_connections, per_conn + sizeof(mpc_server_conn), 0);
     if (total == SIZE_MAX)
         return 0;
-    total = mul_add((size_t)opt->max_clients, nz * sizeof(double) + sizeof(mpc_server_client),
+    total = mul_add((size_t)opt->max_clients, nz * sizeof(double) + sizeof(mpc_session_client),
                     total);
     if (total == SIZE_MAX)
         return 0;
@@ -394,7 +389,7 @@ int mpc_server_open(mpc_server *s, const mpc_solver_view *view, const mpc_server
     s->udp_in = (unsigned char *)malloc(65536);
     s->udp_out_cap = mpc_udp_reply_capacity(view);
     s->udp_out = (unsigned char *)malloc(s->udp_out_cap + AUTH_ROOM);
-    s->clients = (mpc_server_client *)calloc((size_t)opt->max_clients, sizeof *s->clients);
+    s->clients = (mpc_session_client *)calloc((size_t)opt->max_clients, sizeof *s->clients);
     s->client_z = (double *)calloc((size_t)opt->max_clients * (size_t)view->nz, sizeof(double));
     if (!s->conns || !s->pollfds || !s->poll_slot || !s->udp_in || !s->udp_out || !s->clients ||
         !s->client_z) {
@@ -402,8 +397,6 @@ int mpc_server_open(mpc_server *s, const mpc_solver_view *view, const mpc_server
         mpc_server_close(s);
         return MPC_ERR_WORKSPACE;
     }
-    for (i = 0; i < (size_t)opt->max_clients; i++)
-        s->clients[i].z = s->client_z + i * (size_t)view->nz;
     for (i = 0; i < (size_t)opt->max_connections; i++)
         s->conns[i].fd = -1;
     for (i = 0; i < (size_t)opt->max_connections; i++) {
@@ -439,7 +432,14 @@ int mpc_server_open(mpc_server *s, const mpc_solver_view *view, const mpc_server
         s->udp_port = opt->udp_port;
         self_address(s);
     }
-    s->epoch_base = random_epoch(s);
+    rc = mpc_sessions_init(&s->sessions, view, s->clients, opt->max_clients, s->client_z,
+                           (size_t)opt->max_clients * (size_t)view->nz, opt->max_queue_ms,
+                           random_epoch(s));
+    if (rc != MPC_OK) {
+        fprintf(stderr, "mpc_server: client table: %s\n", mpc_error_message((mpc_error)rc));
+        mpc_server_close(s);
+        return rc;
+    }
     s->limit_all_tokens = MPC_SERVER_LIMIT_ALL_BURST;
     s->limit_all_ms = now_ms_f();
     if (s->tcp_fd >= 0) {
@@ -485,127 +485,7 @@ void mpc_server_close(mpc_server *s)
     s->udp_fd = -1;
 }
 
-/* ------------------------------------------------------------ clients */
-
-/* The table entry of id, or NULL; create: take a free or the least recently used slot. */
-static mpc_server_client *client_get(mpc_server *s, const unsigned char *id, int create)
-{
-    int i, victim = 0;
-    mpc_server_client *c;
-    for (i = 0; i < s->opt.max_clients; i++) {
-        c = &s->clients[i];
-        if (c->used && memcmp(c->id, id, ID_SIZE) == 0) {
-            c->last_use = ++s->client_clock;
-            return c;
-        }
-    }
-    if (!create)
-        return NULL;
-    for (i = 0; i < s->opt.max_clients; i++) {
-        c = &s->clients[i];
-        if (!c->used) {
-            victim = i;
-            break;
-        }
-        if (c->last_use < s->clients[victim].last_use)
-            victim = i;
-    }
-    c = &s->clients[victim];
-    /* An authenticated client forgotten: a new epoch, so that its old requests (signed for an
-     * earlier generation) cannot come back as those of a new client. Known clients keep going. */
-    if (c->used && c->has_counter)
-        s->generation++;
-    memcpy(c->id, id, ID_SIZE);
-    c->used = 1;
-    c->serial = ++s->client_serials;
-    c->last_use = ++s->client_clock;
-    c->has_counter = 0;
-    c->counter = 0;
-    c->window = 0;
-    c->admit_gen = 0;
-    memset(c->src, 0, sizeof c->src);
-    c->has_z = 0;
-    return c;
-}
-
-/* The table entry of id without marking it used, or NULL. */
-static mpc_server_client *client_find(mpc_server *s, const unsigned char *id)
-{
-    int i;
-    for (i = 0; i < s->opt.max_clients; i++)
-        if (s->clients[i].used && memcmp(s->clients[i].id, id, ID_SIZE) == 0)
-            return &s->clients[i];
-    return NULL;
-}
-
-/* This run's current epoch. */
-static unsigned long long server_epoch(const mpc_server *s)
-{
-    return s->epoch_base + s->generation;
-}
-
-/* 1 if counter k was not accepted from c yet and lies inside its window of 64. */
-static int window_fresh(const mpc_server_client *c, unsigned long long k)
-{
-    if (k > c->counter)
-        return 1;
-    if (c->counter - k >= 64)
-        return 0;
-    return !((c->window >> (c->counter - k)) & 1u);
-}
-
-static void window_accept(mpc_server_client *c, unsigned long long k)
-{
-    if (k > c->counter) {
-        unsigned long long shift = k - c->counter;
-        c->window = shift >= 64 ? 0 : c->window << shift;
-        c->window |= 1u;
-        c->counter = k;
-    } else {
-        c->window |= 1ULL << (c->counter - k);
-    }
-}
-
-/*
- * Admit an authenticated request of client id `client` (protocol proto, from source src)
- * signed for `epoch` with `counter`. ADMIT_OK sets *out to its table entry, with the counter
- * recorded. A client id is bound to the source of its first accepted request; a known client
- * may sign for any epoch of this run since its admission, a new one only for the current one.
- */
-static int admit(mpc_server *s, int proto, unsigned long long client, unsigned long long epoch,
-                 unsigned long long counter, const unsigned char *src, mpc_server_client **out)
-{
-    unsigned char id[ID_SIZE];
-    mpc_server_client *c;
-    unsigned long long d = epoch - s->epoch_base, gen = s->generation;
-    int i;
-    if (client == 0 || counter < 1 || counter > MPC_AUTH_COUNTER_MAX)
-        return ADMIT_RANGE;
-    memset(id, 0, sizeof id);
-    id[0] = (unsigned char)(ID_KEYED | proto);
-    for (i = 0; i < 8; i++)
-        id[4 + i] = (unsigned char)(client >> (8 * i));
-    c = client_find(s, id);
-    if (c) {
-        if (memcmp(c->src, src, ID_SIZE) != 0)
-            return ADMIT_SOURCE;
-        if (epoch == 0 || d > gen || d < c->admit_gen)
-            return ADMIT_EPOCH;
-        if (!window_fresh(c, counter))
-            return ADMIT_REPLAY;
-        c->last_use = ++s->client_clock;
-    } else {
-        if (epoch == 0 || d != gen)
-            return ADMIT_EPOCH;
-        c = client_get(s, id, 1);
-        memcpy(c->src, src, ID_SIZE);
-        c->admit_gen = (unsigned long)gen;
-        c->has_counter = 1;
-    }
-    window_accept(c, counter);
-    *out = c;
-    return ADMIT_OK;
-}
+/* ------------------------------------------------------------ rate limits */
 
 /*
  * May an error reply go to the source src now? A token bucket per source address (a small
@@ -650,78 +530,26 @@ static int limit_allow(mpc_server *s, const unsigned char *src)
     return 1;
 }
 
-/* Hook before every solve: the queueing bound, then the client's own warm start. */
-static int before_solve(mpc_proto_work *w)
-{
-    mpc_server *s = (mpc_server *)w->hook_ctx;
-    const mpc_solver_view *v = s->view;
-    double age = s->cur_age_ms;
-    int bound = s->opt.max_queue_ms;
-    mpc_server_client *c;
-    if (w->req.max_age_ms > 0 && (bound == 0 || w->req.max_age_ms < (uint32_t)bound))
-        bound = (int)w->req.max_age_ms;
-    if (bound > 0 && age > (double)bound) {
-        s->stale++;
-        return mpc_proto_fail(w, MPC_CODE_STALE,
-                              "stale request: waited %.1f ms before its solve, longer than its "
-                              "bound of %d ms; not solved", age, bound);
-    }
-    c = s->cur ? s->cur : client_get(s, s->cur_id, 1);
-    s->cur = c;
-    /* The solver's own warm start (and the guard's previous plan) belong to the client that
-     * solved last: anyone else starts from its own solution, or from a reset solver. */
-    if (!c->has_z || c->serial != s->last_solved) {
-        if (v->reset)
-            v->reset(v->solver);
-        s->last_solved = 0;
-    }
-    /* without a guess: the client's last solution shifted by one stage (u_1 .. u_{N-1},
-     * u_{N-1}), as the solver's own warm start; the solver projects it onto its set */
-    if (!w->req.has_z0 && c->has_z) {
-        size_t nz = (size_t)v->nz, nu = (size_t)v->nu;
-        if (nu == 0 || nu > nz)
-            nu = 0; /* no stages known: the solution as it is */
-        memcpy(w->z0, c->z + nu, sizeof(double) * (nz - nu));
-        memcpy(w->z0 + (nz - nu), c->z + (nz - nu), sizeof(double) * nu);
-        w->req.has_z0 = 1;
-    }
-    return 0;
-}
-
-/* Hook after every successful solve: remember the client's solution. */
-static void after_solve(mpc_proto_work *w)
-{
-    mpc_server *s = (mpc_server *)w->hook_ctx;
-    if (!s->cur)
-        return;
-    memcpy(s->cur->z, w->z, sizeof(double) * (size_t)s->view->nz);
-    s->cur->has_z = 1;
-    s->last_solved = s->cur->serial;
-}
-
-/*
- * Start handling a request of client id that arrived at arrival_ms
- * (monotonic): its age is the time it waited until now, before its own
- * decoding and solve.
- */
-static void begin_request(mpc_server *s, mpc_proto_work *w, const unsigned char *id,
-                          double arrival_ms, mpc_server_client *known)
-{
-    double age = now_ms_f() - arrival_ms;
-    memcpy(s->cur_id, id, ID_SIZE);
-    s->cur = known;
-    s->cur_age_ms = age > 0.0 ? age : 0.0;
-    w->before_solve = before_solve;
-    w->after_solve = after_solve;
-    w->hook_ctx = s;
-}
-
 static void serve_udp(mpc_server *s);
 
-/* Yield hook of TCP parses: datagrams wait for no long request. */
-static void tcp_yield(mpc_proto_work *w)
+/* Yield of TCP parses (the codec calls it every few thousand values): datagrams wait for no
+ * long request. */
+static void tcp_yield(void *server)
 {
-    serve_udp((mpc_server *)w->hook_ctx);
+    serve_udp((mpc_server *)server);
+}
+
+/* The queueing age of a request that arrived at arrival_ms (monotonic), now. */
+static double age_since(double arrival_ms)
+{
+    double age = now_ms_f() - arrival_ms;
+    return age > 0.0 ? age : 0.0;
+}
+
+/* This run's current epoch. */
+static unsigned long long server_epoch(const mpc_server *s)
+{
+    return mpc_auth_epoch(&s->sessions.epochs);
 }
 
 /* ------------------------------------------------------------ TCP */
@@ -789,42 +617,6 @@ static void json_tag(mpc_server *s, const char *text, size_t len, size_t tag_pos
     mpc_hmac_final(&h, tag);
 }
 
-static int json_space(char ch) { return ch == ' ' || ch == '\t' || ch == '\n' || ch == '\r'; }
-
-/*
- * Where the tag's 64 digits start, when the document ends with its "tag" member:
- * ..."tag":"<64 lowercase hex digits>"} (JSON whitespace allowed between the tokens).
- * Returns 0 with *pos set, or -1. Nothing else of the document is read.
- */
-static int json_find_tag(const char *t, size_t n, size_t *pos)
-{
-    size_t i = n, k;
-    while (i > 0 && json_space(t[i - 1]))
-        i--;
-    if (i == 0 || t[--i] != '}')
-        return -1;
-    while (i > 0 && json_space(t[i - 1]))
-        i--;
-    if (i < MPC_JSON_TAG_DIGITS + 2 || t[--i] != '"')
-        return -1;
-    i -= MPC_JSON_TAG_DIGITS;
-    for (k = 0; k < MPC_JSON_TAG_DIGITS; k++)
-        if (!((t[i + k] >= '0' && t[i + k] <= '9') || (t[i + k] >= 'a' && t[i + k] <= 'f')))
-            return -1;
-    *pos = i;
-    if (i == 0 || t[--i] != '"')
-        return -1;
-    while (i > 0 && json_space(t[i - 1]))
-        i--;
-    if (i == 0 || t[--i] != ':')
-        return -1;
-    while (i > 0 && json_space(t[i - 1]))
-        i--;
-    if (i < 5 || memcmp(t + i - 5, "\"tag\"", 5) != 0)
-        return -1;
-    return 0;
-}
-
 /* A refusal: error 1003 with this message, unauthenticated. */
 static int conn_refuse(mpc_server *s, mpc_server_conn *c, const char *why, size_t *n)
 {
@@ -834,20 +626,21 @@ static int conn_refuse(mpc_server *s, mpc_server_conn *c, const char *why, size_
 }
 
 /*
- * Check a TCP request: with a key, its tag first (a hash, no parse), then its parse, then its
- * client id, epoch and counter; without one, its parse. Returns 0 (parsed into s->tcp_work, and
- * authenticated with a key), 1 (authenticated, but signed for another epoch: the caller answers
- * with a signed refusal), or -1 with an error reply of n bytes in c->out.
+ * Check a TCP request: with a key, its tag first (a hash, no parse), then its parse (the only
+ * one), then its client id, epoch and counter; without one, its parse. Returns 0 (parsed into
+ * s->tcp_work, and with a key admitted as client *cl), 1 (authenticated, but signed for another
+ * epoch: the caller answers with a signed refusal), or -1 with an error reply of n bytes in
+ * c->out.
  */
-static int conn_auth(mpc_server *s, mpc_server_conn *c, size_t *n)
+static int conn_auth(mpc_server *s, mpc_server_conn *c, size_t *n, mpc_session_client **cl)
 {
     mpc_proto_work *w = &s->tcp_work;
     unsigned char tag[MPC_AUTH_TAG_SIZE], got[MPC_AUTH_TAG_SIZE], src[ID_SIZE];
     size_t tag_pos = 0;
-    mpc_server_client *cl = NULL;
     char msg[MPC_MESSAGE_MAX + 1];
     int rc;
-    w->hook_ctx = s;
+    *cl = NULL;
+    w->yield_ctx = s;
     w->yield = tcp_yield;
     if (!s->have_key) {
         rc = mpc_json_parse_request(w, c->in, c->in_len);
@@ -861,7 +654,7 @@ static int conn_auth(mpc_server *s, mpc_server_conn *c, size_t *n)
                                      "without client, epoch, counter and tag", n);
         return 0;
     }
-    if (json_find_tag(c->in, c->in_len, &tag_pos) != 0) {
+    if (mpc_json_find_tag(c->in, c->in_len, &tag_pos) != 0) {
         w->yield = NULL;
         return conn_refuse(s, c, "authentication required: this server has a key; sign the "
                                  "request and end it with its \"tag\" member", n);
@@ -893,17 +686,17 @@ static int conn_auth(mpc_server *s, mpc_server_conn *c, size_t *n)
     src[0] = ID_TCP;
     src[1] = c->addr[0];
     memcpy(src + 4, c->addr + 1, 16);
-    switch (admit(s, ID_TCP, w->req.client, w->req.epoch, w->req.counter, src, &cl)) {
-    case ADMIT_OK:
-        s->cur = cl;
+    switch (mpc_session_admit(&s->sessions, ID_TCP, w->req.client, w->req.epoch, w->req.counter,
+                              src, cl)) {
+    case MPC_ADMIT_OK:
         return 0;
-    case ADMIT_EPOCH:
+    case MPC_ADMIT_EPOCH:
         s->auth_failures++;
         return 1;
-    case ADMIT_SOURCE:
+    case MPC_ADMIT_SOURCE:
         return conn_refuse(s, c, "authentication failed: this client id is in use from another "
                                  "address", n);
-    case ADMIT_RANGE:
+    case MPC_ADMIT_RANGE:
         return conn_refuse(s, c, "authentication failed: client id 0", n);
     default:
         return conn_refuse(s, c, "authentication failed: replayed counter (use a counter above "
@@ -944,6 +737,7 @@ static void conn_request(mpc_server *s, mpc_server_conn *c, long long now)
     size_t n = 0;
     unsigned char id[ID_SIZE];
     mpc_proto_work *w = &s->tcp_work;
+    mpc_session_client *cl = NULL;
     double arrival;
     int rc;
     mpc_action a;
@@ -956,8 +750,7 @@ static void conn_request(mpc_server *s, mpc_server_conn *c, long long now)
     /* A request waits from the start of the round that found it complete (or from its accept,
      * when that came later in the round) until it is handled. */
     arrival = c->accepted_ms > s->round_ms ? c->accepted_ms : s->round_ms;
-    s->cur = NULL;
-    rc = conn_auth(s, c, &n);
+    rc = conn_auth(s, c, &n, &cl);
     if (rc == 1) {
         /* signed for another epoch (an earlier run, or a client not known any more): a signed
          * refusal that tells the client the epoch to sign for */
@@ -971,10 +764,10 @@ static void conn_request(mpc_server *s, mpc_server_conn *c, long long now)
         conn_write(s, c, now);
         return;
     }
-    begin_request(s, w, s->cur ? s->cur->id : id, arrival, s->cur);
-    a = mpc_json_respond(w, s->opt.allow_kill, c->out, s->reply_cap, &n);
-    w->before_solve = NULL;
-    w->after_solve = NULL;
+    /* the request, decoded once above, served: a Run solved for its client */
+    if (w->req.kind == MPC_REQ_RUN)
+        rc = mpc_session_solve(&s->sessions, cl, id, age_since(arrival), w);
+    a = mpc_json_encode_result(w, rc, s->opt.allow_kill, c->out, s->reply_cap, &n);
     if (a == MPC_ACTION_KILL) {
         s->killed = 1;
         s->requests++;
@@ -1079,97 +872,68 @@ static void conn_drain(mpc_server *s, mpc_server_conn *c)
 
 /* ------------------------------------------------------------ UDP */
 
-static uint64_t get_u64(const unsigned char *b)
-{
-    uint64_t v = 0;
-    int i;
-    for (i = 7; i >= 0; i--)
-        v = (v << 8) | b[i];
-    return v;
-}
+/* A UDP peer: the source's id (mpc_session.h) and its socket address. */
+typedef struct {
+    unsigned char src[ID_SIZE];    /* protocol, family, port, address */
+    struct sockaddr_storage from;  /* where replies go */
+    socklen_t fl;                  /* its length */
+} udp_peer;
 
-static void put_u64(unsigned char *b, uint64_t v)
+static void udp_send(mpc_server *s, size_t n, const udp_peer *to)
 {
-    int i;
-    for (i = 0; i < 8; i++)
-        b[i] = (unsigned char)(v >> (8 * i));
-}
-
-/* HMAC over buf[0..n) into buf[n..n+32). */
-static void udp_tag(const mpc_server *s, const unsigned char *buf, size_t n, unsigned char *tag)
-{
-    mpc_hmac_sha256(s->key, sizeof s->key, buf, n, tag);
-}
-
-static uint32_t get_id(const unsigned char *in, size_t len)
-{
-    return len >= 12 ? (uint32_t)in[8] | (uint32_t)in[9] << 8 | (uint32_t)in[10] << 16 |
-                           (uint32_t)in[11] << 24 : 0;
+    (void)sendto(s->udp_fd, s->udp_out, n, 0, (const struct sockaddr *)&to->from, to->fl);
 }
 
 /*
  * Refuse an unauthenticated datagram: error 1003, sent only when it is shorter than the
  * datagram (no amplification) and the source's rate allows it, else nothing.
  */
-static void udp_refuse(mpc_server *s, const unsigned char *in, size_t len, const char *why,
-                       const unsigned char *src, const struct sockaddr_storage *from,
-                       socklen_t fl)
+static void udp_refuse(mpc_server *s, const mpc_udp_frame *f, const char *why, const udp_peer *to)
 {
     size_t n;
     s->auth_failures++;
-    if (MPC_UDP_ERROR_FIXED + strlen(why) >= len) {
+    if (MPC_UDP_ERROR_FIXED + strlen(why) >= f->len) {
         s->dropped++;
         return;
     }
-    if (!limit_allow(s, src))
+    if (!limit_allow(s, to->src))
         return;
-    n = mpc_udp_encode_error(s->udp_out, s->udp_out_cap, get_id(in, len), MPC_CODE_AUTH, why);
-    if (n > 0 && n < len)
-        (void)sendto(s->udp_fd, s->udp_out, n, 0, (const struct sockaddr *)from, fl);
+    n = mpc_udp_encode_error(s->udp_out, s->udp_out_cap, f->id, MPC_CODE_AUTH, why);
+    if (n > 0 && n < f->len)
+        udp_send(s, n, to);
 }
 
-/* Append the reply trailer to the n-byte reply in s->udp_out: client, epoch, counter, tag. */
-static size_t udp_sign_reply(mpc_server *s, size_t n, unsigned long long client,
-                             unsigned long long counter)
+/* Sign the n-byte reply in s->udp_out for the frame's client and counter, this run's epoch. */
+static size_t udp_sign_reply(mpc_server *s, size_t n, const mpc_udp_frame *f)
 {
-    s->udp_out[MPC_UDP_AUTH_BYTE] = 1;
-    put_u64(s->udp_out + n, client);
-    put_u64(s->udp_out + n + 8, server_epoch(s));
-    put_u64(s->udp_out + n + 16, counter);
-    udp_tag(s, s->udp_out, n + 24, s->udp_out + n + 24);
-    return n + MPC_UDP_TRAILER_SIZE;
+    return mpc_udp_sign(s->udp_out, n, s->udp_out_cap + AUTH_ROOM, s->key, f->client,
+                        server_epoch(s), f->counter);
 }
 
 /* A signed refusal of an authenticated datagram (rate-limited per source). */
-static void udp_refuse_signed(mpc_server *s, const unsigned char *in, size_t len, int code,
-                              const char *why, unsigned long long client, unsigned long long counter,
-                              const unsigned char *src, const struct sockaddr_storage *from,
-                              socklen_t fl)
+static void udp_refuse_signed(mpc_server *s, const mpc_udp_frame *f, int code, const char *why,
+                              const udp_peer *to)
 {
     size_t n;
     s->auth_failures++;
-    if (!limit_allow(s, src))
+    if (!limit_allow(s, to->src))
         return;
-    n = mpc_udp_encode_error(s->udp_out, s->udp_out_cap, get_id(in, len), code, why);
+    n = mpc_udp_encode_error(s->udp_out, s->udp_out_cap, f->id, code, why);
     if (n == 0)
         return;
-    n = udp_sign_reply(s, n, client, counter);
-    (void)sendto(s->udp_fd, s->udp_out, n, 0, (const struct sockaddr *)from, fl);
+    n = udp_sign_reply(s, n, f);
+    if (n > 0)
+        udp_send(s, n, to);
 }
 
 /*
- * 1 if an unauthenticated reply is rate-limited: an error to a datagram that is not a
+ * 1 if an unauthenticated error reply is rate-limited: an error to a datagram that is not a
  * well-formed request of this protocol (1000, 1001: it may come from another protocol's
  * server, which could answer it in turn). Replies about a well-formed request (a solution, a
  * pong, a stale request, a wrong dimension) are not: only a client of this protocol sends one.
  */
-static int udp_limited(const unsigned char *out)
+static int udp_limited(int code)
 {
-    uint32_t code;
-    if (out[5] != MPC_UDP_ERROR)
-        return 0;
-    code = (uint32_t)out[16] | (uint32_t)out[17] << 8 | (uint32_t)out[18] << 16 |
-           (uint32_t)out[19] << 24;
     return code == MPC_CODE_INVALID_REQUEST || code == MPC_CODE_UNSUPPORTED_VERSION;
 }
 
@@ -1212,34 +976,71 @@ static double udp_arrival(struct msghdr *mh, double mono_now, double real_now)
     return mono_now;
 }
 
+/*
+ * Check the frame of an authenticated datagram: its tag, then the policy (mpc_session_admit).
+ * Returns 1 with *cl the admitted client, or 0 when it was refused here (the refusal, if any,
+ * already sent).
+ */
+static int udp_admit(mpc_server *s, const mpc_udp_frame *f, const udp_peer *to,
+                     mpc_session_client **cl)
+{
+    unsigned char tag[MPC_AUTH_TAG_SIZE];
+    if (!f->has_trailer) {
+        udp_refuse(s, f, "tag required", to);
+        return 0;
+    }
+    mpc_hmac_sha256(s->key, sizeof s->key, f->data, f->signed_len, tag);
+    if (!mpc_auth_equal(tag, f->tag, sizeof tag)) {
+        udp_refuse(s, f, "wrong tag", to);
+        return 0;
+    }
+    switch (mpc_session_admit(&s->sessions, ID_UDP, f->client, f->epoch, f->counter, to->src,
+                              cl)) {
+    case MPC_ADMIT_OK:
+        return 1;
+    case MPC_ADMIT_EPOCH:
+        udp_refuse_signed(s, f, MPC_CODE_EPOCH, "new epoch", to);
+        return 0;
+    case MPC_ADMIT_RANGE:
+        udp_refuse_signed(s, f, MPC_CODE_AUTH, "counter out of range (1 to 2^53) or client id 0",
+                          to);
+        return 0;
+    default:
+        /* a replay, or another source's client id: the client itself never sends these, so
+         * they get no reply at all */
+        s->auth_failures++;
+        s->dropped++;
+        return 0;
+    }
+}
+
 static void serve_udp(mpc_server *s)
 {
     int k;
     if (s->udp_fd < 0)
         return;
     for (k = 0; k < MPC_SERVER_UDP_BURST; k++) {
-        struct sockaddr_storage from;
         struct iovec iov;
         struct msghdr mh;
         union {
             struct cmsghdr align;
             unsigned char buf[256];
         } control;
-        unsigned char src[ID_SIZE];
-        unsigned char *in = s->udp_in;
-        size_t n, len;
+        udp_peer peer;
+        mpc_udp_frame f;
+        mpc_proto_work *w = &s->work;
+        mpc_session_client *cl = NULL;
+        size_t n;
         ssize_t r;
-        int authed = 0, magic;
-        unsigned long long client = 0, epoch = 0, counter = 0;
-        mpc_server_client *cl = NULL;
-        socklen_t fl;
+        int rc;
+        double age;
 
         memset(&mh, 0, sizeof mh);
-        memset(&from, 0, sizeof from);
-        iov.iov_base = in;
+        memset(&peer, 0, sizeof peer);
+        iov.iov_base = s->udp_in;
         iov.iov_len = 65536;
-        mh.msg_name = &from;
-        mh.msg_namelen = sizeof from;
+        mh.msg_name = &peer.from;
+        mh.msg_namelen = sizeof peer.from;
         mh.msg_iov = &iov;
         mh.msg_iovlen = 1;
         mh.msg_control = control.buf;
@@ -1250,70 +1051,37 @@ static void serve_udp(mpc_server *s)
                 fprintf(stderr, "mpc_server: udp receive: %s\n", strerror(errno));
             return;
         }
-        fl = mh.msg_namelen;
-        len = (size_t)r;
-        make_id(src, ID_UDP, &from);
-        magic = len >= 6 && memcmp(in, "MPC1", 4) == 0;
+        peer.fl = mh.msg_namelen;
+        make_id(peer.src, ID_UDP, &peer.from);
+        /* the datagram's header and trailer, read once */
+        mpc_udp_read_frame(s->udp_in, (size_t)r, &f);
         /* No reflection: never answer our own address, nor a reply of this protocol. */
-        if (udp_from_self(s, src) || (magic && (in[5] & MPC_UDP_REPLY_BIT))) {
+        if (udp_from_self(s, peer.src) || f.reply) {
             s->dropped++;
             continue;
         }
         if (s->have_key) {
-            unsigned char tag[MPC_AUTH_TAG_SIZE];
-            const unsigned char *t;
-            if (!magic || len < MPC_UDP_HEADER_SIZE + MPC_UDP_TRAILER_SIZE ||
-                in[MPC_UDP_AUTH_BYTE] != 1) {
-                udp_refuse(s, in, len, "tag required", src, &from, fl);
+            if (!udp_admit(s, &f, &peer, &cl))
                 continue;
-            }
-            udp_tag(s, in, len - MPC_AUTH_TAG_SIZE, tag);
-            if (!mpc_auth_equal(tag, in + len - MPC_AUTH_TAG_SIZE, sizeof tag)) {
-                udp_refuse(s, in, len, "wrong tag", src, &from, fl);
-                continue;
-            }
-            t = in + len - MPC_UDP_TRAILER_SIZE;
-            client = get_u64(t);
-            epoch = get_u64(t + 8);
-            counter = get_u64(t + 16);
-            switch (admit(s, ID_UDP, client, epoch, counter, src, &cl)) {
-            case ADMIT_OK:
-                break;
-            case ADMIT_EPOCH:
-                udp_refuse_signed(s, in, len, MPC_CODE_EPOCH, "new epoch", client, counter, src, &from, fl);
-                continue;
-            case ADMIT_RANGE:
-                udp_refuse_signed(s, in, len, MPC_CODE_AUTH,
-                                  "counter out of range (1 to 2^53) or client id 0",
-                                  client, counter, src, &from, fl);
-                continue;
-            default:
-                /* a replay, or another source's client id: the client itself never sends
-                 * these, so they get no reply at all */
-                s->auth_failures++;
-                s->dropped++;
-                continue;
-            }
-            in[MPC_UDP_AUTH_BYTE] = 0;
-            len -= MPC_UDP_TRAILER_SIZE;
-            authed = 1;
-        } else if (magic && len > MPC_UDP_AUTH_BYTE && in[MPC_UDP_AUTH_BYTE] == 1) {
-            udp_refuse(s, in, len, "server has no key", src, &from, fl);
+        } else if (f.auth) {
+            udp_refuse(s, &f, "server has no key", &peer);
             continue;
         }
-        begin_request(s, &s->work, cl ? cl->id : src, udp_arrival(&mh, now_ms_f(), real_ms_f()),
-                      cl);
-        n = mpc_udp_handle(&s->work, in, len, s->udp_out, s->udp_out_cap);
-        s->work.before_solve = NULL;
-        s->work.after_solve = NULL;
+        /* its age: the time it waited before it was read, its own decoding and solve excluded */
+        age = age_since(udp_arrival(&mh, now_ms_f(), real_ms_f()));
+        rc = mpc_udp_decode_request(w, &f, cl != NULL);
+        if (rc == 0 && w->req.kind == MPC_REQ_RUN)
+            rc = mpc_session_solve(&s->sessions, cl, peer.src, age, w);
+        n = mpc_udp_encode_result(w, rc, s->udp_out, s->udp_out_cap);
         s->requests++;
         if (n == 0)
             continue;
-        if (authed)
-            n = udp_sign_reply(s, n, client, counter);
-        else if (udp_limited(s->udp_out) && !limit_allow(s, src))
+        if (cl)
+            n = udp_sign_reply(s, n, &f);
+        else if (rc != 0 && udp_limited(w->err.code) && !limit_allow(s, peer.src))
             continue;
-        (void)sendto(s->udp_fd, s->udp_out, n, 0, (struct sockaddr *)&from, fl);
+        if (n > 0)
+            udp_send(s, n, &peer);
     }
 }
 
@@ -1531,7 +1299,7 @@ int mpc_server_run(mpc_server *s)
     if (!s->opt.quiet) {
         printf("stopped after %lu requests%s (%lu stale, %lu refused by authentication, %lu "
                "connections shed, %lu datagrams not answered)\n", s->requests,
-               s->killed ? " (Kill request)" : "", s->stale, s->auth_failures, s->shed,
+               s->killed ? " (Kill request)" : "", s->sessions.stale, s->auth_failures, s->shed,
                s->dropped);
         fflush(stdout);
     }

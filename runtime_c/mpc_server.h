@@ -1,6 +1,11 @@
 /*
  * mpc_server.h - serve one mpc_solver_view over TCP (OpEn-compatible JSON)
- * and UDP (binary datagrams) at once, single-threaded, with poll().
+ * and UDP (binary datagrams) at once, single-threaded, with poll(): the
+ * transport layer of the server (sockets, poll rounds, fairness between
+ * the protocols and the connections, rate limits, no reflection). It reads
+ * each request once through the codec (mpc_protocol.h), checks its tag and
+ * asks the authentication policy (mpc_auth.h), and calls the sessions
+ * (mpc_session.h) directly to solve it.
  *
  * All buffers are allocated by mpc_server_open(); serving a request
  * allocates nothing. The library keeps no global state: a program that
@@ -14,7 +19,9 @@
 #include <signal.h>
 #include <stddef.h>
 
+#include "mpc_auth.h"
 #include "mpc_protocol.h"
+#include "mpc_session.h"
 #include "mpc_types.h"
 
 #ifdef __cplusplus
@@ -80,22 +87,6 @@ typedef struct {
     unsigned char addr[17];     /* source address: family byte, then 16 address bytes */
 } mpc_server_conn;
 
-/* A client remembered by the server: its warm start and its last counter. */
-typedef struct {
-    unsigned char id[20];       /* without a key: protocol, family, port (UDP; 0 for TCP), 16
-                                   address bytes; with one: keyed protocol, the client id */
-    int used;                   /* 1 when the slot holds a client */
-    unsigned long serial;       /* unique per client ever seen (0: none) */
-    unsigned long last_use;     /* LRU clock */
-    int has_counter;            /* 1 once an authenticated request was accepted */
-    unsigned long long counter; /* its largest counter */
-    unsigned long long window;  /* bit i: counter - i was accepted (a window of 64) */
-    unsigned long admit_gen;    /* the epoch generation it was admitted in */
-    unsigned char src[20];      /* with a key: the source its id is bound to */
-    int has_z;                  /* 1 once a solve for this client finished */
-    double *z;                  /* its last solution (nz) */
-} mpc_server_client;
-
 /* Error replies left for one source (a token bucket). */
 typedef struct {
     unsigned char addr[17];     /* family byte, then 16 address bytes (0: slot free) */
@@ -123,30 +114,22 @@ typedef struct {
     long long accept_resume_ms; /* accept() paused until then after running out of fds */
     int killed;                 /* 1 once a Kill request was accepted */
     unsigned long requests;     /* requests answered (both protocols) */
-    mpc_server_client *clients; /* max_clients entries */
+    mpc_sessions sessions;      /* the clients: warm starts, authentication state */
+    mpc_session_client *clients;/* the sessions' table (max_clients entries) */
     double *client_z;           /* their solutions, nz each */
-    unsigned long client_clock; /* LRU clock */
-    unsigned long client_serials; /* serials handed out */
-    unsigned long last_solved;  /* serial of the client whose solve the solver holds (0: none) */
-    unsigned long long epoch_base; /* random at open: this run's epoch is base + generation */
-    unsigned long generation;   /* authenticated clients evicted so far in this run */
     mpc_proto_work tcp_work;    /* work memory of TCP requests (UDP is served during a parse) */
     double *tcp_work_mem;       /* its backing store */
     mpc_server_limit limits[MPC_SERVER_LIMIT_SLOTS]; /* error replies per source */
     double limit_all_tokens;    /* error replies left for all sources */
     double limit_all_ms;        /* its last refill */
-    unsigned char self_id[20];  /* the UDP socket's own address and port */
+    unsigned char self_id[MPC_SESSION_ID_SIZE]; /* the UDP socket's own address and port */
     int self_wildcard;          /* 1: bound to any address, so the port alone says "self" */
     size_t round_bytes;         /* TCP bytes read in this poll round */
     int rr;                     /* connection slot served first in the next round */
     unsigned long dropped;      /* datagrams not answered (replies, own address, rate limit) */
-    mpc_server_client *cur;     /* client of the request being handled (NULL: not yet known) */
-    unsigned char cur_id[20];   /* its id */
-    double cur_age_ms;          /* how long the request being handled waited before it was read */
     int have_key;               /* 1 with a key */
     unsigned char key[32];      /* the key */
     double round_ms;            /* monotonic time the current poll round began */
-    unsigned long stale;        /* requests refused as stale */
     unsigned long auth_failures;/* requests refused for authentication */
     unsigned long shed;         /* TCP connections shed */
     unsigned long accepts;      /* connections accepted */

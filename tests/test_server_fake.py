@@ -26,7 +26,8 @@ ROOT = Path(__file__).resolve().parents[1]
 RT = ROOT / "runtime_c"
 TC = ROOT / "tests" / "c"
 HOST = "127.0.0.1"
-NET_SOURCES = [RT / "json.c", RT / "mpc_protocol.c", RT / "mpc_status.c", RT / "mpc_auth.c"]
+NET_SOURCES = [RT / "json.c", RT / "mpc_protocol.c", RT / "mpc_session.c", RT / "mpc_status.c",
+               RT / "mpc_auth.c"]
 SERVER_SOURCES = NET_SOURCES + [RT / "mpc_server.c", RT / "mpc_server_cli.c",
                                 TC / "fake_solver.c", TC / "fake_server_main.c"]
 STRICT = ["-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic", "-g", "-O1"]

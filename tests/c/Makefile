@@ -4,7 +4,7 @@ R := ../../runtime_c
 CFLAGS ?= -std=c99 -Wall -Wextra -Werror -pedantic -g -O1 -fsanitize=address,undefined -fno-sanitize-recover=all
 CPPFLAGS := -I$(R) -I.
 OUT ?= ../../build/tests_c
-NET := $(R)/json.c $(R)/mpc_protocol.c $(R)/mpc_status.c $(R)/mpc_auth.c
+NET := $(R)/json.c $(R)/mpc_protocol.c $(R)/mpc_session.c $(R)/mpc_status.c $(R)/mpc_auth.c
 
 .PHONY: test clean
 test: $(OUT)/test_json $(OUT)/test_protocol $(OUT)/test_auth $(OUT)/fake_server

@@ -16,6 +16,7 @@
 #include "json.h"
 #include "mpc_auth.h"
 #include "mpc_protocol.h"
+#include "mpc_session.h"
 
 #include "check.h"
 
@@ -555,11 +556,10 @@ static int auth_parse(fixture *f, const char *counter, uint64_t *got)
     return 0;
 }
 
-static int yields;
-static void count_yield(mpc_proto_work *w)
+/* The yield of a parse: counts its calls in the int its context points to. */
+static void count_yield(void *ctx)
 {
-    (void)w;
-    yields++;
+    (*(int *)ctx)++;
 }
 
 /* A long request hands the loop back every MPC_PROTO_YIELD_VALUES numbers while it is parsed. */
@@ -568,14 +568,14 @@ static void test_json_yield(void)
     static char req[32768];
     fixture f;
     size_t n = 0;
-    int i;
+    int i, yields = 0;
     fixture_init(&f);
     n += (size_t)snprintf(req + n, sizeof req - n, "{\"Run\":{\"parameter\":[");
     for (i = 0; i < 5000; i++)
         n += (size_t)snprintf(req + n, sizeof req - n, "%s1", i ? "," : "");
     n += (size_t)snprintf(req + n, sizeof req - n, "]}}");
     f.w.yield = count_yield;
-    yields = 0;
+    f.w.yield_ctx = &yields;
     CHECK(mpc_json_parse_request(&f.w, req, n) == -1 && f.w.err.code == MPC_CODE_PARAMETERS,
           "5000 parameters: %s", f.w.err.message);
     CHECK(yields == 5000 / MPC_PROTO_YIELD_VALUES, "%d yields for 5000 numbers", yields);
