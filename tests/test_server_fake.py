@@ -300,6 +300,21 @@ def test_c_unit_tests(build_dir):
     assert "0 failures" in r.stdout
 
 
+def test_c_session_tests(build_dir):
+    """The C tests of the authentication policy (epochs, counter window, source binding,
+    forgetting) and of the sessions (admission, queueing bound, per-client warm starts, the
+    client table), called as the transport calls them, without sockets, under the sanitizers."""
+    exe = build_dir / "test_session"
+    _compile(exe, [TC / "test_session.c", TC / "fake_solver.c"] + NET_SOURCES)
+    env = dict(os.environ)
+    env.update(SAN_ENV)
+    r = subprocess.run([str(exe)], capture_output=True, text=True, timeout=60, env=env)
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert "0 failures" in r.stdout and "runtime error" not in r.stderr, r.stdout + r.stderr
+    checks = int(re.search(r"test_session: (\d+) checks", r.stdout).group(1))
+    assert checks >= 90, r.stdout
+
+
 def test_ping_both_protocols(server):
     """Ping gets Pong over TCP (same integer) and a pong with the dimensions over UDP."""
     assert tcp_json(server.tcp_port, '{"Ping": 1}') == {"Pong": 1}
