@@ -231,6 +231,158 @@ static void test_doc_auth_vectors(const char *doc)
     }
 }
 
+/* ------------------------------------------------------------ layout */
+
+/* One field of the codec's layout table (mpc_protocol.h). */
+typedef struct {
+    const char *name;     /* the table's name */
+    const char *section;  /* section of PROTOCOL.md */
+    const char *doc;      /* the field's first word there */
+    int offset;           /* offset (reply trailer: from t; authentication trailer: from n) */
+    int size;             /* size in bytes, 0: an array */
+} layout_field;
+
+#define LAYOUT_ENTRY(name, section, doc, offset, size) {#name, section, doc, offset, size},
+static const layout_field layout[] = {MPC_UDP_LAYOUT(LAYOUT_ENTRY)};
+#undef LAYOUT_ENTRY
+#define N_LAYOUT (sizeof layout / sizeof layout[0])
+
+/* The text of section sec ("3.2", "6") of the document: from its heading to the next one. */
+static const char *doc_section(const char *doc, const char *sec, const char **end)
+{
+    char h[32];
+    const char *s;
+    snprintf(h, sizeof h, "\n### %s ", sec);
+    s = strstr(doc, h);
+    if (!s) {
+        snprintf(h, sizeof h, "\n## %s. ", sec);
+        s = strstr(doc, h);
+    }
+    if (!s)
+        return NULL;
+    s += strlen(h);
+    *end = strstr(s, "\n#");
+    if (!*end)
+        *end = s + strlen(s);
+    return s;
+}
+
+/* A layout table row of the document: its offset (plain, or from t) and size cells, the first
+ * word of its field. 0, or -1 when the line is not such a row. */
+typedef struct {
+    int offset;       /* -1: not a number, nor t + a number */
+    int size;         /* -1: not a plain number (an array) */
+    char type[16];    /* the type cell */
+    char word[40];    /* the field's first word */
+} doc_row;
+
+static int parse_row(const char *line, size_t n, doc_row *r)
+{
+    char cell[4][128];
+    size_t c = 0, k = 0, i;
+    if (n < 2 || line[0] != '|')
+        return -1;
+    memset(cell, 0, sizeof cell);
+    for (i = 1; i < n && c < 4; i++) {
+        if (line[i] == '|') {
+            cell[c][k] = '\0';
+            c++;
+            k = 0;
+        } else if (k + 1 < sizeof cell[0] && !(k == 0 && line[i] == ' ')) {
+            cell[c][k++] = line[i];
+        }
+    }
+    if (c < 4)
+        return -1;
+    for (c = 0; c < 4; c++) /* trailing spaces */
+        for (k = strlen(cell[c]); k > 0 && cell[c][k - 1] == ' '; k--)
+            cell[c][k - 1] = '\0';
+    {
+        int used = 0, v = 0;
+        r->offset = -1;
+        if (sscanf(cell[0], "%d%n", &v, &used) == 1 && cell[0][used] == '\0')
+            r->offset = v;
+        else if (strncmp(cell[0], "t = ", 4) == 0)
+            r->offset = 0;
+        else if (sscanf(cell[0], "t + %d%n", &v, &used) == 1 && cell[0][used] == '\0')
+            r->offset = v;
+        r->size = -1;
+        if (sscanf(cell[1], "%d%n", &v, &used) == 1 && cell[1][used] == '\0')
+            r->size = v;
+    }
+    for (k = 0; cell[2][k] && k + 1 < sizeof r->type; k++)
+        r->type[k] = cell[2][k];
+    r->type[k] = '\0';
+    for (k = 0; cell[3][k] && cell[3][k] != ' ' && cell[3][k] != ':' && cell[3][k] != ',' &&
+                cell[3][k] != '(' && k + 1 < sizeof r->word; k++)
+        r->word[k] = cell[3][k];
+    r->word[k] = '\0';
+    return 0;
+}
+
+/*
+ * The codec's one layout table against the layout tables of docs/PROTOCOL.md: every field of
+ * the table is a row of its section at its offset with its size (an array: a size that the
+ * counts give), and every row of those sections at a fixed offset is a field of the table.
+ */
+static void test_doc_layout(const char *doc)
+{
+    static const char *const sections[] = {"3.1", "3.2", "3.4", "3.5", "3.6", "6"};
+    size_t i, q, found;
+    for (i = 0; i < N_LAYOUT; i++) {
+        const layout_field *f = &layout[i];
+        const char *s, *end;
+        found = 0;
+        s = doc_section(doc, f->section, &end);
+        CHECK(s != NULL, "%s: no section %s", f->name, f->section);
+        while (s && s < end) {
+            const char *eol = strchr(s, '\n');
+            doc_row r;
+            if (!eol || eol > end)
+                eol = end;
+            if (parse_row(s, (size_t)(eol - s), &r) == 0 && strcmp(r.word, f->doc) == 0 &&
+                strcmp(r.type, "header") != 0) {
+                found++;
+                CHECK(r.offset == f->offset, "%s: offset %d in the code, %d in section %s",
+                      f->name, f->offset, r.offset, f->section);
+                CHECK(f->size == 0 ? r.size < 0 : r.size == f->size,
+                      "%s: size %d in the code, %d in section %s", f->name, f->size, r.size,
+                      f->section);
+            }
+            s = eol + 1;
+        }
+        CHECK(found == 1, "%s: %lu rows '%s' in section %s", f->name, (unsigned long)found,
+              f->doc, f->section);
+    }
+    for (q = 0; q < sizeof sections / sizeof sections[0]; q++) {
+        const char *end, *s = doc_section(doc, sections[q], &end);
+        size_t rows = 0;
+        while (s && s < end) {
+            const char *eol = strchr(s, '\n');
+            doc_row r;
+            if (!eol || eol > end)
+                eol = end;
+            if (parse_row(s, (size_t)(eol - s), &r) == 0 && r.offset >= 0 &&
+                strcmp(r.type, "header") != 0 && strcmp(r.type, "type") != 0) {
+                rows++;
+                found = 0;
+                for (i = 0; i < N_LAYOUT; i++)
+                    if (strcmp(layout[i].section, sections[q]) == 0 &&
+                        strcmp(layout[i].doc, r.word) == 0 && layout[i].offset == r.offset)
+                        found = 1;
+                CHECK(found, "section %s: the row '%s' at %d is not in the codec's table",
+                      sections[q], r.word, r.offset);
+            }
+            s = eol + 1;
+        }
+        CHECK(rows >= 4, "section %s: %lu layout rows", sections[q], (unsigned long)rows);
+    }
+    /* the fixed sizes are the table's */
+    CHECK(MPC_UDP_SOLVE_FIXED == 40 && MPC_UDP_REPLY_FIXED == 88 && MPC_UDP_TRAILER_FIXED == 32 &&
+              MPC_UDP_PONG_FIXED == 36 && MPC_UDP_ERROR_FIXED == 24 && MPC_UDP_TRAILER_SIZE == 56,
+          "fixed sizes");
+}
+
 static void test_doc_vectors(const char *doc_path)
 {
     vector v[N_VECTORS];
@@ -252,6 +404,7 @@ static void test_doc_vectors(const char *doc_path)
         }
     }
     test_doc_auth_vectors(doc);
+    test_doc_layout(doc);
     free(doc);
 }
 
