@@ -978,9 +978,10 @@ size_t mpc_udp_encode_result(mpc_proto_work *w, int rc, unsigned char *out, size
         if (w->req.kind == MPC_REQ_PING) {
             n = mpc_udp_encode_pong(out, cap, w->req.id, v);
         } else if (w->req.kind == MPC_REQ_RUN) {
-            n = mpc_udp_encode_solve_reply(out, cap, w->req.id, &w->info, w->z, (uint32_t)dim(v->nz),
-                                           w->y, (uint32_t)dim(v->ny), (uint32_t)dim(v->nu),
-                                           v->group_violations, (uint32_t)dim(v->ngroups));
+            n = mpc_udp_encode_solve_reply(out, cap, w->req.id, &w->info, w->z,
+                                           (uint32_t)dim(v->nz), w->y, (uint32_t)dim(v->ny),
+                                           (uint32_t)dim(v->nu), v->group_violations,
+                                           (uint32_t)dim(v->ngroups));
             if (n == 0)
                 set_error(w, MPC_CODE_SOLVE_FAILED, "solution too large for one datagram");
         }
@@ -1046,7 +1047,8 @@ int mpc_udp_decode_error(const unsigned char *buf, size_t len, mpc_proto_error *
     if (reply_header(buf, len, MPC_UDP_ERROR, &h) || len < MPC_UDP_ERROR_FIXED)
         return -1;
     n = get_u16(buf + AT(ERR_LEN));
-    if (n > MPC_MESSAGE_MAX || len != MPC_UDP_ERROR_FIXED + n || get_u16(buf + AT(ERR_RESERVED)) != 0)
+    if (n > MPC_MESSAGE_MAX || len != MPC_UDP_ERROR_FIXED + n ||
+        get_u16(buf + AT(ERR_RESERVED)) != 0)
         return -1;
     e->id = h.id;
     e->code = (int)get_u32(buf + AT(ERR_CODE));

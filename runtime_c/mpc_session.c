@@ -205,7 +205,8 @@ int mpc_proto_solve(mpc_proto_work *w)
                               (unsigned long)bad, mpc_status_name(info->status));
     if (!all_finite(w->y, dim(v->ny), &bad))
         return mpc_proto_fail(w, MPC_CODE_SOLVE_FAILED,
-                              "problem solution failed: non-finite lagrange_multipliers[%lu] (status %s)",
+                              "problem solution failed: non-finite lagrange_multipliers[%lu] "
+                              "(status %s)",
                               (unsigned long)bad, mpc_status_name(info->status));
     if (!isfinite(info->last_problem_norm_fpr)) field = "last_problem_norm_fpr";
     else if (!isfinite(info->delta_y_norm_over_c)) field = "delta_y_norm_over_c";

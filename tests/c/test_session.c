@@ -87,7 +87,8 @@ static void test_policy_source_and_epochs(void)
 {
     mpc_auth_epochs e = {BASE, 0};
     mpc_auth_client a, other;
-    unsigned char src[MPC_AUTH_SOURCE_SIZE], port2[MPC_AUTH_SOURCE_SIZE], host2[MPC_AUTH_SOURCE_SIZE];
+    unsigned char src[MPC_AUTH_SOURCE_SIZE], port2[MPC_AUTH_SOURCE_SIZE];
+    unsigned char host2[MPC_AUTH_SOURCE_SIZE];
     source(src, 1, 5000, 1);
     source(port2, 1, 5001, 1);
     source(host2, 1, 5000, 2);
