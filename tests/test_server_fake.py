@@ -300,6 +300,31 @@ def test_c_unit_tests(build_dir):
     assert "0 failures" in r.stdout
 
 
+#: the server's layers, bottom first (docs/DESIGN.md): a file includes only its own layer's and
+#: lower layers' headers
+SERVER_LAYERS = [["json", "mpc_auth", "mpc_types", "mpc_namespace", "mpc_prefix"],
+                 ["mpc_protocol"], ["mpc_session"], ["mpc_server", "mpc_server_cli"]]
+
+
+def test_server_layers_depend_one_way():
+    """Codec and authentication, sessions, transport: no runtime file includes a header of a
+    layer above its own, and the codec and the sessions touch no socket."""
+    rank = {name: i for i, layer in enumerate(SERVER_LAYERS) for name in layer}
+    seen = 0
+    for path in sorted(RT.glob("*.[ch]")):
+        if path.stem not in rank:
+            continue
+        text = path.read_text()
+        for inc in re.findall(r'^#include "([a-z_]+)\.h"', text, flags=re.M):
+            assert inc in rank, (path.name, inc)
+            assert rank[inc] <= rank[path.stem], f"{path.name} includes {inc}.h, a layer above"
+            seen += 1
+        if path.stem in ("json", "mpc_auth", "mpc_protocol", "mpc_session"):
+            for word in ("<sys/socket.h>", "<poll.h>", "recvmsg(", "sendto(", "socket("):
+                assert word not in text, (path.name, word)
+    assert seen >= 12
+
+
 def test_c_session_tests(build_dir):
     """The C tests of the authentication policy (epochs, counter window, source binding,
     forgetting) and of the sessions (admission, queueing bound, per-client warm starts, the
