@@ -203,7 +203,7 @@ typedef struct mpc_proto_work_ {
     void *yield_ctx;              /* argument of yield */
 } mpc_proto_work;
 
-/* Array values parsed between two calls of the yield hook. */
+/* Array values parsed between two calls of yield. */
 #define MPC_PROTO_YIELD_VALUES 2048
 
 /* Doubles of memory mpc_proto_work_init() needs for this view. */
