@@ -694,17 +694,17 @@ int mpc_udp_read_header(const unsigned char *buf, size_t len, mpc_udp_header *h)
 
 void mpc_udp_read_frame(const unsigned char *buf, size_t len, mpc_udp_frame *f)
 {
-    memset(f, 0, sizeof *f);
     f->data = buf;
     f->len = len;
     f->body_len = len;
-    if (len >= AT(ID) + 4)
-        f->id = get_u32(buf + AT(ID));
+    f->id = len >= AT(ID) + 4 ? get_u32(buf + AT(ID)) : 0;
     f->magic = len > AT(TYPE) && magic_ok(buf, len);
-    if (!f->magic)
-        return;
-    f->reply = (buf[AT(TYPE)] & MPC_UDP_REPLY_BIT) != 0;
-    f->auth = len > AT(AUTH) && buf[AT(AUTH)] == 1;
+    f->reply = f->magic && (buf[AT(TYPE)] & MPC_UDP_REPLY_BIT) != 0;
+    f->auth = f->magic && len > AT(AUTH) && buf[AT(AUTH)] == 1;
+    f->has_trailer = 0;
+    f->client = f->epoch = f->counter = 0;
+    f->signed_len = 0;
+    f->tag = NULL;
     if (f->auth && len >= MPC_UDP_HEADER_SIZE + MPC_UDP_TRAILER_SIZE) {
         const unsigned char *t = buf + len - MPC_UDP_TRAILER_SIZE;
         f->has_trailer = 1;
