@@ -70,7 +70,7 @@ class _Settings(C.Structure):
                 ("time_budget_ms", C.c_double), ("use_multipliers", C.c_int),
                 ("group_penalty_scale", C.c_void_p), ("group_factor", C.c_void_p),
                 ("group_tolerance", C.c_void_p), ("scaled_residual", C.c_int), ("grow_all_groups", C.c_int),
-                ("auto_penalty", C.c_int), ("scale_constraints", C.c_int)]
+                ("auto_penalty", C.c_int), ("scale_constraints", C.c_int), ("direction", C.c_int)]
 
 
 class _View(C.Structure):
@@ -161,6 +161,9 @@ def _check_setting(name: str, v: Any) -> Any:
         raise SolverError(f"setting {name}: expected a number {rng}, got {v!r}")
     return v
 
+
+#: mpc_settings.direction's values (runtime_c/panoc.h: MPC_DIRECTION_LBFGS, MPC_DIRECTION_GAUSS_NEWTON)
+_DIRECTIONS = ("lbfgs", "gauss-newton")
 
 #: settings that may be changed at run time (the workspace fixes lbfgs_memory)
 RUNTIME_SETTINGS = ("tolerance", "constraint_tolerance", "initial_penalty", "penalty_factor",
@@ -501,7 +504,19 @@ class Solver:
         """Current run-time settings."""
         s = self._settings(self._ptr).contents
         return {k: getattr(s, k) for k in RUNTIME_SETTINGS} | {"lbfgs_memory": s.lbfgs_memory,
-                                                               "use_multipliers": s.use_multipliers}
+                                                               "use_multipliers": s.use_multipliers,
+                                                               "direction": _DIRECTIONS[s.direction]}
+
+    def _check_direction(self, v: Any) -> int:
+        """settings direction=: "lbfgs", or "gauss-newton" where its kernels were generated."""
+        if v not in _DIRECTIONS:
+            raise SolverError(f"setting direction: expected 'lbfgs' or 'gauss-newton', got {v!r}")
+        built = self.manifest.get("settings", {}).get("direction", "lbfgs")
+        if v == "gauss-newton" and built != "gauss-newton":
+            raise SolverError("setting direction: this solver was built without the Gauss-Newton kernels; "
+                              "build it with settings(direction='gauss-newton') (it can then switch to "
+                              "'lbfgs' at run time)")
+        return _DIRECTIONS.index(v)
 
     @_locked
     def set_settings(self, **kwargs: float) -> None:
@@ -514,6 +529,9 @@ class Solver:
         """
         checked = {}
         for k, v in kwargs.items():
+            if k == "direction":
+                checked[k] = self._check_direction(v)
+                continue
             if k not in RUNTIME_SETTINGS:
                 from .settings import did_you_mean, setting_names
                 if k not in setting_names():  # a misspelt name: the closest valid one first

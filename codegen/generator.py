@@ -43,7 +43,7 @@ _DATA = PACKAGE if (PACKAGE / "templates").is_dir() else ROOT
 TEMPLATES = _DATA / "templates"
 RUNTIME = _DATA / "runtime_c"
 #: runtime files the solver library needs
-CORE_RUNTIME = ["panoc.c", "mpc_sets.c", "mpc_status.c"]
+CORE_RUNTIME = ["panoc.c", "mpc_sets.c", "mpc_status.c", "mpc_riccati.c"]
 #: runtime files the server needs on top
 SERVER_RUNTIME = ["json.c", "mpc_protocol.c", "mpc_auth.c", "mpc_server.c", "mpc_server_cli.c"]
 
@@ -248,6 +248,10 @@ def _checked(problem: Union[Problem, "Nlp", FinalProblem], instances: Optional[S
     t = time.perf_counter()
     fp = problem if isinstance(problem, FinalProblem) else problem.finalize()
     funcs = fp.functions()
+    if fp.settings.direction == "gauss-newton":
+        from .directions import plan
+        fp.direction_plan = plan(fp)
+        funcs.update(fp.direction_plan.functions)
     log.step("checked the problem, built CasADi functions", t)
     if instances is None:
         # the blocks' defaults, obstacle slots unused, zeros elsewhere: the self-test always has one
@@ -271,8 +275,9 @@ def _write_folder(fp: FinalProblem, folder: Path, funcs: Dict, instances: Sequen
     t = time.perf_counter()
     # two files: the cost and dynamics kernels (what a change of weights touches), and the
     # kernels of the constraint sets with a bounding box (cset<j>_*), compiled apart
-    units = {f"{fp.name}_kernels": [f for k, f in funcs.items() if not k.startswith("cset")],
-             f"{fp.name}_cset_kernels": [f for k, f in funcs.items() if k.startswith("cset")]}
+    units = {f"{fp.name}_kernels": [f for k, f in funcs.items() if not k.startswith(("cset", "gn_"))],
+             f"{fp.name}_cset_kernels": [f for k, f in funcs.items() if k.startswith("cset")],
+             f"{fp.name}_gn_kernels": [f for k, f in funcs.items() if k.startswith("gn_")]}
     kernel_texts: Dict[str, str] = {}
     with tempfile.TemporaryDirectory(prefix="codegen-kernels-") as tmp:
         # generated aside, then written only where it changed: make recompiles only that
@@ -362,7 +367,20 @@ def _write_folder(fp: FinalProblem, folder: Path, funcs: Dict, instances: Sequen
         decl, stmt = c["set"].c_project(f"u + {idx[0]}" if contiguous else "t", len(idx), f"{fp.name}_set{j}")
         sets_ctx.append({"inputs": idx, "contiguous": contiguous, "decl": decl, "stmt": stmt})
     ctx.update(input_sets=sets_ctx, set_inputs=[i for c in fp.input_sets for i in c["inputs"]])
-    ctx.update(kern=kern, kernel_tables=tables, nst=fp.nst, st_gather=fp.st_gather, st_stride=fp.st_stride)
+    gp = getattr(fp, "direction_plan", None)
+    gkern = {}
+    if gp is not None:
+        for fam, (variants, of) in gp.families.items():
+            if len(variants) == 1:
+                gkern[fam] = f"{fp.name}_{fam}"
+            else:
+                gkern[fam] = f"{fp.name}_{fam}_tab[k]"
+                tables.append({"family": fam, "names": [f"{fp.name}_{fam}_v{m}" for m in of]})
+        ctx["gn"] = {"aug": gp.aug, "nxi": gp.nxi, "nv": gp.nv, "ns": fp.nx + 2 * fp.nu, "exact": gp.exact}
+    else:
+        ctx["gn"] = None
+    ctx.update(kern=kern, gkern=gkern, kernel_tables=tables, nst=fp.nst, st_gather=fp.st_gather,
+               st_stride=fp.st_stride)
     env = _env()
     outputs = {"solver.h.j2": f"{fp.name}_solver.h", "solver.c.j2": f"{fp.name}_solver.c",
                "selftest.c.j2": f"{fp.name}_selftest.c", "Makefile.j2": "Makefile"}

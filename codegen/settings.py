@@ -70,6 +70,12 @@ class SolverSettings:
     max_inner_iterations: int = 500
     #: L-BFGS memory (pairs); the workspace is sized for it.
     lbfgs_memory: int = 10
+    #: PANOC's direction: "lbfgs" (quasi-Newton from the last pairs; cheap per iteration, fast when
+    #: warm-started) or "gauss-newton" (a second-order step of the inner problem on the inputs the
+    #: projection leaves free, by a Riccati recursion over the stages; for an Nlp the exact Newton
+    #: step; L-BFGS where it fails; fewer iterations on cold starts, each costlier). "gauss-newton"
+    #: generates its kernels; such a solver can switch to "lbfgs" at run time (set_settings).
+    direction: str = "lbfgs"
     #: Wall-time budget of one solve in milliseconds (0: none).
     time_budget_ms: float = 40.0
     #: Outer method: "alm" (augmented Lagrangian shifts) or "penalty" (quadratic penalty, as the paper).
@@ -128,6 +134,9 @@ class SolverSettings:
         if self.rate_limits not in ("projected", "penalty"):
             raise ProblemError(
                 f"settings.rate_limits: expected 'projected' or 'penalty', got {self.rate_limits!r}")
+        if self.direction not in ("lbfgs", "gauss-newton"):
+            raise ProblemError(
+                f"settings.direction: expected 'lbfgs' or 'gauss-newton', got {self.direction!r}")
         if self.outer_method not in ("penalty", "alm"):
             raise ProblemError(
                 f"settings.outer_method: expected 'penalty' or 'alm', got {self.outer_method!r}")

@@ -36,6 +36,12 @@
 #define mpc_solve             MPC_NS(mpc_solve)
 #define mpc_workspace_doubles MPC_NS(mpc_workspace_doubles)
 
+/* mpc_riccati.h */
+#define mpc_riccati_work_doubles MPC_NS(mpc_riccati_work_doubles)
+#define mpc_riccati_solve MPC_NS(mpc_riccati_solve)
+#define mpc_cholesky MPC_NS(mpc_cholesky)
+#define mpc_cholesky_solve MPC_NS(mpc_cholesky_solve)
+
 /* mpc_sets.h */
 #define mpc_project_rate_chain MPC_NS(mpc_project_rate_chain)
 #define mpc_project_box MPC_NS(mpc_project_box)

@@ -23,11 +23,10 @@
 
 long mpc_riccati_work_doubles(int N, int nx, int nu)
 {
-    long n = nx, m = nu, K = N;
     if (N < 1 || nx < 0 || nu < 0) return 0;
     /* P, PA, Qxx, Pn (n^2); PB, Qux, Z (n m); Quu, L (m^2); X (m (n + 1));
        p, qx, pn, xi (n); qu, zk, idx (m); K (N m n), k (N m) */
-    return 4 * n * n + 3 * n * m + 2 * m * m + m * (n + 1) + 4 * n + 3 * m + K * m * n + K * m + 1;
+    return MPC_RICCATI_WORK_DOUBLES(N, nx, nu);
 }
 
 int mpc_cholesky(double *M, int n, int ld)

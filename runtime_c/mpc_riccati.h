@@ -47,7 +47,10 @@ typedef struct {
     const double *ufix;   /* N x nu: the held values (read where fixed) */
 } mpc_riccati_data;
 
-/* Doubles of workspace the recursion needs. */
+/* Doubles of workspace the recursion needs (a constant expression for constant arguments). */
+#define MPC_RICCATI_WORK_DOUBLES(N, nx, nu) \
+    (4L * (nx) * (nx) + 3L * (nx) * (nu) + 2L * (nu) * (nu) + (nu) * ((nx) + 1L) + 4L * (nx) + 3L * (nu) + \
+     (long)(N) * (nu) * (nx) + (long)(N) * (nu) + 1L)
 long mpc_riccati_work_doubles(int N, int nx, int nu);
 
 /*

@@ -97,6 +97,9 @@ typedef struct {
     int start_seen;           /* the first inner problem's start was evaluated */
     double start_cost;        /* J there (z0) */
     double start_gmax;        /* ||grad psi||_inf there */
+    int use_direction;        /* 1: the problem's direction callback before L-BFGS */
+    int n_dir;                /* direction callbacks made */
+    int n_dir_failed;         /* of them, without a direction */
 } panoc_state;
 
 static double dot(const double *a, const double *b, int n)
@@ -171,6 +174,20 @@ static double fb_step(const panoc_state *st, const double *z, const double *g,
         }
     }
     return sqrt(n2);
+}
+
+/* x <- Pi_Z(x): the problem's projection, or the box. */
+static void project_onto_z(const panoc_state *st, double *x)
+{
+    int i;
+    if (st->prob->project) {
+        st->prob->project(st->prob->ctx, x);
+        return;
+    }
+    for (i = 0; i < st->nz; ++i) {
+        if (x[i] < st->prob->lower[i]) x[i] = st->prob->lower[i];
+        if (x[i] > st->prob->upper[i]) x[i] = st->prob->upper[i];
+    }
 }
 
 /* psi and gradient at x; returns 1 when everything is finite. */
@@ -419,12 +436,34 @@ static mpc_status panoc_inner(panoc_state *st, double tol, int max_iter, double 
         fbe = st->psi - fpr_dot_grad + nfpr2 / (2.0 * st->gamma);
         rhs = fbe - sigma * nfpr2 + 10.0 * DBL_EPSILON * (1.0 + fabs(fbe));
 
-        if (k > 0) {
+        {
             double tau = 1.0;
-            int m;
-            lbfgs_update(st);
-            lbfgs_apply(st);
-            for (m = 0; m <= PANOC_MAX_LS; ++m, tau *= 0.5) {
+            int m, have_d = 0;
+            if (k > 0) lbfgs_update(st);
+            if (st->use_direction) {
+                /* the problem's second-order step; L-BFGS where it has none */
+                st->n_dir++;
+                have_d = st->prob->direction(st->prob->ctx, st->z, st->w, st->s, st->h, st->grad, st->zbar,
+                                             st->gamma, st->d) == MPC_EVAL_OK && all_finite(st->d, n);
+                if (!have_d) {
+                    st->n_dir_failed++;
+                } else {
+                    /*
+                     * The step's point projected onto Z: the model knows nothing of the
+                     * bounds of the inputs it leaves free, and a point outside Z costs the
+                     * envelope dist^2 / (2 gamma), which a small gamma makes prohibitive. The
+                     * trial points (1 - tau) zbar + tau Pi(z - d) then all lie in Z.
+                     */
+                    for (i = 0; i < n; ++i) st->zt[i] = st->z[i] - st->d[i];
+                    project_onto_z(st, st->zt);
+                    for (i = 0; i < n; ++i) st->d[i] = st->z[i] - st->zt[i];
+                }
+            }
+            if (!have_d && k > 0) {
+                lbfgs_apply(st);
+                have_d = 1;
+            }
+            for (m = 0; have_d && m <= PANOC_MAX_LS; ++m, tau *= 0.5) {
                 double psit, costt, fbet, nt2 = 0.0, dg = 0.0;
                 /* z+ = z - (1 - tau) fpr - tau d */
                 for (i = 0; i < n; ++i)
@@ -680,7 +719,8 @@ int mpc_solve(const mpc_problem *prob, const mpc_settings *set,
     if (work_len < mpc_workspace_doubles(nz, nh, mem)) return MPC_ERR_WORKSPACE;
     if (!(set->tolerance > 0.0) || !(set->constraint_tolerance > 0.0) ||
         !(set->initial_penalty > 0.0) || !(set->penalty_factor >= 1.0) ||
-        set->max_outer_iterations < 1 || set->max_inner_iterations < 1)
+        set->max_outer_iterations < 1 || set->max_inner_iterations < 1 ||
+        (set->direction != MPC_DIRECTION_LBFGS && set->direction != MPC_DIRECTION_GAUSS_NEWTON))
         return MPC_ERR_SETTINGS;
     q_init = q0 ? *q0 : set->initial_penalty;
     if (!isfinite(q_init) || !(q_init > 0.0) || !all_finite(z, nz) ||
@@ -724,6 +764,8 @@ int mpc_solve(const mpc_problem *prob, const mpc_settings *set,
     st.cost_best = NAN;
     st.start_seen = 0;
     st.start_cost = st.start_gmax = 0.0;
+    st.use_direction = set->direction == MPC_DIRECTION_GAUSS_NEWTON && prob->direction != NULL;
+    st.n_dir = st.n_dir_failed = 0;
 
     /* project the initial guess onto Z */
     for (i = 0; i < nz; ++i) {

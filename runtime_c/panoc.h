@@ -61,7 +61,23 @@ typedef struct {
      * MPC_EVAL_OK or MPC_EVAL_FAILED.
      */
     int (*violation)(void *ctx, const double *z, const double *h, double *group_violation);
+    /*
+     * A second-order direction (NULL: none; used when settings.direction is
+     * MPC_DIRECTION_GAUSS_NEWTON). At z, with h = h(z) and grad = grad psi(z)
+     * as value_grad gave them and zbar = Pi(z - gamma grad), write d so that
+     * z - d is the step: d_i = z_i - zbar_i where the projection moved entry i
+     * (zbar_i != z_i - gamma grad_i), and for the other entries the minimiser
+     * of a positive definite model of psi with those held. Returns
+     * MPC_EVAL_OK, or MPC_EVAL_FAILED when there is none (PANOC then takes
+     * its L-BFGS direction).
+     */
+    int (*direction)(void *ctx, const double *z, const double *w, const double *s, const double *h,
+                     const double *grad, const double *zbar, double gamma, double *d);
 } mpc_problem;
+
+/* settings.direction */
+#define MPC_DIRECTION_LBFGS 0
+#define MPC_DIRECTION_GAUSS_NEWTON 1
 
 /* Settings of one solve; defaults come from the generated header. */
 typedef struct {
@@ -91,6 +107,8 @@ typedef struct {
     int scale_constraints;         /* 1: each constraint entry scaled to a unit gradient at the start
                                       (c_i = 1 / ||grad h_i(z0)||_inf in [1e-6, 1e6]; nh more evaluations),
                                       its weight q c_i^2; results stay in the user's units. 0: none */
+    int direction;                 /* MPC_DIRECTION_LBFGS, or MPC_DIRECTION_GAUSS_NEWTON: the problem's
+                                      direction callback first, L-BFGS where it fails */
 } mpc_settings;
 
 /* Doubles of workspace a problem with nz variables, nh entries, memory m needs. */
