@@ -100,6 +100,7 @@ typedef struct {
     int use_direction;        /* 1: the problem's direction callback before L-BFGS */
     int n_dir;                /* direction callbacks made */
     int n_dir_failed;         /* of them, without a direction */
+    double lm;                /* the direction's regularisation, relative to its model's scale (Levenberg-Marquardt) */
 } panoc_state;
 
 static double dot(const double *a, const double *b, int n)
@@ -438,13 +439,14 @@ static mpc_status panoc_inner(panoc_state *st, double tol, int max_iter, double 
 
         {
             double tau = 1.0;
-            int m, have_d = 0;
+            int m, have_d = 0, dir_used = 0;
             if (k > 0) lbfgs_update(st);
             if (st->use_direction) {
                 /* the problem's second-order step; L-BFGS where it has none */
                 st->n_dir++;
                 have_d = st->prob->direction(st->prob->ctx, st->z, st->w, st->s, st->h, st->grad, st->zbar,
-                                             st->gamma, st->d) == MPC_EVAL_OK && all_finite(st->d, n);
+                                             st->gamma, st->lm, st->d) == MPC_EVAL_OK && all_finite(st->d, n);
+                dir_used = have_d;
                 if (!have_d) {
                     st->n_dir_failed++;
                 } else {
@@ -501,7 +503,8 @@ static mpc_status panoc_inner(panoc_state *st, double tol, int max_iter, double 
                      * iterates run off. Checked where the residual grew a hundredfold (one
                      * evaluation, psi(zbar+), the next iteration's anyway).
                      */
-                    if (nt2 > 1e4 * nfpr2) {
+                    /* (and after a second-order step that raised psi: it jumps far) */
+                    if (nt2 > 1e4 * nfpr2 || (dir_used && psit > st->psi)) {
                         double pb, cb;
                         if (!eval_value(st, st->zbart, &pb, &cb, st->hbar) ||
                             pb > psit - dg + PANOC_ALPHA / (2.0 * st->gamma) * nt2 + PANOC_QUB_SLACK * fabs(psit)) {
@@ -522,12 +525,18 @@ static mpc_status panoc_inner(panoc_state *st, double tol, int max_iter, double 
                     for (i = 0; i < n; ++i) st->fpr[i] = st->z[i] - st->zbar[i];
                     st->nfpr = sqrt(nt2);
                     accepted = 1;
+                    if (dir_used) {
+                        /* the model's trust: a full step accepted loosens it, a short one tightens */
+                        if (m == 0) st->lm = st->lm < 1e-10 ? 0.0 : st->lm * 0.1;
+                        else if (m > 2) st->lm = st->lm < 1e-8 ? 1e-8 : (st->lm > 1e5 ? 1e6 : st->lm * 10.0);
+                    }
                     break;
                 }
                 if (out_of_time(st)) break;
             }
         }
         if (!accepted) {
+            if (st->use_direction) st->lm = st->lm < 1e-6 ? 1e-6 : (st->lm > 1e4 ? 1e6 : st->lm * 100.0);
             /*
              * The safe step: z <- zbar (the first iteration, or a failed line
              * search). Where the gradient at zbar is not finite, the step is
@@ -766,6 +775,7 @@ int mpc_solve(const mpc_problem *prob, const mpc_settings *set,
     st.start_cost = st.start_gmax = 0.0;
     st.use_direction = set->direction == MPC_DIRECTION_GAUSS_NEWTON && prob->direction != NULL;
     st.n_dir = st.n_dir_failed = 0;
+    st.lm = 0.0;
 
     /* project the initial guess onto Z */
     for (i = 0; i < nz; ++i) {

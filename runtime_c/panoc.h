@@ -67,12 +67,14 @@ typedef struct {
      * as value_grad gave them and zbar = Pi(z - gamma grad), write d so that
      * z - d is the step: d_i = z_i - zbar_i where the projection moved entry i
      * (zbar_i != z_i - gamma grad_i), and for the other entries the minimiser
-     * of a positive definite model of psi with those held. Returns
-     * MPC_EVAL_OK, or MPC_EVAL_FAILED when there is none (PANOC then takes
-     * its L-BFGS direction).
+     * of a positive definite model of psi with those held, its Hessian
+     * regularised by reg >= 0 times its scale (PANOC raises reg where the
+     * steps fall short, Levenberg-Marquardt's way, and lowers it where they
+     * are taken whole). Returns MPC_EVAL_OK, or MPC_EVAL_FAILED when there is
+     * none (PANOC then takes its L-BFGS direction).
      */
     int (*direction)(void *ctx, const double *z, const double *w, const double *s, const double *h,
-                     const double *grad, const double *zbar, double gamma, double *d);
+                     const double *grad, const double *zbar, double gamma, double reg, double *d);
 } mpc_problem;
 
 /* settings.direction */
