@@ -19,7 +19,7 @@ import subprocess
 import tempfile
 import time
 from pathlib import Path
-from typing import TYPE_CHECKING, Dict, List, Optional, Sequence, Union
+from typing import TYPE_CHECKING, Any, Dict, List, Optional, Sequence, Union
 
 import casadi as ca
 import jinja2
@@ -367,20 +367,8 @@ def _write_folder(fp: FinalProblem, folder: Path, funcs: Dict, instances: Sequen
         decl, stmt = c["set"].c_project(f"u + {idx[0]}" if contiguous else "t", len(idx), f"{fp.name}_set{j}")
         sets_ctx.append({"inputs": idx, "contiguous": contiguous, "decl": decl, "stmt": stmt})
     ctx.update(input_sets=sets_ctx, set_inputs=[i for c in fp.input_sets for i in c["inputs"]])
-    gp = getattr(fp, "direction_plan", None)
-    gkern = {}
-    if gp is not None:
-        for fam, (variants, of) in gp.families.items():
-            if len(variants) == 1:
-                gkern[fam] = f"{fp.name}_{fam}"
-            else:
-                gkern[fam] = f"{fp.name}_{fam}_tab[k]"
-                tables.append({"family": fam, "names": [f"{fp.name}_{fam}_v{m}" for m in of]})
-        ctx["gn"] = {"aug": gp.aug, "nxi": gp.nxi, "nv": gp.nv, "ns": fp.nx + 2 * fp.nu, "exact": gp.exact}
-    else:
-        ctx["gn"] = None
-    ctx.update(kern=kern, gkern=gkern, kernel_tables=tables, nst=fp.nst, st_gather=fp.st_gather,
-               st_stride=fp.st_stride)
+    ctx.update(_direction_context(fp, tables))
+    ctx.update(kern=kern, kernel_tables=tables, nst=fp.nst, st_gather=fp.st_gather, st_stride=fp.st_stride)
     env = _env()
     outputs = {"solver.h.j2": f"{fp.name}_solver.h", "solver.c.j2": f"{fp.name}_solver.c",
                "selftest.c.j2": f"{fp.name}_selftest.c", "Makefile.j2": "Makefile"}
@@ -399,6 +387,23 @@ def _write_folder(fp: FinalProblem, folder: Path, funcs: Dict, instances: Sequen
         write_if_changed(folder / out, text)
     write_if_changed(folder / "manifest.json", json.dumps(manifest, indent=2) + "\n")
     log.step("rendered glue, Makefile and manifest", t)
+
+
+def _direction_context(fp: FinalProblem, tables: List[Dict[str, Any]]) -> Dict[str, Any]:
+    """The Gauss-Newton direction's part of the template context (``gn`` None without it): how
+    stage k's kernel of each of its families is called; per-stage tables go into ``tables``."""
+    gp = getattr(fp, "direction_plan", None)
+    if gp is None:
+        return {"gn": None, "gkern": {}}
+    gkern = {}
+    for fam, (variants, of) in gp.families.items():
+        if len(variants) == 1:
+            gkern[fam] = f"{fp.name}_{fam}"
+        else:
+            gkern[fam] = f"{fp.name}_{fam}_tab[k]"
+            tables.append({"family": fam, "names": [f"{fp.name}_{fam}_v{m}" for m in of]})
+    return {"gn": {"aug": gp.aug, "nxi": gp.nxi, "nv": gp.nv, "ns": fp.nx + 2 * fp.nu, "exact": gp.exact},
+            "gkern": gkern}
 
 
 def write_if_changed(path: Path, data: Union[str, bytes]) -> bool:
