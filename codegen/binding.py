@@ -786,6 +786,27 @@ class Solver:
             raise SolverError(f"evaluate_grad failed with code {rc}")
         return psi.value, g
 
+    @_locked
+    def gauss_newton_step(self, p: Sequence[float], z: Sequence[float], q: float, gamma: float) -> np.ndarray:
+        """The Gauss-Newton direction d at p, z (z - d is the step) of J + q ||G||^2 with PANOC's
+        step gamma: the inputs Pi(z - gamma grad) moves are held there (a solver built with
+        ``direction="gauss-newton"``; for diagnostics and tests)."""
+        name = self.manifest["name"]
+        fn = getattr(self._lib, f"{name}_direction_at", None) if hasattr(self._lib, f"{name}_direction_at") else None
+        if fn is None:
+            raise SolverError("gauss_newton_step: this solver was built without the Gauss-Newton kernels "
+                              "(settings(direction='gauss-newton'))")
+        dp = C.POINTER(C.c_double)
+        fn.argtypes = [C.c_void_p, dp, dp, C.c_double, C.c_double, dp]
+        fn.restype = C.c_int
+        pa = self._vector(p, self.np, "parameter")
+        za = self._vector(z, self.nz, "z")
+        d = np.zeros(self.nz)
+        rc = fn(self._ptr, pa.ctypes.data_as(dp), za.ctypes.data_as(dp), float(q), float(gamma), d.ctypes.data_as(dp))
+        if rc != 0:
+            raise SolverError(f"gauss_newton_step: no step at this point (code {rc})")
+        return d
+
 
 def load(folder: Union[str, Path]) -> Solver:
     """Load a generated solver folder (with its compiled shared library)."""
