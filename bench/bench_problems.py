@@ -157,11 +157,13 @@ def _ipopt_rec(ip: Dict[str, Any]) -> Dict[str, Any]:
 def bench_case(case: ocp.OcpCase, n_cold: int, seed: int, out: Path, loop: bool, alpaqa) -> Dict[str, Any]:
     """One problem: cold starts by every solver, then this project's closed loop."""
     t0 = time.perf_counter()
-    solver = ocp.build(case, out)
+    solver = ocp.build(case, out, direction="gauss-newton")  # one library, both directions
     build_s = time.perf_counter() - t0
     oracle = ocp.IpoptOracle(case)
-    default = ocp.settings_of(solver)
+    default = dict(ocp.settings_of(solver), direction="lbfgs")  # the build default of an OCP
     accuracy = dict(default, **ocp.ACCURACY)
+    gauss_newton = dict(default, direction="gauss-newton")
+    gn_no_budget = dict(gauss_newton, time_budget_ms=0)
     al = None
     if alpaqa is not None:
         try:
@@ -170,7 +172,8 @@ def bench_case(case: ocp.OcpCase, n_cold: int, seed: int, out: Path, loop: bool,
             print(f"  alpaqa: {case.name} did not build: {e}", flush=True)
     no_budget = dict(default, time_budget_ms=0)
     recs: Dict[str, List[Dict[str, Any]]] = {"ours default": [], "ours default, no budget": [],
-                                             "ours accuracy": [], "IPOPT": []}
+                                             "ours accuracy": [], "ours Gauss-Newton": [],
+                                             "ours Gauss-Newton, no budget": [], "IPOPT": []}
     if al is not None:
         recs["alpaqa"] = []
     for i, p in enumerate(case.instances(n_cold, seed)):
@@ -184,6 +187,12 @@ def bench_case(case: ocp.OcpCase, n_cold: int, seed: int, out: Path, loop: bool,
         recs["ours default"].append(_ours_rec(vd, ip, oracle, case, p))
         recs["ours default, no budget"].append(_ours_rec(vn, ip, oracle, case, p))
         recs["ours accuracy"].append(_ours_rec(va, ip, oracle, case, p))
+        solver.set_settings(**gauss_newton)
+        vg = ocp.cold(solver, case, p, ip)
+        solver.set_settings(**gn_no_budget)
+        vgn = ocp.cold(solver, case, p, ip)
+        recs["ours Gauss-Newton"].append(_ours_rec(vg, ip, oracle, case, p))
+        recs["ours Gauss-Newton, no budget"].append(_ours_rec(vgn, ip, oracle, case, p))
         recs["IPOPT"].append(_ipopt_rec(ip))
         if al is not None:
             a = al.solve(p)
@@ -193,10 +202,14 @@ def bench_case(case: ocp.OcpCase, n_cold: int, seed: int, out: Path, loop: bool,
     res: Dict[str, Any] = {"problem": case.name, "source": case.source, "dims": f"{case.nx}/{case.nu}/{case.N}",
                            "build_s": build_s, "notes": case.notes,
                            "cold": [_row(k, v) for k, v in recs.items()]}
-    if loop:
+    for key, st in (("loop", default), ("loop_gn", gauss_newton)):
+        if not loop:
+            break
+        solver.set_settings(**st)
         lp = ocp.ours_closed_loop(solver, case, oracle, check_every=1)
         vs = lp["verdicts"]
-        res["loop"] = {
+        res[key] = {
+            "direction": st["direction"],
             "steps": len(lp["inputs"]), "of": case.loop_steps, "finite": lp["finite"], "failed": lp["failed"],
             "done": lp["done"], "trajectory_violation": lp["trajectory_violation"],
             "within": sum(v.within for v in vs), "judged": sum(v.ipopt_ok for v in vs),
@@ -207,6 +220,7 @@ def bench_case(case: ocp.OcpCase, n_cold: int, seed: int, out: Path, loop: bool,
             "ipopt_ms": _median([v.ipopt_ms for v in vs if v.ipopt_ok]),
             "ratio": _median([v.ours.time_ms / v.ipopt_ms for v in vs if v.ipopt_ok and v.ipopt_ms > 0]),
         }
+    solver.set_settings(**default)
     return res
 
 
@@ -257,20 +271,21 @@ def markdown(results: List[Dict[str, Any]], meta: Dict[str, Any], hs: Optional[D
                      f"{row.get('false_converged', '-')} | {row['converged']}/{n} | {row['out_of_time']} | {_f(row['iterations'], '{:.0f}')} | "
                      f"{_f(row['time_ms'])} | {_f(row['ratio'])} | {_f(row['cost_gap_median'], '{:+.2%}')} |")
     if any("loop" in r for r in results):
-        L += ["", "Closed loops (this project, default settings as built, warm-started; every step judged "
-              "against IPOPT at the same state, IPOPT warm-started from its previous solution shifted):", "",
-              "| problem | steps | loop completed | flown trajectory's worst violation | within 1% | met "
+        L += ["", "Closed loops (this project, default settings as built with each direction, warm-started; "
+              "every step judged against IPOPT at the same state, IPOPT warm-started from its previous "
+              "solution shifted):", "",
+              "| problem | direction | steps | loop completed | flown trajectory's worst violation | within 1% | met "
               "| dishonest | Converged | statuses | median inner | median ms | median IPOPT ms | ratio |",
-              "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+              "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
         for r in results:
-            lp = r.get("loop")
-            if not lp:
-                continue
-            n = lp["steps"]
-            L.append(f"| {r['problem']} | {n} of {lp['of']} | {'yes' if lp['done'] else 'no'} | "
-                     f"{lp['trajectory_violation']:.2e} | {lp['within']}/{lp['judged']} | {lp['met']}/{n} | "
-                     f"{lp['dishonest']} | {lp['converged']}/{n} | {', '.join(lp['statuses'])} | "
-                     f"{_f(lp['inner'], '{:.0f}')} | {_f(lp['time_ms'])} | {_f(lp['ipopt_ms'])} | {_f(lp['ratio'])} |")
+            for lp in (r.get("loop"), r.get("loop_gn")):
+                if not lp:
+                    continue
+                n = lp["steps"]
+                L.append(f"| {r['problem']} | {lp.get('direction', 'lbfgs')} | {n} of {lp['of']} | {'yes' if lp['done'] else 'no'} | "
+                         f"{lp['trajectory_violation']:.2e} | {lp['within']}/{lp['judged']} | {lp['met']}/{n} | "
+                         f"{lp['dishonest']} | {lp['converged']}/{n} | {', '.join(lp['statuses'])} | "
+                         f"{_f(lp['inner'], '{:.0f}')} | {_f(lp['time_ms'])} | {_f(lp['ipopt_ms'])} | {_f(lp['ratio'])} |")
     L += ["", "Problems:"]
     for r in results:
         L.append(f"- {r['problem']}: {r['source']}; {r['notes']} (build {r['build_s']:.1f} s).")

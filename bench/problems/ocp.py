@@ -562,9 +562,13 @@ def cases() -> Dict[str, OcpCase]:
 
 
 # ------------------------------------------------------------------ running the project's solver
-def build(case: OcpCase, out_dir) -> "codegen.Solver":
-    """Generate, compile and load the case's solver in ``out_dir``."""
-    folder = codegen.build(case.make_problem(f"ocp_{case.name}"), out=out_dir)
+def build(case: OcpCase, out_dir, **settings: Any) -> "codegen.Solver":
+    """Generate, compile and load the case's solver in ``out_dir`` (``settings`` given to the problem,
+    e.g. ``direction="gauss-newton"``: that solver starts with it and can switch to L-BFGS)."""
+    prob = case.make_problem(f"ocp_{case.name}")
+    if settings:
+        prob.settings(**settings)
+    folder = codegen.build(prob, out=out_dir)
     return codegen.load(folder)
 
 
