@@ -8,12 +8,17 @@ answers as L-BFGS, the time budget and the run-time switch.
 """
 from __future__ import annotations
 
+import os
+import shutil
+from pathlib import Path
+
 import casadi as ca
 import numpy as np
 import pytest
 
 import codegen
 from codegen.errors import SolverError
+from support import SANITIZE, run
 
 N_OCP = 10
 
@@ -241,3 +246,27 @@ def test_the_direction_is_a_run_time_switch_only_where_it_was_built(ocp, tmp_pat
         lb.gauss_newton_step(np.zeros(8), np.zeros(20), 1.0, 0.1)
     with pytest.raises(codegen.ProblemError, match="settings.direction"):
         _ocp("newton").finalize()
+
+
+def test_the_direction_under_asan_ubsan_and_without_an_allocator(ocp):
+    """The generated folder's self-test (it solves with the Gauss-Newton direction, its build
+    default) under AddressSanitizer and UBSan; its objects reference no allocator."""
+    s, _, _ = ocp
+    folder = Path(s.folder)
+    san = [f"EXTRA_CFLAGS={' '.join(SANITIZE)}", "LDLIBS=-lm -fsanitize=address,undefined"]
+    r = run(["make", "-s", "-j2", "BUILD=build/asan", *san], cwd=folder)
+    assert r.returncode == 0, r.stdout + r.stderr
+    r = run([folder / "build" / "asan" / "gn_mass_selftest", "3"], timeout=120,
+            env={**os.environ, "ASAN_OPTIONS": "detect_leaks=1", "UBSAN_OPTIONS": "print_stacktrace=1"})
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert "runtime error" not in r.stderr and "Sanitizer" not in r.stderr, r.stderr
+    assert "FAILED" not in r.stdout
+    if shutil.which("nm"):
+        objs = sorted((folder / "build" / "native").glob("*.o"))
+        objs = [o for o in objs if "server" not in o.name and "selftest" not in o.name and
+                not any(k in o.name for k in ("json", "protocol", "auth", "session"))]
+        assert any("riccati" in o.name for o in objs) and any("gn_kernels" in o.name for o in objs)
+        und = set()
+        for o in objs:
+            und |= {ln.split()[-1].split("@")[0] for ln in run(["nm", "-u", o]).stdout.splitlines() if ln.strip()}
+        assert not und & {"malloc", "calloc", "realloc", "free", "aligned_alloc", "posix_memalign"}, und
