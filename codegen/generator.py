@@ -19,7 +19,7 @@ import subprocess
 import tempfile
 import time
 from pathlib import Path
-from typing import TYPE_CHECKING, Dict, List, Optional, Sequence, Union
+from typing import TYPE_CHECKING, Any, Dict, List, Optional, Sequence, Union
 
 import casadi as ca
 import jinja2
@@ -27,6 +27,7 @@ import jinja2
 from .buildcache import (ObjectCache, ObjectReport, cache_dir, compile_commands, compiled_by, folder_lock,
                          prefill, store_after)
 from .describe import build_fingerprint, library_description
+from .directions import DirectionPlan, plan as direction_plan
 from .errors import BuildError, ProblemError
 from .kernels import KernelPlan
 from .lowering import LoweredProblem
@@ -45,7 +46,7 @@ _DATA = PACKAGE if (PACKAGE / "templates").is_dir() else ROOT
 TEMPLATES = _DATA / "templates"
 RUNTIME = _DATA / "runtime_c"
 #: runtime files the solver library needs
-CORE_RUNTIME = ["panoc.c", "mpc_sets.c", "mpc_status.c"]
+CORE_RUNTIME = ["panoc.c", "mpc_sets.c", "mpc_status.c", "mpc_riccati.c"]
 #: runtime files the server needs on top
 SERVER_RUNTIME = ["json.c", "mpc_protocol.c", "mpc_auth.c", "mpc_session.c", "mpc_server.c",
                   "mpc_server_cli.c"]
@@ -237,25 +238,30 @@ def generate(problem: Union[Problem, "Nlp", LoweredProblem], out: Union[str, Pat
     """
     out_dir = _out(out, out_dir, "generate")
     log = log or Log(verbose)
-    fp, funcs, instances = _checked(problem, instances, log)
+    fp, funcs, instances, direction = _checked(problem, instances, log)
     folder = Path(out_dir) / fp.name
     with folder_lock(folder):
-        _write_folder(fp, folder, funcs, instances, log)
+        _write_folder(fp, folder, funcs, instances, log, direction)
     return folder
 
 
 def _checked(problem: Union[Problem, "Nlp", LoweredProblem], instances: Optional[Sequence[Sequence[float]]],
-             log: Log) -> "tuple[LoweredProblem, Dict, Sequence[Sequence[float]]]":
-    """generate()'s checks, before anything is written (the folder's lock file included)."""
+             log: Log) -> "tuple[LoweredProblem, Dict, Sequence[Sequence[float]], Optional[DirectionPlan]]":
+    """generate()'s checks, before anything is written (the folder's lock file included); the
+    kernels, and the direction's plan when the settings ask for the Gauss-Newton direction."""
     t = time.perf_counter()
     fp = problem if isinstance(problem, LoweredProblem) else problem.finalize()
     funcs = fp.functions()
+    direction = None
+    if fp.settings.direction == "gauss-newton":
+        direction = direction_plan(fp)
+        funcs.update(direction.functions)
     log.step("checked the problem, built CasADi functions", t)
     if instances is None:
         # the blocks' defaults, obstacle slots unused, zeros elsewhere: the self-test always has one
         instances = [default_parameter(fp)]
     _check_instances(fp, instances)
-    return fp, funcs, instances
+    return fp, funcs, instances, direction
 
 
 def _check_instances(fp: LoweredProblem, instances: Optional[Sequence[Sequence[float]]]) -> None:
@@ -265,16 +271,13 @@ def _check_instances(fp: LoweredProblem, instances: Optional[Sequence[Sequence[f
             raise ProblemError(f"instances[{i}]: expected {fp.np} parameters, got {len(p)}")
 
 
-def _write_folder(fp: LoweredProblem, folder: Path, funcs: Dict, instances: Sequence[Sequence[float]],
-                  log: Log) -> None:
-    """generate()'s writing steps, under the folder's build lock."""
-    s = fp.settings
-    folder.mkdir(parents=True, exist_ok=True)
-    t = time.perf_counter()
-    # two files: the cost and dynamics kernels (what a change of weights touches), and the
-    # kernels of the constraint sets with a bounding box (cset<j>_*), compiled apart
-    units = {f"{fp.name}_kernels": [f for k, f in funcs.items() if not k.startswith("cset")],
-             f"{fp.name}_cset_kernels": [f for k, f in funcs.items() if k.startswith("cset")]}
+def _write_kernels(fp: LoweredProblem, folder: Path, funcs: Dict) -> "tuple[Dict[str, str], List[str]]":
+    """The kernels through CasADi's code generator, in three files compiled apart: the cost and
+    dynamics kernels (what a change of weights touches), the kernels of the constraint sets
+    (cset<j>_*) and the direction's (gn_*); their texts and the units besides the first."""
+    units = {f"{fp.name}_kernels": [f for k, f in funcs.items() if not k.startswith(("cset", "gn_"))],
+             f"{fp.name}_cset_kernels": [f for k, f in funcs.items() if k.startswith("cset")],
+             f"{fp.name}_gn_kernels": [f for k, f in funcs.items() if k.startswith("gn_")]}
     kernel_texts: Dict[str, str] = {}
     with tempfile.TemporaryDirectory(prefix="codegen-kernels-") as tmp:
         # generated aside, then written only where it changed: make recompiles only that
@@ -296,6 +299,16 @@ def _write_folder(fp: LoweredProblem, folder: Path, funcs: Dict, instances: Sequ
         kernel_texts[f"{fp.name}_kernels.h"] += f'#include "{u}.h"\n'
     for n, text in kernel_texts.items():
         write_if_changed(folder / n, text)
+    return kernel_texts, cset_units
+
+
+def _write_folder(fp: LoweredProblem, folder: Path, funcs: Dict, instances: Sequence[Sequence[float]],
+                  log: Log, direction: Optional[DirectionPlan] = None) -> None:
+    """generate()'s writing steps, under the folder's build lock."""
+    s = fp.settings
+    folder.mkdir(parents=True, exist_ok=True)
+    t = time.perf_counter()
+    kernel_texts, cset_units = _write_kernels(fp, folder, funcs)
     casadi_w = max(f.sz_w() for f in funcs.values())
     casadi_iw = max(f.sz_iw() for f in funcs.values())
     # the glue's argument and result pointer arrays: a kernel that calls a casadi.Function of the
@@ -364,6 +377,7 @@ def _write_folder(fp: LoweredProblem, folder: Path, funcs: Dict, instances: Sequ
         decl, stmt = c.set.c_project(f"u + {idx[0]}" if contiguous else "t", len(idx), f"{fp.name}_set{j}")
         sets_ctx.append({"inputs": idx, "contiguous": contiguous, "decl": decl, "stmt": stmt})
     ctx.update(input_sets=sets_ctx, set_inputs=[i for c in fp.input_sets for i in c.inputs])
+    ctx.update(_direction_context(fp, direction, tables))
     ctx.update(kern=kern, kernel_tables=tables, kernel_slots=KernelPlan.c_slots(), nst=fp.nst,
                st_gather=fp.st_gather, st_stride=fp.st_stride)
     env = _env()
@@ -384,6 +398,23 @@ def _write_folder(fp: LoweredProblem, folder: Path, funcs: Dict, instances: Sequ
         write_if_changed(folder / out, text)
     write_if_changed(folder / "manifest.json", json.dumps(manifest, indent=2) + "\n")
     log.step("rendered glue, Makefile and manifest", t)
+
+
+def _direction_context(fp: LoweredProblem, gp: Optional[DirectionPlan], tables: List[Dict[str, Any]]
+                       ) -> Dict[str, Any]:
+    """The Gauss-Newton direction's part of the template context (``gn`` None without it): how
+    stage k's kernel of each of its families is called; per-stage tables go into ``tables``."""
+    if gp is None:
+        return {"gn": None, "gkern": {}}
+    gkern = {}
+    for fam in gp.families:
+        if len(fam.variants) == 1:
+            gkern[fam.name] = f"{fp.name}_{fam.name}"
+        else:
+            gkern[fam.name] = f"{fp.name}_{fam.name}_tab[k]"
+            tables.append({"family": fam.name, "names": [f"{fp.name}_{fam.kernel(k)}" for k in range(fp.N)]})
+    return {"gn": {"aug": gp.aug, "nxi": gp.nxi, "nv": gp.nv, "ns": fp.nx + 2 * fp.nu, "exact": gp.exact},
+            "gkern": gkern}
 
 
 def write_if_changed(path: Path, data: Union[str, bytes]) -> bool:
@@ -490,10 +521,10 @@ def build(problem: Union[Problem, "Nlp", LoweredProblem], out: Union[str, Path] 
         verbose = bool(getattr(sys.stdout, "isatty", lambda: False)())
     log = Log(verbose)
     t0 = time.perf_counter()
-    fp, funcs, instances = _checked(problem, instances, log)  # every ProblemError before any write
+    fp, funcs, instances, direction = _checked(problem, instances, log)  # every ProblemError before any write
     folder = Path(out) / fp.name
     with folder_lock(folder):
-        _write_folder(fp, folder, funcs, instances, log)
+        _write_folder(fp, folder, funcs, instances, log, direction)
         if compile:
             compile_folder(folder, verbose=verbose, log=log)
     if verbose:

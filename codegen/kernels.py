@@ -52,10 +52,19 @@ SIGNATURES: Dict[str, Signature] = {
     "term_val": Signature(TERMINAL_INPUTS, ("V",)),
     "term_adj": Signature(TERMINAL_INPUTS, ("V", "g_x")),
     "fallback": Signature(TERMINAL_INPUTS, ("u",)),
+    # the Gauss-Newton direction's (codegen/directions.py), in v = (x, u, u_prev, x_next)
+    "gn_dyn": Signature(STAGE_INPUTS, ("x_next", "A", "B")),
+    "gn_cost": Signature(STAGE_INPUTS + ("x_next",), ("g", "H")),
+    "gn_cset": Signature(STAGE_INPUTS + ("x_next",), ("J",)),
+    "gn_cset_hess": Signature(STAGE_INPUTS + ("x_next", "mu"), ("H",)),
+    "gn_term": Signature(TERMINAL_INPUTS, ("g", "H")),
 }
 #: the kinds whose kernels run once per stage (one kernel per distinct stage)
-STAGE_KINDS = ("stage_val", "core_adj", "cset_val", "cset_viol", "cset_adj")
+STAGE_KINDS = ("stage_val", "core_adj", "cset_val", "cset_viol", "cset_adj", "gn_dyn", "gn_cost", "gn_cset",
+               "gn_cset_hess")
 assert all(SIGNATURES[k].inputs[:len(STAGE_INPUTS)] == STAGE_INPUTS for k in STAGE_KINDS)
+# the glue sets x_next once per stage for every kernel that takes it after the prefix
+assert len({SIGNATURES[k].arg("x_next") for k in STAGE_KINDS if "x_next" in SIGNATURES[k].inputs}) == 1
 
 
 @dataclass(frozen=True)
@@ -148,7 +157,9 @@ def expression_key(symbols: Mapping[str, ca.SX], e) -> str:
     return ca.Function("key", [symbols[n] for n in KEY_INPUTS], outs).serialize()
 
 
-def _function(name: str, kind: str, symbols: Mapping[str, ca.SX], outputs: Sequence[ca.SX]) -> ca.Function:
+def kernel_function(name: str, kind: str, symbols: Mapping[str, ca.SX], outputs: Sequence[ca.SX]) -> ca.Function:
+    """The casadi.Function of a kernel of ``kind``: its inputs the symbols named by its signature, in
+    the signature's order (common subexpressions eliminated)."""
     sig = SIGNATURES[kind]
     assert len(outputs) == len(sig.outputs), (kind, len(outputs))
     return ca.Function(name, [symbols[n] for n in sig.inputs], list(outputs), {"cse": True})
@@ -191,10 +202,10 @@ def build_functions(lp: "LoweredProblem") -> Dict[str, ca.Function]:
     sy = dict(lp.symbols)
     sy["lam"] = ca.SX.sym("lam", lp.nx)
     F: Dict[str, ca.Function] = {
-        "prep": _function(f"{n}_prep", "prep", sy, [lp.d_expr]),
-        "term_val": _function(f"{n}_term_val", "term_val", sy, [lp.V]),
-        "term_adj": _function(f"{n}_term_adj", "term_adj", sy, [lp.V, ca.gradient(lp.V, lp.x)]),
-        "fallback": _function(f"{n}_fallback", "fallback", sy, [ca.SX(lp.fallback)]),
+        "prep": kernel_function(f"{n}_prep", "prep", sy, [lp.d_expr]),
+        "term_val": kernel_function(f"{n}_term_val", "term_val", sy, [lp.V]),
+        "term_adj": kernel_function(f"{n}_term_adj", "term_adj", sy, [lp.V, ca.gradient(lp.V, lp.x)]),
+        "fallback": kernel_function(f"{n}_fallback", "fallback", sy, [ca.SX(lp.fallback)]),
     }
     plan, xn_s, xn = lp.plan, lp.xn_sym, lp.x_next
     sv = plan.family("stage_val")
@@ -203,22 +214,22 @@ def build_functions(lp: "LoweredProblem") -> Dict[str, ca.Function]:
         hb = [c.variants[combo[1 + i]].h for i, c in enumerate(lp.base_sets)]
         hb = ca.substitute(ca.vertcat(*hb), xn_s, xn) if hb else ca.SX(0, 1)
         nm = sv.kernel_of_variant(m)
-        F[nm] = _function(f"{n}_{nm}", "stage_val", sy, [xn, ca.substitute(l, xn_s, xn), hb, lp.trig.expr])
+        F[nm] = kernel_function(f"{n}_{nm}", "stage_val", sy, [xn, ca.substitute(l, xn_s, xn), hb, lp.trig.expr])
     ca_ = plan.family("core_adj")
     for m, l in enumerate(lp.cost_variants):
         nm = ca_.kernel_of_variant(m)
-        F[nm] = _function(f"{n}_{nm}", "core_adj", sy, _core_adjoint(lp, l, sy["lam"]))
+        F[nm] = kernel_function(f"{n}_{nm}", "core_adj", sy, _core_adjoint(lp, l, sy["lam"]))
     for j, c in enumerate(lp.constraint_layout):
         sy["mu"] = mu = ca.SX.sym("mu", c.count)
         for m, var in enumerate(c.variants):
             e = ca.dot(mu, var.h)
             if c.box is not None:
                 nm = plan.family(f"cset{j}_val").kernel_of_variant(m)
-                F[nm] = _function(f"{n}_{nm}", "cset_val", sy, [var.h])
+                F[nm] = kernel_function(f"{n}_{nm}", "cset_val", sy, [var.h])
             if c.measured:
                 nm = plan.family(f"cset{j}_viol").kernel_of_variant(m)
-                F[nm] = _function(f"{n}_{nm}", "cset_viol", sy, [var.measure])
+                F[nm] = kernel_function(f"{n}_{nm}", "cset_viol", sy, [var.measure])
             nm = plan.family(f"cset{j}_adj").kernel_of_variant(m)
-            F[nm] = _function(f"{n}_{nm}", "cset_adj", sy, [ca.gradient(e, lp.x), ca.gradient(e, lp.u),
+            F[nm] = kernel_function(f"{n}_{nm}", "cset_adj", sy, [ca.gradient(e, lp.x), ca.gradient(e, lp.u),
                                                              ca.gradient(e, lp.u_prev), ca.gradient(e, xn_s)])
     return F

@@ -97,6 +97,10 @@ typedef struct {
     int start_seen;           /* the first inner problem's start was evaluated */
     double start_cost;        /* J there (z0) */
     double start_gmax;        /* ||grad psi||_inf there */
+    int use_direction;        /* 1: the problem's direction callback before L-BFGS */
+    int n_dir;                /* direction callbacks made */
+    int n_dir_failed;         /* of them, without a direction */
+    double lm;                /* the direction's regularisation, relative to its model's scale (Levenberg-Marquardt) */
 } panoc_state;
 
 static double dot(const double *a, const double *b, int n)
@@ -171,6 +175,20 @@ static double fb_step(const panoc_state *st, const double *z, const double *g,
         }
     }
     return sqrt(n2);
+}
+
+/* x <- Pi_Z(x): the problem's projection, or the box. */
+static void project_onto_z(const panoc_state *st, double *x)
+{
+    int i;
+    if (st->prob->project) {
+        st->prob->project(st->prob->ctx, x);
+        return;
+    }
+    for (i = 0; i < st->nz; ++i) {
+        if (x[i] < st->prob->lower[i]) x[i] = st->prob->lower[i];
+        if (x[i] > st->prob->upper[i]) x[i] = st->prob->upper[i];
+    }
 }
 
 /* psi and gradient at x; returns 1 when everything is finite. */
@@ -419,12 +437,35 @@ static mpc_status panoc_inner(panoc_state *st, double tol, int max_iter, double 
         fbe = st->psi - fpr_dot_grad + nfpr2 / (2.0 * st->gamma);
         rhs = fbe - sigma * nfpr2 + 10.0 * DBL_EPSILON * (1.0 + fabs(fbe));
 
-        if (k > 0) {
+        {
             double tau = 1.0;
-            int m;
-            lbfgs_update(st);
-            lbfgs_apply(st);
-            for (m = 0; m <= PANOC_MAX_LS; ++m, tau *= 0.5) {
+            int m, have_d = 0, dir_used = 0;
+            if (k > 0) lbfgs_update(st);
+            if (st->use_direction) {
+                /* the problem's second-order step; L-BFGS where it has none */
+                st->n_dir++;
+                have_d = st->prob->direction(st->prob->ctx, st->z, st->w, st->s, st->h, st->grad, st->zbar,
+                                             st->gamma, st->lm, st->d) == MPC_EVAL_OK && all_finite(st->d, n);
+                dir_used = have_d;
+                if (!have_d) {
+                    st->n_dir_failed++;
+                } else {
+                    /*
+                     * The step's point projected onto Z: the model knows nothing of the
+                     * bounds of the inputs it leaves free, and a point outside Z costs the
+                     * envelope dist^2 / (2 gamma), which a small gamma makes prohibitive. The
+                     * trial points (1 - tau) zbar + tau Pi(z - d) then all lie in Z.
+                     */
+                    for (i = 0; i < n; ++i) st->zt[i] = st->z[i] - st->d[i];
+                    project_onto_z(st, st->zt);
+                    for (i = 0; i < n; ++i) st->d[i] = st->z[i] - st->zt[i];
+                }
+            }
+            if (!have_d && k > 0) {
+                lbfgs_apply(st);
+                have_d = 1;
+            }
+            for (m = 0; have_d && m <= PANOC_MAX_LS; ++m, tau *= 0.5) {
                 double psit, costt, fbet, nt2 = 0.0, dg = 0.0;
                 /* z+ = z - (1 - tau) fpr - tau d */
                 for (i = 0; i < n; ++i)
@@ -462,7 +503,8 @@ static mpc_status panoc_inner(panoc_state *st, double tol, int max_iter, double 
                      * iterates run off. Checked where the residual grew a hundredfold (one
                      * evaluation, psi(zbar+), the next iteration's anyway).
                      */
-                    if (nt2 > 1e4 * nfpr2) {
+                    /* (and after a second-order step that raised psi: it jumps far) */
+                    if (nt2 > 1e4 * nfpr2 || (dir_used && psit > st->psi)) {
                         double pb, cb;
                         if (!eval_value(st, st->zbart, &pb, &cb, st->hbar) ||
                             pb > psit - dg + PANOC_ALPHA / (2.0 * st->gamma) * nt2 + PANOC_QUB_SLACK * fabs(psit)) {
@@ -483,12 +525,18 @@ static mpc_status panoc_inner(panoc_state *st, double tol, int max_iter, double 
                     for (i = 0; i < n; ++i) st->fpr[i] = st->z[i] - st->zbar[i];
                     st->nfpr = sqrt(nt2);
                     accepted = 1;
+                    if (dir_used) {
+                        /* the model's trust: a full step accepted loosens it, a short one tightens */
+                        if (m == 0) st->lm = st->lm < 1e-10 ? 0.0 : st->lm * 0.1;
+                        else if (m > 2) st->lm = st->lm < 1e-8 ? 1e-8 : (st->lm > 1e5 ? 1e6 : st->lm * 10.0);
+                    }
                     break;
                 }
                 if (out_of_time(st)) break;
             }
         }
         if (!accepted) {
+            if (st->use_direction) st->lm = st->lm < 1e-6 ? 1e-6 : (st->lm > 1e4 ? 1e6 : st->lm * 100.0);
             /*
              * The safe step: z <- zbar (the first iteration, or a failed line
              * search). Where the gradient at zbar is not finite, the step is
@@ -680,7 +728,8 @@ int mpc_solve(const mpc_problem *prob, const mpc_settings *set,
     if (work_len < mpc_workspace_doubles(nz, nh, mem)) return MPC_ERR_WORKSPACE;
     if (!(set->tolerance > 0.0) || !(set->constraint_tolerance > 0.0) ||
         !(set->initial_penalty > 0.0) || !(set->penalty_factor >= 1.0) ||
-        set->max_outer_iterations < 1 || set->max_inner_iterations < 1)
+        set->max_outer_iterations < 1 || set->max_inner_iterations < 1 ||
+        (set->direction != MPC_DIRECTION_LBFGS && set->direction != MPC_DIRECTION_GAUSS_NEWTON))
         return MPC_ERR_SETTINGS;
     q_init = q0 ? *q0 : set->initial_penalty;
     if (!isfinite(q_init) || !(q_init > 0.0) || !all_finite(z, nz) ||
@@ -724,6 +773,9 @@ int mpc_solve(const mpc_problem *prob, const mpc_settings *set,
     st.cost_best = NAN;
     st.start_seen = 0;
     st.start_cost = st.start_gmax = 0.0;
+    st.use_direction = set->direction == MPC_DIRECTION_GAUSS_NEWTON && prob->direction != NULL;
+    st.n_dir = st.n_dir_failed = 0;
+    st.lm = 0.0;
 
     /* project the initial guess onto Z */
     for (i = 0; i < nz; ++i) {
