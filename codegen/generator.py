@@ -125,7 +125,7 @@ def runtime_prefix_header(name: str) -> str:
 
 def workspace_doubles(nz: int, nh: int, memory: int) -> int:
     """The same formula as the runtime's mpc_workspace_doubles()."""
-    return 11 * nz + 2 * memory * nz + 2 * memory + 8 * nh
+    return 15 * nz + 2 * memory * nz + 2 * memory + 8 * nh
 
 
 def rate_chain_scratch(n: int) -> int:

@@ -51,7 +51,11 @@ class SolverSettings:
     initial_penalty_rule: str = "fixed"
     #: "gradient": at the start of a solve each constraint entry is scaled to a unit gradient
     #: (c_i = 1 / ||grad h_i(z0)||_inf, clamped to [1e-6, 1e6]; one evaluation per entry, for NLPs
-    #: and small problems); results, violations and multipliers stay in the user's units. "none".
+    #: and small problems); results, violations and multipliers stay in the user's units.
+    #: "variables": the decision variables are scaled by the start's magnitude, z = d z~ with
+    #: d_i = max(1, |z0_i|), when the decision set is a box (exact: a box stays a box; with any
+    #: other set the variables are not scaled); the answer is in the user's units, the reported
+    #: stationarity in the scaled variables. "all": both. "none".
     scaling: str = "none"
     #: q <- penalty_factor * q between outer iterations, for the groups still violated.
     penalty_factor: float = 4.0
@@ -117,8 +121,9 @@ class SolverSettings:
         if self.stop_on not in ("relative_residual", "residual", "scaled_residual"):
             raise ProblemError(f"settings.stop_on: expected 'relative_residual', 'residual' or "
                                f"'scaled_residual', got {self.stop_on!r}")
-        if self.scaling not in ("none", "gradient"):
-            raise ProblemError(f"settings.scaling: expected 'none' or 'gradient', got {self.scaling!r}")
+        if self.scaling not in ("none", "gradient", "variables", "all"):
+            raise ProblemError(f"settings.scaling: expected 'none', 'gradient', 'variables' or 'all', "
+                               f"got {self.scaling!r}")
         if self.initial_penalty_rule not in ("fixed", "auto"):
             raise ProblemError(f"settings.initial_penalty_rule: expected 'fixed' or 'auto', "
                                f"got {self.initial_penalty_rule!r}")

@@ -33,6 +33,7 @@
 #define PANOC_RUNOFF_Z 1e15         /* |z|_inf beyond this: the iterates ran off (NotConvergedDiverged) */
 #define PANOC_RUNOFF_COST -1e20     /* J below this: the cost ran off */
 #define MPC_SCALE_GRAD_MAX 100.0    /* gradient-based scaling: factor min(1, this / ||grad||_inf) (IPOPT's) */
+#define MPC_KKT_LOOSE 10.0          /* the gamma-scaled stop: unit-step stationarity and complementarity within 10 sqrt(tol) */
 #define MPC_MULTIPLIER_MAX 1e20     /* multipliers are clipped to [-this, this] (ALGENCAN's safeguard) */
 #define LBFGS_SY_EPS 1e-10          /* reject a pair when s'y <= eps s's (its curvature, scale-free) */
 #define LBFGS_CBFGS_EPS 1e-8        /* C-BFGS: reject unless s'y/s's > eps * ||fpr|| */
@@ -47,8 +48,9 @@ double mpc_now_ms(void)
 long mpc_workspace_doubles(int nz, int nh, int lbfgs_memory)
 {
     long n = nz, h = nh, m = lbfgs_memory;
-    /* 11 vectors of nz, S and Y (m x nz), rho and alpha (m), 8 vectors of nh */
-    return 11 * n + 2 * m * n + 2 * m + 8 * h;
+    /* 11 vectors of nz, S and Y (m x nz), rho and alpha (m), 8 vectors of nh, and the
+       variable scaling's 4 vectors of nz (the diagonal, the scaled box, the user's point) */
+    return 15 * n + 2 * m * n + 2 * m + 8 * h;
 }
 
 /* Inner-solver state: pointers into the caller's workspace. */
@@ -571,6 +573,8 @@ static int group_violation(const mpc_problem *p, const double *z, const double *
  *   complementarity = max over inequalities |min(y_i / (2 w_i), -h_i)|, in the
  *                     constraints' units (the multiplier as the update sees it:
  *                     (y+ - y) / (2 w) is its change)
+ *   gain            = <grad L, z - Pi_Z(z - gamma grad L)> (one step of the solver's length)
+ *   gmax            = ||grad L||_inf (the gradient's own scale at the answer)
  * Returns 0 when the gradient is not finite there. Uses zt, gradt, zbart, ht.
  */
 static void project_step(const panoc_state *st, const double *z, const double *g, double t, double *out)
@@ -588,10 +592,10 @@ static void project_step(const panoc_state *st, const double *z, const double *g
     }
 }
 
-static int kkt_measures(panoc_state *st, double *stat, double *comp, double *gain)
+static int kkt_measures(panoc_state *st, double *stat, double *comp, double *gain, double *gmax)
 {
     const mpc_problem *p = st->prob;
-    double psi, cost, r = 0.0, c = 0.0, dg = 0.0;
+    double psi, cost, r = 0.0, c = 0.0, dg = 0.0, gm = 0.0;
     int i;
     memcpy(st->zt, st->best, sizeof(double) * (size_t)st->nz);
     if (!eval_grad(st, st->zt, &psi, &cost, st->ht, st->gradt)) return 0;
@@ -599,7 +603,9 @@ static int kkt_measures(panoc_state *st, double *stat, double *comp, double *gai
     for (i = 0; i < st->nz; ++i) {
         double e = fabs(st->zt[i] - st->zbart[i]);
         if (e > r) r = e;
+        if (fabs(st->gradt[i]) > gm) gm = fabs(st->gradt[i]);
     }
+    *gmax = gm;
     /* the first-order gain of one projected-gradient step of the solver's own length gamma */
     project_step(st, st->zt, st->gradt, st->gamma, st->zbart);
     for (i = 0; i < st->nz; ++i) dg += st->gradt[i] * (st->zt[i] - st->zbart[i]);
@@ -652,12 +658,87 @@ static int violation_stationary(panoc_state *st, double *wtmp, double *zeros)
     return r <= 1e-3 * gmax;
 }
 
+/*
+ * Variable scaling (settings.scale_constraints & 2, box decision sets only): the solver works
+ * on z~ = z / d with d_i = max(1, |z0_i|) (the start's magnitude), over the box [lo / d, up / d].
+ * The oracle sees the user's z = d z~; values, h, violations and multipliers are the user's; the
+ * gradient is d grad. Exact: the same problem in other coordinates, and the box's projection
+ * is still a box's. The answer is returned in the user's units.
+ */
+typedef struct {
+    const mpc_problem *p; /* the user's problem */
+    const double *d;      /* the diagonal */
+    double *x;            /* the user's point d z~ (scratch) */
+} vscale_ctx;
+
+static const double *vs_user(vscale_ctx *c, const double *zs)
+{
+    int i;
+    for (i = 0; i < c->p->nz; ++i) c->x[i] = c->d[i] * zs[i];
+    return c->x;
+}
+
+static int vs_value(void *ctx, const double *z, const double *w, const double *s,
+                    double *cost, double *pen, double *h)
+{
+    vscale_ctx *c = (vscale_ctx *)ctx;
+    return c->p->value(c->p->ctx, vs_user(c, z), w, s, cost, pen, h);
+}
+
+static int vs_value_grad(void *ctx, const double *z, const double *w, const double *s,
+                         double *cost, double *pen, double *h, double *grad)
+{
+    vscale_ctx *c = (vscale_ctx *)ctx;
+    int i, r = c->p->value_grad(c->p->ctx, vs_user(c, z), w, s, cost, pen, h, grad);
+    for (i = 0; i < c->p->nz; ++i) grad[i] *= c->d[i];
+    return r;
+}
+
+static int vs_violation(void *ctx, const double *z, const double *h, double *group_violation)
+{
+    vscale_ctx *c = (vscale_ctx *)ctx;
+    return c->p->violation(c->p->ctx, vs_user(c, z), h, group_violation);
+}
+
+/*
+ * How far the KKT measures of an answer are from the test, as a ratio (<= 1: passed). sf is the
+ * cost's scale fixed at the start, min(1, 100 / ||grad J(z0)||_inf); cscale = max(1, sf |J(z0)|).
+ *  - residual stops: sf' stationarity <= tol and complementarity <= ctol, where sf' is the larger
+ *    of sf and the same factor at the answer, min(1, 100 / ||grad L||_inf): a start far off (a
+ *    huge gradient there, as a car's cold start off its track) does not loosen the test at an
+ *    answer whose own gradient is small;
+ *  - the gamma-scaled stop (OpEn's): the gain of one more step of the solver's length,
+ *    sf gain <= tol cscale; and, since a short step makes that gain small anywhere, the
+ *    unit-step stationarity sf stat <= 10 sqrt(tol) cscale and complementarity <= 10 sqrt(ctol).
+ */
+static double kkt_miss(int gamma_stop, double sf, double cscale, double tol, double ctol,
+                       double stat, double comp, double gain, double gmax)
+{
+    double m;
+    if (gamma_stop) {
+        double a = sf * gain / (tol * cscale);
+        double b = sf * stat / (MPC_KKT_LOOSE * sqrt(tol) * cscale);
+        double c = comp > 0.0 ? comp / (MPC_KKT_LOOSE * sqrt(ctol)) : 0.0;
+        m = a > b ? a : b;
+        return m > c ? m : c;
+    }
+    {
+        double sa = gmax > MPC_SCALE_GRAD_MAX ? MPC_SCALE_GRAD_MAX / gmax : 1.0;
+        double b = (sa > sf ? sa : sf) * stat / tol, c = comp > 0.0 ? comp / ctol : 0.0;
+        m = b > c ? b : c;
+    }
+    return m;
+}
+
 int mpc_solve(const mpc_problem *prob, const mpc_settings *set,
               double *z, double *y, const double *q0,
               double *work, long work_len, mpc_info *info, double *group_norms,
               double *group_penalties, double *group_violations)
 {
     panoc_state st;
+    mpc_problem scaled_prob;
+    vscale_ctx vs;
+    double *vsd = NULL;
     double t0 = mpc_now_ms();
     double q[MPC_MAX_GROUPS], gn[MPC_MAX_GROUPS], q_init;
     double viol[MPC_MAX_GROUPS], viol_prev[MPC_MAX_GROUPS], tol[MPC_MAX_GROUPS];
@@ -666,6 +747,7 @@ int mpc_solve(const mpc_problem *prob, const mpc_settings *set,
     int has_entries[MPC_MAX_GROUPS];
     int nz, nh, mem, outer, i, g, total_inner = 0, viol_ok = 0, kkt_ok = 0, kkt_taken = 0;
     double cost_scale = 1.0, kkt_tol, comp_tol, inner_tol, stat = HUGE_VAL, comp = HUGE_VAL, gain = HUGE_VAL, cost0 = 0.0;
+    double cscale = 1.0, gmax = HUGE_VAL, miss = HUGE_VAL;
     mpc_status status = MPC_NOT_CONVERGED_ITERATIONS;
 
     if (!prob || !set || !z || !work || !info) return MPC_ERR_NULL_ARGUMENT;
@@ -716,6 +798,10 @@ int mpc_solve(const mpc_problem *prob, const mpc_settings *set,
     s = base; base += nh;
     ynew = base; base += nh;
     c2 = base; base += nh;
+    vs.p = prob;
+    vsd = base; base += nz;
+    vs.d = vsd;
+    vs.x = base; base += nz;
     st.w = w;
     st.s = s;
     st.n_grad = st.n_cost = 0;
@@ -733,6 +819,27 @@ int mpc_solve(const mpc_problem *prob, const mpc_settings *set,
         st.z[i] = v;
     }
     if (prob->project) prob->project(prob->ctx, st.z);
+    for (i = 0; i < nz; ++i) vsd[i] = 1.0;
+    if ((set->scale_constraints & 2) && !prob->project) {
+        /* the variables scaled by the start's magnitude (see vscale_ctx); prob is the scaled one from here */
+        double *lo = base, *up = base + nz;
+        for (i = 0; i < nz; ++i) {
+            double a = fabs(st.z[i]);
+            vsd[i] = a > 1.0 ? a : 1.0;
+            lo[i] = prob->lower[i] / vsd[i];
+            up[i] = prob->upper[i] / vsd[i];
+            st.z[i] /= vsd[i];
+        }
+        scaled_prob = *prob;
+        scaled_prob.ctx = &vs;
+        scaled_prob.lower = lo;
+        scaled_prob.upper = up;
+        scaled_prob.value = vs_value;
+        scaled_prob.value_grad = vs_value_grad;
+        scaled_prob.violation = prob->violation ? vs_violation : NULL;
+        prob = &scaled_prob;
+        st.prob = prob;
+    }
     for (g = 0; g < MPC_MAX_GROUPS; ++g) {
         q[g] = q_init * ((set->group_penalty_scale && g < prob->ngroups) ? set->group_penalty_scale[g] : 1.0);
         tol[g] = (set->group_tolerance && g < prob->ngroups) ? set->group_tolerance[g] : set->constraint_tolerance;
@@ -759,7 +866,7 @@ int mpc_solve(const mpc_problem *prob, const mpc_settings *set,
             for (i = 0; i < nz; ++i)
                 if (fabs(st.gradt[i]) > gmax) gmax = fabs(st.gradt[i]);
             cost_scale = gmax > MPC_SCALE_GRAD_MAX ? MPC_SCALE_GRAD_MAX / gmax : 1.0;
-            if (set->scale_constraints) {
+            if (set->scale_constraints & 1) {
                 /*
                  * Each entry scaled to a unit gradient at the start: c_i = 1 / ||grad h_i(z0)||_inf
                  * (clamped to [1e-6, 1e6]), one evaluation per entry: with w = e_i and
@@ -790,13 +897,7 @@ int mpc_solve(const mpc_problem *prob, const mpc_settings *set,
             cost0 = 0.0;
         }
     }
-    /*
-     * The test: the scaled stationarity sf * ||z - Pi(z - grad L)||_inf and
-     * the complementarity below the tolerances; with scaled_residual
-     * (OpEn's gamma-scaled stop), the gain <grad L, z - Pi(z - gamma grad L)>
-     * of one more projected-gradient step of the solver's length, scaled by
-     * sf, below the tolerance times max(1, sf |J(z0)|).
-     */
+    /* The test: see kkt_miss. */
     if (set->auto_penalty && !q0 && nh > 0) {
         /* q_g = clamp(5 max(1, |J(z0)|) / max(1, 0.5 ||G_g(z0)||^2), 1e-8, 1e8): the rule of
            ALGENCAN and alpaqa (rho0 = 2 q_g, their penalty carrying a factor 1/2) */
@@ -839,11 +940,8 @@ int mpc_solve(const mpc_problem *prob, const mpc_settings *set,
             kkt_tol = set->tolerance;
             for (g = 0; g < prob->ngroups; ++g)
                 if (tol[g] > comp_tol) comp_tol = tol[g];
-            if (set->scaled_residual == 1) {
-                double a = fabs(cost_scale * cost0);
-                kkt_tol *= a > 1.0 ? a : 1.0;
-                comp_tol = INFINITY; /* reported, not tested: OpEn's stop leaves stale shifts on inactive entries */
-            }
+            cscale = fabs(cost_scale * cost0);
+            if (cscale < 1.0) cscale = 1.0;
         }
         kkt_ok = 0; /* the measures, when taken, belong to this outer iteration's answer */
         memcpy(st.z, st.best, sizeof(double) * (size_t)nz); /* warm start of the next one */
@@ -875,9 +973,10 @@ int mpc_solve(const mpc_problem *prob, const mpc_settings *set,
          * when everything else holds (one gradient evaluation).
          */
         if (met && inner == MPC_CONVERGED) {
-            kkt_taken = kkt_measures(&st, &stat, &comp, &gain);
-            kkt_ok = kkt_taken && cost_scale * (set->scaled_residual == 1 ? gain : stat) <= kkt_tol &&
-                     comp <= comp_tol;
+            kkt_taken = kkt_measures(&st, &stat, &comp, &gain, &gmax);
+            miss = kkt_taken ? kkt_miss(set->scaled_residual == 1, cost_scale, cscale, kkt_tol, comp_tol,
+                                        stat, comp, gain, gmax) : HUGE_VAL;
+            kkt_ok = kkt_taken && miss <= 1.0;
         } else {
             kkt_taken = 0;
         }
@@ -909,14 +1008,15 @@ int mpc_solve(const mpc_problem *prob, const mpc_settings *set,
             if (inner == MPC_CONVERGED) {
                 /* the inner stop passed where the Lagrangian is not stationary (a long
                    step, a large psi): the next inner problem goes further, by the ratio missed */
-                double miss = cost_scale * (set->scaled_residual == 1 ? gain : stat);
-                double ratio = kkt_taken && miss > 0.0 ? kkt_tol / miss : 0.1;
+                double ratio = kkt_taken && miss > 0.0 ? 1.0 / miss : 0.1;
                 if (ratio > 0.1) ratio = 0.1;
                 if (ratio < 1e-3) ratio = 1e-3;
                 inner_tol *= ratio;
             }
             if (outer == set->max_outer_iterations) break;
-            L_carry = st.L;
+            /* the same penalty again: a fresh Lipschitz estimate at this point (the carried one
+               only grows, and one grown in a region left behind makes gamma too short to move) */
+            L_carry = 0.0;
             if (out_of_time(&st)) {
                 status = MPC_NOT_CONVERGED_OUT_OF_TIME;
                 break;
@@ -961,14 +1061,14 @@ int mpc_solve(const mpc_problem *prob, const mpc_settings *set,
             break;
         }
     }
-    memcpy(z, st.best, sizeof(double) * (size_t)nz);
+    for (i = 0; i < nz; ++i) z[i] = vsd[i] * st.best[i]; /* in the user's units */
     if (!all_finite(z, nz)) {
         /* cannot happen for a finite start; keep the promise anyway */
-        for (i = 0; i < nz; ++i) z[i] = st.z[i];
+        for (i = 0; i < nz; ++i) z[i] = vsd[i] * st.z[i];
         status = MPC_NOT_FINITE_COMPUTATION;
     }
     /* the measures of the answer returned (taken now when the loop ended without them) */
-    if (!kkt_taken && !kkt_measures(&st, &stat, &comp, &gain)) stat = comp = gain = HUGE_VAL;
+    if (!kkt_taken && !kkt_measures(&st, &stat, &comp, &gain, &gmax)) stat = comp = gain = HUGE_VAL;
     info->stationarity = stat;
     info->complementarity = comp;
     info->max_violation = 0.0;

@@ -90,7 +90,9 @@ typedef struct {
                                       group_penalty_scale; a q0 given to the solve wins. 0: initial_penalty */
     int scale_constraints;         /* 1: each constraint entry scaled to a unit gradient at the start
                                       (c_i = 1 / ||grad h_i(z0)||_inf in [1e-6, 1e6]; nh more evaluations),
-                                      its weight q c_i^2; results stay in the user's units. 0: none */
+                                      its weight q c_i^2; results stay in the user's units. 0: none.
+                                      | 2: the variables scaled, z = d z~ with d_i = max(1, |z0_i|), when
+                                      Z is a box (project == NULL); the answer in the user's units */
 } mpc_settings;
 
 /* Doubles of workspace a problem with nz variables, nh entries, memory m needs. */

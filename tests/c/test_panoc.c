@@ -14,7 +14,7 @@
 #define NZ_MAX 4
 #define NH_MAX 4
 #define MEM 5
-#define WORK_LEN (11 * NZ_MAX + 2 * MEM * NZ_MAX + 2 * MEM + 8 * NH_MAX)
+#define WORK_LEN (15 * NZ_MAX + 2 * MEM * NZ_MAX + 2 * MEM + 8 * NH_MAX)
 
 static double work[WORK_LEN];
 static int passed = 0, failed = 0;
@@ -504,7 +504,7 @@ static void test_workspace(void)
     setup_halfplane(&c);
     p = make_problem(&c, -10.0, 10.0);
     need = mpc_workspace_doubles(2, 1, MEM);
-    CHECK(need == 11 * 2 + 2 * MEM * 2 + 2 * MEM + 8 * 1, "workspace formula gives %ld", need);
+    CHECK(need == 15 * 2 + 2 * MEM * 2 + 2 * MEM + 8 * 1, "workspace formula gives %ld", need);
     rc = mpc_solve(&p, &s, z, NULL, NULL, work, need - 1, &info, NULL, NULL, NULL);
     CHECK(rc == MPC_ERR_WORKSPACE, "short workspace: rc = %d", rc);
     CHECK(c.evals == 0, "short workspace: %d evaluations", c.evals);
