@@ -11,7 +11,8 @@ loops also stop each solve after 10 outer iterations, so that their work is boun
 asserts, per problem, floors this code meets (FLOORS): the share of cold starts within 1% of
 IPOPT's cost, the share meeting the constraints, the closed loop's length and constraints; and,
 everywhere, that a status is honest (Converged or constraints_met never with a violation above the
-constraint tolerance, measured by numpy) and that the reported violation is the rollout's. The
+constraint tolerance, measured by numpy; a Converged cold start is a point IPOPT started there does
+not lower by more than 1e-4 relative) and that the reported violation is the rollout's. The
 issue's targets are higher (95% of cold starts within 1% with default settings, the race car's lap
 completed); the figures reached are printed.
 """
@@ -99,6 +100,10 @@ def test_cold_starts_against_ipopt(built, name):
         assert v.honest, (o.status, o.violation, o.groups)
         if o.status == "Converged":
             assert o.claimed_met
+            # Converged is an approximate KKT point: IPOPT started there lowers the cost by at most
+            # 1e-4 relative (the race car's instances(2, 2024)[0] was Converged 74% above that)
+            drop = ocp.kkt_drop(oracle, p, o.z)
+            assert not drop > ocp.KKT_REL, (name, o.cost, v.ipopt_cost, drop)
         if math.isfinite(o.violation):
             # the reported violation is the rollout's
             assert o.reported_violation == pytest.approx(o.violation, rel=1e-6, abs=1e-7)

@@ -173,3 +173,34 @@ def test_gradient_scaling_reports_in_the_users_units(tmp_path):
     stat = np.max(np.abs(x - np.clip(x - gL, 1.0, 5.0)))
     assert abs(stat - r.stationarity) <= 1e-9 * (1 + stat) and stat <= 1e-4, (stat, r.stationarity)
     assert abs(np.sum(x ** 2) - 40) <= 1e-5 and r.max_violation <= 1e-5
+
+
+def test_variable_scaling_solves_hs106_in_the_users_units(tmp_path):
+    """HS106 (variables of order 1e3, constraints of order 1e-3 and 1e6): with scaling="all" (the
+    variables by the start's magnitude, the constraints by their gradients) Converged at the book's
+    f* = 7049.248 in a few hundred inner iterations, the answer in the user's units: feasible by
+    CasADi from the returned z, and IPOPT started there does not lower the cost."""
+    from bench.problems import hs
+
+    p = hs.BY_NAME["hs106"]
+    s = codegen.load(codegen.build(p.nlp("hs106v", scaling="all"), tmp_path))
+    r = s.solve([0.0], initial_guess=list(p.x0))
+    f, viol = p.evaluate(r.solution)
+    assert r.exit_status == "Converged", r.exit_status
+    assert abs(f - p.f_star) <= 1e-6 * p.f_star and viol <= 1e-6, (f, viol)
+    assert r.cost == pytest.approx(f, rel=1e-12) and r.max_violation <= 1e-6
+    assert hs.kkt_drop(p, r.solution) <= 1e-6
+    assert r.num_inner_iterations <= 5000, r.num_inner_iterations
+
+
+def test_variable_scaling_keeps_bounds_and_answers_in_the_users_units(tmp_path):
+    """min 1e-6 (z0 - 3000)^2 + (z1 + 5)^2 over [0, 2500] x [-1e4, 0] from (1000, -1000): the
+    scaled box is the user's box (z0 ends on its bound 2500, z1 at -5), with or without scaling."""
+    cost = lambda z: 1e-6 * (z[0] - 3000) ** 2 + (z[1] + 5) ** 2  # noqa: E731
+    for sc in ("none", "variables"):
+        nlp = _nlp(f"vbox_{sc}", 2, cost, [0.0, -1e4], [2500.0, 0.0], [1000.0, -1000.0], scaling=sc)
+        s = codegen.load(codegen.build(nlp, tmp_path))
+        r = s.solve([0.0])
+        assert r.exit_status == "Converged", (sc, r.exit_status)
+        assert r.solution[0] == 2500.0 and abs(r.solution[1] + 5) <= 1e-6, (sc, r.solution)
+        assert r.cost == pytest.approx(0.25, rel=1e-9)
