@@ -702,31 +702,33 @@ static int vs_violation(void *ctx, const double *z, const double *h, double *gro
 
 /*
  * How far the KKT measures of an answer are from the test, as a ratio (<= 1: passed). sf is the
- * cost's scale fixed at the start, min(1, 100 / ||grad J(z0)||_inf); cscale = max(1, sf |J(z0)|).
- *  - residual stops: sf' stationarity <= tol and complementarity <= ctol, where sf' is the larger
- *    of sf and the same factor at the answer, min(1, 100 / ||grad L||_inf): a start far off (a
- *    huge gradient there, as a car's cold start off its track) does not loosen the test at an
- *    answer whose own gradient is small;
+ * cost's scale fixed at the start, min(1, 100 / ||grad J(z0)||_inf), raised to the same factor at
+ * the answer, min(1, 100 / ||grad L||_inf), where that is larger: a start far off (a huge gradient
+ * there, as a car's cold start off its track, or a penalised gradient at an infeasible start) does
+ * not loosen the test at an answer whose own gradient is small.
+ *  - residual stops: sf stat <= tol and complementarity <= ctol;
  *  - the gamma-scaled stop (OpEn's): the gain of one more step of the solver's length,
- *    sf gain <= tol cscale; and, since a short step makes that gain small anywhere, the
- *    unit-step stationarity sf stat <= 10 sqrt(tol) cscale and complementarity <= 10 sqrt(ctol).
+ *    sf gain <= tol cs with cs = max(1, sf min(|J(z0)|, |J|)) (the smaller of the start's and the
+ *    answer's cost); and, since a short step makes that gain small anywhere, the unit-step
+ *    stationarity sf stat <= 10 sqrt(tol) cs and complementarity <= 10 sqrt(ctol).
  */
-static double kkt_miss(int gamma_stop, double sf, double cscale, double tol, double ctol,
+static double kkt_miss(int gamma_stop, double sf, double J0, double J, double tol, double ctol,
                        double stat, double comp, double gain, double gmax)
 {
-    double m;
+    double sa = gmax > MPC_SCALE_GRAD_MAX ? MPC_SCALE_GRAD_MAX / gmax : 1.0, m, b, c;
+    if (sa > sf) sf = sa;
     if (gamma_stop) {
-        double a = sf * gain / (tol * cscale);
-        double b = sf * stat / (MPC_KKT_LOOSE * sqrt(tol) * cscale);
-        double c = comp > 0.0 ? comp / (MPC_KKT_LOOSE * sqrt(ctol)) : 0.0;
+        double cs = sf * (fabs(J0) < fabs(J) ? fabs(J0) : fabs(J)), a;
+        if (!(cs > 1.0)) cs = 1.0;
+        a = sf * gain / (tol * cs);
+        b = sf * stat / (MPC_KKT_LOOSE * sqrt(tol) * cs);
+        c = comp > 0.0 ? comp / (MPC_KKT_LOOSE * sqrt(ctol)) : 0.0;
         m = a > b ? a : b;
         return m > c ? m : c;
     }
-    {
-        double sa = gmax > MPC_SCALE_GRAD_MAX ? MPC_SCALE_GRAD_MAX / gmax : 1.0;
-        double b = (sa > sf ? sa : sf) * stat / tol, c = comp > 0.0 ? comp / ctol : 0.0;
-        m = b > c ? b : c;
-    }
+    b = sf * stat / tol;
+    c = comp > 0.0 ? comp / ctol : 0.0;
+    m = b > c ? b : c;
     return m;
 }
 
@@ -747,7 +749,7 @@ int mpc_solve(const mpc_problem *prob, const mpc_settings *set,
     int has_entries[MPC_MAX_GROUPS];
     int nz, nh, mem, outer, i, g, total_inner = 0, viol_ok = 0, kkt_ok = 0, kkt_taken = 0;
     double cost_scale = 1.0, kkt_tol, comp_tol, inner_tol, stat = HUGE_VAL, comp = HUGE_VAL, gain = HUGE_VAL, cost0 = 0.0;
-    double cscale = 1.0, gmax = HUGE_VAL, miss = HUGE_VAL;
+    double gmax = HUGE_VAL, miss = HUGE_VAL;
     mpc_status status = MPC_NOT_CONVERGED_ITERATIONS;
 
     if (!prob || !set || !z || !work || !info) return MPC_ERR_NULL_ARGUMENT;
@@ -940,8 +942,6 @@ int mpc_solve(const mpc_problem *prob, const mpc_settings *set,
             kkt_tol = set->tolerance;
             for (g = 0; g < prob->ngroups; ++g)
                 if (tol[g] > comp_tol) comp_tol = tol[g];
-            cscale = fabs(cost_scale * cost0);
-            if (cscale < 1.0) cscale = 1.0;
         }
         kkt_ok = 0; /* the measures, when taken, belong to this outer iteration's answer */
         memcpy(st.z, st.best, sizeof(double) * (size_t)nz); /* warm start of the next one */
@@ -974,7 +974,7 @@ int mpc_solve(const mpc_problem *prob, const mpc_settings *set,
          */
         if (met && inner == MPC_CONVERGED) {
             kkt_taken = kkt_measures(&st, &stat, &comp, &gain, &gmax);
-            miss = kkt_taken ? kkt_miss(set->scaled_residual == 1, cost_scale, cscale, kkt_tol, comp_tol,
+            miss = kkt_taken ? kkt_miss(set->scaled_residual == 1, cost_scale, cost0, st.cost_best, kkt_tol, comp_tol,
                                         stat, comp, gain, gmax) : HUGE_VAL;
             kkt_ok = kkt_taken && miss <= 1.0;
         } else {
