@@ -11,6 +11,12 @@ the cost by more than 1e-4 relative (staying feasible). Three runs of the same b
 * ``default_no_budget``: the same without the time budget (the solved floor);
 * ``accuracy``: ``hs.ACCURACY_SETTINGS`` (tolerances 1e-6, no budget, 20000 x 60 iterations).
 
+And two runs of builds with the flagship's stop rule and first penalty (``stop_on="scaled_residual"``,
+OpEn's gamma-scaled stop, and the fixed first penalty 1e3), only for the false-Converged check:
+
+* ``gamma_stop``: the flagship's tolerances (1e-4, constraints 1e-3) and iteration caps, no budget;
+* ``gamma_stop_accuracy``: ``hs.ACCURACY_SETTINGS``.
+
 The issue's targets are asserted per problem: every problem solved with the accuracy settings, no
 false Converged under any setting. What today's solver does not reach is marked ``xfail`` (not
 strict) with the problems named in ``TODAY``: when the solver reaches them they XPASS, and the
@@ -30,6 +36,13 @@ SETTINGS = {
     "default_no_budget": {"time_budget_ms": 0.0},
     "accuracy": hs.ACCURACY_SETTINGS,
 }
+#: the build settings of the gamma-scaled runs, and their run-time settings
+GAMMA_BUILD = {"stop_on": "scaled_residual", "initial_penalty_rule": "fixed"}
+GAMMA_SETTINGS = {
+    "gamma_stop": {"tolerance": 1e-4, "constraint_tolerance": 1e-3, "time_budget_ms": 0.0,
+                   "max_inner_iterations": 500, "max_outer_iterations": 30},
+    "gamma_stop_accuracy": hs.ACCURACY_SETTINGS,
+}
 
 #: where the solver falls short of the issue's targets today (the NLP defaults: first penalty by
 #: the start's cost and violation, tolerances 1e-6, no budget; KKT-based Converged): a problem that
@@ -38,6 +51,13 @@ TODAY = {
     "false_converged:default": set(),
     "false_converged:default_no_budget": set(),
     "false_converged:accuracy": set(),
+    # the gamma-scaled stop tests the unit-step stationarity to half the digits (10 sqrt(tol)) relative
+    # to the cost's scale, which the flagship's answers need (up to 5 at tolerance 1e-4); IPOPT
+    # started at these answers lowers the cost by more than 1e-4 (HS044 is not among them: it was
+    # Converged at f = -4.05 at tolerance 1e-3 and 0.6% above f* with scaling="gradient")
+    "false_converged:gamma_stop": {"hs011", "hs018", "hs027", "hs038", "hs042", "hs050", "hs053", "hs065",
+                                   "hs071", "hs081", "hs095", "hs100", "hs106", "hs113", "hs118"},
+    "false_converged:gamma_stop_accuracy": {"hs018", "hs038", "hs095", "hs100"},
     # not solved with the accuracy settings: other KKT points than IPOPT's (hs015 at 360.38, hs016
     # at 23.14: IPOPT from there does not lower them); out of iterations (hs066, hs116, and the badly
     # scaled hs106, which needs the variables scaled, not only the constraints); hs014 ends Converged
@@ -63,20 +83,36 @@ def folders(tmp_path_factory):
 
 
 @pytest.fixture(scope="module")
+def folders_gamma(tmp_path_factory):
+    """Every problem built with the flagship's stop rule and first penalty (GAMMA_BUILD)."""
+    return hs.build_all(tmp_path_factory.mktemp("hs_gamma"), **GAMMA_BUILD)
+
+
+@pytest.fixture(scope="module")
 def oracles():
     """IPOPT from each published start."""
     return {p.name: hs.ipopt(p, p.x0) for p in hs.PROBLEMS}
 
 
-@pytest.fixture(scope="module")
-def rows(folders, oracles):
-    """{setting: {problem: row}}, every table printed (pytest -s shows them)."""
+def _run(settings, folders, oracles):
     out = {}
-    for label, s in SETTINGS.items():
+    for label, s in settings.items():
         r = hs.run_hs(s, folders=folders, oracles=oracles)
         print("\n" + hs.format_table(r, title=f"{label}: {s}"))
         out[label] = {row["problem"]: row for row in r}
     return out
+
+
+@pytest.fixture(scope="module")
+def rows(folders, oracles):
+    """{setting: {problem: row}}, every table printed (pytest -s shows them)."""
+    return _run(SETTINGS, folders, oracles)
+
+
+@pytest.fixture(scope="module")
+def rows_gamma(folders_gamma, oracles):
+    """The same for the gamma-scaled builds (GAMMA_SETTINGS)."""
+    return _run({k: v for k, v in GAMMA_SETTINGS.items()}, folders_gamma, oracles)
 
 
 def _mark(key: str, name: str):
@@ -132,6 +168,20 @@ def test_no_false_converged_with_the_defaults_without_budget(name, rows):
 @pytest.mark.parametrize("name", [_mark("false_converged:accuracy", n) for n in NAMES])
 def test_no_false_converged_with_the_accuracy_settings(name, rows):
     r = rows["accuracy"][name]
+    assert not r["false_converged"], r
+
+
+@pytest.mark.parametrize("name", [_mark("false_converged:gamma_stop", n) for n in NAMES])
+def test_no_false_converged_with_the_gamma_scaled_stop(name, rows_gamma):
+    """OpEn's stop at the flagship's tolerance (HS044 was Converged at f = -4.05, f* = -15: the
+    gain of one step of a short gamma is small anywhere)."""
+    r = rows_gamma["gamma_stop"][name]
+    assert not r["false_converged"], r
+
+
+@pytest.mark.parametrize("name", [_mark("false_converged:gamma_stop_accuracy", n) for n in NAMES])
+def test_no_false_converged_with_the_gamma_scaled_stop_and_the_accuracy_settings(name, rows_gamma):
+    r = rows_gamma["gamma_stop_accuracy"][name]
     assert not r["false_converged"], r
 
 
