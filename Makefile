@@ -36,10 +36,17 @@ demo: venv
 	$(PY) -m codegen build examples/uav_nav.py
 	$(PY) examples/solve_flagship.py generated/uav_nav
 	$(PY) -m sim demo --out generated/report
+	$(PY) -m sim demo --guide --out generated/report/guide u_trap pocket_field
 	$(PY) -m sim beyond --out generated/report/beyond
 
 test: venv deps
 	$(PY) -m pytest -q tests
+
+# One layer of the tests: make test-codegen|test-runtime|test-server|test-clients|test-sim|test-oracles|test-project
+TEST_LAYERS := $(addprefix test-,codegen runtime server clients sim oracles project)
+.PHONY: $(TEST_LAYERS)
+$(TEST_LAYERS): test-%: venv deps
+	$(PY) -m pytest -q tests/$*
 
 bench: venv
 	$(PY) bench/bench_solver.py
@@ -86,4 +93,4 @@ bench-open: venv
 
 test-open: venv
 	$(PY) -m pip install -q -r bench/open/requirements.txt
-	OPEN_TESTS=1 $(PY) -m pytest -q tests/test_open.py
+	OPEN_TESTS=1 $(PY) -m pytest -q tests/oracles/test_open.py
