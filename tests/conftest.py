@@ -43,7 +43,7 @@ def flagship_folder(tmp_path_factory, uav) -> Path:
 
 @pytest.fixture(scope="session")
 def flagship_final(uav):
-    """The flagship's FinalProblem (for whole-horizon CasADi functions)."""
+    """The flagship's LoweredProblem (for whole-horizon CasADi functions)."""
     return uav.make_problem().finalize()
 
 
@@ -63,7 +63,7 @@ def flagship_paper_folder(tmp_path_factory, uav) -> Path:
 
 @pytest.fixture(scope="session")
 def flagship_paper_final(uav):
-    """The paper formulation's FinalProblem."""
+    """The paper formulation's LoweredProblem."""
     return uav.make_problem(formulation="paper").finalize()
 
 
