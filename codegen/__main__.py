@@ -2,6 +2,7 @@
 
     python -m codegen build FILE.py|EXAMPLE [--out DIR] [--no-compile] [--quiet] [--tuning FILE.toml]
     python -m codegen examples [--copy NAME [--force]]
+    python -m codegen abi [--write]
 
 `build` finds the problem in FILE.py under these names, in this order: a function
 `make_problem()` (called; with `--tuning`, as `make_problem(tuning=dict)`), a `problem`, an
@@ -10,6 +11,9 @@ also define `instances` (parameter vectors, or a function returning them) for th
 When no file FILE exists, FILE may name a packaged example (`uav_nav`, `uav_nav.py` or
 `examples/uav_nav.py`): that one is built, from any folder. `--tuning` finds a packaged tuning
 file (`uav_nav.tuning.toml`) the same way. `--out` is `codegen.build(problem, out=DIR)`.
+
+`abi` says whether the blocks of runtime_c/ generated from codegen/abi.py (the statuses, errors,
+settings and info fields) are current; `--write` rewrites them.
 
 `examples` lists the packaged examples, one line each; `--copy NAME` copies one (and its
 tuning file) into the current folder to edit.
@@ -125,6 +129,8 @@ def _parser() -> argparse.ArgumentParser:
                        epilog=f"packaged examples: {names}")
     e.add_argument("--copy", metavar="NAME", help="copy this example (and its tuning file) into the current folder")
     e.add_argument("--force", action="store_true", help="overwrite files of the same name")
+    a = sub.add_parser("abi", help="check (or --write) runtime_c/'s blocks generated from codegen/abi.py")
+    a.add_argument("--write", action="store_true", help="rewrite the stale blocks")
     return ap
 
 
@@ -134,6 +140,9 @@ def main(argv=None) -> int:
     try:
         if args.cmd == "examples":
             return _examples(args)
+        if args.cmd == "abi":
+            from .abi import main as abi_main
+            return abi_main(["--write"] if args.write else [])
         path = resolve_file(args.file)
         packaged = str(path) != args.file and not Path(args.file).exists()
         mod = load_module(str(path))

@@ -34,51 +34,33 @@ from typing import Any, Dict, List, Literal, Optional, Sequence, Union
 
 import numpy as np
 
+from . import abi
+from .abi import RUNTIME_SETTINGS, STATUS_NAMES, status_name  # noqa: F401  (the names clients import)
 from .describe import manifest_mismatches
 from .errors import SolverError
 
-STATUS_NAMES = {0: "Converged", 1: "NotConvergedIterations", 2: "NotConvergedOutOfTime",
-                3: "NotFiniteInput", 4: "NotConvergedNotFiniteComputation",
-                5: "GuardPreviousPlan", 6: "GuardFallback", 7: "NotConvergedInfeasible",
-                8: "NotConvergedDiverged"}
-
 #: warm_start= of Solver.solve: the C API's mpc_warm_start values
-WARM_STARTS = {"shift": 0, "previous": 1, "none": 2}
+WARM_STARTS = {w.word: w.code for w in abi.WarmStart}
 WarmStart = Literal["shift", "previous", "none"]
 
 #: mpc_error codes of the C API
-ERR_NOT_FINITE = -4
-ERR_PARAMETER_RANGE = -6
+ERR_NOT_FINITE = abi.Error.NOT_FINITE.code
+ERR_PARAMETER_RANGE = abi.Error.PARAMETER_RANGE.code
 
 
 class _Info(C.Structure):
-    _fields_ = [("status", C.c_int), ("num_outer_iterations", C.c_int),
-                ("num_inner_iterations", C.c_int), ("last_problem_norm_fpr", C.c_double),
-                ("delta_y_norm_over_c", C.c_double), ("f2_norm", C.c_double),
-                ("cost", C.c_double), ("psi", C.c_double), ("penalty", C.c_double),
-                ("solve_time_ms", C.c_double), ("num_gradient_evaluations", C.c_int),
-                ("num_cost_evaluations", C.c_int), ("max_violation", C.c_double),
-                ("constraints_met", C.c_int), ("error_index", C.c_int),
-                ("stationarity", C.c_double), ("complementarity", C.c_double)]
+    """mpc_info (runtime_c/mpc_types.h), from codegen/abi.py's INFO_FIELDS."""
+    _fields_ = abi.ctypes_fields(abi.INFO_FIELDS)
 
 
 class _Settings(C.Structure):
-    _fields_ = [("tolerance", C.c_double), ("constraint_tolerance", C.c_double),
-                ("initial_penalty", C.c_double), ("penalty_factor", C.c_double),
-                ("sufficient_decrease", C.c_double), ("max_outer_iterations", C.c_int),
-                ("max_inner_iterations", C.c_int), ("lbfgs_memory", C.c_int),
-                ("time_budget_ms", C.c_double), ("use_multipliers", C.c_int),
-                ("group_penalty_scale", C.c_void_p), ("group_factor", C.c_void_p),
-                ("group_tolerance", C.c_void_p), ("scaled_residual", C.c_int), ("grow_all_groups", C.c_int),
-                ("auto_penalty", C.c_int), ("scale_constraints", C.c_int)]
+    """mpc_settings (runtime_c/panoc.h), from codegen/abi.py's SETTINGS."""
+    _fields_ = abi.ctypes_fields(abi.settings_fields())
 
 
 class _View(C.Structure):
     """mpc_solver_view (runtime_c/mpc_types.h), to check a library against its manifest."""
-    _fields_ = [("name", C.c_char_p), ("nz", C.c_int), ("np", C.c_int), ("ny", C.c_int),
-                ("nu", C.c_int), ("solver", C.c_void_p), ("solve", C.c_void_p),
-                ("time_budget_ms", C.c_void_p), ("ngroups", C.c_int), ("group_names", C.c_void_p),
-                ("group_violations", C.c_void_p), ("parameter_name", C.c_void_p), ("reset", C.c_void_p)]
+    _fields_ = abi.ctypes_fields(abi.VIEW_FIELDS)
 
 
 #: libraries loaded in this process, by the SHA-256 of their bytes
@@ -124,55 +106,26 @@ def _locked(method):
     return wrapper
 
 
-#: C types of the run-time settings: (kind, low, low inclusive, high)
-_SETTING_RANGES = {
-    "tolerance": ("real", 0.0, False, math.inf),
-    "constraint_tolerance": ("real", 0.0, False, math.inf),
-    "initial_penalty": ("real", 0.0, False, math.inf),
-    "penalty_factor": ("real", 1.0, False, math.inf),
-    "sufficient_decrease": ("real", 0.0, True, 1.0),
-    "max_outer_iterations": ("int", 1, True, 2 ** 31 - 1),
-    "max_inner_iterations": ("int", 1, True, 2 ** 31 - 1),
-    "time_budget_ms": ("real", 0.0, True, math.inf),
-}
-
-
 def _real(v: Any) -> bool:
     """A real number: int or float (numpy's too), not bool, not complex."""
     return isinstance(v, numbers.Real) and not isinstance(v, (bool, np.bool_))
 
 
 def _check_setting(name: str, v: Any) -> Any:
-    kind, lo, lo_incl, hi = _SETTING_RANGES[name]
-    if kind == "int":
-        if not isinstance(v, numbers.Integral) or isinstance(v, (bool, np.bool_)):
-            raise SolverError(f"setting {name}: expected an integer, got {v!r}")
-        v = int(v)
-        if not lo <= v <= hi:
-            raise SolverError(f"setting {name}: expected an integer from {lo} to {hi} (a C int), got {v}")
-        return v
-    if not _real(v) or not math.isfinite(float(v)):
-        raise SolverError(f"setting {name}: expected a finite real number, got {v!r}")
-    v = float(v)
-    ok = (v >= lo if lo_incl else v > lo) and (v < hi if name == "sufficient_decrease" else v <= hi)
-    if not ok:
-        rng = {"sufficient_decrease": "in [0, 1)", "penalty_factor": "> 1 (the penalty must grow)",
-               "time_budget_ms": ">= 0 (0: no budget)"}.get(name, "> 0")
-        raise SolverError(f"setting {name}: expected a number {rng}, got {v!r}")
-    return v
-
-
-#: settings that may be changed at run time (the workspace fixes lbfgs_memory)
-RUNTIME_SETTINGS = ("tolerance", "constraint_tolerance", "initial_penalty", "penalty_factor",
-                    "sufficient_decrease", "max_outer_iterations", "max_inner_iterations",
-                    "time_budget_ms")
+    """A run-time setting's value checked against its C type and range (codegen/abi.py)."""
+    s = abi.SETTING[name]
+    try:
+        v = s.check(v)
+    except ValueError as e:
+        raise SolverError(f"setting {name}: {e}") from None
+    return float(v) if s.kind == "real" else v
 
 
 @dataclass
 class SolverResult:
     """Outcome of one solve (OpEn's field names)."""
 
-    exit_status: str  #: "Converged", "NotConvergedIterations", "NotConvergedOutOfTime", ...
+    exit_status: str  #: the status's wire name (codegen.abi.Status: ``Status.CONVERGED.wire``, ...)
     num_outer_iterations: int  #: penalty iterations
     num_inner_iterations: int  #: PANOC iterations in all
     last_problem_norm_fpr: float  #: ||z - T(z)|| of the last inner problem
@@ -193,13 +146,15 @@ class SolverResult:
     max_violation: float = 0.0
     #: per constraint group: largest violation, in the same units
     group_violations: Dict[str, float] = field(default_factory=dict)
-    #: True when every group is within its tolerance (always True when exit_status is Converged)
+    #: True when every group is within its tolerance (always True when the solve converged)
     constraints_met: bool = False
     #: ||z - Pi_Z(z - grad L(z, y))||_inf at the solution (L the Lagrangian with the returned
-    #: multipliers), in the cost's units: the projected gradient Converged bounds
+    #: multipliers), in the cost's units: the projected gradient a converged solve bounds
     stationarity: float = math.nan
     #: max over the inequalities of |min(y_i, -h_i)| at the solution (0 without any)
     complementarity: float = math.nan
+    #: every mpc_info field by its C name (codegen.abi.INFO_FIELDS; the status as its code); {} over sockets
+    info: Dict[str, Any] = field(default_factory=dict)
 
     @property
     def u0(self) -> np.ndarray:
@@ -212,8 +167,8 @@ class SolverResult:
 
     @property
     def converged(self) -> bool:
-        """True when exit_status is Converged."""
-        return self.exit_status == "Converged"
+        """True when the solve converged (exit_status is ``Status.CONVERGED.wire``)."""
+        return self.exit_status == abi.Status.CONVERGED.wire
 
 
 def _check_real_block(name: str, val: Any) -> None:
@@ -484,8 +439,9 @@ class Solver:
             other = Solver(self.folder, _library=(self._lib, self.fingerprint))
             src, dst = self._settings(self._ptr).contents, other._settings(other._ptr).contents
             for k in RUNTIME_SETTINGS:
-                setattr(dst, k, getattr(src, k))
-            for which in (0, 1, 2):
+                f = abi.SETTING[k].c_field
+                setattr(dst, f, getattr(src, f))
+            for which in (g.index for g in abi.GROUP_ARRAYS if not g.output):
                 a, b = self._group_array(self._ptr, which), other._group_array(other._ptr, which)
                 for i in range(len(self.groups)):
                     b[i] = a[i]
@@ -500,8 +456,8 @@ class Solver:
     def settings(self) -> Dict[str, Any]:
         """Current run-time settings."""
         s = self._settings(self._ptr).contents
-        return {k: getattr(s, k) for k in RUNTIME_SETTINGS} | {"lbfgs_memory": s.lbfgs_memory,
-                                                               "use_multipliers": s.use_multipliers}
+        current = {k: abi.SETTING[k].from_c(getattr(s, abi.SETTING[k].c_field)) for k in RUNTIME_SETTINGS}
+        return current | {"lbfgs_memory": s.lbfgs_memory, "use_multipliers": s.use_multipliers}
 
     @_locked
     def set_settings(self, **kwargs: float) -> None:
@@ -526,7 +482,7 @@ class Solver:
             checked[k] = _check_setting(k, v)
         s = self._settings(self._ptr).contents
         for k, v in checked.items():
-            setattr(s, k, v)
+            setattr(s, abi.SETTING[k].c_field, abi.SETTING[k].c_value(v))
 
     @_locked
     def set_group_settings(self, penalty_scale: Optional[Dict[str, float]] = None,
@@ -539,8 +495,8 @@ class Solver:
         naming the group and the setting.
         """
         staged = []
-        for which, what, d in ((0, "penalty_scale", penalty_scale), (1, "factor", factor),
-                               (2, "tolerance", tolerance)):
+        for what, d in (("penalty_scale", penalty_scale), ("factor", factor), ("tolerance", tolerance)):
+            which = abi.GROUP_ARRAY[what]
             if d is None:
                 continue
             if not isinstance(d, dict):
@@ -678,11 +634,11 @@ class Solver:
                          z.ctypes.data_as(dp), y.ctypes.data_as(dp), C.byref(info))
         if rc != 0:
             raise SolverError(self._rejection(rc, info, pa))
-        norms = self._group_array(self._ptr, 3)
-        pens = self._group_array(self._ptr, 4)
-        viols = self._group_array(self._ptr, 5)
+        norms = self._group_array(self._ptr, abi.GROUP_ARRAY["norms"])
+        pens = self._group_array(self._ptr, abi.GROUP_ARRAY["penalties"])
+        viols = self._group_array(self._ptr, abi.GROUP_ARRAY["violations"])
         res = SolverResult(
-            exit_status=STATUS_NAMES.get(info.status, str(info.status)),
+            exit_status=status_name(info.status),
             num_outer_iterations=info.num_outer_iterations,
             num_inner_iterations=info.num_inner_iterations,
             last_problem_norm_fpr=info.last_problem_norm_fpr,
@@ -697,7 +653,8 @@ class Solver:
             max_violation=info.max_violation,
             group_violations={g: viols[i] for i, g in enumerate(self.groups)},
             constraints_met=bool(info.constraints_met),
-            stationarity=info.stationarity, complementarity=info.complementarity)
+            stationarity=info.stationarity, complementarity=info.complementarity,
+            info={f.name: getattr(info, f.name) for f in abi.INFO_FIELDS})
         res._nu = self.nu
         return res
 
@@ -735,7 +692,7 @@ class Solver:
         if rc == ERR_NOT_FINITE and 0 <= i < self.np:
             return f"parameter {self.parameter_name(i)} (entry {i} of p) is {p[i]!r}; nothing was solved"
         return (f"solve rejected the request (code {rc}, status "
-                f"{STATUS_NAMES.get(info.status, info.status)})")
+                f"{status_name(info.status)})")
 
     # ------------------------------------------------------------ evaluate
     @_locked

@@ -45,7 +45,8 @@ from typing import Any, Dict, Optional, Sequence, Union
 
 import numpy as np
 
-from .binding import STATUS_NAMES, SolverResult, pack_parameters
+from .abi import status_name
+from .binding import SolverResult, pack_parameters
 from .errors import CodegenError, ProblemError
 
 MAGIC = b"MPC1"
@@ -505,7 +506,7 @@ class UdpClient(_Named):
                                 ("stationarity", stationarity), ("complementarity", complementarity),
                                 ("group_violations", gv)])
         names = list(groups) if groups is not None and len(groups) == ng else [str(i) for i in range(ng)]
-        res = SolverResult(exit_status=STATUS_NAMES.get(status, str(status)), num_outer_iterations=outer,
+        res = SolverResult(exit_status=status_name(status), num_outer_iterations=outer,
                            num_inner_iterations=inner, last_problem_norm_fpr=fpr, delta_y_norm_over_c=dy,
                            f2_norm=f2, solve_time_ms=ms, penalty=penalty, solution=z,
                            lagrange_multipliers=y, cost=cost, psi=math.nan,

@@ -19,12 +19,12 @@ import subprocess
 import tempfile
 import time
 from pathlib import Path
-from typing import TYPE_CHECKING, Dict, List, Optional, Sequence, Union
+from typing import TYPE_CHECKING, Any, Dict, List, Optional, Sequence, Union
 
 import casadi as ca
 import jinja2
 
-from . import __version__
+from . import __version__, abi
 from .buildcache import (ObjectCache, ObjectReport, cache_dir, compile_commands, compiled_by, folder_lock,
                          prefill, store_after)
 from .describe import build_fingerprint, library_description
@@ -124,8 +124,8 @@ def runtime_prefix_header(name: str) -> str:
 
 
 def workspace_doubles(nz: int, nh: int, memory: int) -> int:
-    """The same formula as the runtime's mpc_workspace_doubles()."""
-    return 11 * nz + 2 * memory * nz + 2 * memory + 8 * nh
+    """The runtime's mpc_workspace_doubles(), from codegen/abi.py's WORKSPACE."""
+    return abi.workspace_doubles(nz, nh, memory)
 
 
 def rate_chain_scratch(n: int) -> int:
@@ -206,6 +206,7 @@ def _manifest(fp: FinalProblem, s, work_doubles: int, extra: Dict) -> Dict:
         "initial_guess": fp.initial_guess,
         "settings": s.as_dict(),
         "workspace_doubles": work_doubles,
+        "abi": abi.describe(),
         "library": f"lib{fp.name}.so",
         "server": f"{fp.name}_server",
         **extra,
@@ -330,7 +331,8 @@ def _write_folder(fp: FinalProblem, folder: Path, funcs: Dict, instances: Sequen
         nh_stage=fp.nh_stage, nh=nh, ngroups=len(fp.group_names), groups=fp.group_names,
         ny=nh if s.outer_method == "alm" else 0,
         blocks=fp.blocks, x0_offset=fp.x0_offset, uprev_offset=fp.uprev_offset,
-        s=_CSettings(s), work_doubles=work, casadi_w=casadi_w, casadi_iw=casadi_iw, sz_arg=sz_arg, sz_res=sz_res,
+        s=_CSettings(s), setting_macros=setting_macros(s), setting_fields=[
+            {"field": x.c_field, "macro": x.macro} for x in abi.SETTINGS if x.c_field], work_doubles=work, casadi_w=casadi_w, casadi_iw=casadi_iw, sz_arg=sz_arg, sz_res=sz_res,
         soft_sets=any(c["soft"] for c in csets),
         lower=[c_float(v) for v in fp.lower * fp.N], upper=[c_float(v) for v in fp.upper * fp.N],
         guess=[c_float(v) for v in fp.initial_guess * fp.N],
@@ -399,6 +401,21 @@ def write_if_changed(path: Path, data: Union[str, bytes]) -> bool:
     tmp.write_bytes(raw)
     os.replace(tmp, path)
     return True
+
+
+def setting_macros(s: Any) -> List[Dict[str, str]]:
+    """The generated header's settings defaults: macro name and C value (with the setting's
+    value in a comment when C holds a code for it)."""
+    out = []
+    for x in abi.SETTINGS:
+        if x.macro is None:
+            continue
+        v = getattr(s, x.name)
+        text = c_float(float(v)) if x.kind == "real" else str(int(x.c_value(v)))
+        if x.kind in ("choice", "bool"):
+            text += f" /* {x.name} = {v!r} */"
+        out.append({"macro": x.macro, "value": text})
+    return out
 
 
 class _CSettings:

@@ -33,6 +33,7 @@
 
 /* panoc.h */
 #define mpc_now_ms            MPC_NS(mpc_now_ms)
+#define mpc_settings_check    MPC_NS(mpc_settings_check)
 #define mpc_solve             MPC_NS(mpc_solve)
 #define mpc_workspace_doubles MPC_NS(mpc_workspace_doubles)
 

@@ -30,7 +30,7 @@
 #define PANOC_MAX_L_UPDATES 10      /* L doublings per iteration at most */
 #define PANOC_MAX_LS 10             /* tau halvings at most before the safe step */
 #define PANOC_MAX_SAFE_SHRINKS 60   /* halvings of gamma while the safe step's gradient is not finite */
-#define PANOC_RUNOFF_Z 1e15         /* |z|_inf beyond this: the iterates ran off (NotConvergedDiverged) */
+#define PANOC_RUNOFF_Z 1e15         /* |z|_inf beyond this: the iterates ran off (MPC_NOT_CONVERGED_DIVERGED) */
 #define PANOC_RUNOFF_COST -1e20     /* J below this: the cost ran off */
 #define MPC_SCALE_GRAD_MAX 100.0    /* gradient-based scaling: factor min(1, this / ||grad||_inf) (IPOPT's) */
 #define MPC_MULTIPLIER_MAX 1e20     /* multipliers are clipped to [-this, this] (ALGENCAN's safeguard) */
@@ -678,10 +678,7 @@ int mpc_solve(const mpc_problem *prob, const mpc_settings *set,
         (nh > 0 && prob->ngroups < 1))
         return MPC_ERR_SETTINGS;
     if (work_len < mpc_workspace_doubles(nz, nh, mem)) return MPC_ERR_WORKSPACE;
-    if (!(set->tolerance > 0.0) || !(set->constraint_tolerance > 0.0) ||
-        !(set->initial_penalty > 0.0) || !(set->penalty_factor >= 1.0) ||
-        set->max_outer_iterations < 1 || set->max_inner_iterations < 1)
-        return MPC_ERR_SETTINGS;
+    if (mpc_settings_check(set) != MPC_OK) return MPC_ERR_SETTINGS; /* the ranges of codegen/abi.py */
     q_init = q0 ? *q0 : set->initial_penalty;
     if (!isfinite(q_init) || !(q_init > 0.0) || !all_finite(z, nz) ||
         (y && set->use_multipliers && !all_finite(y, nh))) {
@@ -868,7 +865,7 @@ int mpc_solve(const mpc_problem *prob, const mpc_settings *set,
         for (g = 0; g < prob->ngroups; ++g)
             if (has_entries[g] && viol[g] > tol[g]) met = 0;
         /*
-         * Converged needs an approximate KKT point, not only a small inner
+         * MPC_CONVERGED needs an approximate KKT point, not only a small inner
          * residual: the projected gradient of the Lagrangian (with the
          * multipliers the update below returns), in the scale fixed at the
          * start, and complementarity, both below the tolerance. Taken only
@@ -981,7 +978,7 @@ int mpc_solve(const mpc_problem *prob, const mpc_settings *set,
         if (!(viol[g] <= tol[g])) info->constraints_met = 0;
     }
     if (!viol_ok) info->max_violation = HUGE_VAL;
-    /* Converged means the constraints are met, always */
+    /* MPC_CONVERGED means the constraints are met, always */
     if (status == MPC_CONVERGED && !info->constraints_met) status = MPC_NOT_CONVERGED_INFEASIBLE;
     info->status = status;
     info->num_inner_iterations = total_inner;
