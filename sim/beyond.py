@@ -22,6 +22,8 @@ from typing import Any, Sequence
 
 import numpy as np
 
+from codegen.abi import Status
+
 from .report import PAPER_SCENARIOS, _fmt
 from .study import RunSpec, max_path_deviation, run_specs
 from .sweep import grid_points, parse_axis, default_weights
@@ -347,7 +349,8 @@ def _section_5(its: list[dict[str, Any]]) -> list[str]:
         "## 5. Safety guard", "",
         "Guard build (`safety_guard=True`): when a solve did not converge and the largest obstacle entry of G "
         "exceeds 1e-2, the runtime compares it with the previous plan shifted and the braking input on every "
-        "stage and returns the least violating of the three (`GuardPreviousPlan`, `GuardFallback`, or the "
+        f"stage and returns the least violating of the three (`{Status.GUARD_PREVIOUS_PLAN.wire}`, "
+        f"`{Status.GUARD_FALLBACK.wire}`, or the "
         "solver's plan when neither is better). Fallbacks: steps "
         "with either status. The starved rows limit each inner PANOC problem to 3 or 10 iterations (of 500).", "",
         table(rows, cols + EXTRA[5], lead=(("scenario", "scenario"), ("budget", "inner it."), ("config", "configuration"))), "",
@@ -413,7 +416,8 @@ def run_beyond(out_dir: str | Path = "generated/report/beyond", perception: str 
         f"Perception: {perception} (item 6 also LiDAR); closed loop at 20 Hz, RK4 plant, seed 0. "
         "Time to goal: first time within 0.1 m of the goal; min clearance: UAV centre to the nearest real obstacle "
         "surface over every RK4 substep (safety distance 0.4 m, UAV radius 0.3 m, collision below 0.3 m). "
-        "Converged: fraction of steps whose solve ended `Converged`. Solver times are wall-clock on this machine "
+        f"{Status.CONVERGED.wire}: fraction of steps whose solve ended `{Status.CONVERGED.wire}`. "
+        "Solver times are wall-clock on this machine "
         "with two runs in parallel (one per core) and other work on the machine, so they are noisier than the "
         "iteration counts; a 40 ms bound applies to every solve.", "",
         f"Study: {len(specs)} closed-loop runs in {elapsed:.0f} s on {workers or 2} worker processes.", "",

@@ -19,7 +19,6 @@ from .model import NU, NX, U_HOVER
 from .perception import Obstacles, ParameterLayout, select_obstacles
 from .scene import closest_point_on_segments
 
-OUT_OF_TIME = "NotConvergedOutOfTime"
 
 
 @dataclass

@@ -8,7 +8,9 @@ from typing import Any
 
 import numpy as np
 
-from .controllers import OUT_OF_TIME, ApfController, ControlOutput, NmpcController
+from codegen.abi import Status
+
+from .controllers import ApfController, ControlOutput, NmpcController
 from .lidar import LidarConfig
 from .model import NOMINAL, NX, TS, U_HOVER, ModelParams, NoiseModel, Plant
 from .perception import IdealPerception, LidarPerception, Obstacles
@@ -90,7 +92,7 @@ LOG_COLUMNS = [
 ]
 
 #: exit statuses of the safety guard (the solve did not converge and its plan was unsafe)
-GUARD_STATUSES = ("GuardPreviousPlan", "GuardFallback")
+GUARD_STATUSES = (Status.GUARD_PREVIOUS_PLAN.wire, Status.GUARD_FALLBACK.wire)
 
 
 @dataclass
@@ -258,15 +260,15 @@ def _summarize(scenario: Scenario, cfg: RunConfig, controller: Any, fl: _Flight)
         "solve_time_median_ms": _finite_or_none(_percentile(st, 50)),
         "solve_time_p95_ms": _finite_or_none(_percentile(st, 95)),
         "solve_time_max_ms": _finite_or_none(float(np.max(st)) if len(st) else float("nan")),
-        "time_bound_fraction": (sum(s == OUT_OF_TIME for s in status) / steps) if steps else 0.0,
-        "converged_fraction": (sum(s == "Converged" for s in status) / steps) if steps else 0.0,
+        "time_bound_fraction": (sum(s == Status.NOT_CONVERGED_OUT_OF_TIME.wire for s in status) / steps) if steps else 0.0,
+        "converged_fraction": (sum(s == Status.CONVERGED.wire for s in status) / steps) if steps else 0.0,
         "max_fpr": _finite_or_none(_nanmax_or_nan(col("fpr"))),
         "max_f2_norm": _finite_or_none(_nanmax_or_nan(col("f2_norm"))),
         "inner_iterations_mean": float(np.mean(inner)) if len(inner) else 0.0,
         "penalty_mean": _finite_or_none(_nanmean_or_nan(col("penalty"))),
         "fallbacks": sum(s in GUARD_STATUSES for s in status),
-        "guard_previous_plan": sum(s == "GuardPreviousPlan" for s in status),
-        "guard_fallback": sum(s == "GuardFallback" for s in status),
+        "guard_previous_plan": sum(s == Status.GUARD_PREVIOUS_PLAN.wire for s in status),
+        "guard_fallback": sum(s == Status.GUARD_FALLBACK.wire for s in status),
         "stall_events": sum(e.get("kind") == "stall" for e in events),
         "escape_events": sum(e.get("kind") == "escape_start" for e in events),
         "escape_time_s": round(sum(r["mode"] == "escape" for r in log) * TS, 10),

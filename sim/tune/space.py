@@ -102,41 +102,42 @@ def _variant_sources() -> str:
     return source_fingerprint()
 
 
-def _settings_valid(name: str, value: float, desc: SolverDescription) -> bool:
-    """True when `value` of setting `name` passes the toolchain's settings validation."""
+def _schema(name: str) -> Any:
+    """The setting's entry of codegen/abi.py's SETTINGS (None for a name it does not declare)."""
     from ..solvers import _codegen
 
     _codegen()
-    from codegen.errors import ProblemError  # noqa: PLC0415
-    from codegen.settings import SolverSettings  # noqa: PLC0415
+    from codegen import abi  # noqa: PLC0415
 
-    known = {f for f in SolverSettings.__dataclass_fields__}
-    if name not in known:
+    return abi.SETTING.get(name)
+
+
+def _settings_valid(name: str, value: float, desc: SolverDescription) -> bool:
+    """True when `value` of setting `name` is in its range (codegen/abi.py's SETTINGS)."""
+    s = _schema(name)
+    if s is None:
         return math.isfinite(value) and value > 0
-    kw = {k: (int(v) if k in desc.integer_settings else v) for k, v in desc.settings.items() if k in known}
-    kw[name] = int(value) if name in desc.integer_settings else float(value)
     try:
-        SolverSettings(**kw).validate()
-    except (ProblemError, TypeError, ValueError):
+        s.check(int(value) if name in desc.integer_settings else float(value))
+    except (ValueError, OverflowError):
         return False
     return True
 
 
 def _clip_to_valid(name: str, bound: float, default: float, desc: SolverDescription) -> float:
-    """Move `bound` towards `default` (geometrically) until the setting validates."""
+    """`bound`, or the end of the setting's range (codegen/abi.py) it lies beyond; an open end
+    becomes a round number just inside it."""
     if _settings_valid(name, bound, desc):
         return bound
-    lo, hi = math.log(default), math.log(bound)   # default valid, bound not
-    for _ in range(40):
-        mid = 0.5 * (lo + hi)
-        if _settings_valid(name, math.exp(mid), desc):
-            lo = mid
-        else:
-            hi = mid
-    edge = math.exp(lo)
+    s = _schema(name)
+    if s is None:
+        return default
+    edge = s.low if bound < default else s.high
     inward = float(f"{edge * (1.01 if bound < default else 0.99):.3g}")   # a round number just inside
+    if _settings_valid(name, edge, desc):
+        return edge
     return inward if _settings_valid(name, inward, desc) and min(edge, default) <= inward <= max(edge, default) \
-        else edge
+        else default
 
 
 def default_space(desc: SolverDescription, with_settings: bool = False, spread: float = 10.0) -> list[Dim]:
