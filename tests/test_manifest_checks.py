@@ -179,3 +179,16 @@ def test_obstacle_block_of_the_wrong_rank_refused(flagship):
             flagship.parameter_vector(x0=x0, circles=bad)
         assert "circles: expected a list of items of 3 numbers each" in str(e.value), str(e.value)
     assert np.array_equal(good, flagship.parameter_vector(x0=x0, circles=np.array([[2.0, 0.0, 0.5]])))
+
+
+def test_manifest_describes_the_contract(built):
+    """Every manifest carries codegen/abi.py's tables for clients: statuses, errors, settings
+    (ranges and defaults), info fields, group arrays."""
+    from codegen import abi
+
+    m = json.loads((built["planar"] / "manifest.json").read_text())
+    assert m["abi"] == json.loads(json.dumps(abi.describe()))
+    assert [s["name"] for s in m["abi"]["statuses"]] == [s.wire for s in abi.Status]
+    pf = next(s for s in m["abi"]["settings"] if s["name"] == "penalty_factor")
+    assert (pf["low"], pf["low_open"], pf["high"], pf["runtime"]) == (1.0, True, None, True)
+    assert set(m["settings"]) == {s["name"] for s in m["abi"]["settings"]}
