@@ -168,16 +168,20 @@ class GroupArray:
     index: int
     name: str
     output: bool  #: written by a solve (else a setting the caller may change)
+    member: str   #: the generated solver's member holding it
     doc: str
+    low: float = 0.0       #: a setting's values lie above this
+    low_open: bool = True  #: ... or at it, when False
 
 
 GROUP_ARRAYS: Tuple[GroupArray, ...] = (
-    GroupArray(0, "penalty_scale", False, "initial penalty multiplier (> 0)"),
-    GroupArray(1, "factor", False, "penalty update factor (>= 1: 1 keeps the group's penalty fixed)"),
-    GroupArray(2, "tolerance", False, "violation tolerance, in the group's units (> 0)"),
-    GroupArray(3, "norms", True, "||G|| of the group after a solve"),
-    GroupArray(4, "penalties", True, "penalty q the group reached"),
-    GroupArray(5, "violations", True, "the group's largest violation after a solve, own units"),
+    GroupArray(0, "penalty_scale", False, "group_scale", "initial penalty multiplier (> 0)"),
+    GroupArray(1, "factor", False, "group_factor", "penalty update factor (>= 1: 1 keeps the group's penalty fixed)",
+               low=1.0, low_open=False),
+    GroupArray(2, "tolerance", False, "group_tolerance", "violation tolerance, in the group's units (> 0)"),
+    GroupArray(3, "norms", True, "group_norms", "||G|| of the group after a solve"),
+    GroupArray(4, "penalties", True, "group_penalties", "penalty q the group reached"),
+    GroupArray(5, "violations", True, "group_violations", "the group's largest violation after a solve, own units"),
 )
 GROUP_ARRAY: Dict[str, int] = {g.name: g.index for g in GROUP_ARRAYS}
 
@@ -480,7 +484,8 @@ def describe() -> Dict[str, Any]:
         "warm_starts": {w.word: w.code for w in WarmStart},
         "settings": [s.describe() for s in SETTINGS],
         "info": [{"name": f.name, "c_type": f.c_type, "doc": f.doc} for f in INFO_FIELDS],
-        "group_arrays": [{"index": g.index, "name": g.name, "output": g.output} for g in GROUP_ARRAYS],
+        "group_arrays": [{"index": g.index, "name": g.name, "output": g.output, "doc": g.doc}
+                     | ({} if g.output else {"low": g.low, "low_open": g.low_open}) for g in GROUP_ARRAYS],
     }
 
 

@@ -463,10 +463,9 @@ class Solver:
     def set_settings(self, **kwargs: float) -> None:
         """Change run-time settings (e.g. ``time_budget_ms=0`` to lift the budget).
 
-        Every value is checked first against its C type and valid range (iteration limits:
-        integers from 1 to 2^31 - 1; tolerances and the initial penalty: > 0; the penalty
-        factor: > 1; sufficient_decrease: in [0, 1); time_budget_ms: >= 0); a bad one raises
-        :class:`SolverError` naming the setting, and nothing is changed.
+        Every value is checked first against its C type and valid range (``codegen.abi.SETTINGS``,
+        e.g. iteration limits: integers from 1 to 2^31 - 1; the penalty factor: > 1); a bad one
+        raises :class:`SolverError` naming the setting, and nothing is changed.
         """
         checked = {}
         for k, v in kwargs.items():
@@ -507,9 +506,10 @@ class Solver:
                 if not _real(v) or not math.isfinite(float(v)):
                     raise SolverError(f"group setting {what}[{g!r}]: expected a finite real number, got {v!r}")
                 v = float(v)
-                if (what == "factor" and not v >= 1.0) or (what != "factor" and not v > 0.0):
+                ga = abi.GROUP_ARRAYS[which]
+                if not (v > ga.low if ga.low_open else v >= ga.low):
                     raise SolverError(f"group setting {what}[{g!r}]: expected a number "
-                                      f"{'>= 1' if what == 'factor' else '> 0'}, got {v!r}")
+                                      f"{'>' if ga.low_open else '>='} {ga.low:g}, got {v!r}")
                 staged.append((which, self.groups.index(g), v))
         if not isinstance(enable, (bool, np.bool_)):
             raise SolverError(f"group settings: enable must be True or False, got {enable!r}")

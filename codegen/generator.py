@@ -332,7 +332,8 @@ def _write_folder(fp: FinalProblem, folder: Path, funcs: Dict, instances: Sequen
         ny=nh if s.outer_method == "alm" else 0,
         blocks=fp.blocks, x0_offset=fp.x0_offset, uprev_offset=fp.uprev_offset,
         s=_CSettings(s), setting_macros=setting_macros(s), setting_fields=[
-            {"field": x.c_field, "macro": x.macro} for x in abi.SETTINGS if x.c_field], work_doubles=work, casadi_w=casadi_w, casadi_iw=casadi_iw, sz_arg=sz_arg, sz_res=sz_res,
+            {"field": x.c_field, "macro": x.macro} for x in abi.SETTINGS if x.c_field],
+        group_arrays=abi.GROUP_ARRAYS, work_doubles=work, casadi_w=casadi_w, casadi_iw=casadi_iw, sz_arg=sz_arg, sz_res=sz_res,
         soft_sets=any(c["soft"] for c in csets),
         lower=[c_float(v) for v in fp.lower * fp.N], upper=[c_float(v) for v in fp.upper * fp.N],
         guess=[c_float(v) for v in fp.initial_guess * fp.N],
