@@ -224,7 +224,6 @@ class Setting:
     macro: Optional[str] = None
     runtime: bool = False
     range_words: str = ""  #: the range in words, for messages ("> 1 (the penalty must grow)")
-    tune: bool = True      #: a run-time real setting the tuner may sample
 
     # ---------------------------------------------------------------- derived
     @property
@@ -422,7 +421,7 @@ SETTINGS: Tuple[Setting, ...] = (
     _int("lbfgs_memory", 10, "L-BFGS memory (pairs); the workspace is sized for it.",
          "L-BFGS pairs kept (workspace sized for the generated value)"),
     _real("time_budget_ms", 40.0, "Wall-time budget of one solve in milliseconds (0: none).",
-          "wall-time budget of a solve (0: none)", low_open=False, nlp_default=0.0, runtime=True, tune=False,
+          "wall-time budget of a solve (0: none)", low_open=False, nlp_default=0.0, runtime=True,
           range_words="expected a finite number >= 0 (0: no budget)"),
     Setting("outer_method", "choice", "alm",
             "Outer method: \"alm\" (augmented Lagrangian shifts) or \"penalty\" (quadratic penalty, as the paper).",
@@ -435,7 +434,7 @@ SETTINGS: Tuple[Setting, ...] = (
     _real("guard_tolerance", 5e-3,
           "Largest violation of the guarded group tolerated before the guard looks for a safer plan, in the "
           "constraints' own units (metres of penetration for the obstacle helpers).",
-          "", low_open=False, c_field=None, macro="GUARD_TOLERANCE", tune=False),
+          "", low_open=False, c_field=None, macro="GUARD_TOLERANCE"),
     Setting("guard_group", "name", "obstacles", "The constraint group the guard checks."),
 )
 SETTING: Dict[str, Setting] = {s.name: s for s in SETTINGS}
@@ -654,10 +653,13 @@ def _splice(text: str, tag: str, block: str, path: Path) -> str:
 
 
 def stale_files(write: bool = False) -> List[Path]:
-    """The files whose generated blocks differ from these tables (rewritten when ``write``)."""
+    """The files whose generated blocks differ from these tables (rewritten when ``write``); an
+    installed package, without the repository's runtime_c/ and clients/, has none."""
     stale = []
     for name, (tag, render) in GENERATED.items():
         path = REPO / name
+        if not path.exists():
+            continue
         text = path.read_text()
         new = _splice(text, tag, render(), path)
         if new != text:

@@ -24,6 +24,7 @@ WIRE = [s.wire for s in sorted(abi.Status, key=lambda s: s.code)]
 
 
 def test_generated_blocks_are_current():
+    assert all((abi.REPO / f).is_file() for f in abi.GENERATED)  # none skipped in a checkout
     assert abi.stale_files() == [], "run: python -m codegen abi --write"
 
 
