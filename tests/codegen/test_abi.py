@@ -217,3 +217,28 @@ def test_tuning_ranges_come_from_the_schema():
     assert _clip_to_valid("sufficient_decrease", 2.5, 0.25, desc) == 0.99   # < 1
     assert _clip_to_valid("sufficient_decrease", 0.025, 0.25, desc) == 0.025
     assert abi.tuning_range("penalty_factor") == (1.0, True, math.inf, False)
+
+
+def test_one_entry_reaches_every_generated_copy(monkeypatch):
+    """A setting and an info field added to the tables reach the C blocks, the ctypes fields and
+    the manifest's description with no other edit; every status reaches the C name table, the
+    clients' tables and the status count."""
+    extra = abi.Setting("direction", "choice", "lbfgs", "inner direction", choices=(("lbfgs", 0), ("gauss_newton", 1)),
+                        c_field="direction", c_doc="0: L-BFGS; 1: Gauss-Newton", macro="DIRECTION", runtime=True)
+    monkeypatch.setattr(abi, "SETTINGS", abi.SETTINGS + (extra,))
+    monkeypatch.setattr(abi, "INFO_FIELDS", abi.INFO_FIELDS + (abi.Field("num_backtracks", "int", "halvings"),))
+    assert "    int direction;" in abi.render_settings()
+    assert "if (!(settings->direction >= 0 && settings->direction <= 1)) return MPC_ERR_SETTINGS;" in abi.render_tables()
+    assert ("direction", C.c_int) in abi.ctypes_fields(abi.settings_fields())
+    assert "    int num_backtracks;" in abi.render_types()
+    assert abi.ctypes_fields(abi.INFO_FIELDS)[-1] == ("num_backtracks", C.c_int)
+    d = abi.describe()
+    assert d["settings"][-1]["choices"] == {"lbfgs": 0, "gauss_newton": 1} and d["info"][-1]["name"] == "num_backtracks"
+    assert extra.check("gauss_newton") == "gauss_newton" and extra.c_value("gauss_newton") == 1
+    with pytest.raises(ValueError, match="expected 'lbfgs' or 'gauss_newton'"):
+        extra.check("newton")
+    n = len(abi.Status)
+    for render in (abi.render_go, abi.render_rust, abi.render_c_client, abi.render_tables):
+        assert all(s.wire in render() for s in abi.Status)
+    assert f"const ALL: [ExitStatus; {n}]" in abi.render_rust()
+    assert f"#define MPC_STATUS_COUNT {n} " in abi.render_types()
