@@ -459,7 +459,8 @@ def tuning_range(name: str) -> Tuple[float, bool, float, bool]:
 
 
 # ------------------------------------------------------------------------------------------ workspace
-#: the PANOC workspace, in the order mpc_solve carves it: (name, count of nz, of m*nz, of m, of nh)
+#: the PANOC workspace, in the order mpc_solve carves it: (name, size: "nz", "mem * nz", "mem" or "nh");
+#: panoc.h's MPC_WORKSPACE_DOUBLES and workspace_doubles() count it, a test checks the carving
 WORKSPACE: Tuple[Tuple[str, str], ...] = (
     *((n, "nz") for n in ("z", "grad", "zbar", "fpr", "d", "zt", "gradt", "zbart", "best", "zold", "fprold")),
     ("S", "mem * nz"), ("Y", "mem * nz"), ("rho", "mem"), ("alpha", "mem"),
@@ -577,6 +578,12 @@ def render_settings() -> str:
     out += _struct("mpc_settings", settings_fields())
     out += ["", "/* MPC_OK when every setting is in its range (codegen/abi.py), else MPC_ERR_SETTINGS. */",
             "int mpc_settings_check(const mpc_settings *settings);"]
+    count = {e: sum(1 for _, x in WORKSPACE if x == e) for e in ("nz", "mem * nz", "mem", "nh")}
+    names = {e: ", ".join(n for n, x in WORKSPACE if x == e) for e in count}
+    out += ["", "/*", " * Doubles of workspace mpc_solve carves, in order (codegen/abi.py's WORKSPACE):",
+            *(f" * {count[e]} x {e}: {names[e]}" for e in count), " */",
+            f"#define MPC_WORKSPACE_DOUBLES(nz, nh, mem) ({count['nz']}L * (nz) + {count['mem * nz']}L * (mem) * (nz) + "
+            f"{count['mem']}L * (mem) + {count['nh']}L * (nh))"]
     return "\n".join(out) + "\n"
 
 

@@ -46,9 +46,7 @@ double mpc_now_ms(void)
 
 long mpc_workspace_doubles(int nz, int nh, int lbfgs_memory)
 {
-    long n = nz, h = nh, m = lbfgs_memory;
-    /* 11 vectors of nz, S and Y (m x nz), rho and alpha (m), 8 vectors of nh */
-    return 11 * n + 2 * m * n + 2 * m + 8 * h;
+    return MPC_WORKSPACE_DOUBLES((long)nz, (long)nh, (long)lbfgs_memory); /* codegen/abi.py's layout */
 }
 
 /* Inner-solver state: pointers into the caller's workspace. */
