@@ -141,7 +141,7 @@ def main(argv=None) -> int:
         if args.cmd == "examples":
             return _examples(args)
         if args.cmd == "abi":
-            from .abi import main as abi_main
+            from .abi_c import main as abi_main
             return abi_main(["--write"] if args.write else [])
         path = resolve_file(args.file)
         packaged = str(path) != args.file and not Path(args.file).exists()

@@ -459,6 +459,16 @@ class Solver:
         current = {k: abi.SETTING[k].from_c(getattr(s, abi.SETTING[k].c_field)) for k in RUNTIME_SETTINGS}
         return current | {"lbfgs_memory": s.lbfgs_memory, "use_multipliers": s.use_multipliers}
 
+    def _check_direction(self, v: Any) -> str:
+        """settings direction=: "lbfgs", or "gauss-newton" where its kernels were generated."""
+        v = _check_setting("direction", v)
+        built = self.manifest.get("settings", {}).get("direction", "lbfgs")
+        if v == "gauss-newton" and built != "gauss-newton":
+            raise SolverError("setting direction: this solver was built without the Gauss-Newton kernels; "
+                              "build it with settings(direction='gauss-newton') (it can then switch to "
+                              "'lbfgs' at run time)")
+        return v
+
     @_locked
     def set_settings(self, **kwargs: float) -> None:
         """Change run-time settings (e.g. ``time_budget_ms=0`` to lift the budget).
@@ -469,6 +479,9 @@ class Solver:
         """
         checked = {}
         for k, v in kwargs.items():
+            if k == "direction":
+                checked[k] = self._check_direction(v)
+                continue
             if k not in RUNTIME_SETTINGS:
                 from .settings import did_you_mean, setting_names
                 if k not in setting_names():  # a misspelt name: the closest valid one first
@@ -724,6 +737,27 @@ class Solver:
         if rc != 0:
             raise SolverError(f"evaluate_grad failed with code {rc}")
         return psi.value, g
+
+    @_locked
+    def gauss_newton_step(self, p: Sequence[float], z: Sequence[float], q: float, gamma: float) -> np.ndarray:
+        """The Gauss-Newton direction d at p, z (z - d is the step) of J + q ||G||^2 with PANOC's
+        step gamma: the inputs Pi(z - gamma grad) moves are held there (a solver built with
+        ``direction="gauss-newton"``; for diagnostics and tests)."""
+        name = self.manifest["name"]
+        fn = getattr(self._lib, f"{name}_direction_at", None) if hasattr(self._lib, f"{name}_direction_at") else None
+        if fn is None:
+            raise SolverError("gauss_newton_step: this solver was built without the Gauss-Newton kernels "
+                              "(settings(direction='gauss-newton'))")
+        dp = C.POINTER(C.c_double)
+        fn.argtypes = [C.c_void_p, dp, dp, C.c_double, C.c_double, dp]
+        fn.restype = C.c_int
+        pa = self._vector(p, self.np, "parameter")
+        za = self._vector(z, self.nz, "z")
+        d = np.zeros(self.nz)
+        rc = fn(self._ptr, pa.ctypes.data_as(dp), za.ctypes.data_as(dp), float(q), float(gamma), d.ctypes.data_as(dp))
+        if rc != 0:
+            raise SolverError(f"gauss_newton_step: no step at this point (code {rc})")
+        return d
 
 
 def load(folder: Union[str, Path]) -> Solver:

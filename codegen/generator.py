@@ -43,7 +43,7 @@ _DATA = PACKAGE if (PACKAGE / "templates").is_dir() else ROOT
 TEMPLATES = _DATA / "templates"
 RUNTIME = _DATA / "runtime_c"
 #: runtime files the solver library needs
-CORE_RUNTIME = ["panoc.c", "mpc_sets.c", "mpc_status.c"]
+CORE_RUNTIME = ["panoc.c", "mpc_sets.c", "mpc_status.c", "mpc_riccati.c"]
 #: runtime files the server needs on top
 SERVER_RUNTIME = ["json.c", "mpc_protocol.c", "mpc_auth.c", "mpc_session.c", "mpc_server.c",
                   "mpc_server_cli.c"]
@@ -250,6 +250,10 @@ def _checked(problem: Union[Problem, "Nlp", FinalProblem], instances: Optional[S
     t = time.perf_counter()
     fp = problem if isinstance(problem, FinalProblem) else problem.finalize()
     funcs = fp.functions()
+    if fp.settings.direction == "gauss-newton":
+        from .directions import plan
+        fp.direction_plan = plan(fp)
+        funcs.update(fp.direction_plan.functions)
     log.step("checked the problem, built CasADi functions", t)
     if instances is None:
         # the blocks' defaults, obstacle slots unused, zeros elsewhere: the self-test always has one
@@ -273,8 +277,9 @@ def _write_folder(fp: FinalProblem, folder: Path, funcs: Dict, instances: Sequen
     t = time.perf_counter()
     # two files: the cost and dynamics kernels (what a change of weights touches), and the
     # kernels of the constraint sets with a bounding box (cset<j>_*), compiled apart
-    units = {f"{fp.name}_kernels": [f for k, f in funcs.items() if not k.startswith("cset")],
-             f"{fp.name}_cset_kernels": [f for k, f in funcs.items() if k.startswith("cset")]}
+    units = {f"{fp.name}_kernels": [f for k, f in funcs.items() if not k.startswith(("cset", "gn_"))],
+             f"{fp.name}_cset_kernels": [f for k, f in funcs.items() if k.startswith("cset")],
+             f"{fp.name}_gn_kernels": [f for k, f in funcs.items() if k.startswith("gn_")]}
     kernel_texts: Dict[str, str] = {}
     with tempfile.TemporaryDirectory(prefix="codegen-kernels-") as tmp:
         # generated aside, then written only where it changed: make recompiles only that
@@ -332,9 +337,7 @@ def _write_folder(fp: FinalProblem, folder: Path, funcs: Dict, instances: Sequen
         nh_stage=fp.nh_stage, nh=nh, ngroups=len(fp.group_names), groups=fp.group_names,
         ny=nh if s.outer_method == "alm" else 0,
         blocks=fp.blocks, x0_offset=fp.x0_offset, uprev_offset=fp.uprev_offset,
-        s=_CSettings(s), setting_macros=setting_macros(s), setting_fields=[
-            {"field": x.c_field, "macro": x.macro} for x in abi.SETTINGS if x.c_field],
-        group_arrays=abi.GROUP_ARRAYS, work_doubles=work, casadi_w=casadi_w, casadi_iw=casadi_iw, sz_arg=sz_arg, sz_res=sz_res,
+        **_contract_context(s), work_doubles=work, casadi_w=casadi_w, casadi_iw=casadi_iw, sz_arg=sz_arg, sz_res=sz_res,
         soft_sets=any(c["soft"] for c in csets),
         lower=[c_float(v) for v in fp.lower * fp.N], upper=[c_float(v) for v in fp.upper * fp.N],
         guess=[c_float(v) for v in fp.initial_guess * fp.N],
@@ -366,6 +369,7 @@ def _write_folder(fp: FinalProblem, folder: Path, funcs: Dict, instances: Sequen
         decl, stmt = c["set"].c_project(f"u + {idx[0]}" if contiguous else "t", len(idx), f"{fp.name}_set{j}")
         sets_ctx.append({"inputs": idx, "contiguous": contiguous, "decl": decl, "stmt": stmt})
     ctx.update(input_sets=sets_ctx, set_inputs=[i for c in fp.input_sets for i in c["inputs"]])
+    ctx.update(_direction_context(fp, tables))
     ctx.update(kern=kern, kernel_tables=tables, nst=fp.nst, st_gather=fp.st_gather, st_stride=fp.st_stride)
     env = _env()
     outputs = {"solver.h.j2": f"{fp.name}_solver.h", "solver.c.j2": f"{fp.name}_solver.c",
@@ -387,6 +391,23 @@ def _write_folder(fp: FinalProblem, folder: Path, funcs: Dict, instances: Sequen
     log.step("rendered glue, Makefile and manifest", t)
 
 
+def _direction_context(fp: FinalProblem, tables: List[Dict[str, Any]]) -> Dict[str, Any]:
+    """The Gauss-Newton direction's part of the template context (``gn`` None without it): how
+    stage k's kernel of each of its families is called; per-stage tables go into ``tables``."""
+    gp = getattr(fp, "direction_plan", None)
+    if gp is None:
+        return {"gn": None, "gkern": {}}
+    gkern = {}
+    for fam, (variants, of) in gp.families.items():
+        if len(variants) == 1:
+            gkern[fam] = f"{fp.name}_{fam}"
+        else:
+            gkern[fam] = f"{fp.name}_{fam}_tab[k]"
+            tables.append({"family": fam, "names": [f"{fp.name}_{fam}_v{m}" for m in of]})
+    return {"gn": {"aug": gp.aug, "nxi": gp.nxi, "nv": gp.nv, "ns": fp.nx + 2 * fp.nu, "exact": gp.exact},
+            "gkern": gkern}
+
+
 def write_if_changed(path: Path, data: Union[str, bytes]) -> bool:
     """Write ``data`` to ``path`` unless the file already holds it; True when written.
 
@@ -403,6 +424,14 @@ def write_if_changed(path: Path, data: Union[str, bytes]) -> bool:
     tmp.write_bytes(raw)
     os.replace(tmp, path)
     return True
+
+
+def _contract_context(s: Any) -> Dict[str, Any]:
+    """The template context from codegen/abi.py's tables: the settings (as C text), their header
+    macros and mpc_settings fields, the group arrays."""
+    return {"s": _CSettings(s), "setting_macros": setting_macros(s),
+            "setting_fields": [{"field": x.c_field, "macro": x.macro} for x in abi.SETTINGS if x.c_field],
+            "group_arrays": abi.GROUP_ARRAYS}
 
 
 def setting_macros(s: Any) -> List[Dict[str, str]]:

@@ -71,6 +71,7 @@ int mpc_settings_check(const mpc_settings *settings)
     if (!(settings->grow_all_groups >= 0 && settings->grow_all_groups <= 1)) return MPC_ERR_SETTINGS;
     if (!(settings->max_inner_iterations >= 1)) return MPC_ERR_SETTINGS;
     if (!(settings->lbfgs_memory >= 1)) return MPC_ERR_SETTINGS;
+    if (!(settings->direction >= 0 && settings->direction <= 1)) return MPC_ERR_SETTINGS;
     if (!(isfinite(settings->time_budget_ms) && settings->time_budget_ms >= 0.0)) return MPC_ERR_SETTINGS;
     if (!(settings->use_multipliers >= 0 && settings->use_multipliers <= 1)) return MPC_ERR_SETTINGS;
     return MPC_OK;

@@ -12,7 +12,7 @@ import subprocess
 
 import pytest
 
-from codegen import abi
+from codegen import abi, abi_c
 from codegen.binding import _Info, _Settings, _View, _check_setting
 from codegen.errors import ProblemError, SolverError
 from codegen.settings import NLP_DEFAULTS, SolverSettings, setting_names
@@ -21,8 +21,8 @@ WIRE = [s.wire for s in sorted(abi.Status, key=lambda s: s.code)]
 
 
 def test_generated_blocks_are_current():
-    assert all((abi.REPO / f).is_file() for f in abi.GENERATED)  # none skipped in a checkout
-    assert abi.stale_files() == [], "run: python -m codegen abi --write"
+    assert all((abi_c.REPO / f).is_file() for f in abi_c.GENERATED)  # none skipped in a checkout
+    assert abi_c.stale_files() == [], "run: python -m codegen abi --write"
 
 
 def test_codes_are_dense_and_unique():
@@ -223,22 +223,22 @@ def test_one_entry_reaches_every_generated_copy(monkeypatch):
     """A setting and an info field added to the tables reach the C blocks, the ctypes fields and
     the manifest's description with no other edit; every status reaches the C name table, the
     clients' tables and the status count."""
-    extra = abi.Setting("direction", "choice", "lbfgs", "inner direction", choices=(("lbfgs", 0), ("gauss_newton", 1)),
-                        c_field="direction", c_doc="0: L-BFGS; 1: Gauss-Newton", macro="DIRECTION", runtime=True)
+    extra = abi.Setting("step_rule", "choice", "fbe", "line search", choices=(("fbe", 0), ("armijo", 1)),
+                        c_field="step_rule", c_doc="0: FBE; 1: Armijo", macro="STEP_RULE", runtime=True)
     monkeypatch.setattr(abi, "SETTINGS", abi.SETTINGS + (extra,))
     monkeypatch.setattr(abi, "INFO_FIELDS", abi.INFO_FIELDS + (abi.Field("num_backtracks", "int", "halvings"),))
-    assert "    int direction;" in abi.render_settings()
-    assert "if (!(settings->direction >= 0 && settings->direction <= 1)) return MPC_ERR_SETTINGS;" in abi.render_tables()
-    assert ("direction", C.c_int) in abi.ctypes_fields(abi.settings_fields())
-    assert "    int num_backtracks;" in abi.render_types()
+    assert "    int step_rule;" in abi_c.render_settings()
+    assert "if (!(settings->step_rule >= 0 && settings->step_rule <= 1)) return MPC_ERR_SETTINGS;" in abi_c.render_tables()
+    assert ("step_rule", C.c_int) in abi.ctypes_fields(abi.settings_fields())
+    assert "    int num_backtracks;" in abi_c.render_types()
     assert abi.ctypes_fields(abi.INFO_FIELDS)[-1] == ("num_backtracks", C.c_int)
     d = abi.describe()
-    assert d["settings"][-1]["choices"] == {"lbfgs": 0, "gauss_newton": 1} and d["info"][-1]["name"] == "num_backtracks"
-    assert extra.check("gauss_newton") == "gauss_newton" and extra.c_value("gauss_newton") == 1
-    with pytest.raises(ValueError, match="expected 'lbfgs' or 'gauss_newton'"):
-        extra.check("newton")
+    assert d["settings"][-1]["choices"] == {"fbe": 0, "armijo": 1} and d["info"][-1]["name"] == "num_backtracks"
+    assert extra.check("armijo") == "armijo" and extra.c_value("armijo") == 1
+    with pytest.raises(ValueError, match="expected 'fbe' or 'armijo'"):
+        extra.check("wolfe")
     n = len(abi.Status)
-    for render in (abi.render_go, abi.render_rust, abi.render_c_client, abi.render_tables):
+    for render in (abi_c.render_go, abi_c.render_rust, abi_c.render_c_client, abi_c.render_tables):
         assert all(s.wire in render() for s in abi.Status)
-    assert f"const ALL: [ExitStatus; {n}]" in abi.render_rust()
-    assert f"#define MPC_STATUS_COUNT {n} " in abi.render_types()
+    assert f"const ALL: [ExitStatus; {n}]" in abi_c.render_rust()
+    assert f"#define MPC_STATUS_COUNT {n} " in abi_c.render_types()
