@@ -391,11 +391,17 @@ SETTINGS: Tuple[Setting, ...] = (
     Setting("scaling", "choice", "none",
             "\"gradient\": at the start of a solve each constraint entry is scaled to a unit gradient "
             "(c_i = 1 / ||grad h_i(z0)||_inf, clamped to [1e-6, 1e6]; one evaluation per entry, for NLPs and "
-            "small problems); results, violations and multipliers stay in the user's units. \"none\".",
-            choices=(("none", 0), ("gradient", 1)), c_field="scale_constraints", macro="SCALE_CONSTRAINTS",
+            "small problems); results, violations and multipliers stay in the user's units. \"variables\": the "
+            "decision variables are scaled by the start's magnitude, z = d z~ with d_i = max(1, |z0_i|), when the "
+            "decision set is a box (exact: a box stays a box; with any other set the variables are not scaled); "
+            "the answer is in the user's units, the reported stationarity in the scaled variables. \"all\": both. "
+            "\"none\".",
+            choices=(("none", 0), ("gradient", 1), ("variables", 2), ("all", 3)), c_field="scale_constraints",
+            macro="SCALE_CONSTRAINTS",
             c_doc="1: each constraint entry scaled to a unit gradient at the start (c_i = 1 / ||grad h_i(z0)||_inf "
                   "in [1e-6, 1e6]; nh more evaluations), its weight q c_i^2; results stay in the user's units. "
-                  "0: none"),
+                  "0: none. | 2: the variables scaled, z = d z~ with d_i = max(1, |z0_i|), when Z is a box "
+                  "(project == NULL); the answer in the user's units"),
     _real("penalty_factor", 4.0, "q <- penalty_factor * q between outer iterations, for the groups still violated.",
           "q <- factor * q between outer iterations (> 1)", low=1.0, runtime=True,
           range_words="expected a number > 1 (the penalty must grow)"),
@@ -425,7 +431,8 @@ SETTINGS: Tuple[Setting, ...] = (
             "warm-started) or \"gauss-newton\" (a second-order step of the inner problem on the inputs the "
             "projection leaves free, by a Riccati recursion over the stages; for an Nlp the exact Newton step; "
             "L-BFGS where it fails; fewer iterations on cold starts, each costlier). \"gauss-newton\" generates "
-            "its kernels; such a solver can switch to \"lbfgs\" at run time (set_settings).",
+            "its kernels; such a solver can switch to \"lbfgs\" at run time (set_settings). With "
+            "scaling=\"variables\" or \"all\" the step is L-BFGS's (a Newton-type step needs no such scaling).",
             choices=(("lbfgs", 0), ("gauss-newton", 1)), c_field="direction", c_enum="MPC_DIRECTION",
             macro="DIRECTION", runtime=True,
             c_doc="MPC_DIRECTION_LBFGS, or MPC_DIRECTION_GAUSS_NEWTON: the problem's direction callback first, "
@@ -475,6 +482,8 @@ WORKSPACE: Tuple[Tuple[str, str], ...] = (
     *((n, "nz") for n in ("z", "grad", "zbar", "fpr", "d", "zt", "gradt", "zbart", "best", "zold", "fprold")),
     ("S", "mem * nz"), ("Y", "mem * nz"), ("rho", "mem"), ("alpha", "mem"),
     *((n, "nh") for n in ("h", "ht", "hbar", "hbest", "w", "s", "ynew", "c2")),
+    ("vsd", "nz"), ("vs.x", "nz"),  # the variable scaling: its diagonal, the user's point
+    ("lo", "nz"), ("up", "nz"),     # ... and the scaled box, after the carving (taken only when scaling)
 )
 
 

@@ -92,6 +92,8 @@ def test_workspace_carving_follows_the_layout():
     body = text[text.index("int mpc_solve("):]
     carved = [(m.group(1).replace("st.", ""), m.group(2).replace("(long)", "").strip())
               for m in re.finditer(r"([\w.]+) = base; base \+= ([^;]+);", body)]
+    if "double *lo = base, *up = base + nz;" in body:  # the scaled box, taken after the carving
+        carved += [("lo", "nz"), ("up", "nz")]
     assert carved == list(abi.WORKSPACE)
 
 
