@@ -29,6 +29,30 @@ long mpc_riccati_work_doubles(int N, int nx, int nu)
     return MPC_RICCATI_WORK_DOUBLES(N, nx, nu);
 }
 
+/* C = X Y: X m x k, Y k x n, C m x n (column-major, leading dimensions the row counts). */
+static void mul(double *C, const double *X, const double *Y, int m, int k, int n)
+{
+    int i, j, a;
+    for (j = 0; j < n; ++j)
+        for (i = 0; i < m; ++i) {
+            double v = 0.0;
+            for (a = 0; a < k; ++a) v += X[i + (size_t)a * m] * Y[a + (size_t)j * k];
+            C[i + (size_t)j * m] = v;
+        }
+}
+
+/* C = C0 + X' Y: X k x m, Y k x n, C and C0 m x n. */
+static void add_tmul(double *C, const double *C0, const double *X, const double *Y, int m, int k, int n)
+{
+    int i, j, a;
+    for (j = 0; j < n; ++j)
+        for (i = 0; i < m; ++i) {
+            double v = C0[i + (size_t)j * m];
+            for (a = 0; a < k; ++a) v += X[a + (size_t)i * k] * Y[a + (size_t)j * k];
+            C[i + (size_t)j * m] = v;
+        }
+}
+
 int mpc_cholesky(double *M, int n, int ld)
 {
     int i, j, l;
@@ -124,48 +148,14 @@ int mpc_riccati_solve(const mpc_riccati_data *d, double reg, double *u, double *
         const double *uf = d->ufix ? d->ufix + (size_t)k * nu : NULL;
         double *K = Kall + (size_t)k * nu * nx, *kk = kall + (size_t)k * nu;
         int nf = 0;
-        /* PA = P A, PB = P B */
-        for (j = 0; j < nx; ++j)
-            for (i = 0; i < nx; ++i) {
-                double v = 0.0;
-                for (a = 0; a < nx; ++a) v += P[i + (size_t)a * nx] * A[a + (size_t)j * nx];
-                PA[i + (size_t)j * nx] = v;
-            }
-        for (j = 0; j < nu; ++j)
-            for (i = 0; i < nx; ++i) {
-                double v = 0.0;
-                for (a = 0; a < nx; ++a) v += P[i + (size_t)a * nx] * B[a + (size_t)j * nx];
-                PB[i + (size_t)j * nx] = v;
-            }
-        /* Qxx = Q + A'PA, Qux = S + B'PA, Quu = R + B'PB, qx = q + A'p, qu = r + B'p */
-        for (j = 0; j < nx; ++j)
-            for (i = 0; i < nx; ++i) {
-                double v = Q[i + (size_t)j * nx];
-                for (a = 0; a < nx; ++a) v += A[a + (size_t)i * nx] * PA[a + (size_t)j * nx];
-                Qxx[i + (size_t)j * nx] = v;
-            }
-        for (j = 0; j < nx; ++j)
-            for (i = 0; i < nu; ++i) {
-                double v = S[i + (size_t)j * nu];
-                for (a = 0; a < nx; ++a) v += B[a + (size_t)i * nx] * PA[a + (size_t)j * nx];
-                Qux[i + (size_t)j * nu] = v;
-            }
-        for (j = 0; j < nu; ++j)
-            for (i = 0; i < nu; ++i) {
-                double v = R[i + (size_t)j * nu];
-                for (a = 0; a < nx; ++a) v += B[a + (size_t)i * nx] * PB[a + (size_t)j * nx];
-                Quu[i + (size_t)j * nu] = v;
-            }
-        for (i = 0; i < nx; ++i) {
-            double v = q[i];
-            for (a = 0; a < nx; ++a) v += A[a + (size_t)i * nx] * p[a];
-            qx[i] = v;
-        }
-        for (i = 0; i < nu; ++i) {
-            double v = r[i];
-            for (a = 0; a < nx; ++a) v += B[a + (size_t)i * nx] * p[a];
-            qu[i] = v;
-        }
+        /* PA = P A, PB = P B; Qxx = Q + A'PA, Qux = S + B'PA, Quu = R + B'PB, qx = q + A'p, qu = r + B'p */
+        mul(PA, P, A, nx, nx, nx);
+        mul(PB, P, B, nx, nx, nu);
+        add_tmul(Qxx, Q, A, PA, nx, nx, nx);
+        add_tmul(Qux, S, B, PA, nu, nx, nx);
+        add_tmul(Quu, R, B, PB, nu, nx, nu);
+        add_tmul(qx, q, A, p, nx, nx, 1);
+        add_tmul(qu, r, B, p, nu, nx, 1);
         /* the free inputs: Quu_FF + reg I factored; X = [Qux_F, qu_F + Quu_FC u_C] */
         for (i = 0; i < nu; ++i)
             if (!fx || !fx[i]) {
@@ -203,17 +193,8 @@ int mpc_riccati_solve(const mpc_riccati_data *d, double reg, double *u, double *
             if (!isfinite(kk[i])) return MPC_RICCATI_NOT_PD;
         if (nx == 0) continue;
         /* Z = Quu K, zk = Quu k */
-        for (j = 0; j < nx; ++j)
-            for (i = 0; i < nu; ++i) {
-                double v = 0.0;
-                for (a = 0; a < nu; ++a) v += Quu[i + (size_t)a * nu] * K[a + (size_t)j * nu];
-                Z[i + (size_t)j * nu] = v;
-            }
-        for (i = 0; i < nu; ++i) {
-            double v = 0.0;
-            for (a = 0; a < nu; ++a) v += Quu[i + (size_t)a * nu] * kk[a];
-            zk[i] = v;
-        }
+        mul(Z, Quu, K, nu, nu, nx);
+        mul(zk, Quu, kk, nu, nu, 1);
         /* P = Qxx + K'Qux + Qux'K + K'Z (symmetrised), p = qx + K'qu + Qux'k + K'zk */
         for (j = 0; j < nx; ++j)
             for (i = 0; i < nx; ++i) {
