@@ -97,8 +97,6 @@ typedef struct {
     double start_cost;        /* J there (z0) */
     double start_gmax;        /* ||grad psi||_inf there */
     int use_direction;        /* 1: the problem's direction callback before L-BFGS */
-    int n_dir;                /* direction callbacks made */
-    int n_dir_failed;         /* of them, without a direction */
     double lm;                /* the direction's regularisation, relative to its model's scale (Levenberg-Marquardt) */
 } panoc_state;
 
@@ -174,6 +172,12 @@ static double fb_step(const panoc_state *st, const double *z, const double *g,
         }
     }
     return sqrt(n2);
+}
+
+/* The direction's regularisation raised: floor below it, else factor times lm, at most 1e6. */
+static double lm_raise(double lm, double factor, double floor)
+{
+    return lm < floor ? floor : (lm * factor > 1e6 ? 1e6 : lm * factor);
 }
 
 /* x <- Pi_Z(x): the problem's projection, or the box. */
@@ -442,13 +446,10 @@ static mpc_status panoc_inner(panoc_state *st, double tol, int max_iter, double 
             if (k > 0) lbfgs_update(st);
             if (st->use_direction) {
                 /* the problem's second-order step; L-BFGS where it has none */
-                st->n_dir++;
                 have_d = st->prob->direction(st->prob->ctx, st->z, st->w, st->s, st->h, st->grad, st->zbar,
                                              st->gamma, st->lm, st->d) == MPC_EVAL_OK && all_finite(st->d, n);
                 dir_used = have_d;
-                if (!have_d) {
-                    st->n_dir_failed++;
-                } else {
+                if (have_d) {
                     /*
                      * The step's point projected onto Z: the model knows nothing of the
                      * bounds of the inputs it leaves free, and a point outside Z costs the
@@ -527,7 +528,7 @@ static mpc_status panoc_inner(panoc_state *st, double tol, int max_iter, double 
                     if (dir_used) {
                         /* the model's trust: a full step accepted loosens it, a short one tightens */
                         if (m == 0) st->lm = st->lm < 1e-10 ? 0.0 : st->lm * 0.1;
-                        else if (m > 2) st->lm = st->lm < 1e-8 ? 1e-8 : (st->lm > 1e5 ? 1e6 : st->lm * 10.0);
+                        else if (m > 2) st->lm = lm_raise(st->lm, 10.0, 1e-8);
                     }
                     break;
                 }
@@ -535,7 +536,7 @@ static mpc_status panoc_inner(panoc_state *st, double tol, int max_iter, double 
             }
         }
         if (!accepted) {
-            if (st->use_direction) st->lm = st->lm < 1e-6 ? 1e-6 : (st->lm > 1e4 ? 1e6 : st->lm * 100.0);
+            if (st->use_direction) st->lm = lm_raise(st->lm, 100.0, 1e-6);
             /*
              * The safe step: z <- zbar (the first iteration, or a failed line
              * search). Where the gradient at zbar is not finite, the step is
@@ -855,7 +856,6 @@ int mpc_solve(const mpc_problem *prob, const mpc_settings *set,
     st.start_seen = 0;
     st.start_cost = st.start_gmax = 0.0;
     st.use_direction = set->direction == MPC_DIRECTION_GAUSS_NEWTON && prob->direction != NULL;
-    st.n_dir = st.n_dir_failed = 0;
     st.lm = 0.0;
 
     /* project the initial guess onto Z */
