@@ -383,10 +383,11 @@ SETTINGS: Tuple[Setting, ...] = (
     Setting("initial_penalty_rule", "choice", "fixed",
             "\"fixed\": every group starts at initial_penalty; \"auto\": each group's first q from the cost "
             "and violation at the start (Birgin-Martinez, as ALGENCAN and alpaqa): q_g = clamp(5 max(1, "
-            "|J(z0)|) / max(1, 0.5 ||G_g(z0)||^2), 1e-8, 1e8). A q given to a solve wins.",
+            "|J(z0)|) / max(1, 0.5 ||G_g(z0)||^2), 1e-8, 10) (capped: a larger first penalty pins the first "
+            "inner problem to the feasible point nearest the start). A q given to a solve wins.",
             nlp_default="auto", choices=(("fixed", 0), ("auto", 1)), c_field="auto_penalty", macro="AUTO_PENALTY",
             c_doc="1: each group's first q from the start (Birgin-Martinez): clamp(5 max(1, |J(z0)|) / max(1, "
-                  "0.5 ||G_g(z0)||^2), 1e-8, 1e8), times group_penalty_scale; a q0 given to the solve wins. "
+                  "0.5 ||G_g(z0)||^2), 1e-8, 10), times group_penalty_scale; a q0 given to the solve wins. "
                   "0: initial_penalty"),
     Setting("scaling", "choice", "none",
             "\"gradient\": at the start of a solve each constraint entry is scaled to a unit gradient "

@@ -33,6 +33,7 @@
 #define PANOC_RUNOFF_Z 1e15         /* |z|_inf beyond this: the iterates ran off (MPC_NOT_CONVERGED_DIVERGED) */
 #define PANOC_RUNOFF_COST -1e20     /* J below this: the cost ran off */
 #define MPC_SCALE_GRAD_MAX 100.0    /* gradient-based scaling: factor min(1, this / ||grad||_inf) (IPOPT's) */
+#define MPC_AUTO_PENALTY_MAX 10.0   /* initial_penalty_rule "auto": the first q at most this */
 #define MPC_KKT_LOOSE 10.0          /* the gamma-scaled stop: unit-step stationarity and complementarity within 10 sqrt(tol) */
 #define MPC_MULTIPLIER_MAX 1e20     /* multipliers are clipped to [-this, this] (ALGENCAN's safeguard) */
 #define LBFGS_SY_EPS 1e-10          /* reject a pair when s'y <= eps s's (its curvature, scale-free) */
@@ -950,8 +951,11 @@ int mpc_solve(const mpc_problem *prob, const mpc_settings *set,
     }
     /* The test: see kkt_miss. */
     if (set->auto_penalty && !q0 && nh > 0) {
-        /* q_g = clamp(5 max(1, |J(z0)|) / max(1, 0.5 ||G_g(z0)||^2), 1e-8, 1e8): the rule of
-           ALGENCAN and alpaqa (rho0 = 2 q_g, their penalty carrying a factor 1/2) */
+        /* q_g = clamp(5 max(1, |J(z0)|) / max(1, 0.5 ||G_g(z0)||^2), 1e-8, 10): the rule of
+           ALGENCAN and alpaqa (rho0 = 2 q_g, their penalty carrying a factor 1/2), capped at 10: a
+           first penalty far above the cost's own curvature pins the first inner problem to the
+           feasible point nearest the start, another KKT point than the one the cost leads to
+           (HS015, HS016 from the book's starts: q = 909 and 292 without the cap) */
         double num = 5.0 * (fabs(cost0) > 1.0 ? fabs(cost0) : 1.0);
         for (g = 0; g < prob->ngroups; ++g) gn[g] = 0.0;
         for (i = 0; i < nh; ++i) {
@@ -964,7 +968,7 @@ int mpc_solve(const mpc_problem *prob, const mpc_settings *set,
             double den = 0.5 * gn[g], qg;
             qg = num / (den > 1.0 ? den : 1.0);
             if (!(qg >= 1e-8)) qg = 1e-8;
-            if (qg > 1e8) qg = 1e8;
+            if (qg > MPC_AUTO_PENALTY_MAX) qg = MPC_AUTO_PENALTY_MAX;
             q[g] = qg * (set->group_penalty_scale ? set->group_penalty_scale[g] : 1.0);
             gn[g] = 0.0;
         }

@@ -92,7 +92,7 @@ typedef struct {
     double constraint_tolerance;    /* outer stop: every group's largest violation (own units) below this */
     double initial_penalty;         /* q of the first outer iteration */
     int auto_penalty;               /* 1: each group's first q from the start (Birgin-Martinez): clamp(5 max(1,
-                                       |J(z0)|) / max(1, 0.5 ||G_g(z0)||^2), 1e-8, 1e8), times
+                                       |J(z0)|) / max(1, 0.5 ||G_g(z0)||^2), 1e-8, 10), times
                                        group_penalty_scale; a q0 given to the solve wins. 0: initial_penalty */
     int scale_constraints;          /* 1: each constraint entry scaled to a unit gradient at the start (c_i = 1 /
                                        ||grad h_i(z0)||_inf in [1e-6, 1e6]; nh more evaluations), its weight q

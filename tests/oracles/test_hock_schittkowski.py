@@ -58,15 +58,14 @@ TODAY = {
     "false_converged:gamma_stop": {"hs011", "hs018", "hs027", "hs038", "hs042", "hs050", "hs053", "hs065",
                                    "hs071", "hs081", "hs095", "hs100", "hs106", "hs113", "hs118"},
     "false_converged:gamma_stop_accuracy": {"hs018", "hs038", "hs095", "hs100"},
-    # not solved with the accuracy settings: other KKT points than IPOPT's (hs015 at 360.38, hs016
-    # at 23.14: IPOPT from there does not lower them); out of iterations (hs066, hs116, and the badly
-    # scaled hs106, which needs the variables scaled, not only the constraints); hs014 ends Converged
-    # 1.1e-6 below f* with a violation of 7.9e-7, inside the 1e-6 constraint tolerance
-    "solved:accuracy": {"hs014", "hs015", "hs016", "hs066", "hs106", "hs116"},
+    # not solved with the accuracy settings: out of iterations (hs066, hs116, and the badly scaled
+    # hs106, which needs the variables scaled, not only the constraints); hs014 ends Converged 1.1e-6
+    # below f* with a violation of 7.9e-7, inside the 1e-6 constraint tolerance
+    "solved:accuracy": {"hs014", "hs066", "hs106", "hs116"},
 }
-#: solved counts reached today (56 of 62 in both runs): floors that a regression breaks
-FLOOR_ACCURACY = 56
-FLOOR_DEFAULT_NO_BUDGET = 56
+#: solved counts reached today (58 of 62 in both runs): floors that a regression breaks
+FLOOR_ACCURACY = 58
+FLOOR_DEFAULT_NO_BUDGET = 58
 
 #: IPOPT from the published start stops at another local minimum than f* (checked below)
 IPOPT_LOCAL = {"hs002": 4.941229, "hs044": -13.0, "hs108": -0.6749814}
