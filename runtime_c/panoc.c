@@ -622,6 +622,10 @@ static int group_violation(const mpc_problem *p, const double *z, const double *
  *                     (y+ - y) / (2 w) is its change)
  *   gain            = <grad L, z - Pi_Z(z - gamma grad L)> (one step of the solver's length)
  *   gmax            = ||grad L||_inf (the gradient's own scale at the answer)
+ *   fcost           = sum_i |y_i| viol_i, the first-order cost of the violation left
+ *                     (what the cost would rise by, to first order, to meet the
+ *                     constraints exactly: an answer that is below the optimum by
+ *                     more than the tolerance because it violates is not a KKT point)
  * Returns 0 when the gradient is not finite there. Uses zt, gradt, zbart, ht.
  */
 static void project_step(const panoc_state *st, const double *z, const double *g, double t, double *out)
@@ -639,10 +643,11 @@ static void project_step(const panoc_state *st, const double *z, const double *g
     }
 }
 
-static int kkt_measures(panoc_state *st, double *stat, double *comp, double *gain, double *gmax)
+static int kkt_measures(panoc_state *st, double *stat, double *comp, double *gain, double *gmax,
+                        double *fcost)
 {
     const mpc_problem *p = st->prob;
-    double psi, cost, r = 0.0, c = 0.0, dg = 0.0, gm = 0.0;
+    double psi, cost, r = 0.0, c = 0.0, dg = 0.0, gm = 0.0, fc = 0.0;
     int i;
     memcpy(st->zt, st->best, sizeof(double) * (size_t)st->nz);
     if (!eval_grad(st, st->zt, &psi, &cost, st->ht, st->gradt)) return 0;
@@ -659,14 +664,19 @@ static int kkt_measures(panoc_state *st, double *stat, double *comp, double *gai
     *gain = dg;
     for (i = 0; i < st->nh; ++i) {
         double v = st->ht[i] + st->s[i], y, m;
-        if (p->is_eq[i]) continue;
+        if (p->is_eq[i]) {
+            fc += fabs(2.0 * st->w[i] * v * st->ht[i]);
+            continue;
+        }
         y = v > 0.0 ? v : 0.0; /* y_i / (2 w_i): the multiplier in the constraint's units */
         m = y < -st->ht[i] ? y : -st->ht[i];
         if (fabs(m) > c) c = fabs(m);
+        if (st->ht[i] > 0.0) fc += 2.0 * st->w[i] * y * st->ht[i];
     }
     *stat = r;
     *comp = c;
-    return isfinite(r) && isfinite(c);
+    *fcost = fc;
+    return isfinite(r) && isfinite(c) && isfinite(fc);
 }
 
 /*
@@ -753,14 +763,17 @@ static int vs_violation(void *ctx, const double *z, const double *h, double *gro
  * the answer, min(1, 100 / ||grad L||_inf), where that is larger: a start far off (a huge gradient
  * there, as a car's cold start off its track, or a penalised gradient at an infeasible start) does
  * not loosen the test at an answer whose own gradient is small.
- *  - residual stops: sf stat <= tol and complementarity <= ctol;
+ *  - residual stops: sf stat <= tol, complementarity <= ctol, and (with multipliers) the
+ *    violation's first-order cost sum |y_i| viol_i <= tol max(1, |J|) (HS014 ended 1.1e-6 below f* with a violation of
+ *    7.9e-7 inside a tolerance of 1e-6: the next outer iteration, its multipliers updated, meets
+ *    the constraints closer);
  *  - the gamma-scaled stop (OpEn's): the gain of one more step of the solver's length,
  *    sf gain <= tol cs with cs = max(1, sf min(|J(z0)|, |J|)) (the smaller of the start's and the
  *    answer's cost); and, since a short step makes that gain small anywhere, the unit-step
  *    stationarity sf stat <= 10 sqrt(tol) cs and complementarity <= 10 sqrt(ctol).
  */
 static double kkt_miss(int gamma_stop, double sf, double J0, double J, double tol, double ctol,
-                       double stat, double comp, double gain, double gmax)
+                       double stat, double comp, double gain, double gmax, double fcost)
 {
     double sa = gmax > MPC_SCALE_GRAD_MAX ? MPC_SCALE_GRAD_MAX / gmax : 1.0, m, b, c;
     if (sa > sf) sf = sa;
@@ -776,7 +789,8 @@ static double kkt_miss(int gamma_stop, double sf, double J0, double J, double to
     b = sf * stat / tol;
     c = comp > 0.0 ? comp / ctol : 0.0;
     m = b > c ? b : c;
-    return m;
+    c = fcost / (tol * (fabs(J) > 1.0 ? fabs(J) : 1.0));
+    return m > c ? m : c;
 }
 
 int mpc_solve(const mpc_problem *prob, const mpc_settings *set,
@@ -796,7 +810,7 @@ int mpc_solve(const mpc_problem *prob, const mpc_settings *set,
     int has_entries[MPC_MAX_GROUPS];
     int nz, nh, mem, outer, i, g, total_inner = 0, viol_ok = 0, kkt_ok = 0, kkt_taken = 0;
     double cost_scale = 1.0, kkt_tol, comp_tol, inner_tol, stat = HUGE_VAL, comp = HUGE_VAL, gain = HUGE_VAL, cost0 = 0.0;
-    double gmax = HUGE_VAL, miss = HUGE_VAL;
+    double gmax = HUGE_VAL, miss = HUGE_VAL, fcost = HUGE_VAL;
     mpc_status status = MPC_NOT_CONVERGED_ITERATIONS;
 
     if (!prob || !set || !z || !work || !info) return MPC_ERR_NULL_ARGUMENT;
@@ -1026,9 +1040,12 @@ int mpc_solve(const mpc_problem *prob, const mpc_settings *set,
          * when everything else holds (one gradient evaluation).
          */
         if (met && inner == MPC_CONVERGED) {
-            kkt_taken = kkt_measures(&st, &stat, &comp, &gain, &gmax);
+            kkt_taken = kkt_measures(&st, &stat, &comp, &gain, &gmax, &fcost);
             miss = kkt_taken ? kkt_miss(set->scaled_residual == 1, cost_scale, cost0, st.cost_best, kkt_tol, comp_tol,
-                                        stat, comp, gain, gmax) : HUGE_VAL;
+                                        stat, comp, gain, gmax,
+                                        /* (the pure penalty's violation shrinks only as q grows:
+                                           its answer is the penalty's by design) */
+                                        (set->use_multipliers && y) ? fcost : 0.0) : HUGE_VAL;
             kkt_ok = kkt_taken && miss <= 1.0;
         } else {
             kkt_taken = 0;
@@ -1121,7 +1138,7 @@ int mpc_solve(const mpc_problem *prob, const mpc_settings *set,
         status = MPC_NOT_FINITE_COMPUTATION;
     }
     /* the measures of the answer returned (taken now when the loop ended without them) */
-    if (!kkt_taken && !kkt_measures(&st, &stat, &comp, &gain, &gmax)) stat = comp = gain = HUGE_VAL;
+    if (!kkt_taken && !kkt_measures(&st, &stat, &comp, &gain, &gmax, &fcost)) stat = comp = gain = HUGE_VAL;
     info->stationarity = stat;
     info->complementarity = comp;
     info->max_violation = 0.0;

@@ -59,13 +59,12 @@ TODAY = {
                                    "hs071", "hs081", "hs095", "hs100", "hs106", "hs113", "hs118"},
     "false_converged:gamma_stop_accuracy": {"hs018", "hs038", "hs095", "hs100"},
     # not solved with the accuracy settings: out of iterations (hs066, hs116, and the badly scaled
-    # hs106, which needs the variables scaled, not only the constraints); hs014 ends Converged 1.1e-6
-    # below f* with a violation of 7.9e-7, inside the 1e-6 constraint tolerance
-    "solved:accuracy": {"hs014", "hs066", "hs106", "hs116"},
+    # hs106, which needs the variables scaled, not only the constraints)
+    "solved:accuracy": {"hs066", "hs106", "hs116"},
 }
-#: solved counts reached today (58 of 62 in both runs): floors that a regression breaks
-FLOOR_ACCURACY = 58
-FLOOR_DEFAULT_NO_BUDGET = 58
+#: solved counts reached today (59 of 62 in both runs): floors that a regression breaks
+FLOOR_ACCURACY = 59
+FLOOR_DEFAULT_NO_BUDGET = 59
 
 #: IPOPT from the published start stops at another local minimum than f* (checked below)
 IPOPT_LOCAL = {"hs002": 4.941229, "hs044": -13.0, "hs108": -0.6749814}
