@@ -34,7 +34,7 @@
 #define PANOC_RUNOFF_COST -1e20     /* J below this: the cost ran off */
 #define MPC_SCALE_GRAD_MAX 100.0    /* gradient-based scaling: factor min(1, this / ||grad||_inf) (IPOPT's) */
 #define MPC_AUTO_PENALTY_MAX 10.0   /* initial_penalty_rule "auto": the first q at most this */
-#define MPC_KKT_LOOSE 10.0          /* the gamma-scaled stop: unit-step stationarity and complementarity within 10 sqrt(tol) */
+#define MPC_KKT_LOOSE 10.0          /* the gamma-scaled stop: complementarity within 10 sqrt(ctol) */
 #define MPC_MULTIPLIER_MAX 1e20     /* multipliers are clipped to [-this, this] (ALGENCAN's safeguard) */
 #define LBFGS_SY_EPS 1e-10          /* reject a pair when s'y <= eps s's (its curvature, scale-free) */
 #define LBFGS_CBFGS_EPS 1e-8        /* C-BFGS: reject unless s'y/s's > eps * ||fpr|| */
@@ -408,13 +408,16 @@ static mpc_status panoc_inner(panoc_state *st, double tol, int max_iter, double 
          * Quadratic upper bound: psi(zbar) <= psi(z) - <grad, fpr>
          *   + alpha/(2 gamma) ||fpr||^2 + 1e-6 |psi(z)|; else L <- 2L, gamma <- gamma/2.
          */
-        /* (a non-finite psi(zbar) keeps halving gamma past the 10-update limit, up to L_max) */
+        /* (a non-finite psi(zbar) keeps halving gamma past the 10-update limit, up to L_max, and
+           so does a psi(zbar) above psi(z): a step that raises psi is no step (HS066's first
+           step from a feasible start, gamma from the cost's zero curvature, reached exp(100)
+           in its constraints, psi 3.6e87, and a multiplier of 1e20 the loop never unwound) */
         fpr_dot_grad = dot(st->grad, st->fpr, n);
         for (j = 0; st->L < PANOC_L_MAX; ++j) {
             double bound = st->psi - fpr_dot_grad
                 + PANOC_ALPHA / (2.0 * st->gamma) * st->nfpr * st->nfpr
                 + PANOC_QUB_SLACK * fabs(st->psi);
-            if (finite_bar && (psi_bar <= bound || j >= PANOC_MAX_L_UPDATES)) break;
+            if (finite_bar && (psi_bar <= bound || (j >= PANOC_MAX_L_UPDATES && psi_bar <= st->psi))) break;
             st->L *= 2.0;
             st->gamma *= 0.5;
             lbfgs_reset(st);
@@ -770,7 +773,11 @@ static int vs_violation(void *ctx, const double *z, const double *h, double *gro
  *  - the gamma-scaled stop (OpEn's): the gain of one more step of the solver's length,
  *    sf gain <= tol cs with cs = max(1, sf min(|J(z0)|, |J|)) (the smaller of the start's and the
  *    answer's cost); and, since a short step makes that gain small anywhere, the unit-step
- *    stationarity sf stat <= 10 sqrt(tol) cs and complementarity <= 10 sqrt(ctol).
+ *    stationarity sf stat <= sqrt(tol) cs and complementarity <= 10 sqrt(ctol). (The flagship's
+ *    answers have stat / max(1, |J|) <= 1.8e-3 at tol 1e-4 over 60 seeded instances, inside
+ *    sqrt(tol) = 1e-2; ten times that, as before, let most of the Hock-Schittkowski set's false
+ *    convergence verdicts at the flagship's tolerances through: HS053 at f = 4.12, f* = 4.09,
+ *    stat / |J| = 0.075.)
  */
 static double kkt_miss(int gamma_stop, double sf, double J0, double J, double tol, double ctol,
                        double stat, double comp, double gain, double gmax, double fcost)
@@ -781,7 +788,7 @@ static double kkt_miss(int gamma_stop, double sf, double J0, double J, double to
         double cs = sf * (fabs(J0) < fabs(J) ? fabs(J0) : fabs(J)), a;
         if (!(cs > 1.0)) cs = 1.0;
         a = sf * gain / (tol * cs);
-        b = sf * stat / (MPC_KKT_LOOSE * sqrt(tol) * cs);
+        b = sf * stat / (sqrt(tol) * cs);
         c = comp > 0.0 ? comp / (MPC_KKT_LOOSE * sqrt(ctol)) : 0.0;
         m = a > b ? a : b;
         return m > c ? m : c;

@@ -51,20 +51,22 @@ TODAY = {
     "false_converged:default": set(),
     "false_converged:default_no_budget": set(),
     "false_converged:accuracy": set(),
-    # the gamma-scaled stop tests the unit-step stationarity to half the digits (10 sqrt(tol)) relative
-    # to the cost's scale, which the flagship's answers need (up to 5 at tolerance 1e-4); IPOPT
-    # started at these answers lowers the cost by more than 1e-4 (HS044 is not among them: it was
-    # Converged at f = -4.05 at tolerance 1e-3 and 0.6% above f* with scaling="gradient")
-    "false_converged:gamma_stop": {"hs011", "hs018", "hs027", "hs038", "hs042", "hs050", "hs053", "hs065",
-                                   "hs071", "hs081", "hs095", "hs100", "hs106", "hs113", "hs118"},
-    "false_converged:gamma_stop_accuracy": {"hs018", "hs038", "hs095", "hs100"},
-    # not solved with the accuracy settings: out of iterations (hs066, hs116, and the badly scaled
-    # hs106, which needs the variables scaled, not only the constraints)
-    "solved:accuracy": {"hs066", "hs106", "hs116"},
+    # the gamma-scaled stop tests the unit-step stationarity to half the digits (sqrt(tol)) relative
+    # to the cost's scale, which the flagship's answers need (up to 1.8e-3 of |J| at tolerance 1e-4);
+    # IPOPT started at these answers lowers the cost by more than 1e-4: HS038 in Rosenbrock's valley
+    # (f = 7.88, stationarity 1.6e-3); HS010 at a point with slack held by a multiplier of 0.51 that
+    # the complementarity in the constraint's units, y / (2 q) at q = 4000, does not see (the
+    # first-order gap y |h| = 0.027 is the cost's); HS106 (in the gamma_stop_accuracy list until the
+    # automatic scaling) stays near the start's 15000 with stationarity 1.0 against a scale of 1.5e4
+    "false_converged:gamma_stop": {"hs010", "hs018", "hs038", "hs042", "hs100", "hs106", "hs118"},
+    "false_converged:gamma_stop_accuracy": {"hs038", "hs106"},
+    # not solved with the accuracy settings: out of iterations (hs116, and the badly scaled hs106,
+    # which solves with scaling="gradient" or "all")
+    "solved:accuracy": {"hs106", "hs116"},
 }
-#: solved counts reached today (59 of 62 in both runs): floors that a regression breaks
-FLOOR_ACCURACY = 59
-FLOOR_DEFAULT_NO_BUDGET = 59
+#: solved counts reached today (60 of 62 in both runs): floors that a regression breaks
+FLOOR_ACCURACY = 60
+FLOOR_DEFAULT_NO_BUDGET = 60
 
 #: IPOPT from the published start stops at another local minimum than f* (checked below)
 IPOPT_LOCAL = {"hs002": 4.941229, "hs044": -13.0, "hs108": -0.6749814}
