@@ -396,13 +396,15 @@ SETTINGS: Tuple[Setting, ...] = (
             "decision variables are scaled by the start's magnitude, z = d z~ with d_i = max(1, |z0_i|), when the "
             "decision set is a box (exact: a box stays a box; with any other set the variables are not scaled); "
             "the answer is in the user's units, the reported stationarity in the scaled variables. \"all\": both. "
-            "\"none\".",
-            choices=(("none", 0), ("gradient", 1), ("variables", 2), ("all", 3)), c_field="scale_constraints",
-            macro="SCALE_CONSTRAINTS",
+            "\"auto\" (an Nlp's default): \"gradient\" when the entries' gradient norms at the start span more "
+            "than 1e4 (largest over smallest nonzero), else none. \"none\".",
+            choices=(("none", 0), ("gradient", 1), ("variables", 2), ("all", 3), ("auto", 4)),
+            c_field="scale_constraints", macro="SCALE_CONSTRAINTS", nlp_default="auto",
             c_doc="1: each constraint entry scaled to a unit gradient at the start (c_i = 1 / ||grad h_i(z0)||_inf "
                   "in [1e-6, 1e6]; nh more evaluations), its weight q c_i^2; results stay in the user's units. "
                   "0: none. | 2: the variables scaled, z = d z~ with d_i = max(1, |z0_i|), when Z is a box "
-                  "(project == NULL); the answer in the user's units"),
+                  "(project == NULL); the answer in the user's units. | 4: as 1 when the entries' gradient norms "
+                  "at the start span more than 1e4, else none"),
     _real("penalty_factor", 4.0, "q <- penalty_factor * q between outer iterations, for the groups still violated.",
           "q <- factor * q between outer iterations (> 1)", low=1.0, runtime=True,
           range_words="expected a number > 1 (the penalty must grow)"),

@@ -64,7 +64,7 @@ int mpc_settings_check(const mpc_settings *settings)
     if (!(isfinite(settings->constraint_tolerance) && settings->constraint_tolerance > 0.0)) return MPC_ERR_SETTINGS;
     if (!(isfinite(settings->initial_penalty) && settings->initial_penalty > 0.0)) return MPC_ERR_SETTINGS;
     if (!(settings->auto_penalty >= 0 && settings->auto_penalty <= 1)) return MPC_ERR_SETTINGS;
-    if (!(settings->scale_constraints >= 0 && settings->scale_constraints <= 3)) return MPC_ERR_SETTINGS;
+    if (!(settings->scale_constraints >= 0 && settings->scale_constraints <= 4)) return MPC_ERR_SETTINGS;
     if (!(isfinite(settings->penalty_factor) && settings->penalty_factor > 1.0)) return MPC_ERR_SETTINGS;
     if (!(isfinite(settings->sufficient_decrease) && settings->sufficient_decrease >= 0.0 && settings->sufficient_decrease < 1.0)) return MPC_ERR_SETTINGS;
     if (!(settings->max_outer_iterations >= 1)) return MPC_ERR_SETTINGS;

@@ -33,6 +33,7 @@
 #define PANOC_RUNOFF_Z 1e15         /* |z|_inf beyond this: the iterates ran off (MPC_NOT_CONVERGED_DIVERGED) */
 #define PANOC_RUNOFF_COST -1e20     /* J below this: the cost ran off */
 #define MPC_SCALE_GRAD_MAX 100.0    /* gradient-based scaling: factor min(1, this / ||grad||_inf) (IPOPT's) */
+#define MPC_SCALE_SPAN 1e4          /* scaling "auto": entries scaled when their gradient norms span more than this */
 #define MPC_AUTO_PENALTY_MAX 10.0   /* initial_penalty_rule "auto": the first q at most this */
 #define MPC_KKT_LOOSE 10.0          /* the gamma-scaled stop: complementarity within 10 sqrt(ctol) */
 #define MPC_MULTIPLIER_MAX 1e20     /* multipliers are clipped to [-this, this] (ALGENCAN's safeguard) */
@@ -939,30 +940,39 @@ int mpc_solve(const mpc_problem *prob, const mpc_settings *set,
             for (i = 0; i < nz; ++i)
                 if (fabs(st.gradt[i]) > gmax) gmax = fabs(st.gradt[i]);
             cost_scale = gmax > MPC_SCALE_GRAD_MAX ? MPC_SCALE_GRAD_MAX / gmax : 1.0;
-            if (set->scale_constraints & 1) {
+            if (set->scale_constraints & 5) {
                 /*
                  * Each entry scaled to a unit gradient at the start: c_i = 1 / ||grad h_i(z0)||_inf
                  * (clamped to [1e-6, 1e6]), one evaluation per entry: with w = e_i and
                  * s_i = 1/2 - h_i the penalty's gradient is grad h_i. The scaled problem's
                  * pen(c_i h_i + s~_i) = c_i^2 pen(h_i + s~_i / c_i): its weight is q c_i^2 and
                  * everything else (h, y, the violations) stays in the user's units.
+                 * scaling "auto" (4) scales only when the entries' gradient norms span more than
+                 * MPC_SCALE_SPAN (HS106: 2e6, HS116: 4e5; at most 54 on the other HS problems,
+                 * which unit scaling does not help and on some hurts).
                  */
+                double nmin = HUGE_VAL, nmax = 0.0;
                 memcpy(st.grad, st.gradt, sizeof(double) * (size_t)nz);
                 memcpy(st.hbar, st.ht, sizeof(double) * (size_t)nh);
                 for (i = 0; i < nh; ++i) {
-                    double nrm = 0.0, c, pj, cj;
+                    double nrm = 0.0, pj, cj;
                     int j;
                     w[i] = 1.0;
                     s[i] = 0.5 - st.hbar[i];
-                    if (eval_grad(&st, st.z, &pj, &cj, st.h, st.gradt)) {
+                    if (eval_grad(&st, st.z, &pj, &cj, st.h, st.gradt))
                         for (j = 0; j < nz; ++j)
                             if (fabs(st.gradt[j] - st.grad[j]) > nrm) nrm = fabs(st.gradt[j] - st.grad[j]);
-                        c = nrm > 0.0 ? 1.0 / nrm : 1.0;
-                        if (c < 1e-6) c = 1e-6;
-                        if (c > 1e6) c = 1e6;
-                        c2[i] = c * c;
-                    }
+                    c2[i] = nrm; /* the norm for now (0: no gradient, or a failed evaluation) */
+                    if (nrm > 0.0 && nrm < nmin) nmin = nrm;
+                    if (nrm > nmax) nmax = nrm;
                     w[i] = s[i] = 0.0;
+                }
+                for (i = 0; i < nh; ++i) {
+                    double c = c2[i] > 0.0 ? 1.0 / c2[i] : 1.0;
+                    if (!(set->scale_constraints & 1) && !(nmax > MPC_SCALE_SPAN * nmin)) c = 1.0;
+                    if (c < 1e-6) c = 1e-6;
+                    if (c > 1e6) c = 1e6;
+                    c2[i] = c * c;
                 }
                 memcpy(st.ht, st.hbar, sizeof(double) * (size_t)nh);
             }

@@ -98,7 +98,8 @@ typedef struct {
                                        ||grad h_i(z0)||_inf in [1e-6, 1e6]; nh more evaluations), its weight q
                                        c_i^2; results stay in the user's units. 0: none. | 2: the variables
                                        scaled, z = d z~ with d_i = max(1, |z0_i|), when Z is a box (project ==
-                                       NULL); the answer in the user's units */
+                                       NULL); the answer in the user's units. | 4: as 1 when the entries'
+                                       gradient norms at the start span more than 1e4, else none */
     double penalty_factor;          /* q <- factor * q between outer iterations (> 1) */
     double sufficient_decrease;     /* keep a group's q when its violation fell below this fraction of the last
                                        (0: always grow) */

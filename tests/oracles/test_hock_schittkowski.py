@@ -56,17 +56,16 @@ TODAY = {
     # IPOPT started at these answers lowers the cost by more than 1e-4: HS038 in Rosenbrock's valley
     # (f = 7.88, stationarity 1.6e-3); HS010 at a point with slack held by a multiplier of 0.51 that
     # the complementarity in the constraint's units, y / (2 q) at q = 4000, does not see (the
-    # first-order gap y |h| = 0.027 is the cost's); HS106 (in the gamma_stop_accuracy list until the
-    # automatic scaling) stays near the start's 15000 with stationarity 1.0 against a scale of 1.5e4
-    "false_converged:gamma_stop": {"hs010", "hs018", "hs038", "hs042", "hs100", "hs106", "hs118"},
-    "false_converged:gamma_stop_accuracy": {"hs038", "hs106"},
-    # not solved with the accuracy settings: out of iterations (hs116, and the badly scaled hs106,
-    # which solves with scaling="gradient" or "all")
-    "solved:accuracy": {"hs106", "hs116"},
+    # first-order gap y |h| = 0.027 is the cost's)
+    "false_converged:gamma_stop": {"hs010", "hs018", "hs038", "hs042", "hs100", "hs118"},
+    "false_converged:gamma_stop_accuracy": {"hs038"},
+    # not solved with the accuracy settings: hs116, out of iterations at f = 97.59103 (IPOPT 97.58747),
+    # stationarity 6e-6 at a penalty of 1.2e8, with 50, 100 or 200 outer iterations alike
+    "solved:accuracy": {"hs116"},
 }
-#: solved counts reached today (60 of 62 in both runs): floors that a regression breaks
-FLOOR_ACCURACY = 60
-FLOOR_DEFAULT_NO_BUDGET = 60
+#: solved counts reached today (61 of 62 in both runs): floors that a regression breaks
+FLOOR_ACCURACY = 61
+FLOOR_DEFAULT_NO_BUDGET = 61
 
 #: IPOPT from the published start stops at another local minimum than f* (checked below)
 IPOPT_LOCAL = {"hs002": 4.941229, "hs044": -13.0, "hs108": -0.6749814}
