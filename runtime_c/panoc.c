@@ -630,6 +630,10 @@ static int group_violation(const mpc_problem *p, const double *z, const double *
  *                     (what the cost would rise by, to first order, to meet the
  *                     constraints exactly: an answer that is below the optimum by
  *                     more than the tolerance because it violates is not a KKT point)
+ *   slack_cost      = sum over inequalities with slack of y_i (-h_i): complementarity in the
+ *                     cost's units, what a multiplier left on an entry with slack holds the
+ *                     answer above the optimum by, to first order (y_i / (2 w_i), the
+ *                     constraint's units, is small under a large penalty whatever the gap)
  * Returns 0 when the gradient is not finite there. Uses zt, gradt, zbart, ht.
  */
 static void project_step(const panoc_state *st, const double *z, const double *g, double t, double *out)
@@ -648,10 +652,10 @@ static void project_step(const panoc_state *st, const double *z, const double *g
 }
 
 static int kkt_measures(panoc_state *st, double *stat, double *comp, double *gain, double *gmax,
-                        double *fcost)
+                        double *fcost, double *slack_cost)
 {
     const mpc_problem *p = st->prob;
-    double psi, cost, r = 0.0, c = 0.0, dg = 0.0, gm = 0.0, fc = 0.0;
+    double psi, cost, r = 0.0, c = 0.0, dg = 0.0, gm = 0.0, fc = 0.0, sc = 0.0;
     int i;
     memcpy(st->zt, st->best, sizeof(double) * (size_t)st->nz);
     if (!eval_grad(st, st->zt, &psi, &cost, st->ht, st->gradt)) return 0;
@@ -676,11 +680,13 @@ static int kkt_measures(panoc_state *st, double *stat, double *comp, double *gai
         m = y < -st->ht[i] ? y : -st->ht[i];
         if (fabs(m) > c) c = fabs(m);
         if (st->ht[i] > 0.0) fc += 2.0 * st->w[i] * y * st->ht[i];
+        else sc -= 2.0 * st->w[i] * y * st->ht[i];
     }
     *stat = r;
     *comp = c;
     *fcost = fc;
-    return isfinite(r) && isfinite(c) && isfinite(fc);
+    *slack_cost = sc;
+    return isfinite(r) && isfinite(c) && isfinite(fc) && isfinite(sc);
 }
 
 /*
@@ -778,10 +784,12 @@ static int vs_violation(void *ctx, const double *z, const double *h, double *gro
  *    answers have stat / max(1, |J|) <= 1.8e-3 at tol 1e-4 over 60 seeded instances, inside
  *    sqrt(tol) = 1e-2; ten times that, as before, let most of the Hock-Schittkowski set's false
  *    convergence verdicts at the flagship's tolerances through: HS053 at f = 4.12, f* = 4.09,
- *    stat / |J| = 0.075.)
+ *    stat / |J| = 0.075.) And, with multipliers, complementarity in the cost's units,
+ *    sf slack_cost <= sqrt(tol) cs (HS010 was declared converged at f = -0.973, f* = -1, with a slack
+ *    of 0.052 held by y = 0.51: y / (2 q) = 6e-5 at q = 4000 passed the constraint-units test).
  */
 static double kkt_miss(int gamma_stop, double sf, double J0, double J, double tol, double ctol,
-                       double stat, double comp, double gain, double gmax, double fcost)
+                       double stat, double comp, double gain, double gmax, double fcost, double sgap)
 {
     double sa = gmax > MPC_SCALE_GRAD_MAX ? MPC_SCALE_GRAD_MAX / gmax : 1.0, m, b, c;
     if (sa > sf) sf = sa;
@@ -792,6 +800,8 @@ static double kkt_miss(int gamma_stop, double sf, double J0, double J, double to
         b = sf * stat / (sqrt(tol) * cs);
         c = comp > 0.0 ? comp / (MPC_KKT_LOOSE * sqrt(ctol)) : 0.0;
         m = a > b ? a : b;
+        m = m > c ? m : c;
+        c = sf * sgap / (sqrt(tol) * cs);
         return m > c ? m : c;
     }
     b = sf * stat / tol;
@@ -818,7 +828,7 @@ int mpc_solve(const mpc_problem *prob, const mpc_settings *set,
     int has_entries[MPC_MAX_GROUPS];
     int nz, nh, mem, outer, i, g, total_inner = 0, viol_ok = 0, kkt_ok = 0, kkt_taken = 0;
     double cost_scale = 1.0, kkt_tol, comp_tol, inner_tol, stat = HUGE_VAL, comp = HUGE_VAL, gain = HUGE_VAL, cost0 = 0.0;
-    double gmax = HUGE_VAL, miss = HUGE_VAL, fcost = HUGE_VAL;
+    double gmax = HUGE_VAL, miss = HUGE_VAL, fcost = HUGE_VAL, sgap = HUGE_VAL;
     mpc_status status = MPC_NOT_CONVERGED_ITERATIONS;
 
     if (!prob || !set || !z || !work || !info) return MPC_ERR_NULL_ARGUMENT;
@@ -1057,12 +1067,13 @@ int mpc_solve(const mpc_problem *prob, const mpc_settings *set,
          * when everything else holds (one gradient evaluation).
          */
         if (met && inner == MPC_CONVERGED) {
-            kkt_taken = kkt_measures(&st, &stat, &comp, &gain, &gmax, &fcost);
+            kkt_taken = kkt_measures(&st, &stat, &comp, &gain, &gmax, &fcost, &sgap);
             miss = kkt_taken ? kkt_miss(set->scaled_residual == 1, cost_scale, cost0, st.cost_best, kkt_tol, comp_tol,
                                         stat, comp, gain, gmax,
                                         /* (the pure penalty's violation shrinks only as q grows:
                                            its answer is the penalty's by design) */
-                                        (set->use_multipliers && y) ? fcost : 0.0) : HUGE_VAL;
+                                        (set->use_multipliers && y) ? fcost : 0.0,
+                                        (set->use_multipliers && y) ? sgap : 0.0) : HUGE_VAL;
             kkt_ok = kkt_taken && miss <= 1.0;
         } else {
             kkt_taken = 0;
@@ -1155,7 +1166,7 @@ int mpc_solve(const mpc_problem *prob, const mpc_settings *set,
         status = MPC_NOT_FINITE_COMPUTATION;
     }
     /* the measures of the answer returned (taken now when the loop ended without them) */
-    if (!kkt_taken && !kkt_measures(&st, &stat, &comp, &gain, &gmax, &fcost)) stat = comp = gain = HUGE_VAL;
+    if (!kkt_taken && !kkt_measures(&st, &stat, &comp, &gain, &gmax, &fcost, &sgap)) stat = comp = gain = HUGE_VAL;
     info->stationarity = stat;
     info->complementarity = comp;
     info->max_violation = 0.0;

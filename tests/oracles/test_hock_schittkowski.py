@@ -54,10 +54,9 @@ TODAY = {
     # the gamma-scaled stop tests the unit-step stationarity to half the digits (sqrt(tol)) relative
     # to the cost's scale, which the flagship's answers need (up to 1.8e-3 of |J| at tolerance 1e-4);
     # IPOPT started at these answers lowers the cost by more than 1e-4: HS038 in Rosenbrock's valley
-    # (f = 7.88, stationarity 1.6e-3); HS010 at a point with slack held by a multiplier of 0.51 that
-    # the complementarity in the constraint's units, y / (2 q) at q = 4000, does not see (the
-    # first-order gap y |h| = 0.027 is the cost's)
-    "false_converged:gamma_stop": {"hs010", "hs018", "hs038", "hs042", "hs100", "hs118"},
+    # (f = 7.88, stationarity 1.6e-3); HS042, HS018, HS100 1.1e-4 to 6.3e-4 above f*, near the
+    # tolerance; HS118 1.9e-2 above, stationarity 1.9 at |J| = 677
+    "false_converged:gamma_stop": {"hs018", "hs038", "hs042", "hs100", "hs118"},
     "false_converged:gamma_stop_accuracy": {"hs038"},
     # not solved with the accuracy settings: hs116, out of iterations at f = 97.59103 (IPOPT 97.58747),
     # stationarity 6e-6 at a penalty of 1.2e8, with 50, 100 or 200 outer iterations alike
