@@ -47,7 +47,7 @@ _DATA = PACKAGE if (PACKAGE / "templates").is_dir() else ROOT
 TEMPLATES = _DATA / "templates"
 RUNTIME = _DATA / "runtime_c"
 #: runtime files the solver library needs
-CORE_RUNTIME = ["panoc.c", "mpc_sets.c", "mpc_status.c", "mpc_riccati.c"]
+CORE_RUNTIME = ["panoc.c", "mpc_sets.c", "mpc_status.c", "mpc_riccati.c", "mpc_gauss_newton.c"]
 #: runtime files the server needs on top
 SERVER_RUNTIME = ["json.c", "mpc_protocol.c", "mpc_auth.c", "mpc_session.c", "mpc_server.c",
                   "mpc_server_cli.c"]

@@ -43,6 +43,10 @@
 #define mpc_cholesky MPC_NS(mpc_cholesky)
 #define mpc_cholesky_solve MPC_NS(mpc_cholesky_solve)
 
+/* mpc_gauss_newton.h */
+#define mpc_gn_work_doubles MPC_NS(mpc_gn_work_doubles)
+#define mpc_gn_direction MPC_NS(mpc_gn_direction)
+
 /* mpc_sets.h */
 #define mpc_project_rate_chain MPC_NS(mpc_project_rate_chain)
 #define mpc_project_box MPC_NS(mpc_project_box)

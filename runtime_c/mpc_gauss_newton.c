@@ -1,0 +1,297 @@
+/*
+ * mpc_gauss_newton.c - the Gauss-Newton direction over per-stage kernel calls
+ * (mpc_gauss_newton.h): the stage models, the chain rule through the dynamics,
+ * the Riccati recursion and its clamped rounds.
+ */
+#include "mpc_gauss_newton.h"
+
+#include "panoc.h"
+
+#include <math.h>
+#include <string.h>
+
+/* The workspace, carved in this order. */
+typedef struct {
+    double *xs;       /* the rollout at the iterate, (N + 1) nx */
+    double *A, *B;    /* per stage: the recursion's A_k (nxi x nxi), B_k (nxi x nu) */
+    double *Q, *S, *R; /* Q_k (nxi x nxi), S_k (nu x nxi), R_k (nu x nu) */
+    double *q, *r;    /* q_k (nxi), r_k (nu) */
+    double *QN, *qN;  /* terminal Q_N, q_N */
+    double *ufix;     /* the held inputs' steps (N nu) */
+    double *du, *dw;  /* the step; the step of a clamped round */
+    double *Ad, *Bd;  /* dF/dx, dF/du of one stage */
+    double *gv, *Hv;  /* gradient and Hessian of one stage in (x, u, u_prev, x_next) */
+    double *Hc;       /* one constraint set's mu' h Hessian */
+    double *Jh;       /* one constraint set's Jacobian */
+    double *Dw, *mu;  /* its entries' Gauss-Newton weights 2 w and penalty slopes mu (active) */
+    double *HT;       /* H12 M above H22 M (the chain rule's products) */
+    double *Hs, *gs;  /* T' Hv T, T' gv */
+    double *rwork;    /* the recursion's workspace */
+    long rwork_len;
+} gn_mem;
+
+long mpc_gn_work_doubles(const mpc_gn_model *m)
+{
+    return MPC_GN_WORK_DOUBLES(m->N, m->nx, m->nu, m->nxi, m->nv, m->max_set);
+}
+
+static double *take(double **at, long n)
+{
+    double *p = *at;
+    *at += n;
+    return p;
+}
+
+static void carve(const mpc_gn_model *m, double *work, gn_mem *G)
+{
+    const long N = m->N, nx = m->nx, nu = m->nu, nxi = m->nxi, nv = m->nv, ns = m->nx + 2 * m->nu;
+    double *at = work;
+    G->xs = take(&at, (N + 1) * nx);
+    G->A = take(&at, N * nxi * nxi);
+    G->B = take(&at, N * nxi * nu);
+    G->Q = take(&at, N * nxi * nxi);
+    G->S = take(&at, N * nu * nxi);
+    G->R = take(&at, N * nu * nu);
+    G->q = take(&at, N * nxi);
+    G->r = take(&at, N * nu);
+    G->QN = take(&at, nxi * nxi);
+    G->qN = take(&at, nxi);
+    G->ufix = take(&at, N * nu);
+    G->du = take(&at, N * nu);
+    G->dw = take(&at, N * nu);
+    G->Ad = take(&at, nx * nx);
+    G->Bd = take(&at, nx * nu);
+    G->gv = take(&at, nv);
+    G->Hv = take(&at, nv * nv);
+    G->Hc = take(&at, nv * nv);
+    G->Jh = take(&at, (long)m->max_set * nv);
+    G->Dw = take(&at, m->max_set);
+    G->mu = take(&at, m->max_set);
+    G->HT = take(&at, nv * ns);
+    G->Hs = take(&at, ns * ns);
+    G->gs = take(&at, ns);
+    G->rwork_len = MPC_RICCATI_WORK_DOUBLES(N, nxi, nu);
+    G->rwork = take(&at, G->rwork_len);
+}
+
+/*
+ * Constraint set c's active entries at stage k: mu = 2 w (h + s), D = 2 w where active;
+ * the penalty adds J' mu to the stage's gradient and J' D J to its Hessian (plus mu' h's
+ * Hessian when exact).
+ */
+static int add_set(const mpc_gn_model *m, void *ctx, gn_mem *G, int j, int k, const double *x, const double *z,
+                   const double *hk, const double *wk, const double *sk)
+{
+    const mpc_gn_set *c = &m->sets[j];
+    const int nv = m->nv, n = c->count;
+    int active = 0, a, b, i;
+    for (i = 0; i < n; ++i) {
+        const double v = hk[c->offset + i] + sk[c->offset + i];
+        if (!c->eq && !(v > 0.0)) {
+            G->mu[i] = G->Dw[i] = 0.0;
+            continue;
+        }
+        G->mu[i] = 2.0 * wk[c->offset + i] * v;
+        G->Dw[i] = 2.0 * wk[c->offset + i];
+        active = 1;
+    }
+    if (!active) return MPC_EVAL_OK;
+    if (m->jac(ctx, j, k, x, z, G->xs + (k + 1) * m->nx, G->Jh)) return MPC_EVAL_FAILED;
+    for (a = 0; a < nv; ++a) {
+        const double *Ja = G->Jh + a * n;
+        double t = 0.0;
+        for (i = 0; i < n; ++i) t += Ja[i] * G->mu[i];
+        G->gv[a] += t;
+        for (b = 0; b <= a; ++b) {
+            const double *Jb = G->Jh + b * n;
+            double hab = 0.0;
+            for (i = 0; i < n; ++i) hab += Ja[i] * G->Dw[i] * Jb[i];
+            G->Hv[a + b * nv] += hab;
+            if (b != a) G->Hv[b + a * nv] += hab;
+        }
+    }
+    if (m->exact) {
+        if (m->hess(ctx, j, k, x, z, G->xs + (k + 1) * m->nx, G->mu, G->Hc)) return MPC_EVAL_FAILED;
+        for (i = 0; i < nv * nv; ++i) G->Hv[i] += G->Hc[i];
+    }
+    return MPC_EVAL_OK;
+}
+
+/* Column j of M = [A B 0] (x_next = M (x, u, u_prev)); NULL past x and u. */
+static const double *m_column(const mpc_gn_model *m, const gn_mem *G, int j)
+{
+    if (j < m->nx) return G->Ad + j * m->nx;
+    return j < m->nx + m->nu ? G->Bd + (j - m->nx) * m->nx : NULL;
+}
+
+/*
+ * Hs = T' Hv T, gs = T' gv with T = [I; M], M = [A B 0] (x_next = M (x, u, u_prev)):
+ * Hs = H11 + H12 M + (H12 M)' + M' H22 M, gs = g1 + M' g2; M's columns past x and u are zero.
+ */
+static void chain_rule(const mpc_gn_model *m, gn_mem *G)
+{
+    const int nx = m->nx, nu = m->nu, nv = m->nv, ns = nx + 2 * nu;
+    int i, j, a;
+    if (nx) {
+        for (j = 0; j < nx + nu; ++j) {
+            const double *Mj = j < nx ? G->Ad + j * nx : G->Bd + (j - nx) * nx;
+            for (i = 0; i < ns; ++i) { /* HT = H12 M (column j) */
+                double t = 0.0;
+                for (a = 0; a < nx; ++a) t += G->Hv[i + (ns + a) * nv] * Mj[a];
+                G->HT[i + j * nv] = t;
+            }
+            for (i = 0; i < nx; ++i) { /* W = H22 M (column j), below HT's rows */
+                double t = 0.0;
+                for (a = 0; a < nx; ++a) t += G->Hv[ns + i + (ns + a) * nv] * Mj[a];
+                G->HT[ns + i + j * nv] = t;
+            }
+        }
+    }
+    for (j = 0; j < ns; ++j) {
+        if (nx) {
+            const double *Mj = m_column(m, G, j);
+            double t = G->gv[j];
+            if (Mj)
+                for (a = 0; a < nx; ++a) t += Mj[a] * G->gv[ns + a];
+            G->gs[j] = t;
+            for (i = 0; i <= j; ++i) {
+                const double *Mi = m_column(m, G, i);
+                double v = G->Hv[i + j * nv];
+                if (Mj) v += G->HT[i + j * nv];
+                if (Mi) v += G->HT[j + i * nv];
+                if (Mi && Mj)
+                    for (a = 0; a < nx; ++a) v += Mi[a] * G->HT[ns + a + j * nv];
+                G->Hs[i + j * ns] = v;
+                G->Hs[j + i * ns] = v;
+            }
+        } else {
+            G->gs[j] = G->gv[j];
+            for (i = 0; i < ns; ++i) G->Hs[i + j * ns] = G->Hv[i + j * nv];
+        }
+    }
+}
+
+/* The recursion's stage k: state (x_k, u_{k-1} when nxi > nx), input u_k; returns |R_k|'s largest diagonal. */
+static double stage_blocks(const mpc_gn_model *m, gn_mem *G, int k, double dmax)
+{
+    const int nx = m->nx, nu = m->nu, nxi = m->nxi, ns = nx + 2 * nu, ldx = nx > 0 ? nx : 1;
+    double *Ak = G->A + k * nxi * nxi, *Bk = G->B + k * nxi * nu;
+    double *Qk = G->Q + k * nxi * nxi, *Sk = G->S + k * nu * nxi;
+    double *Rk = G->R + k * nu * nu, *qk = G->q + k * nxi, *rk = G->r + k * nu;
+    int i, j;
+    for (j = 0; j < nxi; ++j) {
+        const int cj = j < nx ? j : nx + nu + j - nx;
+        for (i = 0; i < nxi; ++i) {
+            const int ci = i < nx ? i : nx + nu + i - nx;
+            Qk[i + j * nxi] = G->Hs[ci + cj * ns];
+            Ak[i + j * nxi] = (i < nx && j < nx) ? G->Ad[i + j * ldx] : 0.0;
+        }
+        for (i = 0; i < nu; ++i) Sk[i + j * nu] = G->Hs[nx + i + cj * ns];
+        qk[j] = G->gs[cj];
+    }
+    for (j = 0; j < nu; ++j)
+        for (i = 0; i < nxi; ++i)
+            Bk[i + j * nxi] = i < nx ? G->Bd[i + j * ldx] : (i - nx == j ? 1.0 : 0.0);
+    for (j = 0; j < nu; ++j) {
+        for (i = 0; i < nu; ++i) Rk[i + j * nu] = G->Hs[nx + i + (nx + j) * ns];
+        rk[j] = G->gs[nx + j];
+        if (fabs(Rk[j + j * nu]) > dmax) dmax = fabs(Rk[j + j * nu]);
+    }
+    return dmax;
+}
+
+/* Stage k's model: the dynamics' Jacobians, l_k's gradient and Hessian, the active sets. */
+static int stage_model(const mpc_gn_model *m, void *ctx, gn_mem *G, int k, const double *z, const double *w,
+                       const double *s, const double *h)
+{
+    const double *hk = h + k * m->nh_stage, *wk = w + k * m->nh_stage, *sk = s + k * m->nh_stage;
+    const double *x = G->xs + k * m->nx;
+    int j;
+    if (m->nx && m->dyn(ctx, k, x, z, G->xs + (k + 1) * m->nx, G->Ad, G->Bd)) return MPC_EVAL_FAILED;
+    if (m->cost(ctx, k, x, z, G->xs + (k + 1) * m->nx, G->gv, G->Hv)) return MPC_EVAL_FAILED;
+    for (j = 0; j < m->nsets; ++j)
+        if (add_set(m, ctx, G, j, k, x, z, hk, wk, sk) != MPC_EVAL_OK) return MPC_EVAL_FAILED;
+    chain_rule(m, G);
+    return MPC_EVAL_OK;
+}
+
+int mpc_gn_direction(const mpc_gn_model *m, void *ctx, const double *x0, const double *z, const double *w,
+                     const double *s, const double *h, const double *grad, const double *zbar, double gamma,
+                     double lm, double *dout, double *work, long work_len, unsigned char *fixed)
+{
+    const int N = m->N, nx = m->nx, nu = m->nu, nxi = m->nxi, nz = m->N * m->nu;
+    mpc_riccati_data rd;
+    gn_mem G;
+    double reg = 0.0, dmax = 0.0;
+    int k, i, j, a, tries;
+    if (work_len < mpc_gn_work_doubles(m)) return MPC_EVAL_FAILED;
+    carve(m, work, &G);
+    for (i = 0; i < nz; ++i) {
+        const double v = z[i] - gamma * grad[i];
+        fixed[i] = zbar[i] != v;
+        G.ufix[i] = zbar[i] - z[i];
+    }
+    if (nx) memcpy(G.xs, x0, sizeof(double) * (size_t)nx);
+    for (k = 0; k < N; ++k) {
+        if (stage_model(m, ctx, &G, k, z, w, s, h) != MPC_EVAL_OK) return MPC_EVAL_FAILED;
+        dmax = stage_blocks(m, &G, k, dmax);
+    }
+    memset(G.QN, 0, sizeof(double) * (size_t)(nxi * nxi));
+    memset(G.qN, 0, sizeof(double) * (size_t)nxi);
+    if (nx) {
+        if (m->term(ctx, G.xs + N * nx, G.gs, G.Hs)) return MPC_EVAL_FAILED;
+        for (j = 0; j < nx; ++j) {
+            for (i = 0; i < nx; ++i) G.QN[i + j * nxi] = G.Hs[i + j * nx];
+            G.qN[j] = G.gs[j];
+        }
+    }
+    rd.N = N;
+    rd.nx = nxi;
+    rd.nu = nu;
+    rd.A = G.A;
+    rd.B = G.B;
+    rd.Q = G.Q;
+    rd.S = G.S;
+    rd.R = G.R;
+    rd.q = G.q;
+    rd.r = G.r;
+    rd.QN = G.QN;
+    rd.qN = G.qN;
+    rd.fixed = fixed;
+    rd.ufix = G.ufix;
+    /* PANOC's regularisation first (relative to 1 + the largest diagonal of R); where a block is
+       not positive definite, 1e-8 .. 1 times that scale, or 100 times more each time */
+    reg = lm * (1.0 + dmax);
+    for (tries = 0; tries < 6; ++tries) {
+        if (mpc_riccati_solve(&rd, reg, G.du, NULL, G.rwork, G.rwork_len) == MPC_RICCATI_OK) break;
+        reg = reg < 1e-8 * (1.0 + dmax) ? 1e-8 * (1.0 + dmax) : reg * 100.0;
+    }
+    if (tries == 6) return MPC_EVAL_FAILED;
+    /*
+     * A free input the step takes past one of its bounds is held at that bound and
+     * the others solved again (a few rounds, as a clamped Riccati pass): the model
+     * then sees the bounds the step meets, not only those the gradient step met.
+     */
+    for (a = 0; a < 3; ++a) {
+        int clamped = 0;
+        for (i = 0; i < nz; ++i) {
+            const double t = z[i] + G.du[i];
+            if (fixed[i]) continue;
+            if (t < m->lower[i]) {
+                fixed[i] = 1;
+                G.ufix[i] = m->lower[i] - z[i];
+                clamped = 1;
+            } else if (t > m->upper[i]) {
+                fixed[i] = 1;
+                G.ufix[i] = m->upper[i] - z[i];
+                clamped = 1;
+            }
+        }
+        if (!clamped) break;
+        if (mpc_riccati_solve(&rd, reg, G.dw, NULL, G.rwork, G.rwork_len) != MPC_RICCATI_OK)
+            break; /* keep the last step */
+        memcpy(G.du, G.dw, sizeof(double) * (size_t)nz);
+    }
+    for (i = 0; i < nz; ++i) dout[i] = -G.du[i];
+    return MPC_EVAL_OK;
+}

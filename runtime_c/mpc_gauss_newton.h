@@ -1,0 +1,89 @@
+/*
+ * mpc_gauss_newton.h - the Gauss-Newton direction of a single-shooting OCP
+ * (mpc_problem.direction, panoc.h) over a descriptor of per-stage kernel calls.
+ *
+ * At z, inputs the projection moved are held at their projected-gradient step;
+ * for the others, the step minimises the model of psi whose stages are l_k and
+ * the penalty's active entries, in v = (x_k, u_k, u_{k-1}, x_{k+1}): gradient
+ * g_v + J' mu, Hessian H_v + J' D J (D = 2 w on the active entries, plus mu' h's
+ * exact Hessian when the model asks for it: an NLP), taken to (x_k, u_k, u_{k-1})
+ * by x_{k+1} = A x_k + B u_k; the Riccati recursion over the stages solves it
+ * (mpc_riccati.h), with a regularisation that grows when a block is not
+ * positive definite. The kernels come from codegen/directions.py; the
+ * generated solver hands them over as the callbacks of an mpc_gn_model.
+ *
+ * No allocation: the caller hands MPC_GN_WORK_DOUBLES(...) doubles and nz bytes.
+ */
+#ifndef MPC_GAUSS_NEWTON_H
+#define MPC_GAUSS_NEWTON_H
+
+#include "mpc_namespace.h" /* first: the prefixed names of the runtime's symbols */
+
+#include "mpc_riccati.h"
+
+#ifdef __cplusplus
+extern "C" {
+#endif
+
+/* One constraint set of a stage: entries offset .. offset + count - 1 of the stage's h. */
+typedef struct {
+    int offset;  /* first entry in the stage's h */
+    int count;   /* entries */
+    int eq;      /* 1 equalities (always active), 0 inequalities (active where h + s > 0) */
+} mpc_gn_set;
+
+/*
+ * The stage models' kernels and dimensions. Each callback evaluates stage k's
+ * kernel at x_k = x, u_k = z + k nu, u_{k-1} = z + (k - 1) nu (u_{-1} from the
+ * parameters when k = 0) and returns 0, or nonzero when the kernel failed.
+ * Matrices are dense and column-major, as CasADi writes them.
+ */
+typedef struct {
+    int N;          /* stages */
+    int nx;         /* states (0: an NLP, one stage) */
+    int nu;         /* inputs per stage */
+    int nxi;        /* the recursion's state: nx, plus nu when the stages read u_{k-1} */
+    int nv;         /* 2 nx + 2 nu: v = (x, u, u_prev, x_next) */
+    int exact;      /* 1: the constraint sets' mu' h Hessians too (the hess callback) */
+    int nh_stage;   /* constraint entries per stage */
+    int nsets;      /* constraint sets */
+    int max_set;    /* entries of the largest set (at least 1) */
+    const mpc_gn_set *sets; /* nsets sets */
+    const double *lower, *upper; /* the box of z (N nu) */
+    /* x_next = F(x, u), A = dF/dx (nx x nx), B = dF/du (nx x nu); not called when nx = 0 */
+    int (*dyn)(void *ctx, int k, const double *x, const double *z, double *x_next, double *A, double *B);
+    /* gradient (nv) and Hessian (nv x nv) of l_k in v */
+    int (*cost)(void *ctx, int k, const double *x, const double *z, const double *x_next, double *g, double *H);
+    /* Jacobian of constraint set j in v (count x nv) */
+    int (*jac)(void *ctx, int j, int k, const double *x, const double *z, const double *x_next, double *J);
+    /* Hessian of mu' h_j in v (nv x nv); called only when exact */
+    int (*hess)(void *ctx, int j, int k, const double *x, const double *z, const double *x_next,
+                const double *mu, double *H);
+    /* gradient (nx) and Hessian (nx x nx) of the terminal cost; not called when nx = 0 */
+    int (*term)(void *ctx, const double *xN, double *g, double *H);
+} mpc_gn_model;
+
+/* Doubles of workspace mpc_gn_direction needs (a constant expression for constant arguments). */
+#define MPC_GN_WORK_DOUBLES(N, nx, nu, nxi, nv, max_set) \
+    ((long)((N) + 1) * (nx) + 2L * (N) * (nxi) * (nxi) + 2L * (N) * (nxi) * (nu) + (long)(N) * (nu) * (nu) + \
+     (long)(N) * (nxi) + (long)(N) * (nu) + (nxi) * (nxi) + (nxi) + 3L * (N) * (nu) + (nx) * (nx) + (nx) * (nu) + \
+     (nv) + 2L * (nv) * (nv) + (max_set) * (nv) + 2L * (max_set) + (nv) * ((nx) + 2L * (nu)) + \
+     ((nx) + 2L * (nu)) * ((nx) + 2L * (nu)) + (nx) + 2L * (nu) + MPC_RICCATI_WORK_DOUBLES(N, nxi, nu))
+long mpc_gn_work_doubles(const mpc_gn_model *m);
+
+/*
+ * The direction at z (mpc_problem.direction's contract, panoc.h): with h = h(z), the
+ * weights w and shifts s of the penalty, grad = grad psi(z), zbar = Pi(z - gamma grad)
+ * and PANOC's regularisation reg, write d (N nu) so that z - d is the step. x0: the
+ * initial state (nx). work: mpc_gn_work_doubles(m) doubles; fixed: N nu bytes.
+ * Returns 0 (MPC_EVAL_OK), or 1 (MPC_EVAL_FAILED) when a kernel failed or no
+ * regularisation made the model positive definite.
+ */
+int mpc_gn_direction(const mpc_gn_model *m, void *ctx, const double *x0, const double *z, const double *w,
+                     const double *s, const double *h, const double *grad, const double *zbar, double gamma,
+                     double reg, double *d, double *work, long work_len, unsigned char *fixed);
+
+#ifdef __cplusplus
+}
+#endif
+#endif /* MPC_GAUSS_NEWTON_H */
