@@ -19,11 +19,15 @@ typedef struct {
     double *QN, *qN;  /* terminal Q_N, q_N */
     double *ufix;     /* the held inputs' steps (N nu) */
     double *du, *dw;  /* the step; the step of a clamped round */
-    double *Ad, *Bd;  /* dF/dx, dF/du of one stage */
-    double *gv, *Hv;  /* gradient and Hessian of one stage in (x, u, u_prev, x_next) */
+    double *Ad, *Bd;  /* per stage: dF/dx (nx x nx), dF/du (nx x nu) */
+    double *gv, *Hv;  /* the model's gradient and Hessian of one stage in (x, u, u_prev, x_next) */
     double *Hc;       /* one constraint set's mu' h Hessian */
-    double *Jh;       /* one constraint set's Jacobian */
-    double *Dw, *mu;  /* its entries' Gauss-Newton weights 2 w and penalty slopes mu (active) */
+    double *gv0, *Hv0; /* per stage: l_k's gradient and Hessian in v */
+    double *Jh;       /* per stage: each constraint set's Jacobian (count x nv), stage-major as h */
+    double *hx;       /* h at the iterate, exact also where a bounding box skipped a set */
+    double *act;      /* per entry: 1 where the model holds its penalty term (inequalities) */
+    double *dx;       /* the step's rollout through the linearised dynamics, (N + 1) nx */
+    double *Dw, *mu;  /* one set's entries' Gauss-Newton weights 2 w and penalty slopes mu (held) */
     double *HT;       /* H12 M above H22 M (the chain rule's products) */
     double *Hs, *gs;  /* T' Hv T, T' gv */
     double *rwork;    /* the recursion's workspace */
@@ -32,7 +36,7 @@ typedef struct {
 
 long mpc_gn_work_doubles(const mpc_gn_model *m)
 {
-    return MPC_GN_WORK_DOUBLES(m->N, m->nx, m->nu, m->nxi, m->nv, m->max_set);
+    return MPC_GN_WORK_DOUBLES(m->N, m->nx, m->nu, m->nxi, m->nv, m->max_set, m->nh_stage);
 }
 
 static double *take(double **at, long n)
@@ -59,12 +63,17 @@ static void carve(const mpc_gn_model *m, double *work, gn_mem *G)
     G->ufix = take(&at, N * nu);
     G->du = take(&at, N * nu);
     G->dw = take(&at, N * nu);
-    G->Ad = take(&at, nx * nx);
-    G->Bd = take(&at, nx * nu);
+    G->Ad = take(&at, N * nx * nx);
+    G->Bd = take(&at, N * nx * nu);
     G->gv = take(&at, nv);
     G->Hv = take(&at, nv * nv);
     G->Hc = take(&at, nv * nv);
-    G->Jh = take(&at, (long)m->max_set * nv);
+    G->gv0 = take(&at, N * nv);
+    G->Hv0 = take(&at, N * nv * nv);
+    G->Jh = take(&at, N * m->nh_stage * nv);
+    G->hx = take(&at, N * m->nh_stage);
+    G->act = take(&at, N * m->nh_stage);
+    G->dx = take(&at, (N + 1) * nx);
     G->Dw = take(&at, m->max_set);
     G->mu = take(&at, m->max_set);
     G->HT = take(&at, nv * ns);
@@ -75,19 +84,22 @@ static void carve(const mpc_gn_model *m, double *work, gn_mem *G)
 }
 
 /*
- * Constraint set c's active entries at stage k: mu = 2 w (h + s), D = 2 w where active;
- * the penalty adds J' mu to the stage's gradient and J' D J to its Hessian (plus mu' h's
- * Hessian when exact).
+ * Constraint set j's entries the model holds at stage k (equalities always; inequalities where
+ * act): mu = 2 w (h + s), D = 2 w; the penalty adds J' mu to the stage's gradient and J' D J to
+ * its Hessian (plus mu' h's Hessian when exact), J the set's stored Jacobian.
  */
 static int add_set(const mpc_gn_model *m, void *ctx, gn_mem *G, int j, int k, const double *x, const double *z,
-                   const double *hk, const double *wk, const double *sk)
+                   const double *wk, const double *sk)
 {
+    const double *hk = G->hx + (long)k * m->nh_stage;
     const mpc_gn_set *c = &m->sets[j];
     const int nv = m->nv, n = c->count;
+    const double *J = G->Jh + ((long)k * m->nh_stage + c->offset) * nv;
+    const double *ak = G->act + (long)k * m->nh_stage + c->offset;
     int active = 0, a, b, i;
     for (i = 0; i < n; ++i) {
         const double v = hk[c->offset + i] + sk[c->offset + i];
-        if (!c->eq && !(v > 0.0)) {
+        if (!c->eq && !(ak[i] > 0.0)) {
             G->mu[i] = G->Dw[i] = 0.0;
             continue;
         }
@@ -96,14 +108,13 @@ static int add_set(const mpc_gn_model *m, void *ctx, gn_mem *G, int j, int k, co
         active = 1;
     }
     if (!active) return MPC_EVAL_OK;
-    if (m->jac(ctx, j, k, x, z, G->xs + (k + 1) * m->nx, G->Jh)) return MPC_EVAL_FAILED;
     for (a = 0; a < nv; ++a) {
-        const double *Ja = G->Jh + a * n;
+        const double *Ja = J + a * n;
         double t = 0.0;
         for (i = 0; i < n; ++i) t += Ja[i] * G->mu[i];
         G->gv[a] += t;
         for (b = 0; b <= a; ++b) {
-            const double *Jb = G->Jh + b * n;
+            const double *Jb = J + b * n;
             double hab = 0.0;
             for (i = 0; i < n; ++i) hab += Ja[i] * G->Dw[i] * Jb[i];
             G->Hv[a + b * nv] += hab;
@@ -118,23 +129,23 @@ static int add_set(const mpc_gn_model *m, void *ctx, gn_mem *G, int j, int k, co
 }
 
 /* Column j of M = [A B 0] (x_next = M (x, u, u_prev)); NULL past x and u. */
-static const double *m_column(const mpc_gn_model *m, const gn_mem *G, int j)
+static const double *m_column(const mpc_gn_model *m, const double *Ad, const double *Bd, int j)
 {
-    if (j < m->nx) return G->Ad + j * m->nx;
-    return j < m->nx + m->nu ? G->Bd + (j - m->nx) * m->nx : NULL;
+    if (j < m->nx) return Ad + j * m->nx;
+    return j < m->nx + m->nu ? Bd + (j - m->nx) * m->nx : NULL;
 }
 
 /*
  * Hs = T' Hv T, gs = T' gv with T = [I; M], M = [A B 0] (x_next = M (x, u, u_prev)):
  * Hs = H11 + H12 M + (H12 M)' + M' H22 M, gs = g1 + M' g2; M's columns past x and u are zero.
  */
-static void chain_rule(const mpc_gn_model *m, gn_mem *G)
+static void chain_rule(const mpc_gn_model *m, gn_mem *G, const double *Ad, const double *Bd)
 {
     const int nx = m->nx, nu = m->nu, nv = m->nv, ns = nx + 2 * nu;
     int i, j, a;
     if (nx) {
         for (j = 0; j < nx + nu; ++j) {
-            const double *Mj = j < nx ? G->Ad + j * nx : G->Bd + (j - nx) * nx;
+            const double *Mj = j < nx ? Ad + j * nx : Bd + (j - nx) * nx;
             for (i = 0; i < ns; ++i) { /* HT = H12 M (column j) */
                 double t = 0.0;
                 for (a = 0; a < nx; ++a) t += G->Hv[i + (ns + a) * nv] * Mj[a];
@@ -149,13 +160,13 @@ static void chain_rule(const mpc_gn_model *m, gn_mem *G)
     }
     for (j = 0; j < ns; ++j) {
         if (nx) {
-            const double *Mj = m_column(m, G, j);
+            const double *Mj = m_column(m, Ad, Bd, j);
             double t = G->gv[j];
             if (Mj)
                 for (a = 0; a < nx; ++a) t += Mj[a] * G->gv[ns + a];
             G->gs[j] = t;
             for (i = 0; i <= j; ++i) {
-                const double *Mi = m_column(m, G, i);
+                const double *Mi = m_column(m, Ad, Bd, i);
                 double v = G->Hv[i + j * nv];
                 if (Mj) v += G->HT[i + j * nv];
                 if (Mi) v += G->HT[j + i * nv];
@@ -175,6 +186,7 @@ static void chain_rule(const mpc_gn_model *m, gn_mem *G)
 static double stage_blocks(const mpc_gn_model *m, gn_mem *G, int k, double dmax)
 {
     const int nx = m->nx, nu = m->nu, nxi = m->nxi, ns = nx + 2 * nu, ldx = nx > 0 ? nx : 1;
+    const double *Ad = G->Ad + (long)k * nx * nx, *Bd = G->Bd + (long)k * nx * nu;
     double *Ak = G->A + k * nxi * nxi, *Bk = G->B + k * nxi * nu;
     double *Qk = G->Q + k * nxi * nxi, *Sk = G->S + k * nu * nxi;
     double *Rk = G->R + k * nu * nu, *qk = G->q + k * nxi, *rk = G->r + k * nu;
@@ -184,14 +196,14 @@ static double stage_blocks(const mpc_gn_model *m, gn_mem *G, int k, double dmax)
         for (i = 0; i < nxi; ++i) {
             const int ci = i < nx ? i : nx + nu + i - nx;
             Qk[i + j * nxi] = G->Hs[ci + cj * ns];
-            Ak[i + j * nxi] = (i < nx && j < nx) ? G->Ad[i + j * ldx] : 0.0;
+            Ak[i + j * nxi] = (i < nx && j < nx) ? Ad[i + j * ldx] : 0.0;
         }
         for (i = 0; i < nu; ++i) Sk[i + j * nu] = G->Hs[nx + i + cj * ns];
         qk[j] = G->gs[cj];
     }
     for (j = 0; j < nu; ++j)
         for (i = 0; i < nxi; ++i)
-            Bk[i + j * nxi] = i < nx ? G->Bd[i + j * ldx] : (i - nx == j ? 1.0 : 0.0);
+            Bk[i + j * nxi] = i < nx ? Bd[i + j * ldx] : (i - nx == j ? 1.0 : 0.0);
     for (j = 0; j < nu; ++j) {
         for (i = 0; i < nu; ++i) Rk[i + j * nu] = G->Hs[nx + i + (nx + j) * ns];
         rk[j] = G->gs[nx + j];
@@ -200,19 +212,89 @@ static double stage_blocks(const mpc_gn_model *m, gn_mem *G, int k, double dmax)
     return dmax;
 }
 
-/* Stage k's model: the dynamics' Jacobians, l_k's gradient and Hessian, the active sets. */
-static int stage_model(const mpc_gn_model *m, void *ctx, gn_mem *G, int k, const double *z, const double *w,
-                       const double *s, const double *h)
+/* Stage k's kernels at the iterate, kept for the rounds: the dynamics and their Jacobians, l_k's
+   gradient and Hessian, every constraint set's Jacobian and (boxed sets) exact values. */
+static int stage_eval(const mpc_gn_model *m, void *ctx, gn_mem *G, int k, const double *z, const double *h)
 {
-    const double *hk = h + k * m->nh_stage, *wk = w + k * m->nh_stage, *sk = s + k * m->nh_stage;
+    const long nh = m->nh_stage, nv = m->nv;
+    const double *x = G->xs + k * m->nx, *xn = G->xs + (k + 1) * m->nx;
+    int j;
+    if (m->nx && m->dyn(ctx, k, x, z, G->xs + (k + 1) * m->nx, G->Ad + (long)k * m->nx * m->nx,
+                        G->Bd + (long)k * m->nx * m->nu))
+        return MPC_EVAL_FAILED;
+    if (m->cost(ctx, k, x, z, xn, G->gv0 + k * nv, G->Hv0 + k * nv * nv)) return MPC_EVAL_FAILED;
+    for (j = 0; j < m->nsets; ++j) {
+        const mpc_gn_set *c = &m->sets[j];
+        double *hx = G->hx + k * nh + c->offset;
+        if (m->jac(ctx, j, k, x, z, xn, G->Jh + (k * nh + c->offset) * nv)) return MPC_EVAL_FAILED;
+        if (c->boxed) {
+            if (m->value(ctx, j, k, x, z, xn, hx)) return MPC_EVAL_FAILED;
+        } else {
+            memcpy(hx, h + k * nh + c->offset, sizeof(double) * (size_t)c->count);
+        }
+    }
+    return MPC_EVAL_OK;
+}
+
+/* Stage k's model over the entries held (G->act), taken to the recursion's blocks. */
+static int stage_model(const mpc_gn_model *m, void *ctx, gn_mem *G, int k, const double *z, const double *w,
+                       const double *s)
+{
+    const long nh = m->nh_stage, nv = m->nv;
+    const double *wk = w + k * nh, *sk = s + k * nh;
     const double *x = G->xs + k * m->nx;
     int j;
-    if (m->nx && m->dyn(ctx, k, x, z, G->xs + (k + 1) * m->nx, G->Ad, G->Bd)) return MPC_EVAL_FAILED;
-    if (m->cost(ctx, k, x, z, G->xs + (k + 1) * m->nx, G->gv, G->Hv)) return MPC_EVAL_FAILED;
+    memcpy(G->gv, G->gv0 + k * nv, sizeof(double) * (size_t)nv);
+    memcpy(G->Hv, G->Hv0 + k * nv * nv, sizeof(double) * (size_t)(nv * nv));
     for (j = 0; j < m->nsets; ++j)
-        if (add_set(m, ctx, G, j, k, x, z, hk, wk, sk) != MPC_EVAL_OK) return MPC_EVAL_FAILED;
-    chain_rule(m, G);
+        if (add_set(m, ctx, G, j, k, x, z, wk, sk) != MPC_EVAL_OK) return MPC_EVAL_FAILED;
+    chain_rule(m, G, G->Ad + (long)k * m->nx * m->nx, G->Bd + (long)k * m->nx * m->nu);
     return MPC_EVAL_OK;
+}
+
+/*
+ * Which inequality entries the step du holds: those active at z, and those whose linearisation
+ * h + s + J dv along the step's linearised rollout (dx_{k+1} = A dx_k + B du_k, dx_0 = 0) is
+ * past zero. Updates G->act; returns how many entries changed.
+ */
+static int predict(const mpc_gn_model *m, gn_mem *G, const double *s, double *dv)
+{
+    const int N = m->N, nx = m->nx, nu = m->nu, nv = m->nv;
+    const long nh = m->nh_stage;
+    int k, i, j, a, changed = 0;
+    if (nx) memset(G->dx, 0, sizeof(double) * (size_t)nx);
+    for (k = 0; k < N; ++k) {
+        const double *Ad = G->Ad + (long)k * nx * nx, *Bd = G->Bd + (long)k * nx * nu;
+        double *xn = G->dx + (k + 1) * nx;
+        memset(dv, 0, sizeof(double) * (size_t)nv);
+        for (i = 0; i < nx; ++i) {
+            double t = 0.0;
+            for (a = 0; a < nx; ++a) t += Ad[i + a * nx] * G->dx[k * nx + a];
+            for (a = 0; a < nu; ++a) t += Bd[i + a * nx] * G->du[k * nu + a];
+            xn[i] = t;
+        }
+        memcpy(dv, G->dx + k * nx, sizeof(double) * (size_t)nx);
+        memcpy(dv + nx, G->du + k * nu, sizeof(double) * (size_t)nu);
+        if (k > 0) memcpy(dv + nx + nu, G->du + (k - 1) * nu, sizeof(double) * (size_t)nu);
+        memcpy(dv + nx + 2 * nu, xn, sizeof(double) * (size_t)nx);
+        for (j = 0; j < m->nsets; ++j) {
+            const mpc_gn_set *c = &m->sets[j];
+            const double *J = G->Jh + (k * nh + c->offset) * nv;
+            if (c->eq) continue;
+            for (i = 0; i < c->count; ++i) {
+                const long at = k * nh + c->offset + i;
+                const double v0 = G->hx[at] + s[at];
+                double v = v0, on;
+                for (a = 0; a < nv; ++a) v += J[i + a * c->count] * dv[a];
+                on = (v0 > 0.0 || v > 0.0) ? 1.0 : 0.0;
+                if (on != G->act[at]) {
+                    G->act[at] = on;
+                    ++changed;
+                }
+            }
+        }
+    }
+    return changed;
 }
 
 int mpc_gn_direction(const mpc_gn_model *m, void *ctx, const double *x0, const double *z, const double *w,
@@ -223,7 +305,7 @@ int mpc_gn_direction(const mpc_gn_model *m, void *ctx, const double *x0, const d
     mpc_riccati_data rd;
     gn_mem G;
     double reg = 0.0, dmax = 0.0;
-    int k, i, j, a, tries;
+    int k, i, j, a, tries, round, changed;
     if (work_len < mpc_gn_work_doubles(m)) return MPC_EVAL_FAILED;
     carve(m, work, &G);
     for (i = 0; i < nz; ++i) {
@@ -231,20 +313,10 @@ int mpc_gn_direction(const mpc_gn_model *m, void *ctx, const double *x0, const d
         fixed[i] = zbar[i] != v;
         G.ufix[i] = zbar[i] - z[i];
     }
+    for (i = 0; i < N * m->nh_stage; ++i) G.act[i] = h[i] + s[i] > 0.0 ? 1.0 : 0.0;
     if (nx) memcpy(G.xs, x0, sizeof(double) * (size_t)nx);
-    for (k = 0; k < N; ++k) {
-        if (stage_model(m, ctx, &G, k, z, w, s, h) != MPC_EVAL_OK) return MPC_EVAL_FAILED;
-        dmax = stage_blocks(m, &G, k, dmax);
-    }
-    memset(G.QN, 0, sizeof(double) * (size_t)(nxi * nxi));
-    memset(G.qN, 0, sizeof(double) * (size_t)nxi);
-    if (nx) {
-        if (m->term(ctx, G.xs + N * nx, G.gs, G.Hs)) return MPC_EVAL_FAILED;
-        for (j = 0; j < nx; ++j) {
-            for (i = 0; i < nx; ++i) G.QN[i + j * nxi] = G.Hs[i + j * nx];
-            G.qN[j] = G.gs[j];
-        }
-    }
+    for (k = 0; k < N; ++k)
+        if (stage_eval(m, ctx, &G, k, z, h) != MPC_EVAL_OK) return MPC_EVAL_FAILED;
     rd.N = N;
     rd.nx = nxi;
     rd.nu = nu;
@@ -259,39 +331,66 @@ int mpc_gn_direction(const mpc_gn_model *m, void *ctx, const double *x0, const d
     rd.qN = G.qN;
     rd.fixed = fixed;
     rd.ufix = G.ufix;
-    /* PANOC's regularisation first (relative to 1 + the largest diagonal of R); where a block is
-       not positive definite, 1e-8 .. 1 times that scale, or 100 times more each time */
-    reg = lm * (1.0 + dmax);
-    for (tries = 0; tries < 6; ++tries) {
-        if (mpc_riccati_solve(&rd, reg, G.du, NULL, G.rwork, G.rwork_len) == MPC_RICCATI_OK) break;
-        reg = reg < 1e-8 * (1.0 + dmax) ? 1e-8 * (1.0 + dmax) : reg * 100.0;
-    }
-    if (tries == 6) return MPC_EVAL_FAILED;
     /*
-     * A free input the step takes past one of its bounds is held at that bound and
-     * the others solved again (a few rounds, as a clamped Riccati pass): the model
-     * then sees the bounds the step meets, not only those the gradient step met.
+     * Rounds of the model's entries: the step of the entries active at z; then, where the
+     * step's linearisation takes entries past their surface that the model did not hold (or
+     * no longer reaches entries it held beyond those active at z), the model with those
+     * entries solved again. The step kept is the first whose own prediction is the set it was
+     * solved with, else the first round's: without the rounds an entry inactive at z has no
+     * curvature in the model, and a full step can cross it deep.
      */
-    for (a = 0; a < 3; ++a) {
-        int clamped = 0;
-        for (i = 0; i < nz; ++i) {
-            const double t = z[i] + G.du[i];
-            if (fixed[i]) continue;
-            if (t < m->lower[i]) {
-                fixed[i] = 1;
-                G.ufix[i] = m->lower[i] - z[i];
-                clamped = 1;
-            } else if (t > m->upper[i]) {
-                fixed[i] = 1;
-                G.ufix[i] = m->upper[i] - z[i];
-                clamped = 1;
+    for (round = 0; round < MPC_GN_ROUNDS; ++round) {
+        dmax = 0.0;
+        for (k = 0; k < N; ++k) {
+            if (stage_model(m, ctx, &G, k, z, w, s) != MPC_EVAL_OK) return MPC_EVAL_FAILED;
+            dmax = stage_blocks(m, &G, k, dmax);
+        }
+        memset(G.QN, 0, sizeof(double) * (size_t)(nxi * nxi));
+        memset(G.qN, 0, sizeof(double) * (size_t)nxi);
+        if (nx) {
+            if (m->term(ctx, G.xs + N * nx, G.gs, G.Hs)) return MPC_EVAL_FAILED;
+            for (j = 0; j < nx; ++j) {
+                for (i = 0; i < nx; ++i) G.QN[i + j * nxi] = G.Hs[i + j * nx];
+                G.qN[j] = G.gs[j];
             }
         }
-        if (!clamped) break;
-        if (mpc_riccati_solve(&rd, reg, G.dw, NULL, G.rwork, G.rwork_len) != MPC_RICCATI_OK)
-            break; /* keep the last step */
-        memcpy(G.du, G.dw, sizeof(double) * (size_t)nz);
+        /* PANOC's regularisation first (relative to 1 + the largest diagonal of R); where a block is
+           not positive definite, 1e-8 .. 1 times that scale, or 100 times more each time */
+        reg = lm * (1.0 + dmax);
+        for (tries = 0; tries < 6; ++tries) {
+            if (mpc_riccati_solve(&rd, reg, G.du, NULL, G.rwork, G.rwork_len) == MPC_RICCATI_OK) break;
+            reg = reg < 1e-8 * (1.0 + dmax) ? 1e-8 * (1.0 + dmax) : reg * 100.0;
+        }
+        if (tries == 6) return round > 0 ? MPC_EVAL_OK : MPC_EVAL_FAILED; /* (the first round's step) */
+        /*
+         * A free input the step takes past one of its bounds is held at that bound and
+         * the others solved again (a few rounds, as a clamped Riccati pass): the model
+         * then sees the bounds the step meets, not only those the gradient step met.
+         */
+        for (a = 0; a < 3; ++a) {
+            int clamped = 0;
+            for (i = 0; i < nz; ++i) {
+                const double t = z[i] + G.du[i];
+                if (fixed[i]) continue;
+                if (t < m->lower[i]) {
+                    fixed[i] = 1;
+                    G.ufix[i] = m->lower[i] - z[i];
+                    clamped = 1;
+                } else if (t > m->upper[i]) {
+                    fixed[i] = 1;
+                    G.ufix[i] = m->upper[i] - z[i];
+                    clamped = 1;
+                }
+            }
+            if (!clamped) break;
+            if (mpc_riccati_solve(&rd, reg, G.dw, NULL, G.rwork, G.rwork_len) != MPC_RICCATI_OK)
+                break; /* keep the last step */
+            memcpy(G.du, G.dw, sizeof(double) * (size_t)nz);
+        }
+        changed = predict(m, &G, s, G.gv); /* (gv: scratch for one stage's dv) */
+        if (round == 0 || !changed)
+            for (i = 0; i < nz; ++i) dout[i] = -G.du[i];
+        if (!changed) break;
     }
-    for (i = 0; i < nz; ++i) dout[i] = -G.du[i];
     return MPC_EVAL_OK;
 }

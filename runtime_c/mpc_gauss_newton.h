@@ -4,8 +4,10 @@
  *
  * At z, inputs the projection moved are held at their projected-gradient step;
  * for the others, the step minimises the model of psi whose stages are l_k and
- * the penalty's active entries, in v = (x_k, u_k, u_{k-1}, x_{k+1}): gradient
- * g_v + J' mu, Hessian H_v + J' D J (D = 2 w on the active entries, plus mu' h's
+ * the penalty's entries the model holds (those active at z, then those the step's
+ * linearisation takes past their surface: up to MPC_GN_ROUNDS rounds), in
+ * v = (x_k, u_k, u_{k-1}, x_{k+1}): gradient g_v + J' mu, Hessian H_v + J' D J
+ * (D = 2 w on those entries, plus mu' h's
  * exact Hessian when the model asks for it: an NLP), taken to (x_k, u_k, u_{k-1})
  * by x_{k+1} = A x_k + B u_k; the Riccati recursion over the stages solves it
  * (mpc_riccati.h), with a regularisation that grows when a block is not
@@ -30,6 +32,7 @@ typedef struct {
     int offset;  /* first entry in the stage's h */
     int count;   /* entries */
     int eq;      /* 1 equalities (always active), 0 inequalities (active where h + s > 0) */
+    int boxed;   /* 1: h may hold a placeholder where a bounding box skipped the set (the value callback gives it exactly) */
 } mpc_gn_set;
 
 /*
@@ -61,13 +64,19 @@ typedef struct {
                 const double *mu, double *H);
     /* gradient (nx) and Hessian (nx x nx) of the terminal cost; not called when nx = 0 */
     int (*term)(void *ctx, const double *xN, double *g, double *H);
+    /* the values h of constraint set j (count); called only for a boxed set */
+    int (*value)(void *ctx, int j, int k, const double *x, const double *z, const double *x_next, double *h);
 } mpc_gn_model;
 
+/* Rounds of the model's entries at most: those active at z, then those the step's linearisation reaches */
+#define MPC_GN_ROUNDS 4
+
 /* Doubles of workspace mpc_gn_direction needs (a constant expression for constant arguments). */
-#define MPC_GN_WORK_DOUBLES(N, nx, nu, nxi, nv, max_set) \
-    ((long)((N) + 1) * (nx) + 2L * (N) * (nxi) * (nxi) + 2L * (N) * (nxi) * (nu) + (long)(N) * (nu) * (nu) + \
-     (long)(N) * (nxi) + (long)(N) * (nu) + (nxi) * (nxi) + (nxi) + 3L * (N) * (nu) + (nx) * (nx) + (nx) * (nu) + \
-     (nv) + 2L * (nv) * (nv) + (max_set) * (nv) + 2L * (max_set) + (nv) * ((nx) + 2L * (nu)) + \
+#define MPC_GN_WORK_DOUBLES(N, nx, nu, nxi, nv, max_set, nh_stage) \
+    (2L * ((N) + 1) * (nx) + 2L * (N) * (nxi) * (nxi) + 2L * (N) * (nxi) * (nu) + (long)(N) * (nu) * (nu) + \
+     (long)(N) * (nxi) + (long)(N) * (nu) + (nxi) * (nxi) + (nxi) + 3L * (N) * (nu) + (long)(N) * (nx) * (nx) + \
+     (long)(N) * (nx) * (nu) + (nv) + 2L * (nv) * (nv) + (long)(N) * (nv) * (1L + (nv)) + \
+     (long)(N) * (nh_stage) * ((nv) + 2L) + 2L * (max_set) + (nv) * ((nx) + 2L * (nu)) + \
      ((nx) + 2L * (nu)) * ((nx) + 2L * (nu)) + (nx) + 2L * (nu) + MPC_RICCATI_WORK_DOUBLES(N, nxi, nu))
 long mpc_gn_work_doubles(const mpc_gn_model *m);
 

@@ -1,9 +1,9 @@
 """The Gauss-Newton (OCP) and Newton (NLP) directions of ``settings(direction="gauss-newton")``.
 
 Each generated step is checked against the same step computed densely from CasADi's whole-horizon
-functions (numpy): the Hessian of J, plus 2 q grad h grad h' over the active entries (and, for an
-NLP, their curvature), restricted to the inputs the projection leaves free, the others held at
-their projected-gradient step. Then the solves: a linear-quadratic problem in one step, the same
+functions (numpy): the Hessian of J, plus 2 q grad h grad h' over the entries the model holds (those
+active at z, then those the step's linearisation reaches, in rounds; for an NLP, their curvature too),
+restricted to the inputs the projection leaves free, the others held at their projected-gradient step. Then the solves: a linear-quadratic problem in one step, the same
 answers as L-BFGS, the time budget and the run-time switch.
 """
 from __future__ import annotations
@@ -73,48 +73,66 @@ def nlp(tmp_path_factory):
     return s, fp.horizon_functions(), fp
 
 
-def _dense_step(H, g, z, zbar, gamma, lo=None, up=None):
-    """d with z - d the minimiser of g's + s'Hs/2 over the free inputs, the held ones s = zbar - z;
-    then (with bounds) up to three rounds in which a free input the step takes past a bound is held
-    at that bound and the rest solved again."""
+def _dense_step(model, g, z, zbar, gamma, lo=None, up=None, rounds=4):
+    """d with z - d the minimiser of the model (``model(act) -> (g, H)``) over the free inputs, the
+    held ones s = zbar - z; then (with bounds) up to three rounds in which a free input the step takes
+    past a bound is held at that bound and the rest solved again. The model's entries: those active at
+    z, then those the step's linearisation h + J s takes past zero, solved again until the entries the
+    step predicts are those it was solved with (at most ``rounds``; else the first round's step)."""
     held = zbar != z - gamma * g
     s = np.where(held, zbar - z, 0.0)
 
-    def solve(held, s):
+    def solve(H, g, held, s):
         s = s.copy()
         F = ~held
         s[F] = np.linalg.solve(H[np.ix_(F, F)], -(g[F] + H[np.ix_(F, held)] @ s[held]))
         return s
 
-    s = solve(held, s)
     first = held.copy()
-    for _ in range(3 if lo is not None else 0):
-        t = z + s
-        below, above = ~held & (t < lo), ~held & (t > up)
-        if not (below.any() or above.any()):
+    act = None
+    d = None
+    for r in range(rounds):
+        gm, H, act, predict = model(act)
+        s = solve(H, gm, held, s)
+        for _ in range(3 if lo is not None else 0):
+            t = z + s
+            below, above = ~held & (t < lo), ~held & (t > up)
+            if not (below.any() or above.any()):
+                break
+            held = held | below | above
+            s = np.where(below, lo - z, np.where(above, up - z, s))
+            s = solve(H, gm, held, s)
+        new = predict(s)
+        if r == 0 or new == act:
+            d = -s
+        if new == act:
             break
-        held = held | below | above
-        s = np.where(below, lo - z, np.where(above, up - z, s))
-        s = solve(held, s)
-    return -s, first
+        act = new
+    return d, first, r + 1
 
 
 def _model(hf, z, p, q, exact):
-    """Gradient and (Gauss-Newton or exact) Hessian of psi = J + q sum pen(h) at z."""
+    """``model(act) -> (gradient, Gauss-Newton or exact Hessian, act, predict)`` of psi = J + q sum
+    pen(h) at z over the entries ``act`` (None: those active at z; equalities always);
+    ``predict(s)``: the entries active at z or where h + J s > 0."""
     zs = ca.SX.sym("z", z.size)
     J = hf["J"](zs, p)
     h = hf["h"](zs, p)
     hv = np.array(hf["h"](z, p)).ravel()
     eq = hf["is_eq"]
-    act = [i for i in range(hv.size) if eq[i] or hv[i] > 0]
     f = ca.Function("f", [zs], [ca.gradient(J, zs), ca.hessian(J, zs)[0], ca.jacobian(h, zs)])
     gJ, HJ, Jh = (np.array(v) for v in f(z))
-    g = gJ.ravel() + 2 * q * Jh[act].T @ hv[act]
-    H = HJ + 2 * q * Jh[act].T @ Jh[act]
-    if exact and act:
-        lam = ca.DM(np.array([2 * q * hv[i] if i in act else 0.0 for i in range(hv.size)]))
-        H = H + np.array(ca.Function("c", [zs], [ca.hessian(ca.dot(lam, h), zs)[0]])(z))
-    return g, H, act
+    base = [i for i in range(hv.size) if eq[i] or hv[i] > 0]
+
+    def model(act):
+        act = base if act is None else act
+        g = gJ.ravel() + 2 * q * Jh[act].T @ hv[act]
+        H = HJ + 2 * q * Jh[act].T @ Jh[act]
+        if exact and act:
+            lam = ca.DM(np.array([2 * q * hv[i] if i in act else 0.0 for i in range(hv.size)]))
+            H = H + np.array(ca.Function("c", [zs], [ca.hessian(ca.dot(lam, h), zs)[0]])(z))
+        return g, H, act, lambda s: [i for i in range(hv.size) if eq[i] or hv[i] > 0 or hv[i] + Jh[i] @ s > 0]
+    return model
 
 
 def _project_box(v, lo, up):
@@ -133,18 +151,21 @@ def test_the_ocp_step_is_the_dense_gauss_newton_step(ocp):
         xs = np.array([xs[0] + 0.2 * xs[2], xs[1] + 0.2 * xs[3], xs[2] + 0.2 * u[0], xs[3] + 0.2 * u[1]])
     p = np.array([0, 0, 0, 0, 0.3, -0.2, xs[0] + 0.05, xs[1]])
     lo, up = np.array(fp.lower * fp.N), np.array(fp.upper * fp.N)
-    checked = 0
+    checked = resolved = 0
     for q, gamma in ((10.0, 1e-9), (10.0, 0.05), (1e3, 0.02)):
-        g, H, act = _model(hf, z, p, q, exact=False)
+        model = _model(hf, z, p, q, exact=False)
+        g, H, act, _ = model(None)
         assert act, "the test point must have active obstacle entries"
         _, g_c = s.evaluate_psi_grad(p, z, q)
         assert np.allclose(g_c, g, rtol=1e-9, atol=1e-9)
         zbar = _project_box(z - gamma * g_c, lo, up)
-        d_ref, held = _dense_step(H, g_c, z, zbar, gamma, lo, up)
+        d_ref, held, rounds = _dense_step(model, g_c, z, zbar, gamma, lo, up)
+        resolved += rounds > 1
         d = s.gauss_newton_step(p, z, q, gamma)
         assert np.max(np.abs(d - d_ref)) <= 1e-8 * max(1.0, np.max(np.abs(d_ref))), (q, gamma)
         checked += int(held.sum())
     assert checked > 0, "some inputs must be held at their bound"
+    assert resolved > 0, "some step must reach entries inactive at z (a second round of the model)"
 
 
 def test_the_nlp_step_is_the_exact_newton_step(nlp):
@@ -155,13 +176,14 @@ def test_the_nlp_step_is_the_exact_newton_step(nlp):
     for _ in range(200):
         z = rng.uniform(1.0, 5.0, 4)
         q = 10.0
-        g, H, act = _model(hf, z, np.zeros(0), q, exact=True)
+        model = _model(hf, z, np.zeros(0), q, exact=True)
+        g, H, act, _ = model(None)
         if min(np.linalg.eigvalsh(H)) < 1e-3 * max(1.0, np.max(np.abs(np.diag(H)))):
             continue  # the generated step regularises an indefinite model; compare where it need not
         _, g_c = s.evaluate_psi_grad([], z, q)
         assert np.allclose(g_c, g, rtol=1e-9, atol=1e-9)
         zbar = _project_box(z - 1e-9 * g_c, lo, up)
-        d_ref, _ = _dense_step(H, g_c, z, zbar, 1e-9, lo, up)
+        d_ref, _, _ = _dense_step(model, g_c, z, zbar, 1e-9, lo, up)
         d = s.gauss_newton_step([], z, q, 1e-9)
         assert np.max(np.abs(d - d_ref)) <= 1e-8 * max(1.0, np.max(np.abs(d_ref)))
         done += 1
