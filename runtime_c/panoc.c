@@ -97,6 +97,7 @@ typedef struct {
     double start_cost;        /* J there (z0) */
     double start_gmax;        /* ||grad psi||_inf there */
     int use_direction;        /* 1: the problem's direction callback before L-BFGS */
+    int direction_rest;       /* 1: the last line search with the direction failed: L-BFGS's step next */
     double lm;                /* the direction's regularisation, relative to its model's scale (Levenberg-Marquardt) */
 } panoc_state;
 
@@ -390,7 +391,7 @@ static mpc_status panoc_inner(panoc_state *st, double tol, int max_iter, double 
 
     for (k = 0;; ++k) {
         double sigma, fbe, rhs, fpr_dot_grad, nfpr2;
-        int j, accepted = 0, finite_bar;
+        int j, accepted = 0, finite_bar, slack_used = 0, searched = 0;
         *iters = k;
 
         /* psi(zbar): needed for the quadratic upper bound and for the answer (the line
@@ -413,7 +414,10 @@ static mpc_status panoc_inner(panoc_state *st, double tol, int max_iter, double 
             double bound = st->psi - fpr_dot_grad
                 + PANOC_ALPHA / (2.0 * st->gamma) * st->nfpr * st->nfpr
                 + PANOC_QUB_SLACK * fabs(st->psi);
-            if (finite_bar && (psi_bar <= bound || j >= PANOC_MAX_L_UPDATES)) break;
+            if (finite_bar && (psi_bar <= bound || j >= PANOC_MAX_L_UPDATES)) {
+                slack_used = psi_bar > bound - PANOC_QUB_SLACK * fabs(st->psi);
+                break;
+            }
             st->L *= 2.0;
             st->gamma *= 0.5;
             lbfgs_reset(st);
@@ -444,7 +448,7 @@ static mpc_status panoc_inner(panoc_state *st, double tol, int max_iter, double 
             double tau = 1.0;
             int m, have_d = 0, dir_used = 0;
             if (k > 0) lbfgs_update(st);
-            if (st->use_direction) {
+            if (st->use_direction && !st->direction_rest) {
                 /* the problem's second-order step; L-BFGS where it has none */
                 have_d = st->prob->direction(st->prob->ctx, st->z, st->w, st->s, st->h, st->grad, st->zbar,
                                              st->gamma, st->lm, st->d) == MPC_EVAL_OK && all_finite(st->d, n);
@@ -465,6 +469,7 @@ static mpc_status panoc_inner(panoc_state *st, double tol, int max_iter, double 
                 lbfgs_apply(st);
                 have_d = 1;
             }
+            searched = have_d;
             for (m = 0; have_d && m <= PANOC_MAX_LS; ++m, tau *= 0.5) {
                 double psit, costt, fbet, nt2 = 0.0, dg = 0.0;
                 /* z+ = z - (1 - tau) fpr - tau d */
@@ -534,9 +539,23 @@ static mpc_status panoc_inner(panoc_state *st, double tol, int max_iter, double 
                 }
                 if (out_of_time(st)) break;
             }
+            st->direction_rest = dir_used && !accepted;
         }
         if (!accepted) {
-            if (st->use_direction) st->lm = lm_raise(st->lm, 100.0, 1e-6);
+            /* a failed line search with the second-order step: its model trusted less, and
+               L-BFGS's step at the next iteration (then the second-order step again) */
+            if (st->use_direction && st->direction_rest) st->lm = lm_raise(st->lm, 100.0, 1e-6);
+            /*
+             * A line search that failed where gamma passed the quadratic upper bound only by
+             * its slack (1e-6 |psi|): near a solution psi's changes are far below that slack,
+             * the envelope's descent property does not hold for that gamma, and every line
+             * search would fail (the safe steps alone converge slowly): gamma halved.
+             */
+            if (searched && slack_used) {
+                st->L *= 2.0;
+                st->gamma *= 0.5;
+                lbfgs_reset(st);
+            }
             /*
              * The safe step: z <- zbar (the first iteration, or a failed line
              * search). Where the gradient at zbar is not finite, the step is
@@ -857,6 +876,7 @@ int mpc_solve(const mpc_problem *prob, const mpc_settings *set,
     st.start_cost = st.start_gmax = 0.0;
     st.use_direction = set->direction == MPC_DIRECTION_GAUSS_NEWTON && prob->direction != NULL;
     st.lm = 0.0;
+    st.direction_rest = 0;
 
     /* project the initial guess onto Z */
     for (i = 0; i < nz; ++i) {

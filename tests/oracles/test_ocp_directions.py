@@ -24,12 +24,10 @@ CASES = ocp.cases()
 N_COLD = {"pendulum": 2, "chain": 3, "race_car": 1, "crane": 3, "bicycle": 3}
 #: Gauss-Newton, cold: the largest median inner iterations and the least share within 1% of IPOPT
 #: this code reaches (the issue asks 30 and 95%); and how many times fewer inner iterations than
-#: L-BFGS at least
-#: (the race car: both directions stop at the iteration limit since Converged needs the KKT test in
-#: the answer's scale; what is asserted there is that both stay honest and meet the constraints)
-ITERATIONS = {"chain": 30, "crane": 70, "bicycle": 50, "pendulum": 500, "race_car": 15000}
-WITHIN = {"chain": 1.0, "crane": 1.0, "bicycle": 1.0, "pendulum": 0.5, "race_car": 0.0}
-FEWER = {"chain": 10.0, "crane": 10.0, "bicycle": 10.0, "pendulum": 10.0, "race_car": 1.0}
+#: L-BFGS at least (L-BFGS stops at its iteration limit on the pendulum and the race car)
+ITERATIONS = {"chain": 30, "crane": 30, "bicycle": 35, "pendulum": 350, "race_car": 450}
+WITHIN = {"chain": 1.0, "crane": 1.0, "bicycle": 1.0, "pendulum": 0.5, "race_car": 1.0}
+FEWER = {"chain": 10.0, "crane": 10.0, "bicycle": 10.0, "pendulum": 10.0, "race_car": 10.0}
 
 
 @pytest.fixture(scope="module")
