@@ -19,7 +19,7 @@ import subprocess
 import tempfile
 import time
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Dict, List, Optional, Sequence, Union
+from typing import TYPE_CHECKING, Dict, List, Optional, Sequence, Union
 
 import casadi as ca
 import jinja2
@@ -30,9 +30,9 @@ from .buildcache import (ObjectCache, ObjectReport, cache_dir, compile_commands,
 from .describe import build_fingerprint, library_description
 from .directions import DirectionPlan, plan as direction_plan
 from .errors import BuildError, ProblemError
-from .kernels import KernelPlan
 from .lowering import LoweredProblem
 from .problem import Problem
+from .render import render_model
 from .sets import c_double
 from .version import __version__
 
@@ -47,7 +47,8 @@ _DATA = PACKAGE if (PACKAGE / "templates").is_dir() else ROOT
 TEMPLATES = _DATA / "templates"
 RUNTIME = _DATA / "runtime_c"
 #: runtime files the solver library needs
-CORE_RUNTIME = ["panoc.c", "mpc_sets.c", "mpc_status.c", "mpc_riccati.c", "mpc_gauss_newton.c"]
+CORE_RUNTIME = ["panoc.c", "mpc_sets.c", "mpc_status.c", "mpc_riccati.c", "mpc_gauss_newton.c",
+                "mpc_solver.c"]
 #: runtime files the server needs on top
 SERVER_RUNTIME = ["json.c", "mpc_protocol.c", "mpc_auth.c", "mpc_session.c", "mpc_server.c",
                   "mpc_server_cli.c"]
@@ -131,11 +132,6 @@ def runtime_prefix_header(name: str) -> str:
 def workspace_doubles(nz: int, nh: int, memory: int) -> int:
     """The runtime's mpc_workspace_doubles(), from codegen/abi.py's WORKSPACE."""
     return abi.workspace_doubles(nz, nh, memory)
-
-
-def rate_chain_scratch(n: int) -> int:
-    """The same formula as the runtime's mpc_rate_chain_scratch()."""
-    return 2 * (2 * n + 4) * 4 + 3 * n if n > 0 else 0
 
 
 def parameter_names(fp: LoweredProblem) -> List[str]:
@@ -304,28 +300,9 @@ def _write_kernels(fp: LoweredProblem, folder: Path, funcs: Dict) -> "tuple[Dict
     return kernel_texts, cset_units
 
 
-def _write_folder(fp: LoweredProblem, folder: Path, funcs: Dict, instances: Sequence[Sequence[float]],
-                  log: Log, direction: Optional[DirectionPlan] = None) -> None:
-    """generate()'s writing steps, under the folder's build lock."""
-    s = fp.settings
-    folder.mkdir(parents=True, exist_ok=True)
-    t = time.perf_counter()
-    kernel_texts, cset_units = _write_kernels(fp, folder, funcs)
-    casadi_w = max(f.sz_w() for f in funcs.values())
-    casadi_iw = max(f.sz_iw() for f in funcs.values())
-    # the glue's argument and result pointer arrays: a kernel that calls a casadi.Function of the
-    # user's (an interpolant, ...) uses the entries after its own inputs for the call
-    sz_arg = max([8] + [int(f.sz_arg()) for f in funcs.values()])
-    sz_res = max([5] + [int(f.sz_res()) for f in funcs.values()])
-    csets = [{"index": j, "offset": c.offset, "count": c.count, "eq": c.kind == "eq", "label": c.label,
-              "bbox": c.box.offset if c.box else -1, "pos": list(c.box.position) if c.box else [0, 0],
-              "base": c.base_offset if c.base_offset is not None else -1, "measure": c.measured,
-              "soft": c.soft is not None, "l1": [c_float(v) for v in c.soft.l1] if c.soft else [],
-              "l2": [c_float(v) for v in c.soft.l2] if c.soft else [],
-              "group": c.group_index} for j, c in enumerate(fp.constraint_layout)]
-    log.step("CasADi code generation (per-stage kernels)", t)
-
-    t = time.perf_counter()
+def _write_runtime(fp: LoweredProblem, folder: Path) -> List[str]:
+    """The runtime's copy in ``folder/runtime`` (its symbols prefixed with the solver's name); the
+    server's sources, or none when this installation has no server."""
     rt = folder / "runtime"
     rt.mkdir(exist_ok=True)
     for src in sorted(RUNTIME.glob("*.[ch]")):
@@ -336,52 +313,25 @@ def _write_folder(fp: LoweredProblem, folder: Path, funcs: Dict, instances: Sequ
     server_sources = [f"runtime/{n}" for n in SERVER_RUNTIME if (RUNTIME / n).exists()]
     if len(server_sources) != len(SERVER_RUNTIME) or not (TEMPLATES / "server.c.j2").exists():
         server_sources = []
-    nh = fp.nh
-    work = workspace_doubles(fp.nz, nh, s.lbfgs_memory)
-    NAME = fp.name.upper()
-    ctx = dict(
-        name=fp.name, NAME=NAME, version=__version__, casadi_version=ca.__version__,
-        nd=fp.nd, ntrig=fp.ntrig, guard_group=fp.guard_group_index, csets=csets,
-        max_cset=max([c["count"] for c in csets] + [1]), nh_base=fp.nh_base,
-        bbox_positions=sorted({i for c in csets if c["bbox"] >= 0 for i in c["pos"]}), nx=fp.nx, nu=fp.nu, N=fp.N, ts=c_float(fp.ts), nz=fp.nz, np=fp.np,
-        nh_stage=fp.nh_stage, nh=nh, ngroups=len(fp.group_names), groups=fp.group_names,
-        ny=nh if s.outer_method == "alm" else 0,
-        blocks=fp.blocks, x0_offset=fp.x0_offset, uprev_offset=fp.uprev_offset,
-        **_contract_context(s), work_doubles=work, casadi_w=casadi_w, casadi_iw=casadi_iw, sz_arg=sz_arg, sz_res=sz_res,
-        soft_sets=any(c["soft"] for c in csets),
-        lower=[c_float(v) for v in fp.lower * fp.N], upper=[c_float(v) for v in fp.upper * fp.N],
-        guess=[c_float(v) for v in fp.initial_guess * fp.N],
-        is_eq=[str(v) for v in fp.is_eq_stage * fp.N] or ["0"],
-        group=[str(v) for v in fp.group_stage * fp.N] or ["0"],
-        instances=[[c_float(v) for v in p] for p in instances],
-        runtime_sources=[f"runtime/{n}" for n in CORE_RUNTIME],
-        server_sources=server_sources,
-        rate_chains=[{"input": c.input, "rate": c_float(c.rate), "group": c.group} for c in fp.rate_chains],
-        chain_scratch=rate_chain_scratch(fp.N) if fp.rate_chains else 0,
-        has_p_bounds=fp.has_p_bounds,
-        p_lower=[c_float(v) for v in fp.p_lower] or ["0"], p_upper=[c_float(v) for v in fp.p_upper] or ["0"],
-        param_names=parameter_names(fp),
-        kernel_units=[f"{fp.name}_kernels", *cset_units],
-    )
-    # per kernel family, the C that calls stage k's kernel: the kernel itself, or its entry in a
-    # per-stage table when stages differ
-    kern, tables = {}, []
-    for fam in fp.plan.families:
-        if len(fam.variants) == 1:
-            kern[fam.name] = f"{fp.name}_{fam.name}"
-        else:
-            kern[fam.name] = f"{fp.name}_{fam.name}_tab[k]"
-            tables.append({"family": fam.name, "names": [f"{fp.name}_{fam.kernel(k)}" for k in range(fp.N)]})
-    sets_ctx = []
-    for j, c in enumerate(fp.input_sets):
-        idx = list(c.inputs)
-        contiguous = idx == list(range(idx[0], idx[0] + len(idx)))
-        decl, stmt = c.set.c_project(f"u + {idx[0]}" if contiguous else "t", len(idx), f"{fp.name}_set{j}")
-        sets_ctx.append({"inputs": idx, "contiguous": contiguous, "decl": decl, "stmt": stmt})
-    ctx.update(input_sets=sets_ctx, set_inputs=[i for c in fp.input_sets for i in c.inputs])
-    ctx.update(_direction_context(fp, direction, tables))
-    ctx.update(kern=kern, kernel_tables=tables, kernel_slots=KernelPlan.c_slots(), nst=fp.nst,
-               st_gather=fp.st_gather, st_stride=fp.st_stride)
+    return server_sources
+
+
+def _write_folder(fp: LoweredProblem, folder: Path, funcs: Dict, instances: Sequence[Sequence[float]],
+                  log: Log, direction: Optional[DirectionPlan] = None) -> None:
+    """generate()'s writing steps, under the folder's build lock."""
+    s = fp.settings
+    folder.mkdir(parents=True, exist_ok=True)
+    t = time.perf_counter()
+    kernel_texts, cset_units = _write_kernels(fp, folder, funcs)
+    log.step("CasADi code generation (per-stage kernels)", t)
+
+    t = time.perf_counter()
+    server_sources = _write_runtime(fp, folder)
+    work = workspace_doubles(fp.nz, fp.nh, s.lbfgs_memory)
+    model = render_model(fp, funcs, direction, instances, work, parameter_names(fp),
+                         {"runtime_sources": [f"runtime/{n}" for n in CORE_RUNTIME], "server_sources": server_sources,
+                          "kernel_units": [f"{fp.name}_kernels", *cset_units]})
+    ctx = model.context()
     env = _env()
     outputs = {"solver.h.j2": f"{fp.name}_solver.h", "solver.c.j2": f"{fp.name}_solver.c",
                "selftest.c.j2": f"{fp.name}_selftest.c", "Makefile.j2": "Makefile"}
@@ -402,23 +352,6 @@ def _write_folder(fp: LoweredProblem, folder: Path, funcs: Dict, instances: Sequ
     log.step("rendered glue, Makefile and manifest", t)
 
 
-def _direction_context(fp: LoweredProblem, gp: Optional[DirectionPlan], tables: List[Dict[str, Any]]
-                       ) -> Dict[str, Any]:
-    """The Gauss-Newton direction's part of the template context (``gn`` None without it): how
-    stage k's kernel of each of its families is called; per-stage tables go into ``tables``."""
-    if gp is None:
-        return {"gn": None, "gkern": {}}
-    gkern = {}
-    for fam in gp.families:
-        if len(fam.variants) == 1:
-            gkern[fam.name] = f"{fp.name}_{fam.name}"
-        else:
-            gkern[fam.name] = f"{fp.name}_{fam.name}_tab[k]"
-            tables.append({"family": fam.name, "names": [f"{fp.name}_{fam.kernel(k)}" for k in range(fp.N)]})
-    return {"gn": {"aug": gp.aug, "nxi": gp.nxi, "nv": gp.nv, "ns": fp.nx + 2 * fp.nu, "exact": gp.exact},
-            "gkern": gkern}
-
-
 def write_if_changed(path: Path, data: Union[str, bytes]) -> bool:
     """Write ``data`` to ``path`` unless the file already holds it; True when written.
 
@@ -435,37 +368,6 @@ def write_if_changed(path: Path, data: Union[str, bytes]) -> bool:
     tmp.write_bytes(raw)
     os.replace(tmp, path)
     return True
-
-
-def _contract_context(s: Any) -> Dict[str, Any]:
-    """The template context from codegen/abi.py's tables: the settings (as C text), their header
-    macros and mpc_settings fields, the group arrays."""
-    return {"s": _CSettings(s), "setting_macros": setting_macros(s),
-            "setting_fields": [{"field": x.c_field, "macro": x.macro} for x in abi.SETTINGS if x.c_field],
-            "group_arrays": abi.GROUP_ARRAYS}
-
-
-def setting_macros(s: Any) -> List[Dict[str, str]]:
-    """The generated header's settings defaults: macro name and C value (with the setting's
-    value in a comment when C holds a code for it)."""
-    out = []
-    for x in abi.SETTINGS:
-        if x.macro is None:
-            continue
-        v = getattr(s, x.name)
-        text = c_float(float(v)) if x.kind == "real" else str(int(x.c_value(v)))
-        if x.kind in ("choice", "bool"):
-            text += f" /* {x.name} = {v!r} */"
-        out.append({"macro": x.macro, "value": text})
-    return out
-
-
-class _CSettings:
-    """Settings rendered for C: floats as exact text."""
-
-    def __init__(self, s):
-        for k, v in s.as_dict().items():
-            setattr(self, k, c_float(v) if isinstance(v, float) else v)
 
 
 def default_parameter(fp: LoweredProblem) -> List[float]:

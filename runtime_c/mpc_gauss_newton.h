@@ -50,16 +50,16 @@ typedef struct {
     int max_set;    /* entries of the largest set (at least 1) */
     const mpc_gn_set *sets; /* nsets sets */
     const double *lower, *upper; /* the box of z (N nu) */
-    /* x_next = F(x, u), A = dF/dx (nx x nx), B = dF/du (nx x nu); not called when nx = 0 */
+    /* x_next = F(x, u), A = dF/dx (nx x nx), B = dF/du (nx x nu); not called (may be NULL) when nx = 0 */
     int (*dyn)(void *ctx, int k, const double *x, const double *z, double *x_next, double *A, double *B);
     /* gradient (nv) and Hessian (nv x nv) of l_k in v */
     int (*cost)(void *ctx, int k, const double *x, const double *z, const double *x_next, double *g, double *H);
-    /* Jacobian of constraint set j in v (count x nv) */
+    /* Jacobian of constraint set j in v (count x nv), where one of its entries is active (NULL: no sets) */
     int (*jac)(void *ctx, int j, int k, const double *x, const double *z, const double *x_next, double *J);
-    /* Hessian of mu' h_j in v (nv x nv); called only when exact */
+    /* Hessian of mu' h_j in v (nv x nv); called only when exact (else may be NULL) */
     int (*hess)(void *ctx, int j, int k, const double *x, const double *z, const double *x_next,
                 const double *mu, double *H);
-    /* gradient (nx) and Hessian (nx x nx) of the terminal cost; not called when nx = 0 */
+    /* gradient (nx) and Hessian (nx x nx) of the terminal cost; not called (may be NULL) when nx = 0 */
     int (*term)(void *ctx, const double *xN, double *g, double *H);
 } mpc_gn_model;
 

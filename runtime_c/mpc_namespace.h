@@ -47,6 +47,18 @@
 #define mpc_gn_work_doubles MPC_NS(mpc_gn_work_doubles)
 #define mpc_gn_direction MPC_NS(mpc_gn_direction)
 
+/* mpc_solver.h */
+#define mpc_solver_init MPC_NS(mpc_solver_init)
+#define mpc_solver_reset MPC_NS(mpc_solver_reset)
+#define mpc_solver_solve MPC_NS(mpc_solver_solve)
+#define mpc_solver_assess MPC_NS(mpc_solver_assess)
+#define mpc_solver_evaluate MPC_NS(mpc_solver_evaluate)
+#define mpc_solver_evaluate_grad MPC_NS(mpc_solver_evaluate_grad)
+#define mpc_solver_direction_at MPC_NS(mpc_solver_direction_at)
+#define mpc_solver_set_warm_start MPC_NS(mpc_solver_set_warm_start)
+#define mpc_solver_set_guard MPC_NS(mpc_solver_set_guard)
+#define mpc_solver_parameter_name MPC_NS(mpc_solver_parameter_name)
+
 /* mpc_sets.h */
 #define mpc_project_rate_chain MPC_NS(mpc_project_rate_chain)
 #define mpc_project_box MPC_NS(mpc_project_box)

@@ -18,9 +18,12 @@ from pathlib import Path
 
 import pytest
 
+from codegen.generator import CORE_RUNTIME
 from support import cc_compile, run
 
-CORE_OBJECTS = ["uav_nav_kernels.o", "uav_nav_cset_kernels.o", "uav_nav_solver.o", "uav_nav_describe.o", "rt_panoc.o", "rt_mpc_sets.o", "rt_mpc_status.o"]
+#: the library's objects: the generated ones and every runtime file it links (codegen/generator.py)
+CORE_OBJECTS = ["uav_nav_kernels.o", "uav_nav_cset_kernels.o", "uav_nav_solver.o", "uav_nav_describe.o",
+                *(f"rt_{Path(n).stem}.o" for n in CORE_RUNTIME)]
 FORBIDDEN = {"malloc", "calloc", "realloc", "free", "aligned_alloc", "posix_memalign", "memalign",
              "valloc", "strdup", "strndup", "alloca", "printf", "fprintf", "puts", "fwrite", "fopen",
              "sprintf", "snprintf", "exit", "abort"}

@@ -1,4 +1,5 @@
-"""Unit tests of the C runtime (runtime_c/panoc.c) on hand-written oracles.
+"""Unit tests of the C runtime (runtime_c/panoc.c, and runtime_c/mpc_solver.c: a generated
+solver's generic entry points over a hand-written descriptor) on hand-written oracles.
 
 tests/c/test_panoc*.c are compiled with the strict flags, once plain and once
 with AddressSanitizer and UndefinedBehaviorSanitizer, and run; every C test
@@ -14,7 +15,7 @@ import pytest
 from support import RUNTIME, SANITIZE, TESTS_C, cc_compile, run
 
 SOURCES = sorted(TESTS_C.glob("test_panoc*.c"))
-RUNTIME_SRC = [RUNTIME / "panoc.c", RUNTIME / "mpc_status.c"]
+RUNTIME_SRC = [RUNTIME / "panoc.c", RUNTIME / "mpc_status.c", RUNTIME / "mpc_solver.c"]
 #: test case names of each C file, read from its begin("...") calls
 CASES = [(src.stem, name) for src in SOURCES
          for name in re.findall(r'begin\("([a-z0-9_]+)"\)', src.read_text())]
