@@ -96,7 +96,6 @@ def _env_for(cache: Optional[Path]) -> jinja2.Environment:
                              undefined=jinja2.StrictUndefined, autoescape=False,
                              keep_trailing_newline=True, trim_blocks=True, lstrip_blocks=True,
                              bytecode_cache=bcc)
-    env.globals["max1"] = lambda n: max(1, int(n))
     return env
 
 

@@ -106,6 +106,7 @@ class RenderModel:
     p_upper: List[str]
     param_names: List[str]
     instances: List[List[str]]
+    ninstances: int
     st_gather: Any
     st_stride: Any
     # the inputs' projection
@@ -125,6 +126,8 @@ class RenderModel:
     sz_res: int
     casadi_w: int
     casadi_iw: int
+    # the lengths of the header's arrays (at least 1: C has no empty array)
+    lengths: Dict[str, int]
     # the C names of the optional functions and tables ("NULL" where there is none)
     c_names: Dict[str, str]
     # the settings contract (codegen/abi.py)
@@ -265,6 +268,15 @@ def _contract(s: Any) -> Dict[str, Any]:
                 group_arrays=abi.GROUP_ARRAYS)
 
 
+def _lengths(parts: Dict[str, Any]) -> Dict[str, Any]:
+    """The lengths of the solver struct's and the self-test's arrays, each at least 1."""
+    p = parts
+    raw = {"nx": p["nx"], "nd": p["nd"], "st": p["N"] * p["nst"], "xs": (p["N"] + 1) * p["nx"], "trig": p["N"] * p["ntrig"],
+           "hb": p["nh_base"], "chain": p["chain_scratch"], "cw": p["casadi_w"], "ciw": p["casadi_iw"],
+           "instances": len(p["instances"])}
+    return {"lengths": {k: max(1, int(v)) for k, v in raw.items()}, "ninstances": len(p["instances"])}
+
+
 def _c_names(fp: "LoweredProblem", parts: Dict[str, Any]) -> Dict[str, Any]:
     """The C names the descriptors point at, or NULL: the projection, the direction and its
     model's kernels, the parameters' ranges, x_0 in the parameters."""
@@ -294,6 +306,7 @@ def render_model(fp: "LoweredProblem", funcs: Dict[str, Any], direction: Optiona
     parts.update(_tables(fp, instances, param_names))
     parts.update(_projection(fp))
     parts.update(_c_names(fp, parts))
+    parts.update(_lengths(parts))
     parts.update(_contract(fp.settings))
     parts.update(files)
     return RenderModel(**parts)
