@@ -11,42 +11,14 @@
 
 #include "panoc.h"
 
+#include "cases.h"
+
 #define NZ_MAX 4
 #define NH_MAX 4
 #define MEM 5
 #define WORK_LEN (15 * NZ_MAX + 2 * MEM * NZ_MAX + 2 * MEM + 8 * NH_MAX)
 
 static double work[WORK_LEN];
-static int passed = 0, failed = 0;
-static int cur_failed = 0;
-static const char *cur_name = "";
-
-#define CHECK(cond, ...)                                               \
-    do {                                                               \
-        if (!(cond)) {                                                 \
-            if (!cur_failed) printf("FAIL: %s\n", cur_name);           \
-            cur_failed = 1;                                            \
-            printf("    %s:%d: ", __FILE__, __LINE__);                 \
-            printf(__VA_ARGS__);                                       \
-            printf("\n");                                              \
-        }                                                              \
-    } while (0)
-
-static void begin(const char *name)
-{
-    cur_name = name;
-    cur_failed = 0;
-}
-
-static void end(void)
-{
-    if (cur_failed) {
-        failed++;
-    } else {
-        passed++;
-        printf("ok: %s\n", cur_name);
-    }
-}
 
 /* ------------------------------------------------------------------ oracles */
 

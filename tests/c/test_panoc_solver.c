@@ -15,43 +15,14 @@
 
 #include "mpc_solver.h"
 
+#include "cases.h"
+
 #define NZ 4
 #define NH 2
 #define NP 5
 #define NG 1
 #define MEM 5
 #define WORK_LEN (15 * NZ + 2 * MEM * NZ + 2 * MEM + 8 * NH)
-
-static int passed = 0, failed = 0;
-static int cur_failed = 0;
-static const char *cur_name = "";
-
-#define CHECK(cond, ...)                                               \
-    do {                                                               \
-        if (!(cond)) {                                                 \
-            if (!cur_failed) printf("FAIL: %s\n", cur_name);           \
-            cur_failed = 1;                                            \
-            printf("    %s:%d: ", __FILE__, __LINE__);                 \
-            printf(__VA_ARGS__);                                       \
-            printf("\n");                                              \
-        }                                                              \
-    } while (0)
-
-static void begin(const char *name)
-{
-    cur_name = name;
-    cur_failed = 0;
-}
-
-static void end(void)
-{
-    if (cur_failed) {
-        failed++;
-    } else {
-        passed++;
-        printf("ok: %s\n", cur_name);
-    }
-}
 
 /* ------------------------------------------------------------ the problem */
 
