@@ -30,13 +30,15 @@ COMMON=("$RT/json.c" "$RT/mpc_protocol.c" "$RT/mpc_session.c" "$RT/mpc_auth.c" "
 HARNESSES=(fuzz_json_request fuzz_datagram)
 FLAGSHIP_DIR="${FLAGSHIP_DIR:-$ROOT/generated/uav_nav}"
 if [ -f "$FLAGSHIP_DIR/uav_nav_solver.h" ] && [ -f "$FLAGSHIP_DIR/manifest.json" ]; then
+    # the generated solver's own runtime sources (its Makefile's RUNTIME_SRC), then the server's codec and sessions
+    read -r -a CORE < <(sed -n 's/^RUNTIME_SRC = //p' "$FLAGSHIP_DIR/Makefile")
+    CORE=("${CORE[@]/#/$FLAGSHIP_DIR/}")
     read -r UMIN UMAX < <(python3 -c 'import json,sys; m=json.load(open(sys.argv[1])); print("{%s}" % ",".join(map(repr, m["u_min"])), "{%s}" % ",".join(map(repr, m["u_max"])))' "$FLAGSHIP_DIR/manifest.json")
     if ! "$CLANG" -std=c99 -g -O1 -fsanitize=fuzzer,address,undefined \
             -fno-sanitize-recover=undefined -Wall -Wextra -Werror -Wno-unused-parameter \
             -I"$FLAGSHIP_DIR" -I"$FLAGSHIP_DIR/runtime" "-DFUZZ_U_MIN=$UMIN" "-DFUZZ_U_MAX=$UMAX" \
             "$HERE/fuzz_flagship.c" "$FLAGSHIP_DIR/uav_nav_solver.c" "$FLAGSHIP_DIR"/uav_nav_*kernels.c \
-            "$FLAGSHIP_DIR/runtime/panoc.c" "$FLAGSHIP_DIR/runtime/mpc_sets.c" "$FLAGSHIP_DIR/runtime/mpc_status.c" \
-            "$FLAGSHIP_DIR/runtime/json.c" "$FLAGSHIP_DIR/runtime/mpc_protocol.c" \
+            "${CORE[@]}" "$FLAGSHIP_DIR/runtime/json.c" "$FLAGSHIP_DIR/runtime/mpc_protocol.c" \
             "$FLAGSHIP_DIR/runtime/mpc_session.c" "$FLAGSHIP_DIR/runtime/mpc_auth.c" \
             -lm -o "$OUT/fuzz_flagship" 2>"$OUT/fuzz_flagship.build.log"; then
         cat "$OUT/fuzz_flagship.build.log" >&2
