@@ -25,6 +25,7 @@ import enum
 import math
 import numbers
 from dataclasses import dataclass
+from types import SimpleNamespace
 from typing import Any, Dict, List, Optional, Sequence, Tuple
 
 #: version of this contract, in every manifest; a change a client must know of increases it
@@ -494,6 +495,56 @@ def workspace_doubles(nz: int, nh: int, memory: int) -> int:
     """Doubles of PANOC workspace (the runtime's mpc_workspace_doubles())."""
     size = {"nz": nz, "nh": nh, "mem": memory, "mem * nz": memory * nz}
     return sum(size[e] for _, e in WORKSPACE)
+
+
+# ------------------------------------------------------------------------------------------ UDP layout
+@dataclass(frozen=True)
+class WireField:
+    """One field of a UDP message (docs/PROTOCOL.md section 3 and 6): its name, the section of
+    PROTOCOL.md that lays it out, the field's first word there, its offset and size in bytes."""
+
+    name: str
+    section: str
+    doc: str
+    offset: int
+    size: int  #: 0: an array, its length given by the message's counts
+
+
+def _wire(section: str, prefix: str, *fields: Tuple[str, str, int, int]) -> Tuple[WireField, ...]:
+    return tuple(WireField(prefix + n, section, d, o, s) for n, d, o, s in fields)
+
+
+#: the byte layout of every UDP message, the one table the C codec (mpc_protocol.h's
+#: MPC_UDP_LAYOUT) and the clients' codecs read and write by. Offsets of the reply trailer (TR_)
+#: count from its start t = 88 + 8 (nz + ny), those of the authentication trailer (AUTH_) from
+#: the end of the plain message; tests/c/test_protocol.c holds it to PROTOCOL.md's tables.
+UDP_LAYOUT: Tuple[WireField, ...] = (
+    *_wire("3.1", "", ("MAGIC", "magic", 0, 4), ("VERSION", "version", 4, 1), ("TYPE", "message", 5, 1),
+           ("FLAGS", "flags", 6, 2), ("ID", "request_id", 8, 4), ("AUTH", "auth", 12, 1),
+           ("RESERVED", "reserved", 13, 3)),
+    *_wire("3.2", "REQ_", ("NP", "np", 16, 4), ("NZ0", "nz0", 20, 4), ("NY0", "ny0", 24, 4),
+           ("MAX_AGE", "max_age_ms", 28, 4), ("PENALTY", "initial_penalty", 32, 8),
+           ("PARAMETER", "parameter", 40, 0)),
+    *_wire("3.4", "REP_", ("STATUS", "status", 16, 4), ("OUTER", "num_outer_iterations", 20, 4),
+           ("INNER", "num_inner_iterations", 24, 4), ("NZ", "nz", 28, 4), ("NY", "ny", 32, 4),
+           ("NU", "nu", 36, 4), ("FPR", "last_problem_norm_fpr", 40, 8),
+           ("DELTA_Y", "delta_y_norm_over_c", 48, 8), ("F2", "f2_norm", 56, 8), ("COST", "cost", 64, 8),
+           ("PENALTY", "penalty", 72, 8), ("TIME", "solve_time_ms", 80, 8), ("SOLUTION", "solution", 88, 0)),
+    *_wire("3.4", "TR_", ("NGROUPS", "ngroups", 0, 4), ("FLAGS", "flags", 4, 4),
+           ("MAX_VIOLATION", "max_violation", 8, 8), ("STATIONARITY", "stationarity", 16, 8),
+           ("COMPLEMENTARITY", "complementarity", 24, 8), ("GROUPS", "group_violations", 32, 0)),
+    *_wire("3.5", "PONG_", ("NP", "np", 16, 4), ("NZ", "nz", 20, 4), ("NY", "ny", 24, 4), ("NU", "nu", 28, 4),
+           ("NAME_LEN", "name_len", 32, 2), ("RESERVED", "reserved", 34, 2), ("NAME", "solver", 36, 0)),
+    *_wire("3.6", "ERR_", ("CODE", "error", 16, 4), ("LEN", "message_len", 20, 2),
+           ("RESERVED", "reserved", 22, 2), ("MESSAGE", "message", 24, 0)),
+    *_wire("6", "AUTH_", ("CLIENT", "client", 0, 8), ("EPOCH", "epoch", 8, 8), ("COUNTER", "counter", 16, 8),
+           ("TAG", "tag", 24, 32)),
+)
+#: bytes of one value of an array field (a little-endian f64)
+UDP_VALUE_SIZE = 8
+#: field name -> offset (``UDP_AT.REP_STATUS`` is 16), and field name -> size in bytes
+UDP_AT = SimpleNamespace(**{f.name: f.offset for f in UDP_LAYOUT})
+UDP_SIZE = SimpleNamespace(**{f.name: f.size for f in UDP_LAYOUT})
 
 
 # ------------------------------------------------------------------------------------------ manifest

@@ -150,6 +150,62 @@ def render_c_client() -> str:
     return "\n".join(out) + "\n"
 
 
+_LAYOUT_DOC = ("The byte layout of every UDP message (docs/PROTOCOL.md sections 3 and 6), from codegen/abi.py's "
+               "UDP_LAYOUT, as the server's MPC_UDP_LAYOUT: {at}<field> is the field's offset, {size}<field> "
+               "its size in bytes (0: an array, its length given by the counts). Offsets of the reply trailer "
+               "(TR_) count from its start t = {at}REP_SOLUTION + {size}VALUE (nz + ny), those of the "
+               "authentication trailer (AUTH_) from the end of the plain message.")
+
+
+def _wrap(text: str, lead: str, width: int = 100) -> List[str]:
+    """text in lines of at most width characters, each starting with lead."""
+    lines, cur = [], ""
+    for w in text.split():
+        if cur and len(lead) + len(cur) + 1 + len(w) > width:
+            lines.append(lead + cur)
+            cur = w
+        else:
+            cur = f"{cur} {w}" if cur else w
+    return lines + [lead + cur]
+
+
+def render_udp_layout() -> str:
+    """runtime_c/mpc_protocol.h's MPC_UDP_LAYOUT X-macro."""
+    rows = [f'    X({f.name}, "{f.section}", "{f.doc}", {f.offset}, {f.size})' for f in abi.UDP_LAYOUT]
+    lines = ["#define MPC_UDP_LAYOUT(X)"] + rows
+    return "\n".join(ln.ljust(77) + "\\" for ln in lines[:-1]) + "\n" + lines[-1] + "\n"
+
+
+def render_go_layout() -> str:
+    """clients/go/protocol.go's layout constants (gofmt's alignment)."""
+    specs = [(f"AT_{f.name}, SIZE_{f.name}", f"{f.offset}, {f.size}", f"{f.doc} ({f.section})")
+             for f in abi.UDP_LAYOUT] + [("SIZE_VALUE", str(abi.UDP_VALUE_SIZE), "bytes of one array value (f64)")]
+    wn, wv = max(len(n) for n, _, _ in specs), max(len(v) for _, v, _ in specs)
+    return "\n".join(_wrap(_LAYOUT_DOC.format(at="AT_", size="SIZE_"), "// ") + ["const ("] +
+                     [f"\t{n.ljust(wn)} = {v.ljust(wv)} // {c}" for n, v, c in specs] + [")", ""]) + "\n"
+
+
+def render_rust_layout() -> str:
+    """clients/rust/src/protocol.rs's layout module."""
+    out = _wrap(_LAYOUT_DOC.format(at="AT_", size="SIZE_"), "/// ") + ["#[allow(missing_docs)]", "pub mod layout {"]
+    for f in abi.UDP_LAYOUT:
+        out += [f"    pub const AT_{f.name}: usize = {f.offset}; // {f.doc} ({f.section})",
+                f"    pub const SIZE_{f.name}: usize = {f.size};"]
+    out += [f"    pub const SIZE_VALUE: usize = {abi.UDP_VALUE_SIZE}; // bytes of one array value (f64)", "}"]
+    return "\n".join(out) + "\n"
+
+
+def render_c_client_layout() -> str:
+    """clients/c/mpc_client.h's layout macros."""
+    out = _wrap(_LAYOUT_DOC.format(at="MPCC_AT_", size="MPCC_SIZE_"), " * ")
+    out = ["/*"] + out + [" */"]
+    for f in abi.UDP_LAYOUT:
+        out += [f"#define MPCC_AT_{f.name} {f.offset}u".ljust(40) + f"/* {f.doc} ({f.section}) */",
+                f"#define MPCC_SIZE_{f.name} {f.size}u"]
+    out += [f"#define MPCC_SIZE_VALUE {abi.UDP_VALUE_SIZE}u".ljust(40) + "/* bytes of one array value (f64) */"]
+    return "\n".join(out) + "\n"
+
+
 #: file (from the repository's top) -> (block tag, renderer)
 GENERATED = {
     "runtime_c/mpc_types.h": ("types", render_types),
@@ -158,6 +214,13 @@ GENERATED = {
     "clients/go/protocol.go": ("go statuses", render_go),
     "clients/rust/src/protocol.rs": ("rust statuses", render_rust),
     "clients/c/mpc_client.h": ("c client statuses", render_c_client),
+}
+#: the UDP layout's blocks, by file: (block tag, renderer)
+GENERATED_LAYOUT = {
+    "runtime_c/mpc_protocol.h": ("udp layout", render_udp_layout),
+    "clients/go/protocol.go": ("go udp layout", render_go_layout),
+    "clients/rust/src/protocol.rs": ("rust udp layout", render_rust_layout),
+    "clients/c/mpc_client.h": ("c client udp layout", render_c_client_layout),
 }
 
 
@@ -173,7 +236,7 @@ def stale_files(write: bool = False) -> List[Path]:
     """The files whose generated blocks differ from these tables (rewritten when ``write``); an
     installed package, without the repository's runtime_c/ and clients/, has none."""
     stale = []
-    for name, (tag, render) in GENERATED.items():
+    for name, tag, render in [(n, t, r) for g in (GENERATED, GENERATED_LAYOUT) for n, (t, r) in g.items()]:
         path = REPO / name
         if not path.exists():
             continue

@@ -45,7 +45,7 @@ from typing import Any, Dict, Optional, Sequence, Union
 
 import numpy as np
 
-from .abi import status_name
+from .abi import UDP_AT as AT, UDP_SIZE as SIZE, UDP_VALUE_SIZE as VALUE, status_name
 from .binding import SolverResult, pack_parameters
 from .errors import CodegenError, ProblemError
 
@@ -53,8 +53,10 @@ MAGIC = b"MPC1"
 VERSION = 1
 T_SOLVE, T_PING, T_SOLVE_REPLY, T_PONG, T_ERROR = 0x01, 0x02, 0x81, 0x82, 0x8F
 F_GUESS, F_MULT, F_PENALTY = 0x1, 0x2, 0x4
-AUTH_BYTE = 12          #: header byte that is 1 when an authentication trailer follows
-TRAILER = 56            #: u64 client id, u64 epoch, u64 counter, 32-byte HMAC-SHA256 tag
+# the byte layout: codegen/abi.py's UDP_LAYOUT (AT.<field> its offset, SIZE.<field> its size)
+AUTH_BYTE = AT.AUTH     #: header byte that is 1 when an authentication trailer follows
+TRAILER = AT.AUTH_TAG + SIZE.AUTH_TAG  #: u64 client id, u64 epoch, u64 counter, 32-byte HMAC-SHA256 tag
+HEADER = AT.RESERVED + SIZE.RESERVED   #: bytes of the common header
 KEY_SIZE = 32           #: bytes of a key
 KEY_MIN_DISTINCT = 8    #: a key with fewer different byte values is refused as weak
 COUNTER_MAX = 2 ** 53   #: counters run from 1 to 2^53
@@ -64,6 +66,10 @@ CODE_EPOCH = 1004       #: signed for another server epoch: sign again for the r
 _REPLY_TAG = re.compile(rb',"client":"([0-9a-f]{16})","epoch":"([0-9a-f]{16})",'
                         rb'"counter":([0-9]+),"tag":"([0-9a-f]{64})"}$')
 MAX_DATAGRAM = 65507    #: largest UDP payload over IPv4
+RECEIVE_BYTES = 65536   #: the receive buffer: any datagram, so that none is cut short
+MAX_GROUPS = 16         #: constraint groups a reply carries at most
+NAME_MAX = 64           #: longest solver name in a pong
+MESSAGE_MAX = 200       #: longest error message
 MAX_REPLY_BYTES = 16 << 20  #: default cap of a TCP reply (the flagship's is about 20 kB)
 
 
@@ -139,14 +145,26 @@ def _check_dimensions(manifest: Optional[Dict[str, Any]], nz: int, ny: int) -> N
                              f"says {key} = {want}")
 
 
+def _u16(r: bytes, at: int) -> int:
+    return struct.unpack_from("<H", r, at)[0]
+
+
+def _u32(r: bytes, at: int) -> int:
+    return struct.unpack_from("<I", r, at)[0]
+
+
+def _f64(r: bytes, at: int) -> float:
+    return struct.unpack_from("<d", r, at)[0]
+
+
 def _error_text(r: bytes) -> Optional[tuple]:
     """(code, message) of a UDP error reply, or None when it is not a well-formed one."""
-    if len(r) < 24 or r[5] != T_ERROR:
+    if len(r) < AT.ERR_MESSAGE or r[AT.TYPE] != T_ERROR:
         return None
-    code, n = struct.unpack_from("<IH", r, 16)
-    if n > 200 or len(r) != 24 + n:
+    code, n = _u32(r, AT.ERR_CODE), _u16(r, AT.ERR_LEN)
+    if n > MESSAGE_MAX or len(r) != AT.ERR_MESSAGE + n:
         return None
-    return code, r[24:24 + n].decode("utf-8", "replace")
+    return code, r[AT.ERR_MESSAGE:AT.ERR_MESSAGE + n].decode("utf-8", "replace")
 
 
 def weak_key(key: bytes) -> bool:
@@ -218,22 +236,29 @@ class _Auth:
 def udp_sign(key: bytes, datagram: bytes, client: int, epoch: int, counter: int) -> bytes:
     """``datagram`` with its authentication trailer (header byte 12 set; client id, epoch,
     counter, tag)."""
-    msg = datagram[:AUTH_BYTE] + b"\x01" + datagram[AUTH_BYTE + 1:] + \
-        struct.pack("<QQQ", client, epoch, counter)
-    return msg + hmac.new(key, msg, hashlib.sha256).digest()
+    n = len(datagram)
+    msg = bytearray(n + AT.AUTH_TAG)
+    msg[:n] = datagram
+    msg[AT.AUTH] = 1
+    for at, v in ((AT.AUTH_CLIENT, client), (AT.AUTH_EPOCH, epoch), (AT.AUTH_COUNTER, counter)):
+        struct.pack_into("<Q", msg, n + at, v)
+    return bytes(msg) + hmac.new(key, msg, hashlib.sha256).digest()
 
 
 def udp_verify(key: bytes, datagram: bytes) -> Optional[tuple]:
     """(client, epoch, counter, datagram without its trailer and byte 12 cleared) if the tag
     is right, else None."""
-    if len(datagram) < 16 + TRAILER or datagram[AUTH_BYTE] != 1:
+    if len(datagram) < HEADER + TRAILER or datagram[AT.AUTH] != 1:
         return None
-    body, tag = datagram[:-32], datagram[-32:]
+    n = len(datagram) - TRAILER  # the plain message's length
+    body, tag = datagram[:n + AT.AUTH_TAG], datagram[n + AT.AUTH_TAG:]
     if not hmac.compare_digest(hmac.new(key, body, hashlib.sha256).digest(), tag):
         return None
-    client, epoch, counter = struct.unpack_from("<QQQ", body, len(body) - 24)
-    plain = body[:-24]
-    return client, epoch, counter, plain[:AUTH_BYTE] + b"\x00" + plain[AUTH_BYTE + 1:]
+    client, epoch, counter = (struct.unpack_from("<Q", datagram, n + at)[0]
+                              for at in (AT.AUTH_CLIENT, AT.AUTH_EPOCH, AT.AUTH_COUNTER))
+    plain = bytearray(datagram[:n])
+    plain[AT.AUTH] = 0
+    return client, epoch, counter, bytes(plain)
 
 
 def json_sign(key: bytes, obj: Any, client: int, epoch: int, counter: int) -> bytes:
@@ -345,7 +370,17 @@ class UdpClient(_Named):
     @staticmethod
     def header(kind: int, flags: int, request_id: int) -> bytes:
         """The 16-byte common header."""
-        return MAGIC + struct.pack("<BBHII", VERSION, kind, flags, request_id, 0)
+        return bytes(UdpClient._message(kind, flags, request_id, HEADER))
+
+    @staticmethod
+    def _message(kind: int, flags: int, request_id: int, size: int) -> bytearray:
+        """A message of ``size`` bytes, zero but for its common header."""
+        b = bytearray(size)
+        b[AT.MAGIC:AT.MAGIC + SIZE.MAGIC] = MAGIC
+        b[AT.VERSION], b[AT.TYPE] = VERSION, kind
+        struct.pack_into("<H", b, AT.FLAGS, flags)
+        struct.pack_into("<I", b, AT.ID, request_id)
+        return b
 
     def _exchange(self, msg: bytes, rid: int, answers: tuple) -> bytes:
         """Send ``msg`` and return the reply that answers it: request id ``rid``, a message
@@ -382,7 +417,7 @@ class UdpClient(_Named):
                     break
                 _wait_at_most(self.sock, left)
                 try:
-                    r = self.sock.recv(65536)
+                    r = self.sock.recv(RECEIVE_BYTES)
                 except socket.timeout:
                     break
                 except ConnectionRefusedError:
@@ -390,24 +425,24 @@ class UdpClient(_Named):
                     continue
                 except OSError as e:
                     raise ServerUnreachable(f"UDP receive from {where}: {e.strerror or e}") from None
-                if len(r) < 16 or r[:4] != MAGIC or struct.unpack_from("<I", r, 8)[0] != rid:
+                if len(r) < HEADER or r[AT.MAGIC:AT.MAGIC + SIZE.MAGIC] != MAGIC or _u32(r, AT.ID) != rid:
                     continue  # not an answer to this request (id 0, another id, not ours)
                 if auth is not None:
                     v = udp_verify(auth.key, r)
                     if v is None or v[0] != auth.client or v[2] != counter:
-                        if v is None and r[AUTH_BYTE] == 0:
+                        if v is None and r[AT.AUTH] == 0:
                             refusal = _error_text(r) or refusal
                         continue  # not the server's answer to this attempt: not believed
                     auth.epoch = v[1]
                     r = v[3]
-                    if r[5] == T_ERROR and len(r) >= 20 and not resigned and \
-                            struct.unpack_from("<I", r, 16)[0] == CODE_EPOCH:
+                    if r[AT.TYPE] == T_ERROR and len(r) >= AT.ERR_CODE + SIZE.ERR_CODE and not resigned and \
+                            _u32(r, AT.ERR_CODE) == CODE_EPOCH:
                         resigned = 1  # a new server epoch: sign again for it, once
                         attempt -= 1
                         break
-                if r[4] != VERSION or r[5] not in answers + (T_ERROR,):
-                    raise ReplyError(f"refused a UDP reply of type 0x{r[5]:02x}, version {r[4]} "
-                                     f"({len(r)} bytes) to a request of type 0x{msg[5]:02x}")
+                if r[AT.VERSION] != VERSION or r[AT.TYPE] not in answers + (T_ERROR,):
+                    raise ReplyError(f"refused a UDP reply of type 0x{r[AT.TYPE]:02x}, version {r[AT.VERSION]} "
+                                     f"({len(r)} bytes) to a request of type 0x{msg[AT.TYPE]:02x}")
                 return r
         text = f"no UDP reply from {where} within {self.timeout} s"
         if self.retries:
@@ -422,7 +457,7 @@ class UdpClient(_Named):
 
     @staticmethod
     def _check_error(r: bytes) -> None:
-        if r[5] == T_ERROR:
+        if r[AT.TYPE] == T_ERROR:
             e = _error_text(r)
             if e is None:
                 raise ReplyError(f"malformed UDP error reply ({len(r)} bytes)")
@@ -438,13 +473,14 @@ class UdpClient(_Named):
     def decode_pong(r: bytes) -> Dict[str, Any]:
         """A pong datagram as {name, np, nz, ny, nu} (raises ServerError for an error reply)."""
         UdpClient._check_error(r)
-        if len(r) < 36 or r[5] != T_PONG:
-            raise ReplyError(f"malformed pong ({len(r)} bytes, type 0x{r[5]:02x})")
-        np_, nz, ny, nu, nlen = struct.unpack_from("<IIIIH", r, 16)
-        if nlen > 64 or len(r) != 36 + nlen:
+        if len(r) < AT.PONG_NAME or r[AT.TYPE] != T_PONG:
+            raise ReplyError(f"malformed pong ({len(r)} bytes, type 0x{r[AT.TYPE]:02x})")
+        np_, nz, ny, nu = (_u32(r, at) for at in (AT.PONG_NP, AT.PONG_NZ, AT.PONG_NY, AT.PONG_NU))
+        nlen = _u16(r, AT.PONG_NAME_LEN)
+        if nlen > NAME_MAX or len(r) != AT.PONG_NAME + nlen:
             raise ReplyError(f"malformed pong: {len(r)} bytes for a name of {nlen}")
         try:
-            name = r[36:36 + nlen].decode()
+            name = r[AT.PONG_NAME:AT.PONG_NAME + nlen].decode()
         except UnicodeDecodeError:
             raise ReplyError("malformed pong: the solver's name is not UTF-8") from None
         return {"name": name, "np": np_, "nz": nz, "ny": ny, "nu": nu}
@@ -464,13 +500,17 @@ class UdpClient(_Named):
                 (F_MULT if initial_lagrange_multipliers is not None else 0) | \
                 (F_PENALTY if initial_penalty is not None else 0)
         age = self.max_age_ms if max_age_ms is None else max_age_ms
-        body = struct.pack("<IIIId", len(p), len(z0), len(y0), age,
-                           float(initial_penalty) if initial_penalty is not None else 0.0)
         vals = p + z0 + y0
-        if 40 + 8 * len(vals) > MAX_DATAGRAM:
+        size = AT.REQ_PARAMETER + VALUE * len(vals)
+        if size > MAX_DATAGRAM:
             raise ProblemError(f"a solve request of {len(vals)} values does not fit one datagram "
-                               f"({40 + 8 * len(vals)} bytes, at most {MAX_DATAGRAM})")
-        return self.header(T_SOLVE, flags, request_id) + body + struct.pack(f"<{len(vals)}d", *vals)
+                               f"({size} bytes, at most {MAX_DATAGRAM})")
+        b = self._message(T_SOLVE, flags, request_id, size)
+        for at, n in ((AT.REQ_NP, len(p)), (AT.REQ_NZ0, len(z0)), (AT.REQ_NY0, len(y0)), (AT.REQ_MAX_AGE, age)):
+            struct.pack_into("<I", b, at, n)
+        struct.pack_into("<d", b, AT.REQ_PENALTY, float(initial_penalty) if initial_penalty is not None else 0.0)
+        struct.pack_into(f"<{len(vals)}d", b, AT.REQ_PARAMETER, *vals)
+        return bytes(b)
 
     @staticmethod
     def decode_reply(r: bytes, groups: Optional[Sequence[str]] = None) -> SolverResult:
@@ -479,27 +519,30 @@ class UdpClient(_Named):
         ``groups``: the constraint groups' names (the manifest's "groups"), for
         ``group_violations``; without them the groups are named by index.
         """
-        if len(r) < 16 or r[:4] != MAGIC:
+        if len(r) < HEADER or r[AT.MAGIC:AT.MAGIC + SIZE.MAGIC] != MAGIC:
             raise ReplyError(f"not a reply of this protocol ({len(r)} bytes)")
         UdpClient._check_error(r)
-        if r[5] != T_SOLVE_REPLY or len(r) < 88:
-            raise ReplyError(f"unexpected reply type 0x{r[5]:02x} ({len(r)} bytes)")
-        status, outer, inner, nz, ny, nu = struct.unpack_from("<6I", r, 16)
-        fpr, dy, f2, cost, penalty, ms = struct.unpack_from("<6d", r, 40)
-        t = 88 + 8 * (nz + ny)
-        if len(r) < t + 32:
-            raise ReplyError(f"reply of {len(r)} bytes, expected at least {t + 32}")
-        ng, flags = struct.unpack_from("<II", r, t)
-        max_violation, stationarity, complementarity = struct.unpack_from("<3d", r, t + 8)
-        if len(r) != t + 32 + 8 * ng or ng > 16 or flags > 1 or nu > nz:
+        if r[AT.TYPE] != T_SOLVE_REPLY or len(r) < AT.REP_SOLUTION:
+            raise ReplyError(f"unexpected reply type 0x{r[AT.TYPE]:02x} ({len(r)} bytes)")
+        status, outer, inner, nz, ny, nu = (_u32(r, at) for at in (AT.REP_STATUS, AT.REP_OUTER, AT.REP_INNER,
+                                                                   AT.REP_NZ, AT.REP_NY, AT.REP_NU))
+        fpr, dy, f2, cost, penalty, ms = (_f64(r, at) for at in (AT.REP_FPR, AT.REP_DELTA_Y, AT.REP_F2,
+                                                                 AT.REP_COST, AT.REP_PENALTY, AT.REP_TIME))
+        t = AT.REP_SOLUTION + VALUE * (nz + ny)
+        if len(r) < t + AT.TR_GROUPS:
+            raise ReplyError(f"reply of {len(r)} bytes, expected at least {t + AT.TR_GROUPS}")
+        ng, flags = _u32(r, t + AT.TR_NGROUPS), _u32(r, t + AT.TR_FLAGS)
+        max_violation, stationarity, complementarity = (
+            _f64(r, t + at) for at in (AT.TR_MAX_VIOLATION, AT.TR_STATIONARITY, AT.TR_COMPLEMENTARITY))
+        if len(r) != t + AT.TR_GROUPS + VALUE * ng or ng > MAX_GROUPS or flags > 1 or nu > nz:
             raise ReplyError(f"malformed solve reply: {len(r)} bytes for nz {nz}, ny {ny}, nu {nu}, "
                              f"{ng} groups, flags {flags}")
-        vals = np.frombuffer(r, "<f8", 6 + nz + ny, 40).astype(float)  # statistics, z, y: contiguous
-        z = vals[6:6 + nz]
-        y = vals[6 + nz:].tolist()
-        gv = struct.unpack_from(f"<{ng}d", r, t + 32)
-        if not _all_finite(vals) or \
-                not all(map(math.isfinite, (max_violation, stationarity, complementarity, *gv))):
+        vals = np.frombuffer(r, "<f8", nz + ny, AT.REP_SOLUTION).astype(float)  # z, y: contiguous
+        z = vals[:nz]
+        y = vals[nz:].tolist()
+        gv = struct.unpack_from(f"<{ng}d", r, t + AT.TR_GROUPS)
+        if not _all_finite(vals) or not all(map(math.isfinite, (fpr, dy, f2, cost, penalty, ms, max_violation,
+                                                                stationarity, complementarity, *gv))):
             _refuse_non_finite([("last_problem_norm_fpr", fpr), ("delta_y_norm_over_c", dy), ("f2_norm", f2),
                                 ("cost", cost), ("penalty", penalty), ("solve_time_ms", ms), ("solution", z),
                                 ("lagrange_multipliers", y), ("max_violation", max_violation),

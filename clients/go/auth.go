@@ -24,9 +24,9 @@ import (
 // (a signed 1004 asks the client to sign again for it).
 
 const (
-	KeyBytes     = 32 // bytes of a server key
-	TrailerBytes = 56 // u64 client id, u64 epoch, u64 counter, 32-byte tag after a datagram
-	authByte     = 12 // header byte that is 1 when a trailer follows
+	KeyBytes = 32 // bytes of a server key
+	// TrailerBytes: u64 client id, u64 epoch, u64 counter, 32-byte tag after a datagram.
+	TrailerBytes = AT_AUTH_TAG + SIZE_AUTH_TAG
 	CodeStale    = 1002
 	CodeAuth     = 1003
 	CodeEpoch    = 1004 // signed for another server epoch: sign again for the reply's
@@ -151,30 +151,31 @@ func tag(key, msg []byte) []byte {
 // SignDatagram returns msg with header byte 12 set and the trailer (client id, epoch,
 // counter, tag) appended.
 func SignDatagram(key, msg []byte, tr Trailer) []byte {
-	out := make([]byte, len(msg), len(msg)+TrailerBytes)
+	n := len(msg)
+	out := make([]byte, n+TrailerBytes)
 	copy(out, msg)
-	out[authByte] = 1
-	out = binary.LittleEndian.AppendUint64(out, tr.Client)
-	out = binary.LittleEndian.AppendUint64(out, tr.Epoch)
-	out = binary.LittleEndian.AppendUint64(out, tr.Counter)
-	return append(out, tag(key, out)...)
+	out[AT_AUTH] = 1
+	binary.LittleEndian.PutUint64(out[n+AT_AUTH_CLIENT:], tr.Client)
+	binary.LittleEndian.PutUint64(out[n+AT_AUTH_EPOCH:], tr.Epoch)
+	binary.LittleEndian.PutUint64(out[n+AT_AUTH_COUNTER:], tr.Counter)
+	copy(out[n+AT_AUTH_TAG:], tag(key, out[:n+AT_AUTH_TAG]))
+	return out
 }
 
 // VerifyDatagram checks a signed datagram; it returns its trailer and the
 // datagram without it (byte 12 cleared), or ok = false.
 func VerifyDatagram(key, d []byte) (Trailer, []byte, bool) {
-	if len(d) < HeaderBytes+TrailerBytes || d[authByte] != 1 {
+	if len(d) < HeaderBytes+TrailerBytes || d[AT_AUTH] != 1 {
 		return Trailer{}, nil, false
 	}
-	body, t := d[:len(d)-32], d[len(d)-32:]
-	if !hmac.Equal(tag(key, body), t) {
+	n := len(d) - TrailerBytes // the plain message's length
+	if !hmac.Equal(tag(key, d[:n+AT_AUTH_TAG]), d[n+AT_AUTH_TAG:]) {
 		return Trailer{}, nil, false
 	}
-	n := len(body) - 24
-	tr := Trailer{binary.LittleEndian.Uint64(body[n:]), binary.LittleEndian.Uint64(body[n+8:]),
-		binary.LittleEndian.Uint64(body[n+16:])}
-	plain := append([]byte(nil), body[:n]...)
-	plain[authByte] = 0
+	tr := Trailer{binary.LittleEndian.Uint64(d[n+AT_AUTH_CLIENT:]), binary.LittleEndian.Uint64(d[n+AT_AUTH_EPOCH:]),
+		binary.LittleEndian.Uint64(d[n+AT_AUTH_COUNTER:])}
+	plain := append([]byte(nil), d[:n]...)
+	plain[AT_AUTH] = 0
 	return tr, plain, true
 }
 

@@ -98,7 +98,7 @@ func (c *UDPClient) exchange(msg []byte, id uint32) ([]byte, error) {
 			if n > MaxDatagram {
 				return nil, malformed("reply larger than a datagram")
 			}
-			if n < HeaderBytes || [4]byte(r[0:4]) != Magic || id == 0 || RequestID(r) != id {
+			if n < HeaderBytes || [SIZE_MAGIC]byte(r[AT_MAGIC:AT_MAGIC+SIZE_MAGIC]) != Magic || id == 0 || RequestID(r) != id {
 				continue // not an answer to this request
 			}
 			if c.Key == nil {
@@ -106,14 +106,14 @@ func (c *UDPClient) exchange(msg []byte, id uint32) ([]byte, error) {
 			}
 			if got, plain, ok := VerifyDatagram(c.Key, r); ok && got.Counter == cnt && got.Client == client {
 				c.counter.learn(got.Epoch)
-				if !resigned && plain[5] == TypeError && len(plain) >= 24 && le.Uint32(plain[16:]) == CodeEpoch {
+				if !resigned && plain[AT_TYPE] == TypeError && len(plain) >= ErrorFixedBytes && le.Uint32(plain[AT_ERR_CODE:]) == CodeEpoch {
 					resigned = true // a new server epoch: sign again for it
 					attempt--
 					break
 				}
 				return plain, nil
 			}
-			if r[5] == TypeError && r[authByte] == 0 {
+			if r[AT_TYPE] == TypeError && r[AT_AUTH] == 0 {
 				if se, err := DecodeError(r); err == nil {
 					refusal = &RefusalError{Code: se.Code, Message: se.Message} // not believed
 				}

@@ -6,17 +6,17 @@
 //! keeps its single dependency.
 
 use crate::error::{Error, Result};
+use crate::protocol::layout::*;
+use crate::protocol::{bytes_at, put, HEADER_BYTES};
 use std::path::Path;
 use std::time::{SystemTime, UNIX_EPOCH};
 
 /// Bytes of a key.
 pub const KEY_BYTES: usize = 32;
 /// Bytes of a datagram's authentication trailer: u64 client id, u64 epoch, u64 counter, 32-byte tag.
-pub const TRAILER_BYTES: usize = 56;
+pub const TRAILER_BYTES: usize = AT_AUTH_TAG + SIZE_AUTH_TAG;
 /// Error code of a signed refusal for another server epoch: sign again for the reply's.
 pub const CODE_EPOCH: u32 = 1004;
-/// Header byte that is 1 when a datagram ends with an authentication trailer.
-const AUTH_BYTE: usize = 12;
 /// A key with fewer different byte values is refused as weak.
 pub const KEY_MIN_DISTINCT: usize = 8;
 
@@ -135,37 +135,38 @@ pub struct Trailer {
 
 /// `msg` with header byte 12 set and the trailer (client id, epoch, counter, tag) appended.
 pub fn sign_datagram(key: &[u8; KEY_BYTES], msg: &[u8], t: Trailer) -> Vec<u8> {
-    let mut out = msg.to_vec();
-    if out.len() > AUTH_BYTE {
-        out[AUTH_BYTE] = 1;
+    let n = msg.len();
+    let mut out = vec![0u8; n + TRAILER_BYTES];
+    out[..n].copy_from_slice(msg);
+    if n > AT_AUTH {
+        out[AT_AUTH] = 1;
     }
-    out.extend_from_slice(&t.client.to_le_bytes());
-    out.extend_from_slice(&t.epoch.to_le_bytes());
-    out.extend_from_slice(&t.counter.to_le_bytes());
-    let tag = hmac_sha256(key, &out);
-    out.extend_from_slice(&tag);
+    put(&mut out, n + AT_AUTH_CLIENT, &t.client.to_le_bytes());
+    put(&mut out, n + AT_AUTH_EPOCH, &t.epoch.to_le_bytes());
+    put(&mut out, n + AT_AUTH_COUNTER, &t.counter.to_le_bytes());
+    let tag = hmac_sha256(key, &out[..n + AT_AUTH_TAG]);
+    put(&mut out, n + AT_AUTH_TAG, &tag);
     out
 }
 
 /// The trailer and the plain datagram (trailer dropped, byte 12 cleared) of a datagram whose
 /// tag is right, else `None`.
 pub fn verify_datagram(key: &[u8; KEY_BYTES], d: &[u8]) -> Option<(Trailer, Vec<u8>)> {
-    if d.len() < 16 + TRAILER_BYTES || d[AUTH_BYTE] != 1 {
+    if d.len() < HEADER_BYTES + TRAILER_BYTES || d[AT_AUTH] != 1 {
         return None;
     }
-    let (body, tag) = d.split_at(d.len() - 32);
-    if !equal(&hmac_sha256(key, body), tag) {
+    let n = d.len() - TRAILER_BYTES; // the plain message's length
+    if !equal(&hmac_sha256(key, &d[..n + AT_AUTH_TAG]), &d[n + AT_AUTH_TAG..]) {
         return None;
     }
-    let n = body.len() - 24;
-    let u = |o: usize| u64::from_le_bytes(body[o..o + 8].try_into().unwrap());
+    let u = |o: usize| u64::from_le_bytes(bytes_at(d, n + o));
     let t = Trailer {
-        client: u(n),
-        epoch: u(n + 8),
-        counter: u(n + 16),
+        client: u(AT_AUTH_CLIENT),
+        epoch: u(AT_AUTH_EPOCH),
+        counter: u(AT_AUTH_COUNTER),
     };
-    let mut plain = body[..n].to_vec();
-    plain[AUTH_BYTE] = 0;
+    let mut plain = d[..n].to_vec();
+    plain[AT_AUTH] = 0;
     Some((t, plain))
 }
 

@@ -3,10 +3,14 @@
 use crate::auth::{self, Session, KEY_BYTES};
 use crate::error::{Error, Result};
 use crate::manifest::{Manifest, Values};
+use crate::protocol::layout::AT_AUTH;
 use crate::protocol::{self, Pong, Request, SolveResult};
 use std::io::ErrorKind;
 use std::net::{SocketAddr, ToSocketAddrs, UdpSocket};
 use std::time::{Duration, Instant};
+
+/// Bytes of the receive buffer: any datagram, so that none is cut short.
+const RECEIVE_BYTES: usize = 65536;
 
 /// A client of a solver server's UDP port.
 ///
@@ -111,7 +115,7 @@ impl UdpClient {
             }
         };
         let deadline = Instant::now() + self.timeout;
-        let mut buf = vec![0u8; 65536];
+        let mut buf = vec![0u8; RECEIVE_BYTES];
         // an unauthenticated error reply (with a key): not believed, said at the deadline
         let mut claim: Option<(crate::ErrorCode, String)> = None;
         let late = |claim: Option<(crate::ErrorCode, String)>| match claim {
@@ -142,7 +146,7 @@ impl UdpClient {
                     }
                     _ => {
                         // without a valid tag for this request: not believed
-                        if buf[12] == 0 {
+                        if buf[AT_AUTH] == 0 {
                             if let Err(Error::Server { code, message }) = protocol::check_error(&buf[..n]) {
                                 claim = Some((code, message));
                             }
