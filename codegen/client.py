@@ -429,12 +429,12 @@ class UdpClient(_Named):
                     continue  # not an answer to this request (id 0, another id, not ours)
                 if auth is not None:
                     v = udp_verify(auth.key, r)
-                    if v is None or v[0] != auth.client or v[2] != counter:
+                    signer, epoch, got, plain = v or (None, None, None, r)
+                    if v is None or (signer, got) != (auth.client, counter):
                         if v is None and r[AT.AUTH] == 0:
                             refusal = _error_text(r) or refusal
                         continue  # not the server's answer to this attempt: not believed
-                    auth.epoch = v[1]
-                    r = v[3]
+                    auth.epoch, r = epoch, plain
                     if r[AT.TYPE] == T_ERROR and len(r) >= AT.ERR_CODE + SIZE.ERR_CODE and not resigned and \
                             _u32(r, AT.ERR_CODE) == CODE_EPOCH:
                         resigned = 1  # a new server epoch: sign again for it, once
