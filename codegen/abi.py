@@ -4,8 +4,8 @@ Every table the other languages share lives here: how a solve ends (:class:`Stat
 wire names), what a call returns (:class:`Error`), where a solve starts (:class:`WarmStart`),
 the settings (:data:`SETTINGS`: name, type, range, default for an OCP and an NLP, build time or
 run time, the C field), the statistics of a solve (:data:`INFO_FIELDS`), the per-group arrays
-(:data:`GROUP_ARRAYS`), the solver view (:data:`VIEW_FIELDS`) and the PANOC workspace
-(:data:`WORKSPACE`). From them come:
+(:data:`GROUP_ARRAYS`), the solver view (:data:`VIEW_FIELDS`), the PANOC workspace
+(:data:`WORKSPACE`) and the byte layout of the UDP messages (:data:`UDP_LAYOUT`). From them come:
 
 - the C: the enums and ``mpc_info`` in ``runtime_c/mpc_types.h``, ``mpc_settings`` and its
   range check in ``runtime_c/panoc.h`` and ``runtime_c/mpc_status.c`` (the blocks between
@@ -15,7 +15,11 @@ run time, the C field), the statistics of a solve (:data:`INFO_FIELDS`), the per
 - the ctypes structures of :mod:`codegen.binding`, the validation of
   :class:`codegen.settings.SolverSettings` and of ``Solver.set_settings``, the ranges the
   tuner samples (``sim/tune``), the ``abi`` key of every manifest (what a client may rely on);
-- a test holds the Go, Rust and C clients' status tables to :class:`Status`.
+- the Go, Rust and C clients' status tables (a test holds them to :class:`Status`);
+- ``MPC_UDP_LAYOUT`` in ``runtime_c/mpc_protocol.h`` and the Go, Rust and C clients' layout
+  constants (the Python client reads ``UDP_AT`` and ``UDP_SIZE`` themselves);
+  tests/clients/test_udp_layout.py holds every table to the server's and the codecs to their
+  tables.
 
 Adding a status, a setting or an info field is one entry below (and ``--write``).
 """
