@@ -28,7 +28,6 @@ import socket
 import subprocess
 import time
 from pathlib import Path
-from typing import Dict
 
 import numpy as np
 import pytest
@@ -36,8 +35,8 @@ import pytest
 from codegen.client import ServerError, TcpClient, UdpClient
 from support import cc_compile, run
 from support.flagship_server import (ATTEMPTS, CLIENTS_C, CLIENTS_GO, HOST, KEY, OUT_OF_TIME, PROTOCOL_MD, STATUS,
-                                     c_values, free_port, go_solve, need_cc, parse_example, ref_sequence,
-                                     same_sequence)
+                                     c_values, doc_vectors, free_port, go_solve, need_cc, parse_example,
+                                     ref_sequence, same_sequence)
 
 import codegen
 
@@ -186,18 +185,6 @@ def test_c_example_timeout_without_server(c_example):
     assert time.monotonic() - t0 < 5
 
 
-def _doc_vectors() -> Dict[str, bytes]:
-    """The `<!-- vector: NAME -->` hex blocks of docs/PROTOCOL.md."""
-    text = PROTOCOL_MD.read_text()
-    out = {}
-    for m in re.finditer(r"<!-- vector: ([\w-]+) -->\s*```text\n(.*?)```", text, re.S):
-        data = b""
-        for line in m.group(2).strip().splitlines():
-            off, hexes = line.split(":", 1)
-            assert int(off, 16) == len(data), f"vector {m.group(1)}: offset {off}"
-            data += bytes.fromhex(hexes)
-        out[m.group(1)] = data
-    return out
 
 
 PROBE_C = r"""
@@ -330,7 +317,7 @@ int main(int argc, char **argv) {
 @pytest.fixture(scope="module")
 def c_probe(tmp_path_factory) -> Path:
     need_cc()
-    vecs = _doc_vectors()
+    vecs = doc_vectors()
     arrays = "\n".join("static const uint8_t v_%s[] = {%s};" % (name.replace("-", "_"),
                                                                  ", ".join(str(b) for b in data))
                        for name, data in vecs.items())

@@ -5,6 +5,9 @@
 * each client's table (Go and Rust constants, the C client's macros, the Python client's names)
   has every field of the server's table at the same offset and size, and no other;
 * the generated blocks are what ``python -m codegen abi --write`` writes now;
+* the Python client's codec writes and reads the bytes of docs/PROTOCOL.md's vectors (the C, Go
+  and Rust clients' own tests read the same vectors: tests/clients/test_clients.py,
+  test_client_rust.py);
 * the client codecs (the functions that frame, encode and decode datagrams) hold no integer
   literal but 0 and 1: no offset or fixed size is written as a number, so none can drift from
   the table. Each scan is shown to fail on a literal put back into the real source.
@@ -18,7 +21,9 @@ from typing import Dict, List, Tuple
 import pytest
 
 from codegen import abi, abi_c, client
+from codegen.client import UdpClient, udp_sign, udp_verify
 from support import ROOT
+from support.flagship_server import KEY, doc_vectors
 
 Table = Dict[str, Tuple[int, int]]
 
@@ -90,6 +95,29 @@ def test_generated_layout_blocks_are_current():
         path = ROOT / name
         text = path.read_text()
         assert abi_c._splice(text, tag, render(), path) == text, f"{name}: run python -m codegen abi --write"
+
+
+def test_python_codec_against_the_doc_vectors():
+    v = doc_vectors()
+    assert UdpClient.header(client.T_PING, 0, 42) == v["ping"]
+    assert UdpClient.decode_pong(v["pong"]) == {"name": "fake", "np": 3, "nz": 4, "ny": 1, "nu": 2}
+    udp = UdpClient.__new__(UdpClient)
+    udp.max_age_ms = 0
+    assert udp.encode_solve([1.0, -2.0, 0.5], initial_guess=[0.0] * 4, initial_penalty=100.0,
+                            request_id=7) == v["solve-request"]
+    assert udp.encode_solve([1.0, 2.0], request_id=9) == v["solve-request-wrong-count"]
+    r = UdpClient.decode_reply(v["solve-reply"], groups=["box"])
+    assert (r.exit_status, r.num_outer_iterations, r.num_inner_iterations, r._nu) == ("Converged", 1, 3, 2)
+    assert (r.last_problem_norm_fpr, r.delta_y_norm_over_c, r.f2_norm, r.cost, r.penalty, r.solve_time_ms) == \
+        (1e-6, 0.0, 0.0, 6.25, 100.0, 0.25)
+    assert list(r.solution) == [1.0, -2.0, 0.5, -1.0] and list(r.lagrange_multipliers) == [0.5]
+    assert (r.max_violation, r.stationarity, r.complementarity, r.group_violations, r.constraints_met) == \
+        (0.0, 0.0625, 0.125, {"box": 0.0}, True)
+    assert client._error_text(v["error-reply"]) == (3003, "wrong number of parameters: provided 2, expected 3")
+    signed = udp_sign(KEY, v["ping"], 0x0102030405060708, 0x1122334455667788, 1)
+    assert signed == v["auth-ping"]
+    assert udp_verify(KEY, v["auth-pong"]) == (0x0102030405060708, 0x1122334455667788, 1, v["pong"])
+    assert udp_verify(KEY, v["auth-pong"][:-1] + b"\x00") is None
 
 
 # ------------------------------------------------------------------------------------- literals

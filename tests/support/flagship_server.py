@@ -1,10 +1,12 @@
 """The flagship's generated server for the clients' and servers' tests: its launcher on free
-loopback ports, the statuses by code, and the comparison of a client's request sequence with the
-in-process solve, bit for bit (the fixtures that start it are in tests/conftest.py)."""
+loopback ports, the statuses by code, the hex vectors of docs/PROTOCOL.md, and the comparison of a
+client's request sequence with the in-process solve, bit for bit (the fixtures that start it are in
+tests/conftest.py)."""
 from __future__ import annotations
 
 import json
 import os
+import re
 import shutil
 import signal
 import socket
@@ -27,6 +29,20 @@ ATTEMPTS = 3  # repeats of a sequence that ran out of time (only with a time bud
 STATUS = {0: "Converged", 1: "NotConvergedIterations", 2: "NotConvergedOutOfTime", 3: "NotFiniteInput",
           4: "NotConvergedNotFiniteComputation", 5: "GuardPreviousPlan", 6: "GuardFallback",
           7: "NotConvergedInfeasible"}
+
+
+def doc_vectors() -> Dict[str, bytes]:
+    """The `<!-- vector: NAME -->` hex blocks of docs/PROTOCOL.md, by name."""
+    text = PROTOCOL_MD.read_text()
+    out = {}
+    for m in re.finditer(r"<!-- vector: ([\w-]+) -->\s*```text\n(.*?)```", text, re.S):
+        data = b""
+        for line in m.group(2).strip().splitlines():
+            off, hexes = line.split(":", 1)
+            assert int(off, 16) == len(data), f"vector {m.group(1)}: offset {off}"
+            data += bytes.fromhex(hexes)
+        out[m.group(1)] = data
+    return out
 
 
 def free_port(kind: int) -> int:
