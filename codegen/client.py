@@ -145,23 +145,16 @@ def _check_dimensions(manifest: Optional[Dict[str, Any]], nz: int, ny: int) -> N
                              f"says {key} = {want}")
 
 
-def _u16(r: bytes, at: int) -> int:
-    return struct.unpack_from("<H", r, at)[0]
-
-
-def _u32(r: bytes, at: int) -> int:
-    return struct.unpack_from("<I", r, at)[0]
-
-
-def _f64(r: bytes, at: int) -> float:
-    return struct.unpack_from("<d", r, at)[0]
+def _get(fmt: str, r: bytes, at: int) -> Any:
+    """The little-endian field of struct format ``fmt`` ("<I": u32, "<d": f64, ...) at byte ``at``."""
+    return struct.unpack_from(fmt, r, at)[0]
 
 
 def _error_text(r: bytes) -> Optional[tuple]:
     """(code, message) of a UDP error reply, or None when it is not a well-formed one."""
     if len(r) < AT.ERR_MESSAGE or r[AT.TYPE] != T_ERROR:
         return None
-    code, n = _u32(r, AT.ERR_CODE), _u16(r, AT.ERR_LEN)
+    code, n = _get("<I", r, AT.ERR_CODE), _get("<H", r, AT.ERR_LEN)
     if n > MESSAGE_MAX or len(r) != AT.ERR_MESSAGE + n:
         return None
     return code, r[AT.ERR_MESSAGE:AT.ERR_MESSAGE + n].decode("utf-8", "replace")
@@ -254,7 +247,7 @@ def udp_verify(key: bytes, datagram: bytes) -> Optional[tuple]:
     body, tag = datagram[:n + AT.AUTH_TAG], datagram[n + AT.AUTH_TAG:]
     if not hmac.compare_digest(hmac.new(key, body, hashlib.sha256).digest(), tag):
         return None
-    client, epoch, counter = (struct.unpack_from("<Q", datagram, n + at)[0]
+    client, epoch, counter = (_get("<Q", datagram, n + at)
                               for at in (AT.AUTH_CLIENT, AT.AUTH_EPOCH, AT.AUTH_COUNTER))
     plain = bytearray(datagram[:n])
     plain[AT.AUTH] = 0
@@ -425,7 +418,7 @@ class UdpClient(_Named):
                     continue
                 except OSError as e:
                     raise ServerUnreachable(f"UDP receive from {where}: {e.strerror or e}") from None
-                if len(r) < HEADER or r[AT.MAGIC:AT.MAGIC + SIZE.MAGIC] != MAGIC or _u32(r, AT.ID) != rid:
+                if len(r) < HEADER or r[AT.MAGIC:AT.MAGIC + SIZE.MAGIC] != MAGIC or _get("<I", r, AT.ID) != rid:
                     continue  # not an answer to this request (id 0, another id, not ours)
                 if auth is not None:
                     v = udp_verify(auth.key, r)
@@ -436,7 +429,7 @@ class UdpClient(_Named):
                         continue  # not the server's answer to this attempt: not believed
                     auth.epoch, r = epoch, plain
                     if r[AT.TYPE] == T_ERROR and len(r) >= AT.ERR_CODE + SIZE.ERR_CODE and not resigned and \
-                            _u32(r, AT.ERR_CODE) == CODE_EPOCH:
+                            _get("<I", r, AT.ERR_CODE) == CODE_EPOCH:
                         resigned = 1  # a new server epoch: sign again for it, once
                         attempt -= 1
                         break
@@ -475,8 +468,8 @@ class UdpClient(_Named):
         UdpClient._check_error(r)
         if len(r) < AT.PONG_NAME or r[AT.TYPE] != T_PONG:
             raise ReplyError(f"malformed pong ({len(r)} bytes, type 0x{r[AT.TYPE]:02x})")
-        np_, nz, ny, nu = (_u32(r, at) for at in (AT.PONG_NP, AT.PONG_NZ, AT.PONG_NY, AT.PONG_NU))
-        nlen = _u16(r, AT.PONG_NAME_LEN)
+        np_, nz, ny, nu = (_get("<I", r, at) for at in (AT.PONG_NP, AT.PONG_NZ, AT.PONG_NY, AT.PONG_NU))
+        nlen = _get("<H", r, AT.PONG_NAME_LEN)
         if nlen > NAME_MAX or len(r) != AT.PONG_NAME + nlen:
             raise ReplyError(f"malformed pong: {len(r)} bytes for a name of {nlen}")
         try:
@@ -524,16 +517,16 @@ class UdpClient(_Named):
         UdpClient._check_error(r)
         if r[AT.TYPE] != T_SOLVE_REPLY or len(r) < AT.REP_SOLUTION:
             raise ReplyError(f"unexpected reply type 0x{r[AT.TYPE]:02x} ({len(r)} bytes)")
-        status, outer, inner, nz, ny, nu = (_u32(r, at) for at in (AT.REP_STATUS, AT.REP_OUTER, AT.REP_INNER,
-                                                                   AT.REP_NZ, AT.REP_NY, AT.REP_NU))
-        fpr, dy, f2, cost, penalty, ms = (_f64(r, at) for at in (AT.REP_FPR, AT.REP_DELTA_Y, AT.REP_F2,
-                                                                 AT.REP_COST, AT.REP_PENALTY, AT.REP_TIME))
+        status, outer, inner, nz, ny, nu = (_get("<I", r, at) for at in (
+            AT.REP_STATUS, AT.REP_OUTER, AT.REP_INNER, AT.REP_NZ, AT.REP_NY, AT.REP_NU))
+        fpr, dy, f2, cost, penalty, ms = (_get("<d", r, at) for at in (
+            AT.REP_FPR, AT.REP_DELTA_Y, AT.REP_F2, AT.REP_COST, AT.REP_PENALTY, AT.REP_TIME))
         t = AT.REP_SOLUTION + VALUE * (nz + ny)
         if len(r) < t + AT.TR_GROUPS:
             raise ReplyError(f"reply of {len(r)} bytes, expected at least {t + AT.TR_GROUPS}")
-        ng, flags = _u32(r, t + AT.TR_NGROUPS), _u32(r, t + AT.TR_FLAGS)
+        ng, flags = _get("<I", r, t + AT.TR_NGROUPS), _get("<I", r, t + AT.TR_FLAGS)
         max_violation, stationarity, complementarity = (
-            _f64(r, t + at) for at in (AT.TR_MAX_VIOLATION, AT.TR_STATIONARITY, AT.TR_COMPLEMENTARITY))
+            _get("<d", r, t + at) for at in (AT.TR_MAX_VIOLATION, AT.TR_STATIONARITY, AT.TR_COMPLEMENTARITY))
         if len(r) != t + AT.TR_GROUPS + VALUE * ng or ng > MAX_GROUPS or flags > 1 or nu > nz:
             raise ReplyError(f"malformed solve reply: {len(r)} bytes for nz {nz}, ny {ny}, nu {nu}, "
                              f"{ng} groups, flags {flags}")

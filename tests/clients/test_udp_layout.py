@@ -139,7 +139,7 @@ CODECS = {
                                         "mpcc_decode_error", "mpcc_decode_solve_reply", "mpcc_decode_pong",
                                         "mpcc_udp_exchange", "mpcc_udp_exchange_signed_", "mpcc_udp_solve",
                                         "mpcc_udp_ping")),
-    "codegen/client.py": ("only", ("_u16", "_u32", "_f64", "_error_text", "udp_sign", "udp_verify",
+    "codegen/client.py": ("only", ("_get", "_error_text", "udp_sign", "udp_verify",
                                    "UdpClient.header", "UdpClient._message", "UdpClient._exchange",
                                    "UdpClient._check_error", "UdpClient.decode_pong",
                                    "UdpClient.encode_solve", "UdpClient.decode_reply")),
@@ -226,7 +226,7 @@ _PUT_BACK = {
     "clients/rust/src/udp.rs": ("buf[AT_AUTH]", "buf[12]"),
     "clients/rust/src/auth.rs": ("u(AT_AUTH_COUNTER)", "u(16)"),
     "clients/c/mpc_client.h": ("b + MPCC_AT_REP_NU", "b + 36"),
-    "codegen/client.py": ("_u32(r, t + AT.TR_FLAGS)", "_u32(r, t + 4)"),
+    "codegen/client.py": ('_get("<I", r, t + AT.TR_FLAGS)', '_get("<I", r, t + 4)'),
 }
 
 
