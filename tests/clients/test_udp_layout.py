@@ -5,6 +5,8 @@
 * each client's table (Go and Rust constants, the C client's macros, the Python client's names)
   has every field of the server's table at the same offset and size, and no other;
 * the generated blocks are what ``python -m codegen abi --write`` writes now;
+* the protocol's other numbers each client names by hand (magic, version, message types, flags,
+  limits, error codes) are the server's (mpc_protocol.h);
 * the Python client's codec writes and reads the bytes of docs/PROTOCOL.md's vectors (the C, Go
   and Rust clients' own tests read the same vectors: tests/clients/test_clients.py,
   test_client_rust.py);
@@ -95,6 +97,71 @@ def test_generated_layout_blocks_are_current():
         path = ROOT / name
         text = path.read_text()
         assert abi_c._splice(text, tag, render(), path) == text, f"{name}: run python -m codegen abi --write"
+
+
+#: the server's protocol constants (runtime_c/mpc_protocol.h) and each client's name for them:
+#: Go, Rust (an ErrorCode variant for an error code), the C client, Python (None: not named there)
+CONSTANTS = (
+    ("MPC_UDP_VERSION", "Version", "VERSION", "MPCC_VERSION", "VERSION"),
+    ("MPC_UDP_SOLVE", "TypeSolve", "T_SOLVE", "MPCC_T_SOLVE", "T_SOLVE"),
+    ("MPC_UDP_PING", "TypePing", "T_PING", "MPCC_T_PING", "T_PING"),
+    ("MPC_UDP_SOLVE_REPLY", "TypeSolveReply", "T_SOLVE_REPLY", "MPCC_T_SOLVE_REPLY", "T_SOLVE_REPLY"),
+    ("MPC_UDP_PONG", "TypePong", "T_PONG", "MPCC_T_PONG", "T_PONG"),
+    ("MPC_UDP_ERROR", "TypeError", "T_ERROR", "MPCC_T_ERROR", "T_ERROR"),
+    ("MPC_UDP_FLAG_INITIAL_GUESS", "FlagInitialGuess", "F_GUESS", "MPCC_F_INITIAL_GUESS", "F_GUESS"),
+    ("MPC_UDP_FLAG_MULTIPLIERS", "FlagMultipliers", "F_MULTIPLIERS", "MPCC_F_MULTIPLIERS", "F_MULT"),
+    ("MPC_UDP_FLAG_INITIAL_PENALTY", "FlagInitialPenalty", "F_PENALTY", "MPCC_F_INITIAL_PENALTY", "F_PENALTY"),
+    ("MPC_UDP_MAX_GROUPS", "MaxGroups", None, "MPCC_MAX_GROUPS", "MAX_GROUPS"),
+    ("MPC_UDP_NAME_MAX", "NameMax", None, "MPCC_NAME_MAX", "NAME_MAX"),
+    ("MPC_MESSAGE_MAX", "MessageMax", None, "MPCC_MESSAGE_MAX", "MESSAGE_MAX"),
+    ("MPC_UDP_MAX_DATAGRAM", "MaxDatagram", "MAX_DATAGRAM", "MPCC_MAX_DATAGRAM", "MAX_DATAGRAM"),
+    ("MPC_CODE_INVALID_REQUEST", "CodeInvalidRequest", "InvalidRequest", "MPCC_CODE_INVALID_REQUEST", None),
+    ("MPC_CODE_UNSUPPORTED_VERSION", "CodeUnsupportedVersion", "UnsupportedVersion",
+     "MPCC_CODE_UNSUPPORTED_VERSION", None),
+    ("MPC_CODE_STALE", "CodeStale", None, "MPCC_CODE_STALE", "CODE_STALE"),
+    ("MPC_CODE_AUTH", "CodeAuth", None, "MPCC_CODE_AUTH", "CODE_AUTH"),
+    ("MPC_CODE_EPOCH", "CodeEpoch", "CODE_EPOCH", "MPCC_CODE_EPOCH", "CODE_EPOCH"),
+    ("MPC_CODE_INITIAL_GUESS", "CodeInitialGuess", "InitialGuessDimensions", "MPCC_CODE_INITIAL_GUESS", None),
+    ("MPC_CODE_MULTIPLIERS", "CodeMultipliers", "MultiplierDimensions", "MPCC_CODE_MULTIPLIERS", None),
+    ("MPC_CODE_NOT_FINITE", "CodeNotFinite", "NonFiniteValue", "MPCC_CODE_NOT_FINITE", None),
+    ("MPC_CODE_SOLVE_FAILED", "CodeSolveFailed", "SolverFailed", "MPCC_CODE_SOLVE_FAILED", None),
+    ("MPC_CODE_PARAMETERS", "CodeParameters", "ParameterCount", "MPCC_CODE_PARAMETERS", None),
+    ("MPC_CODE_PARAMETER_RANGE", None, "ParameterRange", "MPCC_CODE_PARAMETER_RANGE", None),
+)
+_INT = r"(0[xX][0-9a-fA-F]+|\d+)"
+
+
+def _source(*globs: str) -> str:
+    return "\n".join(p.read_text() for g in globs for p in sorted(ROOT.glob(g)) if not p.name.endswith("_test.go"))
+
+
+def _value(pattern: str, text: str, name: str) -> int:
+    found = {int(v, 0) for v in re.findall(pattern, text, re.M)}
+    assert len(found) == 1, f"{name}: {sorted(found) or 'not defined'}"
+    return found.pop()
+
+
+def test_protocol_constants_are_the_servers():
+    server = (ROOT / "runtime_c/mpc_protocol.h").read_text()
+    go, rust, c = _source("clients/go/*.go"), _source("clients/rust/src/*.rs"), _source("clients/c/*.h")
+    variants = {v: int(k) for k, v in re.findall(r"(\d+) => ErrorCode::(\w+),", rust)}  # from_u32
+    assert variants == {k: int(v) for k, v in re.findall(r"ErrorCode::(\w+) => (\d+),", rust)}  # code
+    checked = 0
+    for macro, go_name, rust_name, c_name, py_name in CONSTANTS:
+        want = _value(rf"^#define {macro} {_INT}\b", server, macro)
+        got = {"go": go_name and _value(rf"^\s*{go_name}\s*=\s*{_INT}\b", go, go_name),
+               "rust": rust_name and (variants[rust_name] if rust_name in variants else
+                                      _value(rf"pub const {rust_name}: \w+ = {_INT}", rust, rust_name)),
+               "c": c_name and _value(rf"^#define {c_name} \(?{_INT}u?\b", c, c_name),
+               "python": py_name and getattr(client, py_name)}
+        wrong = {k: v for k, v in got.items() if v is not None and v != want}
+        assert not wrong, f"{macro} = {want}, the clients' {wrong}"
+        checked += sum(v is not None for v in got.values())
+    assert checked == 82
+    magic = bytes(_value(rf"^#define MPC_UDP_MAGIC{i} {_INT}\b", server, "magic") for i in range(4))
+    assert magic == b"MPC1" == client.MAGIC
+    assert re.search(r"var Magic = \[4\]byte\{'M', 'P', 'C', '1'\}", go)
+    assert 'pub const MAGIC: [u8; 4] = *b"MPC1";' in rust and '#define MPCC_MAGIC "MPC1"' in c
 
 
 def test_python_codec_against_the_doc_vectors():
