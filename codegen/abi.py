@@ -445,6 +445,13 @@ SETTINGS: Tuple[Setting, ...] = (
             macro="DIRECTION", runtime=True,
             c_doc="MPC_DIRECTION_LBFGS, or MPC_DIRECTION_GAUSS_NEWTON: the problem's direction callback first, "
                   "L-BFGS where it fails"),
+    Setting("gn_rollout", "choice", "linear",
+            "The Gauss-Newton step's inputs on an OCP: \"linear\" (the Riccati recursion's open-loop inputs "
+            "u + du) or \"feedback\" (through the dynamics with the recursion's gains, u+_k = u_k + k_k + "
+            "K_k (x+_k - x_k) along the nonlinear rollout, as differential dynamic programming; for dynamics "
+            "that amplify a state step over the horizon, e.g. a pendulum swung up: fewer iterations). Build "
+            "time; read only with direction=\"gauss-newton\" and states.",
+            choices=(("linear", 0), ("feedback", 1)), macro="GN_ROLLOUT"),
     _real("time_budget_ms", 40.0, "Wall-time budget of one solve in milliseconds (0: none).",
           "wall-time budget of a solve (0: none)", low_open=False, nlp_default=0.0, runtime=True,
           range_words="expected a finite number >= 0 (0: no budget)"),

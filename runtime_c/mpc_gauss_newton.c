@@ -8,6 +8,7 @@
 #include "panoc.h"
 
 #include <math.h>
+
 #include <string.h>
 
 /* The workspace, carved in this order. */
@@ -30,6 +31,7 @@ typedef struct {
     double *Dw, *mu;  /* one set's entries' Gauss-Newton weights 2 w and penalty slopes mu (held) */
     double *HT;       /* H12 M above H22 M (the chain rule's products) */
     double *Hs, *gs;  /* T' Hv T, T' gv */
+    double *Kc, *kc;  /* the kept step's feedback and feedforward gains (N nu nxi, N nu) */
     double *rwork;    /* the recursion's workspace */
     long rwork_len;
 } gn_mem;
@@ -79,6 +81,8 @@ static void carve(const mpc_gn_model *m, double *work, gn_mem *G)
     G->HT = take(&at, nv * ns);
     G->Hs = take(&at, ns * ns);
     G->gs = take(&at, ns);
+    G->Kc = take(&at, N * nu * nxi);
+    G->kc = take(&at, N * nu);
     G->rwork_len = MPC_RICCATI_WORK_DOUBLES(N, nxi, nu);
     G->rwork = take(&at, G->rwork_len);
 }
@@ -297,6 +301,51 @@ static int predict(const mpc_gn_model *m, gn_mem *G, const double *s, double *dv
     return changed;
 }
 
+/* The gains of the last successful recursion kept as those of the step in dout. */
+static void keep_gains(const mpc_gn_model *m, gn_mem *G)
+{
+    const double *K, *kk;
+    mpc_riccati_gains(G->rwork, m->N, m->nxi, m->nu, &K, &kk);
+    memcpy(G->Kc, K, sizeof(double) * (size_t)m->N * m->nu * m->nxi);
+    memcpy(G->kc, kk, sizeof(double) * (size_t)m->N * m->nu);
+}
+
+/*
+ * The step through the dynamics themselves, as differential dynamic programming takes it:
+ * u+_k = u_k + k_k + K_k (xi+_k - xi_k) clamped to the box, x+_{k+1} = F(x+_k, u+_k), so
+ * that the step's inputs answer the states the nonlinear rollout reaches rather than those the
+ * linearisation predicts (an open-loop step on an unstable system drifts off the model). It
+ * equals the open-loop step where the dynamics are linear. dout <- z - u+; left unchanged
+ * (the open-loop step) when a kernel fails or the rollout is not finite.
+ */
+static void feedback_step(const mpc_gn_model *m, void *ctx, gn_mem *G, const double *x0, const double *z,
+                          double *dout)
+{
+    const int N = m->N, nx = m->nx, nu = m->nu, nxi = m->nxi;
+    double *xr = G->dx, *ur = G->dw, *dxi = G->gv;
+    int k, i, j;
+    memcpy(xr, x0, sizeof(double) * (size_t)nx);
+    for (k = 0; k < N; ++k) {
+        const double *K = G->Kc + (long)k * nu * nxi, *kk = G->kc + (long)k * nu;
+        for (i = 0; i < nx; ++i) dxi[i] = xr[k * nx + i] - G->xs[k * nx + i];
+        for (i = nx; i < nxi; ++i) dxi[i] = k > 0 ? ur[(k - 1) * nu + i - nx] - z[(k - 1) * nu + i - nx] : 0.0;
+        for (i = 0; i < nu; ++i) {
+            const int at = k * nu + i;
+            double v = z[at] + kk[i];
+            for (j = 0; j < nxi; ++j) v += K[i + j * nu] * dxi[j];
+            if (v < m->lower[at]) v = m->lower[at];
+            if (v > m->upper[at]) v = m->upper[at];
+            ur[at] = v;
+        }
+        /* (the Jacobians land in stage k's blocks, not read again) */
+        if (m->dyn(ctx, k, xr + k * nx, ur, xr + (k + 1) * nx, G->Ad + (long)k * nx * nx, G->Bd + (long)k * nx * nu))
+            return;
+        for (i = 0; i < nx; ++i)
+            if (!isfinite(xr[(k + 1) * nx + i])) return;
+    }
+    for (i = 0; i < N * nu; ++i) dout[i] = z[i] - ur[i];
+}
+
 int mpc_gn_direction(const mpc_gn_model *m, void *ctx, const double *x0, const double *z, const double *w,
                      const double *s, const double *h, const double *grad, const double *zbar, double gamma,
                      double lm, double *dout, double *work, long work_len, unsigned char *fixed)
@@ -305,7 +354,7 @@ int mpc_gn_direction(const mpc_gn_model *m, void *ctx, const double *x0, const d
     mpc_riccati_data rd;
     gn_mem G;
     double reg = 0.0, dmax = 0.0;
-    int k, i, j, a, tries, round, changed;
+    int k, i, j, a, tries, round, changed, gains = 0, solved, feedback;
     if (work_len < mpc_gn_work_doubles(m)) return MPC_EVAL_FAILED;
     carve(m, work, &G);
     for (i = 0; i < nz; ++i) {
@@ -317,6 +366,7 @@ int mpc_gn_direction(const mpc_gn_model *m, void *ctx, const double *x0, const d
     if (nx) memcpy(G.xs, x0, sizeof(double) * (size_t)nx);
     for (k = 0; k < N; ++k)
         if (stage_eval(m, ctx, &G, k, z, h) != MPC_EVAL_OK) return MPC_EVAL_FAILED;
+    feedback = nx > 0 && m->rollout == MPC_GN_ROLLOUT_FEEDBACK;
     rd.N = N;
     rd.nx = nxi;
     rd.nu = nu;
@@ -361,7 +411,8 @@ int mpc_gn_direction(const mpc_gn_model *m, void *ctx, const double *x0, const d
             if (mpc_riccati_solve(&rd, reg, G.du, NULL, G.rwork, G.rwork_len) == MPC_RICCATI_OK) break;
             reg = reg < 1e-8 * (1.0 + dmax) ? 1e-8 * (1.0 + dmax) : reg * 100.0;
         }
-        if (tries == 6) return round > 0 ? MPC_EVAL_OK : MPC_EVAL_FAILED; /* (the first round's step) */
+        if (tries == 6) break; /* (the first round's step, or none) */
+        solved = 1;
         /*
          * A free input the step takes past one of its bounds is held at that bound and
          * the others solved again (a few rounds, as a clamped Riccati pass): the model
@@ -383,14 +434,21 @@ int mpc_gn_direction(const mpc_gn_model *m, void *ctx, const double *x0, const d
                 }
             }
             if (!clamped) break;
-            if (mpc_riccati_solve(&rd, reg, G.dw, NULL, G.rwork, G.rwork_len) != MPC_RICCATI_OK)
-                break; /* keep the last step */
+            if (mpc_riccati_solve(&rd, reg, G.dw, NULL, G.rwork, G.rwork_len) != MPC_RICCATI_OK) {
+                solved = 0; /* keep the last step (its gains are lost) */
+                break;
+            }
             memcpy(G.du, G.dw, sizeof(double) * (size_t)nz);
         }
         changed = predict(m, &G, s, G.gv); /* (gv: scratch for one stage's dv) */
-        if (round == 0 || !changed)
+        if (round == 0 || !changed) {
             for (i = 0; i < nz; ++i) dout[i] = -G.du[i];
+            gains = solved;
+            if (gains && feedback) keep_gains(m, &G);
+        }
         if (!changed) break;
     }
+    if (round == 0 && tries == 6) return MPC_EVAL_FAILED;
+    if (gains && feedback) feedback_step(m, ctx, &G, x0, z, dout);
     return MPC_EVAL_OK;
 }

@@ -14,6 +14,13 @@
  * positive definite. The kernels come from codegen/directions.py; the
  * generated solver hands them over as the callbacks of an mpc_gn_model.
  *
+ * The step's inputs (rollout): MPC_GN_ROLLOUT_LINEAR takes the recursion's open-loop
+ * inputs u_k + du_k. MPC_GN_ROLLOUT_FEEDBACK takes them through the dynamics, as
+ * differential dynamic programming does: u+_k = u_k + k_k + K_k (xi+_k - xi_k) with the
+ * recursion's gains, clamped to the box, along x+_{k+1} = F(x+_k, u+_k), so that the step
+ * answers the states the nonlinear rollout reaches (an open-loop step on unstable dynamics
+ * drifts off its linearisation). Both agree where the dynamics are linear.
+ *
  * No allocation: the caller hands MPC_GN_WORK_DOUBLES(...) doubles and nz bytes.
  */
 #ifndef MPC_GAUSS_NEWTON_H
@@ -41,6 +48,9 @@ typedef struct {
  * parameters when k = 0) and returns 0, or nonzero when the kernel failed.
  * Matrices are dense and column-major, as CasADi writes them.
  */
+#define MPC_GN_ROLLOUT_LINEAR 0   /* the step's inputs: the recursion's open-loop inputs */
+#define MPC_GN_ROLLOUT_FEEDBACK 1 /* the step's inputs: through the dynamics with the recursion's gains */
+
 typedef struct {
     int N;          /* stages */
     int nx;         /* states (0: an NLP, one stage) */
@@ -48,12 +58,14 @@ typedef struct {
     int nxi;        /* the recursion's state: nx, plus nu when the stages read u_{k-1} */
     int nv;         /* 2 nx + 2 nu: v = (x, u, u_prev, x_next) */
     int exact;      /* 1: the constraint sets' mu' h Hessians too (the hess callback) */
+    int rollout;    /* MPC_GN_ROLLOUT_LINEAR or MPC_GN_ROLLOUT_FEEDBACK (ignored when nx = 0) */
     int nh_stage;   /* constraint entries per stage */
     int nsets;      /* constraint sets */
     int max_set;    /* entries of the largest set (at least 1) */
     const mpc_gn_set *sets; /* nsets sets */
     const double *lower, *upper; /* the box of z (N nu) */
-    /* x_next = F(x, u), A = dF/dx (nx x nx), B = dF/du (nx x nu); not called (may be NULL) when nx = 0 */
+    /* x_next = F(x, u), A = dF/dx (nx x nx), B = dF/du (nx x nu); not called (may be NULL) when nx = 0
+       (with MPC_GN_ROLLOUT_FEEDBACK, also along the step's rollout, x and z then the step's) */
     int (*dyn)(void *ctx, int k, const double *x, const double *z, double *x_next, double *A, double *B);
     /* gradient (nv) and Hessian (nv x nv) of l_k in v */
     int (*cost)(void *ctx, int k, const double *x, const double *z, const double *x_next, double *g, double *H);
@@ -77,7 +89,8 @@ typedef struct {
      (long)(N) * (nxi) + (long)(N) * (nu) + (nxi) * (nxi) + (nxi) + 3L * (N) * (nu) + (long)(N) * (nx) * (nx) + \
      (long)(N) * (nx) * (nu) + (nv) + 2L * (nv) * (nv) + (long)(N) * (nv) * (1L + (nv)) + \
      (long)(N) * (nh_stage) * ((nv) + 2L) + 2L * (max_set) + (nv) * ((nx) + 2L * (nu)) + \
-     ((nx) + 2L * (nu)) * ((nx) + 2L * (nu)) + (nx) + 2L * (nu) + MPC_RICCATI_WORK_DOUBLES(N, nxi, nu))
+     ((nx) + 2L * (nu)) * ((nx) + 2L * (nu)) + (nx) + 2L * (nu) + (long)(N) * (nu) * ((nxi) + 1L) + \
+     MPC_RICCATI_WORK_DOUBLES(N, nxi, nu))
 long mpc_gn_work_doubles(const mpc_gn_model *m);
 
 /*

@@ -40,6 +40,7 @@
 /* mpc_riccati.h */
 #define mpc_riccati_work_doubles MPC_NS(mpc_riccati_work_doubles)
 #define mpc_riccati_solve MPC_NS(mpc_riccati_solve)
+#define mpc_riccati_gains MPC_NS(mpc_riccati_gains)
 #define mpc_cholesky MPC_NS(mpc_cholesky)
 #define mpc_cholesky_solve MPC_NS(mpc_cholesky_solve)
 

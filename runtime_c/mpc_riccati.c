@@ -95,6 +95,14 @@ void mpc_cholesky_solve(const double *L, int n, int ld, double *B, int nrhs, int
     }
 }
 
+void mpc_riccati_gains(const double *work, int N, int nx, int nu, const double **K, const double **k)
+{
+    /* the solve's carving: K and k follow the per-stage scratch */
+    const double *at = work + 4L * nx * nx + 3L * nx * nu + 2L * nu * nu + (long)nu * (nx + 1) + 4L * nx + 3L * nu;
+    *K = at;
+    *k = at + (long)N * nu * nx;
+}
+
 int mpc_riccati_solve(const mpc_riccati_data *d, double reg, double *u, double *x,
                       double *work, long work_len)
 {

@@ -62,6 +62,13 @@ int mpc_riccati_solve(const mpc_riccati_data *d, double reg, double *u, double *
                       double *work, long work_len);
 
 /*
+ * After mpc_riccati_solve returned MPC_RICCATI_OK with this workspace: each stage's
+ * feedback K_k (nu x nx, column-major) and feedforward k_k (nu), u_k = k_k + K_k x_k
+ * (held inputs: K_k's row 0, k_k the held value). *K: N blocks of nu x nx; *k: N blocks of nu.
+ */
+void mpc_riccati_gains(const double *work, int N, int nx, int nu, const double **K, const double **k);
+
+/*
  * Cholesky factorisation in place of the n x n symmetric matrix M (lower
  * triangle, column-major, leading dimension ld), with the pivot test above.
  * Returns 1 when it succeeded.

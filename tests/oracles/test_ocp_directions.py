@@ -71,3 +71,29 @@ def test_cold_starts_with_both_directions(built, name):
     for a, b in zip(rows["lbfgs"], rows["gauss-newton"]):
         if a.met and a.ours.status == "Converged":
             assert b.ours.cost <= a.ours.cost + 0.01 * abs(a.ours.cost) + 1e-9, (a.ours.cost, b.ours.cost)
+
+
+#: gn_rollout="feedback" on the pendulum (dynamics that amplify a state step): the largest median
+#: inner iterations on its cold starts, and how many times fewer than the open-loop step's at least
+FEEDBACK_ITERATIONS, FEEDBACK_FEWER = 160, 2.0
+
+
+def test_the_feedback_rollout_on_unstable_dynamics(built, tmp_path):
+    case, solver, oracle = built("pendulum")
+    prob = case.make_problem("gn_pendulum_fb")
+    prob.settings(direction="gauss-newton", gn_rollout="feedback", time_budget_ms=0)
+    fb = codegen.load(codegen.build(prob, out=tmp_path))
+    solver.set_settings(direction="gauss-newton")
+    rows = {"linear": [], "feedback": []}
+    for p in case.instances(N_COLD["pendulum"], 77):
+        ip = ocp.ipopt_reference(oracle, p)
+        for key, s in (("linear", solver), ("feedback", fb)):
+            v = ocp.cold(s, case, p, ip, oracle)
+            assert v.honest, (key, v.ours.status, v.ours.violation)
+            assert v.met, (key, v.ours.violation)
+            rows[key].append(v)
+    it = {k: float(np.median([v.ours.inner for v in vs])) for k, vs in rows.items()}
+    print(f"\npendulum, Gauss-Newton cold: median inner iterations open-loop {it['linear']:.0f}, "
+          f"feedback {it['feedback']:.0f}")
+    assert it["feedback"] <= FEEDBACK_ITERATIONS
+    assert it["feedback"] * FEEDBACK_FEWER <= it["linear"]

@@ -192,6 +192,67 @@ def test_the_nlp_step_is_the_exact_newton_step(nlp):
     assert done == 5
 
 
+def test_the_feedback_rollout_is_the_open_loop_step_on_linear_dynamics(ocp, tmp_path):
+    """gn_rollout="feedback" takes the step's inputs through the dynamics with the recursion's
+    gains (u_{k-1} in its state here): where the dynamics are linear that is the open-loop step."""
+    s, hf, fp = ocp
+    prob = _ocp()
+    prob.settings(gn_rollout="feedback")
+    sf = codegen.load(codegen.build(prob, out=tmp_path))
+    assert sf.manifest["settings"]["gn_rollout"] == "feedback"
+    rng = np.random.default_rng(11)
+    p = np.array([0, 0, 0, 0, 0.3, -0.2, 0.6, 0.1])
+    compared = 0
+    for q, gamma in ((10.0, 1e-9), (10.0, 0.05), (1e3, 0.02)):
+        z = rng.uniform(-0.8, 0.8, fp.nz)
+        z[[1, 6, 11]] = [1.0, -1.0, 1.0]
+        d, df = s.gauss_newton_step(p, z, q, gamma), sf.gauss_newton_step(p, z, q, gamma)
+        assert np.max(np.abs(d)) > 1e-3
+        assert np.max(np.abs(df - d)) <= 1e-10 * max(1.0, np.max(np.abs(d))), (q, gamma)
+        compared += 1
+    assert compared == 3
+
+
+def _pendulum(rollout: str) -> codegen.Problem:
+    """A pendulum on a cart near upright (nonlinear and unstable there), its force boxed."""
+    prob = codegen.Problem("gn_pend", nx=4, nu=1, horizon=12, ts=0.05)
+    prob.parameter("x0", 4, default=[0.0, 0.3, 0.0, 0.0])
+    prob.initial_state("x0")
+
+    def f(x, u, p):
+        s, c = ca.sin(x[1]), ca.cos(x[1])
+        den = 1.1 - 0.1 * c * c
+        return ca.vertcat(x[2], x[3], (-0.08 * s * x[3] ** 2 + 0.981 * c * s + u[0]) / den,
+                          (-0.08 * c * s * x[3] ** 2 + u[0] * c + 1.1 * 9.81 * s) / (0.8 * den))
+    prob.continuous_dynamics(f, integrator="rk4")
+    prob.stage_cost(lambda s: 0.05 * (10.0 * (s.x_next[0] ** 2 + s.x_next[1] ** 2) + 0.01 * s.u[0] ** 2))
+    prob.terminal_cost(lambda x, p: 10.0 * (x[0] ** 2 + x[1] ** 2) + x[2] ** 2 + x[3] ** 2)
+    prob.input_bounds([-80.0], [80.0])
+    prob.settings(direction="gauss-newton", gn_rollout=rollout, time_budget_ms=0)
+    return prob
+
+
+def test_the_feedback_rollout_answers_the_nonlinear_states(tmp_path):
+    """On nonlinear dynamics the feedback step's first input is the open-loop step's (the states
+    start equal), and its later inputs differ: they answer the rollout's states, not the model's."""
+    s = codegen.load(codegen.build(_pendulum("linear"), out=tmp_path / "lin"))
+    sf = codegen.load(codegen.build(_pendulum("feedback"), out=tmp_path / "fb"))
+    p = np.array([0.1, 0.4, 0.0, 0.2])
+    r, rf = s.solve(p, initial_guess=[0.0] * 12), sf.solve(p, initial_guess=[0.0] * 12)
+    assert r.exit_status == "Converged" and rf.exit_status == "Converged"
+    rng = np.random.default_rng(3)
+    z0 = np.asarray(r.solution)
+    assert np.max(np.abs(z0)) < 70.0  # (off its bounds: every input free)
+    differ = 0
+    for gamma, spread in ((1e-6, 1.0), (1e-4, 3.0)):
+        z = z0 + rng.uniform(-spread, spread, 12)
+        d, df = s.gauss_newton_step(p, z, 10.0, gamma), sf.gauss_newton_step(p, z, 10.0, gamma)
+        assert abs(df[0] - d[0]) <= 1e-9 * max(1.0, abs(d[0])), (df[0], d[0])
+        differ += np.max(np.abs(df[1:] - d[1:])) > 1e-4 * np.max(np.abs(d))
+    assert differ == 2
+    assert np.all(np.abs(rf.solution) <= 80.0 + 1e-9)
+
+
 def test_a_linear_quadratic_problem_is_solved_in_one_step(tmp_path):
     """Linear dynamics, a quadratic cost, no bound active: the Gauss-Newton step is the Newton step."""
     prob = codegen.Problem("gn_lq", nx=2, nu=1, horizon=15, ts=0.1)
@@ -270,19 +331,31 @@ def test_the_direction_is_a_run_time_switch_only_where_it_was_built(ocp, tmp_pat
         _ocp("newton").finalize()
 
 
+def _sanitized_selftest(folder: Path, name: str) -> None:
+    """The folder's self-test built with AddressSanitizer and UBSan runs clean."""
+    san = [f"EXTRA_CFLAGS={' '.join(SANITIZE)}", "LDLIBS=-lm -fsanitize=address,undefined"]
+    r = run(["make", "-s", "-j2", "BUILD=build/asan", *san], cwd=folder)
+    assert r.returncode == 0, r.stdout + r.stderr
+    r = run([folder / "build" / "asan" / f"{name}_selftest", "3"], timeout=120,
+            env={**os.environ, "ASAN_OPTIONS": "detect_leaks=1", "UBSAN_OPTIONS": "print_stacktrace=1"})
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert "runtime error" not in r.stderr and "Sanitizer" not in r.stderr, r.stderr
+    assert "FAILED" not in r.stdout
+
+
+def test_the_feedback_rollout_under_asan_ubsan(tmp_path):
+    """The pendulum's self-test with gn_rollout="feedback" (the rollout through the dynamics and
+    the recursion's gains) under AddressSanitizer and UBSan."""
+    folder = codegen.build(_pendulum("feedback"), out=tmp_path)
+    _sanitized_selftest(Path(folder), "gn_pend")
+
+
 def test_the_direction_under_asan_ubsan_and_without_an_allocator(ocp):
     """The generated folder's self-test (it solves with the Gauss-Newton direction, its build
     default) under AddressSanitizer and UBSan; its objects reference no allocator."""
     s, _, _ = ocp
     folder = Path(s.folder)
-    san = [f"EXTRA_CFLAGS={' '.join(SANITIZE)}", "LDLIBS=-lm -fsanitize=address,undefined"]
-    r = run(["make", "-s", "-j2", "BUILD=build/asan", *san], cwd=folder)
-    assert r.returncode == 0, r.stdout + r.stderr
-    r = run([folder / "build" / "asan" / "gn_mass_selftest", "3"], timeout=120,
-            env={**os.environ, "ASAN_OPTIONS": "detect_leaks=1", "UBSAN_OPTIONS": "print_stacktrace=1"})
-    assert r.returncode == 0, r.stdout + r.stderr
-    assert "runtime error" not in r.stderr and "Sanitizer" not in r.stderr, r.stderr
-    assert "FAILED" not in r.stdout
+    _sanitized_selftest(folder, "gn_mass")
     if shutil.which("nm"):
         objs = sorted((folder / "build" / "native").glob("*.o"))
         objs = [o for o in objs if "server" not in o.name and "selftest" not in o.name and
