@@ -22,7 +22,8 @@ the generated files whose text changed.
 The cache lives in ``$CODEGEN_CACHE_DIR`` if set, else ``$XDG_CACHE_HOME/codegen`` (by default
 ``~/.cache/codegen``); ``CODEGEN_CACHE_DIR=off`` turns it off. Entries are written to a
 temporary name and renamed into place, so concurrent builds share it safely; it is kept
-under :data:`CACHE_MAX_BYTES` by dropping the least recently used objects. A key does not
+under :data:`CACHE_MAX_BYTES` by dropping the least recently used objects (to 3/4 of it, when a
+ledger of the bytes stored says it is over: a build does not list a large cache). A key does not
 cover system headers or files named only by flags (``-include``, ``-I``): clear the
 cache after changing those.
 """
@@ -270,10 +271,54 @@ class ObjectCache:
 
     def store(self, key: str, obj: Path) -> bool:
         """Put ``obj`` in the cache under ``key``; False when the cache cannot be written."""
-        return _copy_atomic(obj, self._path(key))
+        if not _copy_atomic(obj, self._path(key)):
+            return False
+        try:
+            self._add_usage(obj.stat().st_size)
+        except OSError:
+            pass
+        return True
+
+    def _usage_path(self) -> Path:
+        return self.root / "objects" / _USAGE_FILE
+
+    def _add_usage(self, n: int, counted: bool = False) -> None:
+        """Add ``n`` bytes to the ledger (``counted``: set it to ``n``, creating it), under a lock.
+
+        Without a ledger nothing is added: the next prune counts the cache and writes it."""
+        path = self._usage_path()
+        if not counted and not path.exists():
+            return
+        with open(path, "a+") as f:
+            fcntl.flock(f, fcntl.LOCK_EX)
+            f.seek(0)
+            try:
+                total = int(f.read().strip() or "0")
+            except ValueError:
+                total = 0
+            f.seek(0)
+            f.truncate()
+            f.write(str(n if counted else total + n))
+
+    def usage(self) -> Optional[int]:
+        """The ledger's bytes: those counted at the last prune plus those stored since (None: unknown)."""
+        try:
+            return int(self._usage_path().read_text().strip())
+        except (OSError, ValueError):
+            return None
 
     def prune(self, max_bytes: int = CACHE_MAX_BYTES) -> None:
-        """Drop the least recently used objects until the cache holds at most ``max_bytes``."""
+        """Keep the cache under ``max_bytes``.
+
+        The ledger (:meth:`usage`) says when: while it is at most ``max_bytes`` nothing is
+        read (a build does not list a large cache). Above it, or when the ledger is missing,
+        every object is listed; where they hold more than ``max_bytes`` the least recently used
+        are dropped until 3/4 of it is left; the ledger is set to what is left.
+        """
+        known = self.usage()
+        if known is not None and known <= max_bytes:
+            return
+        keep = max_bytes * 3 // 4
         entries = []
         for p in (self.root / "objects").glob("*/*.o"):
             try:
@@ -282,17 +327,23 @@ class ObjectCache:
                 continue
             entries.append((st.st_mtime, st.st_size, p))
         total = sum(e[1] for e in entries)
-        for _, size, p in sorted(entries):
-            if total <= max_bytes:
+        for _, size, p in sorted(entries) if total > max_bytes else ():
+            if total <= keep:
                 break
             try:
                 p.unlink()
                 total -= size
             except OSError:
                 pass
+        try:
+            self._add_usage(total, counted=True)
+        except OSError:
+            pass
 
 
 _KEYS_FILE = ".object-keys.json"
+#: the object cache's ledger of bytes (ObjectCache.usage), in its objects folder
+_USAGE_FILE = "usage"
 
 
 def prefill(folder: Path, build_dir: str, commands: List[Compile], cache: Optional[ObjectCache],

@@ -206,3 +206,60 @@ def test_the_lock_is_reentrant_in_one_thread(tmp_path):
         with buildcache.folder_lock(tmp_path / "x", timeout=0.0):
             pass
     assert buildcache.lock_path(tmp_path / "x") == tmp_path / ".x.build.lock"
+
+
+def _objects(root: Path, sizes) -> list:
+    """Objects of the given sizes stored through the cache, oldest first (mtime one second apart)."""
+    c = buildcache.ObjectCache(root)
+    paths = []
+    for i, n in enumerate(sizes):
+        src = root.parent / f"obj{i}.o"
+        src.write_bytes(b"x" * n)
+        key = f"{i:02d}" + "ab" * 31
+        assert c.store(key, src)
+        p = c._path(key)
+        os.utime(p, (1_000_000 + i, 1_000_000 + i))
+        paths.append(p)
+    return paths
+
+
+def test_the_cache_prunes_by_its_ledger_without_listing_a_cache_under_its_limit(tmp_path):
+    root = tmp_path / "cache"
+    c = buildcache.ObjectCache(root)
+    paths = _objects(root, [1000] * 10)
+    assert c.usage() is None  # (a new cache: the first prune counts it)
+    c.prune(max_bytes=12_000)
+    assert c.usage() == 10_000 and all(p.exists() for p in paths)
+    # under the limit: nothing is listed, so an object the ledger does not know of stays
+    stray = root / "objects" / "zz" / ("zz" * 32 + ".o")
+    stray.parent.mkdir(parents=True)
+    stray.write_bytes(b"y" * 5000)
+    c.prune(max_bytes=12_000)
+    assert stray.exists() and all(p.exists() for p in paths)
+    # over it: the least recently used go until 3/4 of the limit, and the ledger is recounted
+    _objects(root, [3000])  # (key 00 again: 3000 bytes, then made newer than the other nine)
+    os.utime(paths[0], (2_000_000, 2_000_000))
+    assert c.usage() == 13_000
+    c.prune(max_bytes=12_000)
+    left = sorted(root.glob("objects/*/*.o"))
+    total = sum(p.stat().st_size for p in left)
+    assert total <= 9_000 and c.usage() == total
+    assert paths[0].exists() and paths[9].exists() and stray.exists()  # the newest three stay
+    assert not any(p.exists() for p in paths[1:9])
+
+
+def test_a_missing_ledger_is_recounted_by_the_next_prune(tmp_path):
+    """A cache from before the ledger (or whose ledger was lost): a store does not start one
+    from its own object alone, the next prune counts every object."""
+    root = tmp_path / "cache"
+    c = buildcache.ObjectCache(root)
+    _objects(root, [1000] * 4)
+    c.prune(max_bytes=10_000)
+    assert c.usage() == 4000
+    (root / "objects" / "usage").unlink()
+    _objects(root, [1000] * 5)  # (key 04: a fifth object, stored without a ledger)
+    assert c.usage() is None
+    c.prune(max_bytes=10_000)
+    assert c.usage() == 5000 and len(list(root.glob("objects/*/*.o"))) == 5
+    c.prune(max_bytes=4_000)
+    assert c.usage() == 3000 and len(list(root.glob("objects/*/*.o"))) == 3
