@@ -154,10 +154,12 @@ def _ipopt_rec(ip: Dict[str, Any]) -> Dict[str, Any]:
                 ip["time_ms"], ip)
 
 
-def bench_case(case: ocp.OcpCase, n_cold: int, seed: int, out: Path, loop: bool, alpaqa) -> Dict[str, Any]:
-    """One problem: cold starts by every solver, then this project's closed loop."""
+def bench_case(case: ocp.OcpCase, n_cold: int, seed: int, out: Path, loop: bool, alpaqa,
+               build: Optional[Dict[str, Any]] = None) -> Dict[str, Any]:
+    """One problem: cold starts by every solver, then this project's closed loop (``build``:
+    build settings of this project's solver, e.g. ``gn_rollout="feedback"``)."""
     t0 = time.perf_counter()
-    solver = ocp.build(case, out, direction="gauss-newton")  # one library, both directions
+    solver = ocp.build(case, out, **dict(build or {}, direction="gauss-newton"))  # one library, both directions
     build_s = time.perf_counter() - t0
     oracle = ocp.IpoptOracle(case)
     default = dict(ocp.settings_of(solver), direction="lbfgs")  # the build default of an OCP
@@ -253,7 +255,8 @@ def markdown(results: List[Dict[str, Any]], meta: Dict[str, Any], hs: Optional[D
     L = [f"# Problems beyond the flagship: this project, IPOPT{', alpaqa' if meta['alpaqa'] else ''}", "",
          f"{meta['date']}, {meta['cpu']}, load {meta['load']}; `make bench-problems` "
          f"(bench/bench_problems.py with {meta['cold']} cold starts per problem, seed {meta['seed']}"
-         f"{', options ' + meta['options'] if meta.get('options') else ''}). Each solver on its own clock; read ratios, not absolute "
+         f"{', options ' + meta['options'] if meta.get('options') else ''}"
+         f"{', build settings ' + meta['build'] if meta.get('build') else ''}). Each solver on its own clock; read ratios, not absolute "
          "times, on a shared machine.", "",
          "Cold starts: solved = Converged, constraints met (numpy rollout, 1e-3) and cost within 1% of "
          "IPOPT's; dishonest = Converged or constraints_met with a numpy violation above the solve's "
@@ -319,8 +322,17 @@ def main() -> None:
                     help="problems alpaqa runs on (its compile of the chain's and the race car's whole-horizon "
                          "code took over 10 minutes here)")
     ap.add_argument("--no-hs", action="store_true", help="skip the Hock-Schittkowski section")
+    ap.add_argument("--build", nargs="*", default=[], metavar="NAME=VALUE",
+                    help="build settings of every OCP (e.g. gn_rollout=feedback); numbers as numbers")
     ap.add_argument("--out", default=str(RESULTS))
     args = ap.parse_args()
+    build: Dict[str, Any] = {}
+    for kv in args.build:
+        k, _, v = kv.partition("=")
+        try:
+            build[k] = float(v) if any(c in v for c in ".e") else int(v)
+        except ValueError:
+            build[k] = v
     cases = ocp.cases()
     names = [n for n in args.problems.split(",") if n and n != "none"]
     unknown = [n for n in names if n not in cases]
@@ -333,7 +345,7 @@ def main() -> None:
         for n in names:
             print(f"{n}: {cases[n].source}", flush=True)
             use_alpaqa = alpaqa if n in args.alpaqa_problems.split(",") else None
-            r = bench_case(cases[n], args.cold, args.seed, Path(tmp), not args.no_loop, use_alpaqa)
+            r = bench_case(cases[n], args.cold, args.seed, Path(tmp), not args.no_loop, use_alpaqa, build)
             for row in r["cold"]:
                 print(f"  {row['solver']:23s} solved {row['solved']}/{row['n']} within {row['within']}/{row['judged']} "
                       f"met {row['met']}/{row['n']} dishonest {row['dishonest']} false-Converged "
@@ -350,7 +362,8 @@ def main() -> None:
     meta = {"date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()), "cpu": cpu_model(),
             "load": " ".join(f"{x:.1f}" for x in os.getloadavg()), "cold": args.cold, "seed": args.seed,
             "alpaqa": getattr(alpaqa, "__version__", None) if alpaqa else None,
-            "options": " ".join(a for a in sys.argv[1:] if a.startswith("--no-"))}
+            "options": " ".join(a for a in sys.argv[1:] if a.startswith("--no-")),
+            "build": " ".join(f"{k}={v}" for k, v in build.items())}
     md = markdown(results, meta, hs)
     print(md)
     out = Path(args.out)
