@@ -297,7 +297,8 @@ def _c_names(fp: "LoweredProblem", parts: Dict[str, Any]) -> Dict[str, Any]:
         "model_jac": name_if(sets, f"{n}_model_jac"),
         "model_value": name_if(gn is not None and any(c.boxed for c in parts["csets"]), f"{n}_model_value"),
         "model_hess": name_if(sets and gn is not None and gn["exact"], f"{n}_model_hess"),
-        "has_gn": "1" if gn is not None else "0", "gn_exact": "1" if gn is not None and gn["exact"] else "0"}}
+        "has_gn": "1" if gn is not None else "0", "gn_exact": "1" if gn is not None and gn["exact"] else "0",
+        "gn_tangent": "1" if fp.input_sets and not fp.rate_chains else "0"}}
 
 
 def render_model(fp: "LoweredProblem", funcs: Dict[str, Any], direction: Optional["DirectionPlan"],

@@ -32,6 +32,7 @@ typedef struct {
     double *HT;       /* H12 M above H22 M (the chain rule's products) */
     double *Hs, *gs;  /* T' Hv T, T' gv */
     double *Kc, *kc;  /* the kept step's feedback and feedforward gains (N nu nxi, N nu) */
+    double *hw, *hk;  /* per stage: the unit vector w of the reflection I - 2 w w' (nu); 1 where it is used */
     double *rwork;    /* the recursion's workspace */
     long rwork_len;
 } gn_mem;
@@ -83,6 +84,8 @@ static void carve(const mpc_gn_model *m, double *work, gn_mem *G)
     G->gs = take(&at, ns);
     G->Kc = take(&at, N * nu * nxi);
     G->kc = take(&at, N * nu);
+    G->hw = take(&at, N * nu);
+    G->hk = take(&at, N);
     G->rwork_len = MPC_RICCATI_WORK_DOUBLES(N, nxi, nu);
     G->rwork = take(&at, G->rwork_len);
 }
@@ -301,6 +304,90 @@ static int predict(const mpc_gn_model *m, gn_mem *G, const double *s, double *dv
     return changed;
 }
 
+/* u <- (I - 2 w w') u, n entries (w a unit vector). */
+static void reflect(const double *w, int n, double *u, int stride)
+{
+    double t = 0.0;
+    int i;
+    for (i = 0; i < n; ++i) t += w[i] * u[i * stride];
+    t *= 2.0;
+    for (i = 0; i < n; ++i) u[i * stride] -= t * w[i];
+}
+
+/*
+ * The sets' surfaces (m->tangent): at a stage where the projection moved two or more inputs
+ * to points inside their box (a ball's or a halfspace's surface, not a bound), those inputs
+ * are held only along the normal n = ((z - gamma grad) - zbar) / |.| (the projection's
+ * residual lies in the set's normal cone at zbar), at the projected-gradient step's component
+ * n'(zbar - z), and are free along the surface. The stage's inputs are then written in the
+ * coordinates v = H u of the reflection H = I - 2 w w' that swaps e_j and n (j: the input with
+ * the largest |n_j|): v_j is held, the others are free; inputs outside n's support keep their
+ * coordinates (and their holds, a bound of the box).
+ */
+static void tangent_holds(const mpc_gn_model *m, gn_mem *G, const double *z, const double *grad,
+                          const double *zbar, double gamma, unsigned char *fixed)
+{
+    const int N = m->N, nu = m->nu;
+    int k, i;
+    for (k = 0; k < N; ++k) {
+        double *w = G->hw + (long)k * nu, nn = 0.0, big = 0.0, vn = 0.0, wn = 0.0;
+        int c = 0, j = -1;
+        G->hk[k] = 0.0;
+        for (i = 0; i < nu; ++i) {
+            const int at = k * nu + i;
+            w[i] = 0.0;
+            if (fixed[at] && zbar[at] > m->lower[at] && zbar[at] < m->upper[at]) {
+                w[i] = z[at] - gamma * grad[at] - zbar[at];
+                nn += w[i] * w[i];
+                ++c;
+                if (fabs(w[i]) > big) {
+                    big = fabs(w[i]);
+                    j = i;
+                }
+            }
+        }
+        if (c < 2 || !(nn > 0.0) || !isfinite(nn)) continue;
+        nn = sqrt(nn);
+        for (i = 0; i < nu; ++i) {
+            w[i] /= nn; /* n */
+            vn += w[i] * (zbar[k * nu + i] - z[k * nu + i]);
+        }
+        for (i = 0; i < nu; ++i) {
+            const int at = k * nu + i;
+            if (w[i] != 0.0 && i != j) fixed[at] = 0; /* along the surface: free */
+            w[i] = (i == j ? 1.0 : 0.0) - w[i];     /* e_j - n */
+            wn += w[i] * w[i];
+        }
+        G->ufix[k * nu + j] = vn;
+        if (wn < 1e-24) continue; /* n = e_j: the coordinates as they are */
+        wn = sqrt(wn);
+        for (i = 0; i < nu; ++i) w[i] /= wn;
+        G->hk[k] = 1.0;
+    }
+}
+
+/* Stage k's recursion blocks in the reflected coordinates v = H u: B H, H S, H R H, H r. */
+static void reflect_blocks(const mpc_gn_model *m, gn_mem *G, int k)
+{
+    const int nu = m->nu, nxi = m->nxi;
+    const double *w = G->hw + (long)k * nu;
+    double *Bk = G->B + (long)k * nxi * nu, *Sk = G->S + (long)k * nu * nxi, *Rk = G->R + (long)k * nu * nu;
+    int i;
+    for (i = 0; i < nxi; ++i) reflect(w, nu, Bk + i, nxi);       /* each row of B */
+    for (i = 0; i < nxi; ++i) reflect(w, nu, Sk + i * nu, 1);    /* each column of S */
+    for (i = 0; i < nu; ++i) reflect(w, nu, Rk + i * nu, 1);     /* H R */
+    for (i = 0; i < nu; ++i) reflect(w, nu, Rk + i, nu);         /* (H R) H */
+    reflect(w, nu, G->r + (long)k * nu, 1);
+}
+
+/* A step in the recursion's coordinates back to the inputs' (u = H v at the reflected stages). */
+static void unreflect(const mpc_gn_model *m, const gn_mem *G, double *du)
+{
+    int k;
+    for (k = 0; k < m->N; ++k)
+        if (G->hk[k] > 0.0) reflect(G->hw + (long)k * m->nu, m->nu, du + (long)k * m->nu, 1);
+}
+
 /* The gains of the last successful recursion kept as those of the step in dout. */
 static void keep_gains(const mpc_gn_model *m, gn_mem *G)
 {
@@ -322,7 +409,7 @@ static void feedback_step(const mpc_gn_model *m, void *ctx, gn_mem *G, const dou
                           double *dout)
 {
     const int N = m->N, nx = m->nx, nu = m->nu, nxi = m->nxi;
-    double *xr = G->dx, *ur = G->dw, *dxi = G->gv;
+    double *xr = G->dx, *ur = G->dw, *dxi = G->gv, *t = G->gs;
     int k, i, j;
     memcpy(xr, x0, sizeof(double) * (size_t)nx);
     for (k = 0; k < N; ++k) {
@@ -330,9 +417,14 @@ static void feedback_step(const mpc_gn_model *m, void *ctx, gn_mem *G, const dou
         for (i = 0; i < nx; ++i) dxi[i] = xr[k * nx + i] - G->xs[k * nx + i];
         for (i = nx; i < nxi; ++i) dxi[i] = k > 0 ? ur[(k - 1) * nu + i - nx] - z[(k - 1) * nu + i - nx] : 0.0;
         for (i = 0; i < nu; ++i) {
-            const int at = k * nu + i;
-            double v = z[at] + kk[i];
+            double v = kk[i];
             for (j = 0; j < nxi; ++j) v += K[i + j * nu] * dxi[j];
+            t[i] = v;
+        }
+        if (G->hk[k] > 0.0) reflect(G->hw + (long)k * nu, nu, t, 1); /* (the recursion's coordinates) */
+        for (i = 0; i < nu; ++i) {
+            const int at = k * nu + i;
+            double v = z[at] + t[i];
             if (v < m->lower[at]) v = m->lower[at];
             if (v > m->upper[at]) v = m->upper[at];
             ur[at] = v;
@@ -362,6 +454,8 @@ int mpc_gn_direction(const mpc_gn_model *m, void *ctx, const double *x0, const d
         fixed[i] = zbar[i] != v;
         G.ufix[i] = zbar[i] - z[i];
     }
+    for (k = 0; k < N; ++k) G.hk[k] = 0.0;
+    if (m->tangent) tangent_holds(m, &G, z, grad, zbar, gamma, fixed);
     for (i = 0; i < N * m->nh_stage; ++i) G.act[i] = h[i] + s[i] > 0.0 ? 1.0 : 0.0;
     if (nx) memcpy(G.xs, x0, sizeof(double) * (size_t)nx);
     for (k = 0; k < N; ++k)
@@ -394,6 +488,7 @@ int mpc_gn_direction(const mpc_gn_model *m, void *ctx, const double *x0, const d
         for (k = 0; k < N; ++k) {
             if (stage_model(m, ctx, &G, k, z, w, s) != MPC_EVAL_OK) return MPC_EVAL_FAILED;
             dmax = stage_blocks(m, &G, k, dmax);
+            if (G.hk[k] > 0.0) reflect_blocks(m, &G, k);
         }
         memset(G.QN, 0, sizeof(double) * (size_t)(nxi * nxi));
         memset(G.qN, 0, sizeof(double) * (size_t)nxi);
@@ -413,6 +508,7 @@ int mpc_gn_direction(const mpc_gn_model *m, void *ctx, const double *x0, const d
         }
         if (tries == 6) break; /* (the first round's step, or none) */
         solved = 1;
+        unreflect(m, &G, G.du);
         /*
          * A free input the step takes past one of its bounds is held at that bound and
          * the others solved again (a few rounds, as a clamped Riccati pass): the model
@@ -422,7 +518,7 @@ int mpc_gn_direction(const mpc_gn_model *m, void *ctx, const double *x0, const d
             int clamped = 0;
             for (i = 0; i < nz; ++i) {
                 const double t = z[i] + G.du[i];
-                if (fixed[i]) continue;
+                if (fixed[i] || G.hk[i / nu] > 0.0) continue; /* (a reflected stage: the final projection) */
                 if (t < m->lower[i]) {
                     fixed[i] = 1;
                     G.ufix[i] = m->lower[i] - z[i];
@@ -438,6 +534,7 @@ int mpc_gn_direction(const mpc_gn_model *m, void *ctx, const double *x0, const d
                 solved = 0; /* keep the last step (its gains are lost) */
                 break;
             }
+            unreflect(m, &G, G.dw);
             memcpy(G.du, G.dw, sizeof(double) * (size_t)nz);
         }
         changed = predict(m, &G, s, G.gv); /* (gv: scratch for one stage's dv) */

@@ -2,7 +2,9 @@
  * mpc_gauss_newton.h - the Gauss-Newton direction of a single-shooting OCP
  * (mpc_problem.direction, panoc.h) over a descriptor of per-stage kernel calls.
  *
- * At z, inputs the projection moved are held at their projected-gradient step;
+ * At z, inputs the projection moved are held at their projected-gradient step
+ * (with tangent, those a set moved only along the set's normal at zbar, the
+ * direction (z - gamma grad) - zbar: the step is free along the set's surface);
  * for the others, the step minimises the model of psi whose stages are l_k and
  * the penalty's entries the model holds (those active at z, then those the step's
  * linearisation takes past their surface: up to MPC_GN_ROUNDS rounds), in
@@ -59,6 +61,8 @@ typedef struct {
     int nv;         /* 2 nx + 2 nu: v = (x, u, u_prev, x_next) */
     int exact;      /* 1: the constraint sets' mu' h Hessians too (the hess callback) */
     int rollout;    /* MPC_GN_ROLLOUT_LINEAR or MPC_GN_ROLLOUT_FEEDBACK (ignored when nx = 0) */
+    int tangent;    /* 1: inputs a set's projection moved (not to a bound of the box) are held only along
+                       the set's normal, free along its surface (the input sets, no exact rate chain) */
     int nh_stage;   /* constraint entries per stage */
     int nsets;      /* constraint sets */
     int max_set;    /* entries of the largest set (at least 1) */
@@ -89,7 +93,7 @@ typedef struct {
      (long)(N) * (nxi) + (long)(N) * (nu) + (nxi) * (nxi) + (nxi) + 3L * (N) * (nu) + (long)(N) * (nx) * (nx) + \
      (long)(N) * (nx) * (nu) + (nv) + 2L * (nv) * (nv) + (long)(N) * (nv) * (1L + (nv)) + \
      (long)(N) * (nh_stage) * ((nv) + 2L) + 2L * (max_set) + (nv) * ((nx) + 2L * (nu)) + \
-     ((nx) + 2L * (nu)) * ((nx) + 2L * (nu)) + (nx) + 2L * (nu) + (long)(N) * (nu) * ((nxi) + 1L) + \
+     ((nx) + 2L * (nu)) * ((nx) + 2L * (nu)) + (nx) + 2L * (nu) + (long)(N) * (nu) * ((nxi) + 1L) + (long)(N) * ((nu) + 1L) + \
      MPC_RICCATI_WORK_DOUBLES(N, nxi, nu))
 long mpc_gn_work_doubles(const mpc_gn_model *m);
 

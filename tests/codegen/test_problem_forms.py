@@ -410,3 +410,30 @@ def test_soft_constraints_errors():
     prob.inequality_constraints(lambda s: -s.x_next[0] - 1, group="g")
     with pytest.raises(ProblemError, match=r"group 'g' holds soft and hard constraints"):
         prob.finalize()
+
+
+def test_tracking_example_with_the_gauss_newton_direction(tmp_path):
+    """examples/tracking.py (inputs in a ball, terminal equalities) with direction="gauss-newton":
+    the step is free along the ball's surface where the projection put the inputs on it, so the
+    cold starts converge in a few tens of inner iterations (held at the surface's points, 14,000 to
+    15,000 and the iteration limit); constraints met by numpy, cost within 1e-4 of IPOPT's."""
+    from support import import_example
+    mod = import_example("tracking")
+    prob = mod.make_problem()
+    prob.settings(direction="gauss-newton")
+    fp = prob.finalize()
+    s = codegen.load(codegen.build(prob, out=tmp_path))
+    oracle = ipopt_hard(fp)
+    tol = s.manifest["settings"]["constraint_tolerance"]
+    inner = []
+    for inst in mod.random_instances(8, seed=2):
+        s.reset()
+        res = s.solve(**inst)
+        assert res.exit_status == "Converged", res.exit_status
+        v = mod.violations(inst["x0"], inst["ref"], res.solution)
+        assert max(v.values()) <= tol, v
+        f_ip, _ = oracle(s.parameter_vector(**inst), res.solution)
+        assert abs(res.cost - f_ip) <= 1e-4 * abs(f_ip), (res.cost, f_ip)
+        inner.append(res.num_inner_iterations)
+    print(f"\ntracking, Gauss-Newton: inner iterations {inner}")
+    assert np.median(inner) <= 30, inner

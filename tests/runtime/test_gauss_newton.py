@@ -253,6 +253,65 @@ def test_the_feedback_rollout_answers_the_nonlinear_states(tmp_path):
     assert np.all(np.abs(rf.solution) <= 80.0 + 1e-9)
 
 
+def _ball(n_st: int) -> codegen.Problem:
+    """A point mass in the plane whose acceleration lies in a ball (no box, no rate chain)."""
+    from codegen.sets import Ball2
+    prob = codegen.Problem("gn_ball", nx=4, nu=2, horizon=n_st, ts=0.1)
+    prob.parameter("x0", 4, default=[0.0, 0.0, 0.0, 0.0])
+    prob.initial_state("x0")
+    prob.discrete_dynamics(lambda x, u, p: ca.vertcat(x[0] + 0.1 * x[2], x[1] + 0.1 * x[3], x[2] + 0.1 * u[0],
+                                                      x[3] + 0.1 * u[1]))
+    prob.stage_cost(lambda s: 10.0 * ((s.x_next[0] - 1.0) ** 2 + (s.x_next[1] + 0.5) ** 2) + 0.1 * ca.sumsqr(s.u))
+    prob.input_set(Ball2(None, 1.0))
+    prob.settings(direction="gauss-newton", time_budget_ms=0)
+    return prob
+
+
+def test_on_a_balls_surface_the_step_is_held_only_along_the_normal(tmp_path):
+    """Inputs in a ball (no rate chain): where the projection moved a stage's inputs onto the
+    ball's surface, the step is held along the normal n = (z - gamma grad) - zbar at
+    n'(zbar - z) and free along the surface; checked against the dense minimiser of the model
+    (linear dynamics, a quadratic cost: the model is J's own Hessian) under those equalities."""
+    n_st = 8
+    prob = _ball(n_st)
+    s = codegen.load(codegen.build(prob, out=tmp_path))
+    fp = prob.finalize()
+    zs = ca.SX.sym("z", fp.nz)
+    J = fp.horizon_functions()["J"](zs, np.zeros(4))
+    H, g = (np.array(v) for v in ca.Function("hg", [zs], [ca.hessian(J, zs)[0], ca.gradient(J, zs)])(np.zeros(fp.nz)))
+    rng = np.random.default_rng(8)
+    ang = rng.uniform(0, 2 * np.pi, n_st)
+    z = np.ravel(np.column_stack([np.cos(ang), np.sin(ang)]) * rng.uniform(0.6, 1.0, (n_st, 1)))
+    gamma = 0.2
+    gz = H @ z + g.ravel()
+    _, g_c = s.evaluate_psi_grad(np.zeros(4), z, 1.0)
+    assert np.allclose(g_c, gz, rtol=1e-9, atol=1e-9)
+    v = (z - gamma * gz).reshape(n_st, 2)
+    nv = np.linalg.norm(v, axis=1)
+    zbar = np.where(nv[:, None] > 1.0, v / np.maximum(nv, 1.0)[:, None], v)
+    on = np.flatnonzero(nv > 1.0)
+    assert 2 <= len(on) < n_st, "some stages' projection must reach the surface, not all"
+    # the dense minimiser of g'd + d'Hd/2 (d the step) with n_k'd_k = n_k'(zbar_k - z_k) where moved
+    rows = []
+    for k in on:
+        nk = (v[k] - zbar[k]) / np.linalg.norm(v[k] - zbar[k])
+        a = np.zeros(fp.nz)
+        a[2 * k:2 * k + 2] = nk
+        rows.append((a, nk @ (zbar[k] - z[2 * k:2 * k + 2])))
+    A = np.array([r[0] for r in rows])
+    b = np.array([r[1] for r in rows])
+    K = np.block([[H, A.T], [A, np.zeros((len(rows), len(rows)))]])
+    step = np.linalg.solve(K, np.concatenate([-gz, b]))[:fp.nz]
+    d = s.gauss_newton_step(np.zeros(4), z, 1.0, gamma)
+    assert np.max(np.abs(-d - step)) <= 1e-9 * max(1.0, np.max(np.abs(step))), np.max(np.abs(-d - step))
+    # (before: every moved input held at zbar, the step along the surface lost)
+    held_all = zbar.ravel() - z
+    assert np.max(np.abs(step.reshape(n_st, 2)[on] - held_all.reshape(n_st, 2)[on])) > 1e-3
+    r = s.solve(np.zeros(4), initial_guess=np.zeros(fp.nz))
+    assert r.exit_status == "Converged" and r.num_inner_iterations <= 30, (r.exit_status, r.num_inner_iterations)
+    assert np.max(np.linalg.norm(np.asarray(r.solution).reshape(n_st, 2), axis=1)) <= 1.0 + 1e-12
+
+
 def test_a_linear_quadratic_problem_is_solved_in_one_step(tmp_path):
     """Linear dynamics, a quadratic cost, no bound active: the Gauss-Newton step is the Newton step."""
     prob = codegen.Problem("gn_lq", nx=2, nu=1, horizon=15, ts=0.1)
@@ -343,11 +402,14 @@ def _sanitized_selftest(folder: Path, name: str) -> None:
     assert "FAILED" not in r.stdout
 
 
-def test_the_feedback_rollout_under_asan_ubsan(tmp_path):
-    """The pendulum's self-test with gn_rollout="feedback" (the rollout through the dynamics and
-    the recursion's gains) under AddressSanitizer and UBSan."""
-    folder = codegen.build(_pendulum("feedback"), out=tmp_path)
-    _sanitized_selftest(Path(folder), "gn_pend")
+def test_the_feedback_rollout_and_the_surface_holds_under_asan_ubsan(tmp_path):
+    """The self-tests of the pendulum with gn_rollout="feedback" (the rollout through the dynamics
+    and the recursion's gains) and of the ball's inputs with feedback (the reflected stages)
+    under AddressSanitizer and UBSan."""
+    _sanitized_selftest(Path(codegen.build(_pendulum("feedback"), out=tmp_path / "pend")), "gn_pend")
+    prob = _ball(8)
+    prob.settings(gn_rollout="feedback")
+    _sanitized_selftest(Path(codegen.build(prob, out=tmp_path / "ball")), "gn_ball")
 
 
 def test_the_direction_under_asan_ubsan_and_without_an_allocator(ocp):
