@@ -649,6 +649,8 @@ static int group_violation(const mpc_problem *p, const double *z, const double *
  *                     (what the cost would rise by, to first order, to meet the
  *                     constraints exactly: an answer that is below the optimum by
  *                     more than the tolerance because it violates is not a KKT point)
+ *   fcost_eq        = the same over the equalities alone (their h is their own measure;
+ *                     an inequality's h may be a surrogate of its set's measure, see kkt_miss)
  *   slack_cost      = sum over inequalities with slack of y_i (-h_i): complementarity in the
  *                     cost's units, what a multiplier left on an entry with slack holds the
  *                     answer above the optimum by, to first order (y_i / (2 w_i), the
@@ -671,10 +673,10 @@ static void project_step(const panoc_state *st, const double *z, const double *g
 }
 
 static int kkt_measures(panoc_state *st, double *stat, double *comp, double *gain, double *gmax,
-                        double *fcost, double *slack_cost)
+                        double *fcost, double *fcost_eq, double *slack_cost)
 {
     const mpc_problem *p = st->prob;
-    double psi, cost, r = 0.0, c = 0.0, dg = 0.0, gm = 0.0, fc = 0.0, sc = 0.0;
+    double psi, cost, r = 0.0, c = 0.0, dg = 0.0, gm = 0.0, fc = 0.0, fe = 0.0, sc = 0.0;
     int i;
     memcpy(st->zt, st->best, sizeof(double) * (size_t)st->nz);
     if (!eval_grad(st, st->zt, &psi, &cost, st->ht, st->gradt)) return 0;
@@ -692,7 +694,7 @@ static int kkt_measures(panoc_state *st, double *stat, double *comp, double *gai
     for (i = 0; i < st->nh; ++i) {
         double v = st->ht[i] + st->s[i], y, m;
         if (p->is_eq[i]) {
-            fc += fabs(2.0 * st->w[i] * v * st->ht[i]);
+            fe += fabs(2.0 * st->w[i] * v * st->ht[i]);
             continue;
         }
         y = v > 0.0 ? v : 0.0; /* y_i / (2 w_i): the multiplier in the constraint's units */
@@ -703,22 +705,29 @@ static int kkt_measures(panoc_state *st, double *stat, double *comp, double *gai
     }
     *stat = r;
     *comp = c;
-    *fcost = fc;
+    *fcost = fc + fe;
+    *fcost_eq = fe;
     *slack_cost = sc;
-    return isfinite(r) && isfinite(c) && isfinite(fc) && isfinite(sc);
+    return isfinite(r) && isfinite(c) && isfinite(fc) && isfinite(fe) && isfinite(sc);
 }
 
 /*
- * Whether st->best is stationary for the violation V = 0.5 ||G||^2 itself:
- * ||z - Pi_Z(z - grad V)||_inf <= 1e-3 ||grad V||_inf (the gradient is held by
- * Z) or grad V = 0 (the violation depends on nothing the solver can change).
+ * Whether st->best is stationary for the violation V = 0.5 ||G||^2 itself: its
+ * projected gradient ||z - Pi_Z(z - t grad V)||_inf / t <= 1e-3 ||grad V||_inf (the
+ * gradient is held by Z) or grad V = 0 (the violation depends on nothing the
+ * solver can change). The step t = 1e-6 max(1, ||z||_inf) / ||grad V||_inf is short
+ * enough that only what holds z at its place in Z holds the step, whatever the
+ * gradient's scale: a unit step is cut at Z's border, and a box of width 1 made
+ * any gradient above 1e3 look held (HS116 with scaling "all" was declared
+ * infeasible after 2 outer iterations, violation 49, at a point where V's
+ * gradient is 2e4 on an entry strictly inside its bounds).
  * grad V = grad(J + sum 0.5 pen(h)) - grad J, two evaluations; wtmp and
  * zeros are nh scratch vectors. Only asked before an infeasibility verdict.
  */
 static int violation_stationary(panoc_state *st, double *wtmp, double *zeros)
 {
     const double *w = st->w, *s = st->s;
-    double psi, cost, r = 0.0, gmax = 0.0;
+    double psi, cost, r = 0.0, gmax = 0.0, zmax = 1.0, t;
     int i, ok;
     for (i = 0; i < st->nh; ++i) {
         wtmp[i] = 0.0;
@@ -735,13 +744,16 @@ static int violation_stationary(panoc_state *st, double *wtmp, double *zeros)
     for (i = 0; i < st->nz; ++i) {
         st->gradt[i] -= st->grad[i];
         if (fabs(st->gradt[i]) > gmax) gmax = fabs(st->gradt[i]);
+        if (fabs(st->best[i]) > zmax) zmax = fabs(st->best[i]);
     }
-    project_step(st, st->best, st->gradt, 1.0, st->zbart);
+    if (!(gmax > 0.0)) return gmax == 0.0;
+    t = 1e-6 * zmax / gmax;
+    project_step(st, st->best, st->gradt, t, st->zbart);
     for (i = 0; i < st->nz; ++i) {
         double e = fabs(st->best[i] - st->zbart[i]);
         if (e > r) r = e;
     }
-    return r <= 1e-3 * gmax;
+    return r <= 1e-3 * t * gmax;
 }
 
 /*
@@ -806,6 +818,13 @@ static int vs_violation(void *ctx, const double *z, const double *h, double *gro
  *    stat / |J| = 0.075.) And, with multipliers, complementarity in the cost's units,
  *    sf slack_cost <= sqrt(tol) cs (HS010 was declared converged at f = -0.973, f* = -1, with a slack
  *    of 0.052 held by y = 0.51: y / (2 q) = 6e-5 at q = 4000 passed the constraint-units test).
+ *    And the equalities' violation cost, fcost_eq <= tol max(1, |J|), as the residual stops ask
+ *    of every entry (HS042 was declared converged 1.1e-4 above f* with an equality violated by
+ *    7.1e-4, inside a constraint tolerance of 1e-3: fcost_eq / (tol |J|) = 1.12). Not the
+ *    inequalities': a set with its own measure (the flagship's obstacles) is penalised through a
+ *    surrogate h (a product of line terms, with a back-off) that is positive where the measure
+ *    finds the set met, and sum y_i [h_i]+ reached 1.7e7 tol |J| at flagship answers that meet
+ *    every constraint (143 of its 636 Converged on bench/data/instances.npz).
  */
 static double kkt_miss(int gamma_stop, double sf, double J0, double J, double tol, double ctol,
                        double stat, double comp, double gain, double gmax, double fcost, double sgap)
@@ -821,6 +840,8 @@ static double kkt_miss(int gamma_stop, double sf, double J0, double J, double to
         m = a > b ? a : b;
         m = m > c ? m : c;
         c = sf * sgap / (sqrt(tol) * cs);
+        m = m > c ? m : c;
+        c = fcost / (tol * (fabs(J) > 1.0 ? fabs(J) : 1.0));
         return m > c ? m : c;
     }
     b = sf * stat / tol;
@@ -847,7 +868,7 @@ int mpc_solve(const mpc_problem *prob, const mpc_settings *set,
     int has_entries[MPC_MAX_GROUPS];
     int nz, nh, mem, outer, i, g, total_inner = 0, viol_ok = 0, kkt_ok = 0, kkt_taken = 0;
     double cost_scale = 1.0, kkt_tol, comp_tol, inner_tol, stat = HUGE_VAL, comp = HUGE_VAL, gain = HUGE_VAL, cost0 = 0.0;
-    double gmax = HUGE_VAL, miss = HUGE_VAL, fcost = HUGE_VAL, sgap = HUGE_VAL;
+    double gmax = HUGE_VAL, miss = HUGE_VAL, fcost = HUGE_VAL, fcost_eq = HUGE_VAL, sgap = HUGE_VAL;
     mpc_status status = MPC_NOT_CONVERGED_ITERATIONS;
 
     if (!prob || !set || !z || !work || !info) return MPC_ERR_NULL_ARGUMENT;
@@ -1087,12 +1108,13 @@ int mpc_solve(const mpc_problem *prob, const mpc_settings *set,
          * when everything else holds (one gradient evaluation).
          */
         if (met && inner == MPC_CONVERGED) {
-            kkt_taken = kkt_measures(&st, &stat, &comp, &gain, &gmax, &fcost, &sgap);
+            kkt_taken = kkt_measures(&st, &stat, &comp, &gain, &gmax, &fcost, &fcost_eq, &sgap);
             miss = kkt_taken ? kkt_miss(set->scaled_residual == 1, cost_scale, cost0, st.cost_best, kkt_tol, comp_tol,
                                         stat, comp, gain, gmax,
                                         /* (the pure penalty's violation shrinks only as q grows:
-                                           its answer is the penalty's by design) */
-                                        (set->use_multipliers && y) ? fcost : 0.0,
+                                           its answer is the penalty's by design; the gamma stop
+                                           asks it of the equalities, see kkt_miss) */
+                                        (set->use_multipliers && y) ? (set->scaled_residual == 1 ? fcost_eq : fcost) : 0.0,
                                         (set->use_multipliers && y) ? sgap : 0.0) : HUGE_VAL;
             kkt_ok = kkt_taken && miss <= 1.0;
         } else {
@@ -1186,7 +1208,8 @@ int mpc_solve(const mpc_problem *prob, const mpc_settings *set,
         status = MPC_NOT_FINITE_COMPUTATION;
     }
     /* the measures of the answer returned (taken now when the loop ended without them) */
-    if (!kkt_taken && !kkt_measures(&st, &stat, &comp, &gain, &gmax, &fcost, &sgap)) stat = comp = gain = HUGE_VAL;
+    if (!kkt_taken && !kkt_measures(&st, &stat, &comp, &gain, &gmax, &fcost, &fcost_eq, &sgap))
+        stat = comp = gain = HUGE_VAL;
     info->stationarity = stat;
     info->complementarity = comp;
     info->max_violation = 0.0;

@@ -20,7 +20,8 @@ What counts (the issue's rules, checked outside the solver from the returned z a
 ``run_hs(settings)`` builds every problem (once per folder), solves each from its published start
 with the given run-time settings, checks the answers, and returns one row (a dict) per problem;
 ``format_table(rows)`` prints them. ``python bench/problems/hs.py`` prints the table for the default
-and the accuracy settings.
+and the accuracy settings; with ``--flagship-stop`` every problem is built with the flagship's stop
+rule and first penalty, and a third table has the flagship's tolerances.
 """
 from __future__ import annotations
 
@@ -58,6 +59,14 @@ ACCURACY_SETTINGS: Dict[str, Any] = {
 }
 #: the build's defaults (an empty override)
 DEFAULT_SETTINGS: Dict[str, Any] = {}
+#: the flagship's stop rule and first penalty (build settings; ``--flagship-stop``) and its
+#: tolerances and iteration caps without its time budget (run-time settings)
+FLAGSHIP_STOP_BUILD: Dict[str, Any] = {"stop_on": "scaled_residual", "initial_penalty_rule": "fixed",
+                                       "initial_penalty": 1000.0}
+FLAGSHIP_SETTINGS: Dict[str, Any] = {
+    "tolerance": 1e-4, "constraint_tolerance": 1e-3, "time_budget_ms": 0.0,
+    "max_inner_iterations": 500, "max_outer_iterations": 30,
+}
 
 Expr = Any  # a CasADi SX/MX scalar expression
 XFn = Callable[[List[Expr]], Any]
@@ -606,9 +615,12 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     ap.add_argument("--only", nargs="*", default=None, help="problem names (e.g. hs071 hs106)")
     ap.add_argument("--build", nargs="*", default=[], metavar="NAME=VALUE",
                     help="build settings of every Nlp (e.g. scaling=gradient); numbers as numbers")
+    ap.add_argument("--flagship-stop", action="store_true",
+                    help="the flagship's stop rule and first penalty (FLAGSHIP_STOP_BUILD, before --build), "
+                         "and a third table with its tolerances (FLAGSHIP_SETTINGS)")
     a = ap.parse_args(argv)
     probs = [BY_NAME[n] for n in a.only] if a.only else PROBLEMS
-    build: Dict[str, Any] = {}
+    build: Dict[str, Any] = dict(FLAGSHIP_STOP_BUILD) if a.flagship_stop else {}
     for kv in a.build:
         k, _, v = kv.partition("=")
         try:
@@ -621,7 +633,10 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         print(f"build settings {build}")
     print(f"built {len(probs)} problems in {time.perf_counter() - t:.0f} s", flush=True)
     oracles = {p.name: ipopt(p, p.x0) for p in probs}
-    for label, s in (("build defaults", DEFAULT_SETTINGS), (f"accuracy settings {ACCURACY_SETTINGS}", ACCURACY_SETTINGS)):
+    runs = [("build defaults", DEFAULT_SETTINGS), (f"accuracy settings {ACCURACY_SETTINGS}", ACCURACY_SETTINGS)]
+    if a.flagship_stop:
+        runs.append((f"the flagship's tolerances {FLAGSHIP_SETTINGS}", FLAGSHIP_SETTINGS))
+    for label, s in runs:
         print()
         print(format_table(run_hs(s, probs, folders=folders, oracles=oracles), title=label), flush=True)
     return 0

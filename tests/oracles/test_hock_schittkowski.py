@@ -39,8 +39,7 @@ SETTINGS = {
 #: the build settings of the gamma-scaled runs, and their run-time settings
 GAMMA_BUILD = {"stop_on": "scaled_residual", "initial_penalty_rule": "fixed"}
 GAMMA_SETTINGS = {
-    "gamma_stop": {"tolerance": 1e-4, "constraint_tolerance": 1e-3, "time_budget_ms": 0.0,
-                   "max_inner_iterations": 500, "max_outer_iterations": 30},
+    "gamma_stop": hs.FLAGSHIP_SETTINGS,
     "gamma_stop_accuracy": hs.ACCURACY_SETTINGS,
 }
 
@@ -52,11 +51,13 @@ TODAY = {
     "false_converged:default_no_budget": set(),
     "false_converged:accuracy": set(),
     # the gamma-scaled stop tests the unit-step stationarity to half the digits (sqrt(tol)) relative
-    # to the cost's scale, which the flagship's answers need (up to 1.8e-3 of |J| at tolerance 1e-4);
-    # IPOPT started at these answers lowers the cost by more than 1e-4: HS038 in Rosenbrock's valley
-    # (f = 7.88, stationarity 1.6e-3); HS042, HS018, HS100 1.1e-4 to 6.3e-4 above f*, near the
-    # tolerance; HS118 1.9e-2 above, stationarity 1.9 at |J| = 677
-    "false_converged:gamma_stop": {"hs018", "hs038", "hs042", "hs100", "hs118"},
+    # to the cost's scale, which the flagship's answers need (up to 9.3e-3 of |J| at tolerance 1e-4
+    # on bench/data/instances.npz); that test is what admits these four, every other test of the
+    # stop passing with room: HS038 in Rosenbrock's valley (f = 7.88, stationarity 1.7e-4 |J|),
+    # HS018 and HS100 6.3e-4 and 3.9e-4 above f* (5.4e-3 and 7.1e-3 |J|), HS118 1.9e-2 above
+    # (2.8e-3 |J|). (HS042 was Converged 1.1e-4 above f* with an equality violated by 7.1e-4; the
+    # stop now asks the equalities' violation cost too, and it goes on to 6.8e-7 of f*.)
+    "false_converged:gamma_stop": {"hs018", "hs038", "hs100", "hs118"},
     "false_converged:gamma_stop_accuracy": {"hs038"},
     # not solved with the accuracy settings: hs116, out of iterations at f = 97.59103 (IPOPT 97.58747),
     # stationarity 6e-6 at a penalty of 1.2e8, with 50, 100 or 200 outer iterations alike
@@ -202,3 +203,57 @@ def test_solved_floors(rows):
             tol = r["settings"]["constraint_tolerance"]
             if r["status"] == "Converged":
                 assert r["violation"] <= tol * (1 + 1e-6) + 1e-12 and math.isfinite(r["f"]), (label, r)
+
+
+#: the problems that ended in a false Converged under the flagship's stop rule at some state of the
+#: solver (bench/results/hs.md, and HS044 and HS053 above): built alone with the flagship's build
+#: (its stop, its fixed first penalty 1e3) and solved with its tolerances, so this check costs 8
+#: builds, not 62
+FLAGSHIP_STOP_PROBLEMS = ("hs010", "hs018", "hs038", "hs042", "hs044", "hs053", "hs100", "hs118")
+FLAGSHIP_STOP_BUILD = hs.FLAGSHIP_STOP_BUILD
+
+
+@pytest.fixture(scope="module")
+def rows_flagship_stop(tmp_path_factory, oracles):
+    probs = [hs.BY_NAME[n] for n in FLAGSHIP_STOP_PROBLEMS]
+    folders = hs.build_all(tmp_path_factory.mktemp("hs_flagship_stop"), probs, **FLAGSHIP_STOP_BUILD)
+    rows = hs.run_hs(GAMMA_SETTINGS["gamma_stop"], probs, folders=folders, oracles=oracles)
+    print("\n" + hs.format_table(rows, title=f"flagship stop {FLAGSHIP_STOP_BUILD}: {GAMMA_SETTINGS['gamma_stop']}"))
+    return {r["problem"]: r for r in rows}
+
+
+@pytest.mark.parametrize("name", [_mark("false_converged:gamma_stop", n) for n in FLAGSHIP_STOP_PROBLEMS])
+def test_no_false_converged_with_the_flagship_stop_on_the_problems_it_got_wrong(name, rows_flagship_stop):
+    """IPOPT started at a Converged answer must not lower the cost by more than 1e-4 (relative)."""
+    r = rows_flagship_stop[name]
+    assert not r["false_converged"], r
+
+
+def test_the_flagship_stop_asks_the_equalities_violation_cost(rows_flagship_stop):
+    """HS042 (two equalities) was Converged 1.1e-4 above f* with an equality violated by 7.1e-4,
+    inside the constraint tolerance 1e-3: its violation's first-order cost was 1.12 tol |J|. Now
+    it goes on to an answer within 1e-5 of f* whose violation is far inside the tolerance."""
+    r = rows_flagship_stop["hs042"]
+    assert r["status"] == "Converged" and not r["false_converged"], r
+    assert r["rel_err"] <= 1e-5 and r["violation"] <= 1e-4, r
+
+
+@pytest.fixture(scope="module")
+def row_hs116_scaled(tmp_path_factory, oracles):
+    p = hs.BY_NAME["hs116"]
+    folders = hs.build_all(tmp_path_factory.mktemp("hs116_all"), [p], scaling="all")
+    return hs.solve_one(p, folders["hs116"], hs.ACCURACY_SETTINGS, oracles["hs116"])
+
+
+def test_a_feasible_problem_is_not_declared_infeasible_where_the_violation_can_still_fall(row_hs116_scaled):
+    """HS116 with scaling="all" (constraints and variables scaled) ended NotConvergedInfeasible
+    after 2 outer iterations with a violation of 49: the violation had not moved while the penalty
+    grew, and the test of its stationarity, a unit projected-gradient step against 1e-3 of its
+    gradient, passed because the scaled box is 1 wide and the gradient 2e4. IPOPT finds the problem
+    feasible; the verdict is now the solver's answer (checked here outside the solver)."""
+    r = row_hs116_scaled
+    assert r["ipopt_violation"] <= hs.FEAS_TOL, r
+    assert r["status"] != "NotConvergedInfeasible", r
+    assert not r["false_converged"], r
+    if r["status"] == "Converged":
+        assert r["violation"] <= r["settings"]["constraint_tolerance"] * (1 + 1e-6) + 1e-12, r
