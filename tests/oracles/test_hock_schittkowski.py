@@ -53,9 +53,10 @@ TODAY = {
     # the gamma-scaled stop tests the unit-step stationarity to half the digits (sqrt(tol)) of the
     # cost's scale cs, which the flagship's answers need (up to 9.3e-3 cs, median 5.8e-4, at
     # tolerance 1e-4 over its 636 Converged on bench/data/instances.npz); that test is what admits
-    # these four, every other test of the stop passing with room: HS038 in Rosenbrock's valley
-    # (f = 7.88, stationarity 1.7e-4 cs), HS018 and HS100 6.3e-4 and 3.9e-4 above f* (5.4e-3 and
-    # 7.1e-3 cs), HS118 1.9e-2 above (2.8e-3 cs). (HS042 was Converged 1.1e-4 above f* with an equality violated by 7.1e-4; the
+    # these four, every other test of the stop passing with room: HS038 8e-3 from a saddle point of
+    # Wood's function (f = 7.877, stationarity 1.7e-4 cs; no first-order test tells a saddle from a
+    # minimum), HS018 and HS100 6.3e-4 and 3.9e-4 above f* (5.4e-3 and 7.1e-3 cs), HS118 1.9e-2
+    # above (2.8e-3 cs). Tighter stationarity tests cost the flagship (bench/results/hs.md). (HS042 was Converged 1.1e-4 above f* with an equality violated by 7.1e-4; the
     # stop now asks the equalities' violation cost too, and it goes on to 6.8e-7 of f*.)
     "false_converged:gamma_stop": {"hs018", "hs038", "hs100", "hs118"},
     "false_converged:gamma_stop_accuracy": {"hs038"},
