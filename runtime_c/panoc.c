@@ -824,7 +824,7 @@ static int vs_violation(void *ctx, const double *z, const double *h, double *gro
  *    inequalities': a set with its own measure (the flagship's obstacles) is penalised through a
  *    surrogate h (a product of line terms, with a back-off) that is positive where the measure
  *    finds the set met, and sum y_i [h_i]+ reached 1.7e7 tol |J| at flagship answers that meet
- *    every constraint (143 of its 636 Converged on bench/data/instances.npz).
+ *    every constraint (143 of its 636 converged solves on bench/data/instances.npz).
  */
 static double kkt_miss(int gamma_stop, double sf, double J0, double J, double tol, double ctol,
                        double stat, double comp, double gain, double gmax, double fcost, double sgap)
