@@ -48,6 +48,8 @@ sys.path.insert(0, str(HERE))
 from machine import cpu_model  # noqa: E402
 from problems import ocp  # noqa: E402
 
+from codegen import abi  # noqa: E402
+
 RESULTS = HERE / "results"
 
 
@@ -149,6 +151,12 @@ def _ours_rec(v: ocp.Verdict, ip: Dict[str, Any], oracle: ocp.IpoptOracle, case:
     return r
 
 
+#: an OCP's build default direction (codegen/abi.py), and the other one, measured beside it
+OCP_DIRECTION = next(x.default for x in abi.SETTINGS if x.name == "direction")
+ALT_DIRECTION = "lbfgs" if OCP_DIRECTION == "gauss-newton" else "gauss-newton"
+ALT_LABEL = {"lbfgs": "L-BFGS", "gauss-newton": "Gauss-Newton"}[ALT_DIRECTION]
+
+
 def _ipopt_rec(ip: Dict[str, Any]) -> Dict[str, Any]:
     return _rec("Converged" if ip["success"] else ip["status"], ip["eval"], True, ip["iterations"],
                 ip["time_ms"], ip)
@@ -162,10 +170,10 @@ def bench_case(case: ocp.OcpCase, n_cold: int, seed: int, out: Path, loop: bool,
     solver = ocp.build(case, out, **dict(build or {}, direction="gauss-newton"))  # one library, both directions
     build_s = time.perf_counter() - t0
     oracle = ocp.IpoptOracle(case)
-    default = dict(ocp.settings_of(solver), direction="lbfgs")  # the build default of an OCP
+    default = dict(ocp.settings_of(solver), direction=OCP_DIRECTION)  # the build default of an OCP
     accuracy = dict(default, **ocp.ACCURACY)
-    gauss_newton = dict(default, direction="gauss-newton")
-    gn_no_budget = dict(gauss_newton, time_budget_ms=0)
+    alt = dict(default, direction=ALT_DIRECTION)  # the other direction
+    alt_no_budget = dict(alt, time_budget_ms=0)
     al = None
     if alpaqa is not None:
         try:
@@ -174,8 +182,8 @@ def bench_case(case: ocp.OcpCase, n_cold: int, seed: int, out: Path, loop: bool,
             print(f"  alpaqa: {case.name} did not build: {e}", flush=True)
     no_budget = dict(default, time_budget_ms=0)
     recs: Dict[str, List[Dict[str, Any]]] = {"ours default": [], "ours default, no budget": [],
-                                             "ours accuracy": [], "ours Gauss-Newton": [],
-                                             "ours Gauss-Newton, no budget": [], "IPOPT": []}
+                                             "ours accuracy": [], f"ours {ALT_LABEL}": [],
+                                             f"ours {ALT_LABEL}, no budget": [], "IPOPT": []}
     if al is not None:
         recs["alpaqa"] = []
     for i, p in enumerate(case.instances(n_cold, seed)):
@@ -189,12 +197,12 @@ def bench_case(case: ocp.OcpCase, n_cold: int, seed: int, out: Path, loop: bool,
         recs["ours default"].append(_ours_rec(vd, ip, oracle, case, p))
         recs["ours default, no budget"].append(_ours_rec(vn, ip, oracle, case, p))
         recs["ours accuracy"].append(_ours_rec(va, ip, oracle, case, p))
-        solver.set_settings(**gauss_newton)
+        solver.set_settings(**alt)
         vg = ocp.cold(solver, case, p, ip)
-        solver.set_settings(**gn_no_budget)
+        solver.set_settings(**alt_no_budget)
         vgn = ocp.cold(solver, case, p, ip)
-        recs["ours Gauss-Newton"].append(_ours_rec(vg, ip, oracle, case, p))
-        recs["ours Gauss-Newton, no budget"].append(_ours_rec(vgn, ip, oracle, case, p))
+        recs[f"ours {ALT_LABEL}"].append(_ours_rec(vg, ip, oracle, case, p))
+        recs[f"ours {ALT_LABEL}, no budget"].append(_ours_rec(vgn, ip, oracle, case, p))
         recs["IPOPT"].append(_ipopt_rec(ip))
         if al is not None:
             a = al.solve(p)
@@ -204,7 +212,7 @@ def bench_case(case: ocp.OcpCase, n_cold: int, seed: int, out: Path, loop: bool,
     res: Dict[str, Any] = {"problem": case.name, "source": case.source, "dims": f"{case.nx}/{case.nu}/{case.N}",
                            "build_s": build_s, "notes": case.notes,
                            "cold": [_row(k, v) for k, v in recs.items()]}
-    for key, st in (("loop", default), ("loop_gn", gauss_newton)):
+    for key, st in (("loop", default), ("loop_alt", alt)):
         if not loop:
             break
         solver.set_settings(**st)
@@ -281,7 +289,7 @@ def markdown(results: List[Dict[str, Any]], meta: Dict[str, Any], hs: Optional[D
               "| dishonest | Converged | statuses | median inner | median ms | median IPOPT ms | ratio |",
               "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
         for r in results:
-            for lp in (r.get("loop"), r.get("loop_gn")):
+            for lp in (r.get("loop"), r.get("loop_alt")):
                 if not lp:
                     continue
                 n = lp["steps"]

@@ -434,14 +434,16 @@ SETTINGS: Tuple[Setting, ...] = (
          "PANOC iterations per outer iteration at most", nlp_default=5000, runtime=True),
     _int("lbfgs_memory", 10, "L-BFGS memory (pairs); the workspace is sized for it.",
          "L-BFGS pairs kept (workspace sized for the generated value)"),
-    Setting("direction", "choice", "lbfgs",
-            "PANOC's direction: \"lbfgs\" (quasi-Newton from the last pairs; cheap per iteration, fast when "
-            "warm-started) or \"gauss-newton\" (a second-order step of the inner problem on the inputs the "
+    Setting("direction", "choice", "gauss-newton",
+            "PANOC's direction: \"gauss-newton\" (an OCP's default) or \"lbfgs\" (an Nlp's). \"lbfgs\": "
+            "quasi-Newton from the last pairs; cheap per iteration, fast when warm-started (the flagship sets "
+            "it: many constraint sets). \"gauss-newton\": a second-order step of the inner problem on the inputs the "
             "projection leaves free, by a Riccati recursion over the stages; for an Nlp the exact Newton step; "
             "L-BFGS where it fails; fewer iterations on cold starts, each costlier). \"gauss-newton\" generates "
             "its kernels; such a solver can switch to \"lbfgs\" at run time (set_settings). With "
             "scaling=\"variables\" or \"all\" the step is L-BFGS's (a Newton-type step needs no such scaling).",
             choices=(("lbfgs", 0), ("gauss-newton", 1)), c_field="direction", c_enum="MPC_DIRECTION",
+            nlp_default="lbfgs",
             macro="DIRECTION", runtime=True,
             c_doc="MPC_DIRECTION_LBFGS, or MPC_DIRECTION_GAUSS_NEWTON: the problem's direction callback first, "
                   "L-BFGS where it fails"),

@@ -147,7 +147,7 @@ def make_problem(name: str = "uav_nav", n_circles: int = 5, n_segments: int = 10
 
     prob.fallback_input(braking)
     prob.settings(initial_penalty=1e3, penalty_factor=4.0, tolerance=1e-4, constraint_tolerance=1e-3,
-                  lbfgs_memory=10, max_inner_iterations=500, time_budget_ms=40.0, **form)
+                  lbfgs_memory=10, direction="lbfgs", max_inner_iterations=500, time_budget_ms=40.0, **form)
     return prob
 
 

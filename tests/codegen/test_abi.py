@@ -139,7 +139,8 @@ def test_solver_settings_are_the_schema():
     s = SolverSettings()
     assert all(getattr(s, x.name) == x.default for x in abi.SETTINGS)
     assert NLP_DEFAULTS == {"tolerance": 1e-6, "constraint_tolerance": 1e-6, "initial_penalty_rule": "auto",
-                            "scaling": "auto", "max_outer_iterations": 50, "max_inner_iterations": 5000, "time_budget_ms": 0.0}
+                            "scaling": "auto", "max_outer_iterations": 50, "max_inner_iterations": 5000,
+                            "direction": "lbfgs", "time_budget_ms": 0.0}
 
 
 def _edges(x: abi.Setting):

@@ -73,7 +73,9 @@ def test_weight_change_recompiles_only_the_cost_kernels(tmp_path, cache):
     time.sleep(0.01)
     f = codegen.build(dint(0.3), tmp_path / "a")  # noqa: F821  (the same folder)
     r = report(f)
-    assert sorted(r["compiled"]) == ["build/native/dint_describe.o", "build/native/dint_kernels.o"], r
+    # (the cost's kernels: the value and gradient kernels, and the Gauss-Newton model's)
+    assert sorted(r["compiled"]) == ["build/native/dint_describe.o", "build/native/dint_gn_kernels.o",
+                                     "build/native/dint_kernels.o"], r
     assert RUNTIME_OBJECTS <= set(r["kept"])
     assert {o: (f / o).stat().st_mtime_ns for o in RUNTIME_OBJECTS} == mtimes  # not even touched
     g = codegen.build(dint(0.3), tmp_path / "b")  # noqa: F821  (a fresh folder: all from the cache)

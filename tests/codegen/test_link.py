@@ -107,7 +107,7 @@ def _objects(folder: Path) -> list:
     b = folder / "build" / "native"
     name = folder.name
     objs = [b / f"{name}_kernels.o", b / f"{name}_solver.o"]
-    objs += [o for o in [b / f"{name}_cset_kernels.o"] if (folder / f"{name}_cset_kernels.c").exists()]
+    objs += [b / f"{name}_{k}.o" for k in ("cset_kernels", "gn_kernels") if (folder / f"{name}_{k}.c").exists()]
     objs += [b / f"rt_{Path(s).stem}.o" for s in CORE_RUNTIME + SERVER_RUNTIME]
     for o in objs:
         assert o.exists(), o
