@@ -46,7 +46,7 @@ import numpy as np
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
 from machine import cpu_model  # noqa: E402
-from problems import ocp  # noqa: E402
+from problems import build_settings, ocp  # noqa: E402
 
 from codegen import abi  # noqa: E402
 
@@ -334,13 +334,7 @@ def main() -> None:
                     help="build settings of every OCP (e.g. gn_rollout=feedback); numbers as numbers")
     ap.add_argument("--out", default=str(RESULTS))
     args = ap.parse_args()
-    build: Dict[str, Any] = {}
-    for kv in args.build:
-        k, _, v = kv.partition("=")
-        try:
-            build[k] = float(v) if any(c in v for c in ".e") else int(v)
-        except ValueError:
-            build[k] = v
+    build = build_settings(args.build)
     cases = ocp.cases()
     names = [n for n in args.problems.split(",") if n and n != "none"]
     unknown = [n for n in names if n not in cases]

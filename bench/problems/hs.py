@@ -620,13 +620,9 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                          "and a third table with its tolerances (FLAGSHIP_SETTINGS)")
     a = ap.parse_args(argv)
     probs = [BY_NAME[n] for n in a.only] if a.only else PROBLEMS
+    from bench.problems import build_settings
     build: Dict[str, Any] = dict(FLAGSHIP_STOP_BUILD) if a.flagship_stop else {}
-    for kv in a.build:
-        k, _, v = kv.partition("=")
-        try:
-            build[k] = float(v) if any(c in v for c in ".e") else int(v)
-        except ValueError:
-            build[k] = v
+    build.update(build_settings(a.build))
     t = time.perf_counter()
     folders = build_all(a.out or tempfile.mkdtemp(prefix="hs_"), probs, **build)
     if build:

@@ -243,10 +243,16 @@ def test_tracking_example_builds_from_the_command_line_and_matches_ipopt(tmp_pat
                         "--out", str(tmp_path)], capture_output=True, text=True, timeout=300, cwd=ROOT)
     assert r.returncode == 0, r.stdout + r.stderr
     mod = import_example("tracking")
+    _tracking_solves(mod, codegen.load(tmp_path / "tracking"))
+
+
+def _tracking_solves(mod, s) -> list:
+    """examples/tracking.py's 8 seeded instances solved by s: each Converged, its constraints met
+    by numpy, its cost within 1e-4 of IPOPT's; the inner iterations of each."""
     fp = mod.make_problem().finalize()
-    s = codegen.load(tmp_path / "tracking")
     oracle = ipopt_hard(fp)
     tol = s.manifest["settings"]["constraint_tolerance"]
+    inner = []
     for inst in mod.random_instances(8, seed=2):
         s.reset()
         res = s.solve(**inst)
@@ -255,6 +261,8 @@ def test_tracking_example_builds_from_the_command_line_and_matches_ipopt(tmp_pat
         assert max(v.values()) <= tol, v
         f_ip, _ = oracle(s.parameter_vector(**inst), res.solution)
         assert abs(res.cost - f_ip) <= 1e-4 * abs(f_ip), (res.cost, f_ip)
+        inner.append(res.num_inner_iterations)
+    return inner
 
 
 # ------------------------------------------------------------------ casadi.Functions in callbacks
@@ -412,28 +420,18 @@ def test_soft_constraints_errors():
         prob.finalize()
 
 
-def test_tracking_example_with_the_gauss_newton_direction(tmp_path):
-    """examples/tracking.py (inputs in a ball, terminal equalities) with direction="gauss-newton":
-    the step is free along the ball's surface where the projection put the inputs on it, so the
-    cold starts converge in a few tens of inner iterations (held at the surface's points, 14,000 to
-    15,000 and the iteration limit); constraints met by numpy, cost within 1e-4 of IPOPT's."""
+def test_tracking_example_with_both_directions(tmp_path):
+    """examples/tracking.py (inputs in a ball, terminal equalities) with Gauss-Newton, an OCP's
+    default: the step is free along the ball's surface where the projection put the inputs on it,
+    so the cold starts converge in a few tens of inner iterations (held at the surface's points,
+    14,000 to 15,000 and the iteration limit); L-BFGS on the same solver too, with many more."""
     from support import import_example
     mod = import_example("tracking")
-    prob = mod.make_problem()
-    prob.settings(direction="gauss-newton")
-    fp = prob.finalize()
-    s = codegen.load(codegen.build(prob, out=tmp_path))
-    oracle = ipopt_hard(fp)
-    tol = s.manifest["settings"]["constraint_tolerance"]
-    inner = []
-    for inst in mod.random_instances(8, seed=2):
-        s.reset()
-        res = s.solve(**inst)
-        assert res.exit_status == "Converged", res.exit_status
-        v = mod.violations(inst["x0"], inst["ref"], res.solution)
-        assert max(v.values()) <= tol, v
-        f_ip, _ = oracle(s.parameter_vector(**inst), res.solution)
-        assert abs(res.cost - f_ip) <= 1e-4 * abs(f_ip), (res.cost, f_ip)
-        inner.append(res.num_inner_iterations)
-    print(f"\ntracking, Gauss-Newton: inner iterations {inner}")
+    s = codegen.load(codegen.build(mod.make_problem(), out=tmp_path))
+    assert s.manifest["settings"]["direction"] == "gauss-newton"
+    inner = _tracking_solves(mod, s)
+    s.set_settings(direction="lbfgs")
+    inner_lb = _tracking_solves(mod, s)
+    print(f"\ntracking: inner iterations Gauss-Newton {inner}, L-BFGS {inner_lb}")
     assert np.median(inner) <= 30, inner
+    assert 5 * np.median(inner) <= np.median(inner_lb), (inner, inner_lb)
